@@ -1,0 +1,284 @@
+"""The ``pcavoid`` command: a thin click layer over the library.
+
+Exit codes (also in ``pcavoid --help`` and the README):
+  0  done
+  1  error (the message names the file and the problem; --debug shows the traceback)
+  2  usage error (bad option or value)
+  3  done, but messages or readings were skipped (a warning says how many)
+  130  interrupted (Ctrl-C); no output file is left behind
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from pcavoid import __version__
+from pcavoid.errors import ConfigError, PcavoidError, TopicError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_SKIPPED = 3
+
+EXIT_CODES_HELP = (
+    "\b\nExit codes:\n"
+    "  0  done\n"
+    "  1  error: one line naming the file and the problem (--debug for a traceback)\n"
+    "  2  usage error: a bad option or value\n"
+    "  3  done, but messages or readings were skipped (a warning says how many)\n"
+    "  130  interrupted (Ctrl-C); no output file is left behind"
+)
+
+
+def handle_errors(f: F) -> F:
+    """Turn library errors into one-line messages and exit codes, in one place.
+
+    Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
+    exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
+    """
+
+    @functools.wraps(f)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        ctx = click.get_current_context()
+        try:
+            return f(*args, **kwargs)
+        except (TopicError, ConfigError) as err:
+            if _debug(ctx):
+                raise
+            raise click.UsageError(str(err), ctx) from err
+        except PcavoidError as err:
+            if _debug(ctx):
+                raise
+            raise click.ClickException(str(err)) from err
+        except KeyboardInterrupt:
+            if _debug(ctx):
+                raise
+            click.echo("pcavoid: interrupted; no output file was written", err=True)
+            ctx.exit(130)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _debug(ctx: click.Context) -> bool:
+    return bool(ctx.meta.get("pcavoid.debug"))
+
+
+def _set_debug(ctx: click.Context, _param: click.Parameter, value: bool) -> bool:
+    if value:
+        ctx.meta["pcavoid.debug"] = True
+    return value
+
+
+debug_option = click.option(
+    "--debug",
+    is_flag=True,
+    expose_value=False,
+    is_eager=True,
+    callback=_set_debug,
+    help="Show the full traceback on errors.",
+)
+
+
+def _float_list(name: str, minimum: float | None = 0.0) -> Callable[[click.Context, click.Parameter, str], list[float]]:
+    def convert(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+        out = []
+        for item in str(value).split(","):
+            item = item.strip()
+            try:
+                x = float(item)
+            except ValueError:
+                raise click.BadParameter(f"{item!r} is not a number (expected a comma list like 0.5,1,2)") from None
+            if not math.isfinite(x) or (minimum is not None and x < minimum):
+                raise click.BadParameter(f"{item!r}: {name} must be a finite number >= {minimum:g}")
+            out.append(x)
+        return list(dict.fromkeys(out))
+
+    return convert
+
+
+def replay_options(f: F) -> F:
+    """The options shared by every command that replays a log (replay, and later report, sweep)."""
+    decorators = [
+        click.option(
+            "--kernel",
+            "kernels",
+            multiple=True,
+            metavar="SPEC",
+            help="Kernel NAME or NAME:key=value,... (repeatable; default: greedy and gaussian). "
+            "Names: greedy, gaussian, rational, inverse-power, inverse-shifted, triangular, box; "
+            "every kernel takes radius=N (default 4, 'inf' for none).",
+        ),
+        click.option(
+            "--alpha", default="1", show_default=True, callback=_float_list("alpha"), help="Range exponent of eq. 1 (comma list)."
+        ),
+        click.option(
+            "--beta", default="1", show_default=True, callback=_float_list("beta"), help="Alignment exponent of eq. 1 (comma list)."
+        ),
+        click.option(
+            "--sector-width",
+            "widths",
+            default="5",
+            show_default=True,
+            callback=_float_list("sector width"),
+            help="Sector width in degrees (comma list); must divide the field of view.",
+        ),
+        click.option("--fov", type=float, default=180.0, show_default=True, help="Field of view about the heading, degrees."),
+        click.option(
+            "--horizon", type=float, default=None, help="Cap on sector ranges, metres [default: each scan's range_max]."
+        ),
+        click.option(
+            "--edge",
+            type=click.Choice(["truncate", "renormalize", "wrap"]),
+            default="truncate",
+            show_default=True,
+            help="Kernel at the edges of the view ('wrap' needs --fov 360).",
+        ),
+        click.option(
+            "--reduction",
+            type=click.Choice(["min", "mean", "median"]),
+            default="min",
+            show_default=True,
+            help="How a sector's beams make its range.",
+        ),
+        click.option(
+            "--unknown",
+            type=click.Choice(["blocked", "free"]),
+            default="blocked",
+            show_default=True,
+            help="A sector with no valid reading: blocked (R=0) or free (R=horizon).",
+        ),
+        click.option(
+            "--no-return",
+            "no_return",
+            multiple=True,
+            type=click.Choice(["nan", "zero"]),
+            help="Also read NaN or 0 as 'no return' (free up to range_max), for drivers that write them.",
+        ),
+        click.option(
+            "--safety-distance", type=float, default=0.0, show_default=True, help="A chosen sector closer than this (m) is blocked."
+        ),
+        click.option("--topic", "topics", multiple=True, help="Scan topic to replay (repeatable) [default: the only one]."),
+        click.option("--start", default=None, help="Window start: ns, epoch seconds (with a '.'), RFC 3339, or +SECONDS from log start."),
+        click.option("--end", default=None, help="Window end (exclusive), in the same forms as --start."),
+    ]
+    for decorator in reversed(decorators):
+        f = decorator(f)
+    return f
+
+
+def build_run(
+    kernels: Sequence[str],
+    alpha: Sequence[float],
+    beta: Sequence[float],
+    widths: Sequence[float],
+    fov: float,
+    horizon: float | None,
+    edge: str,
+    reduction: str,
+    unknown: str,
+    no_return: Sequence[str],
+    safety_distance: float,
+) -> tuple[list[Any], Any]:
+    """Configurations and settings from the shared options (library errors become usage errors)."""
+    from pcavoid.core import BinningPolicy, Edge, NoReturn, Reduction, Settings, Unknown, config_grid, parse_kernel
+
+    specs = list(kernels) or ["greedy", "gaussian"]
+    parsed = list(dict.fromkeys(parse_kernel(s) for s in specs))
+    policy = BinningPolicy(
+        horizon=horizon,
+        reduction=Reduction(reduction),
+        unknown=Unknown(unknown),
+        no_return=frozenset(NoReturn(v) for v in no_return),
+    )
+    settings = Settings(fov_deg=fov, edge=Edge(edge), binning=policy, safety_distance=safety_distance)
+    configs = config_grid(parsed, alpha, beta, widths)
+    for w in widths:
+        grid = settings.grid(w)
+        if settings.edge is Edge.WRAP and not grid.is_full_circle:
+            raise ConfigError("--edge wrap needs a full circle: pass --fov 360")
+    return configs, settings
+
+
+@click.group(epilog=EXIT_CODES_HELP, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="pcavoid")
+@debug_option
+def main() -> None:
+    """Replay recorded range scans through the probabilistic-clearance obstacle avoider.
+
+    Reads sensor_msgs/LaserScan from MCAP files, ROS 1 bags and ROS 2 bag folders (sqlite3 or
+    MCAP storage); evaluates every kernel and parameter combination on every frame.
+    """
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.argument("log", type=click.Path(path_type=Path))
+@debug_option
+@handle_errors
+def info(log: Path) -> None:
+    """Show the scan topics of LOG: counts, rate, beams, angles, ranges and special values."""
+    from pcavoid.info import describe, render_info
+
+    report = describe(log)
+    click.echo(render_info(report))
+    for line in report.warnings:
+        click.echo(f"warning: {line}", err=True)
+    if report.warnings:
+        sys.exit(EXIT_SKIPPED)
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.argument("log", type=click.Path(path_type=Path))
+@replay_options
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="Write the decisions, one row per frame per configuration: .csv or .jsonl ('-': CSV on stdout).",
+)
+@debug_option
+@handle_errors
+def replay(log: Path, output: Path | None, topics: tuple[str, ...], start: str | None, end: str | None, **options: Any) -> None:
+    """Replay LOG under every configuration and summarise each one's decisions.
+
+    Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
+    """
+    from pcavoid.output import DecisionWriter, atomic_output, format_for
+    from pcavoid.render import render_summary
+    from pcavoid.replay import replay as run_replay
+
+    configs, settings = build_run(**options)
+    to_stdout = output is not None and str(output) == "-"
+    if output is not None and not to_stdout:
+        fmt = format_for(output)
+        if not output.parent.exists():
+            raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
+    if output is None:
+        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end)
+        rows = 0
+    elif to_stdout:
+        writer = DecisionWriter(click.get_text_stream("stdout"), "csv", configs)
+        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write])
+        rows = writer.rows
+    else:
+        with atomic_output(output) as stream:
+            writer = DecisionWriter(stream, fmt, configs)
+            outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write])
+        rows = writer.rows
+    summary = render_summary(outcome, configs, settings)
+    click.echo(summary, err=to_stdout)
+    if output is not None and not to_stdout:
+        click.echo(f"wrote {rows} rows to {output}", err=True)
+    for line in outcome.warnings():
+        click.echo(f"warning: {line}", err=True)
+    if outcome.skipped:
+        sys.exit(EXIT_SKIPPED)

@@ -1,0 +1,42 @@
+"""The pure numpy core: sectors, P (eq. 1), kernels and Q (eqs. 2-7), decisions, summaries.
+
+Nothing in this package imports an I/O, plotting or CLI library.
+"""
+
+from pcavoid.core.clearance import clearance
+from pcavoid.core.decision import Decisions, decide
+from pcavoid.core.engine import BatchResult, Config, Evaluator, FrameDetail, Settings, config_grid
+from pcavoid.core.kernels import KERNELS, Kernel, parse_kernel, register_kernel
+from pcavoid.core.records import Scan, ScanBatch, batch_scans
+from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
+from pcavoid.core.smoothing import Edge, kernel_matrix, smooth
+from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
+
+__all__ = [
+    "KERNELS",
+    "BatchResult",
+    "BinningPolicy",
+    "Config",
+    "ConfigSummary",
+    "Decisions",
+    "Edge",
+    "Evaluator",
+    "FrameDetail",
+    "Kernel",
+    "NoReturn",
+    "Reduction",
+    "Scan",
+    "ScanBatch",
+    "SectorGrid",
+    "Settings",
+    "SummaryAccumulator",
+    "Unknown",
+    "batch_scans",
+    "clearance",
+    "config_grid",
+    "decide",
+    "kernel_matrix",
+    "parse_kernel",
+    "register_kernel",
+    "smooth",
+]

@@ -1,0 +1,43 @@
+"""Equation 1: the probabilistic clearance P (ALGORITHM.md section 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def clearance(
+    ranges: FloatArray,
+    centers: FloatArray,
+    alpha: FloatArray | float = 1.0,
+    beta: FloatArray | float = 1.0,
+) -> FloatArray:
+    """``P_i = R_i^alpha |cos theta_i|^beta / sum_j R_j^alpha |cos theta_j|^beta``.
+
+    Args:
+        ranges: sector ranges R, metres, shape (..., n).
+        centers: sector centres theta, radians, shape (n,).
+        alpha, beta: scalars, or arrays of shape (A,) to evaluate A parameter pairs at once; the
+            result then gets a leading axis of length A.
+
+    Returns:
+        P with shape (n,)-suffixed as above. Each row sums to 1, or is all zero when every sector
+        is blocked (a frame with no clearance at all: the caller marks it ``blocked``). A sector
+        with ``R_i = 0`` has ``P_i = 0`` even for ``alpha = 0`` (0^0 is read as 0: no clearance).
+    """
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(alpha, dtype=np.float64)
+    b = np.asarray(beta, dtype=np.float64)
+    if a.shape != b.shape or a.ndim > 1:
+        raise ValueError(f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}")
+    cos = np.abs(np.cos(np.asarray(centers, dtype=np.float64)))
+    if a.ndim == 1:
+        a = a.reshape((-1,) + (1,) * r.ndim)
+        b = b.reshape((-1,) + (1,) * r.ndim)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        weight = np.power(r, a) * np.power(cos, b)
+    weight = np.where(r > 0, weight, 0.0)
+    total = weight.sum(axis=-1, keepdims=True)
+    return np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)

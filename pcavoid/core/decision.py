@@ -1,0 +1,85 @@
+"""The decision: argmax Q with the tie rule and the blocked status (ALGORITHM.md section 4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+BoolArray = NDArray[np.bool_]
+
+#: Values of Q within this relative distance of the maximum count as tied (float round-off of
+#: the correlation would otherwise break exact ties arbitrarily).
+TIE_RTOL: Final = 1e-9
+
+#: ``sector`` of a frame with no clearance anywhere.
+NO_SECTOR: Final = -1
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """Decisions for frames along the trailing axis; every field has the same shape.
+
+    ``sector`` is -1 and ``heading``/``q_max``/``margin`` NaN where no sector has any clearance.
+    A frame whose chosen sector is closer than the safety distance keeps its sector and heading
+    but has ``blocked`` True.
+    """
+
+    sector: IntArray
+    heading: FloatArray  # radians, robot frame, positive = left
+    q_max: FloatArray
+    margin: FloatArray  # q_max minus the best other sector's Q
+    blocked: BoolArray
+
+
+def tie_rank(centers: FloatArray) -> IntArray:
+    """Rank of each sector under the tie rule: closest to the reference first, then lower index."""
+    order = np.lexsort((np.arange(centers.size), np.round(np.abs(centers), 12)))
+    rank = np.empty(centers.size, dtype=np.intp)
+    rank[order] = np.arange(centers.size)
+    return rank
+
+
+def decide(
+    q: FloatArray,
+    centers: FloatArray,
+    reference: float = 0.0,
+    ranges: FloatArray | None = None,
+    safety_distance: float = 0.0,
+) -> Decisions:
+    """Choose a sector per row of ``q`` (shape (..., n)).
+
+    Args:
+        q: smoothed clearance, shape (..., n); a row of zeros means no clearance (blocked).
+        centers: sector centres relative to the reference direction, radians, shape (n,).
+        reference: the reference direction in the robot frame (added to the heading), radians.
+        ranges: sector ranges R broadcastable to ``q``, metres; needed for ``safety_distance``.
+        safety_distance: a chosen sector whose R is below this is ``blocked``, metres.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    n = q.shape[-1]
+    q_max = q.max(axis=-1)
+    tied = q >= (q_max * (1.0 - TIE_RTOL))[..., None]
+    rank = tie_rank(np.asarray(centers, dtype=np.float64))
+    sector = np.where(tied, rank, n).argmin(axis=-1).astype(np.intp)
+    if n > 1:
+        top2 = np.partition(q, n - 2, axis=-1)[..., n - 2 :]
+        margin = top2[..., 1] - top2[..., 0]
+    else:
+        margin = np.full(q_max.shape, np.inf)
+    none = q_max <= 0
+    heading = np.asarray(centers, dtype=np.float64)[sector] + reference
+    blocked = none.copy()
+    if ranges is not None and safety_distance > 0:
+        r = np.broadcast_to(ranges, q.shape)
+        chosen_r = np.take_along_axis(r, sector[..., None], axis=-1)[..., 0]
+        blocked |= chosen_r < safety_distance
+    sector = np.where(none, NO_SECTOR, sector)
+    heading = np.where(none, np.nan, heading)
+    q_max = np.where(none, np.nan, q_max)
+    margin = np.where(none, np.nan, margin)
+    return Decisions(sector=sector, heading=heading, q_max=q_max, margin=margin, blocked=blocked)

@@ -1,0 +1,248 @@
+"""Evaluate many configurations on batches of scans at once.
+
+A :class:`Config` is one point of a parameter grid (kernel, alpha, beta, sector width); the
+:class:`Settings` are shared by every configuration of a run. :class:`Evaluator` computes, per
+batch, the sector ranges once per sector width, P once per (alpha, beta), and Q and the decision
+per kernel, all as array operations over frames and configurations.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.core.clearance import clearance
+from pcavoid.core.decision import Decisions, decide
+from pcavoid.core.kernels import Kernel
+from pcavoid.core.records import Scan, ScanBatch, batch_scans
+from pcavoid.core.sectors import (
+    BeamLayout,
+    BinningPolicy,
+    SectorGrid,
+    beam_angles,
+    clean_ranges,
+    layout_beams,
+    sector_ranges,
+)
+from pcavoid.core.smoothing import Edge, kernel_matrix, smooth
+from pcavoid.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Config:
+    """One configuration: a kernel with its parameters, eq. 1's alpha and beta, a sector width."""
+
+    kernel: Kernel
+    alpha: float = 1.0
+    beta: float = 1.0
+    sector_width_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "beta"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value}")
+
+    @property
+    def label(self) -> str:
+        return f"{self.kernel.label} a={self.alpha:g} b={self.beta:g} w={self.sector_width_deg:g}"
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Choices shared by all configurations of one run.
+
+    Args:
+        fov_deg: field of view about the reference direction, degrees (default 180).
+        edge: kernel edge handling (default ``truncate``, the paper's).
+        binning: beams-to-sectors policy (horizon, reduction, unknown sectors, no-return values).
+        safety_distance: a chosen sector closer than this is ``blocked``, metres (default 0).
+        reference_deg: reference direction in the robot frame, degrees (default 0: ahead).
+    """
+
+    fov_deg: float = 180.0
+    edge: Edge = Edge.TRUNCATE
+    binning: BinningPolicy = field(default_factory=BinningPolicy)
+    safety_distance: float = 0.0
+    reference_deg: float = 0.0
+
+    def grid(self, sector_width_deg: float) -> SectorGrid:
+        return SectorGrid.from_degrees(self.fov_deg, sector_width_deg, self.reference_deg)
+
+
+def config_grid(
+    kernels: Sequence[Kernel],
+    alphas: Sequence[float] = (1.0,),
+    betas: Sequence[float] = (1.0,),
+    widths_deg: Sequence[float] = (5.0,),
+) -> list[Config]:
+    """Every combination, kernels varying slowest and sector widths fastest."""
+    return [Config(k, a, b, w) for k, a, b, w in itertools.product(kernels, alphas, betas, widths_deg)]
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Decisions of C configurations on F frames: each array has shape (C, F).
+
+    ``greedy_sector`` is the greedy decision (argmax P) at each configuration's alpha, beta and
+    width, for comparisons; ``r_chosen`` the chosen sector's range (NaN where none).
+    """
+
+    batch: ScanBatch
+    sector: NDArray[np.intp]
+    heading: FloatArray
+    q_max: FloatArray
+    margin: FloatArray
+    blocked: NDArray[np.bool_]
+    r_chosen: FloatArray
+    greedy_sector: NDArray[np.intp]
+    unknown_sectors: NDArray[np.int64]  # (W, F): sectors without a valid beam, per width
+    readings: int  # beams in the batch
+    dropped_nan: int  # NaN readings dropped (not read as "no return")
+    dropped_out_of_range: int  # finite readings outside [range_min, range_max]
+
+
+@dataclass(frozen=True)
+class FrameDetail:
+    """Every intermediate array of one frame under one configuration (for reports and tests)."""
+
+    config: Config
+    grid: SectorGrid
+    ranges: FloatArray  # R, shape (n,), metres
+    known: NDArray[np.bool_]
+    p: FloatArray
+    q: FloatArray
+    decision: Decisions
+
+
+@dataclass
+class _WidthGroup:
+    width_deg: float
+    grid: SectorGrid
+    ab: list[tuple[float, float]]
+    kernels: list[Kernel]
+    matrices: FloatArray  # (K, n, n)
+
+
+class Evaluator:
+    """Evaluates a fixed list of configurations on scan batches."""
+
+    def __init__(self, configs: Sequence[Config], settings: Settings | None = None) -> None:
+        if not configs:
+            raise ConfigError("no configuration to evaluate")
+        self.configs = list(configs)
+        self.settings = settings or Settings()
+        self._groups: list[_WidthGroup] = []
+        self._where: list[tuple[int, int, int]] = []  # config -> (group, ab index, kernel index)
+        by_width: dict[float, _WidthGroup] = {}
+        for cfg in self.configs:
+            group = by_width.get(cfg.sector_width_deg)
+            if group is None:
+                grid = self.settings.grid(cfg.sector_width_deg)
+                group = _WidthGroup(cfg.sector_width_deg, grid, [], [], np.empty((0, grid.n, grid.n)))
+                by_width[cfg.sector_width_deg] = group
+                self._groups.append(group)
+            ab = (cfg.alpha, cfg.beta)
+            if ab not in group.ab:
+                group.ab.append(ab)
+            if cfg.kernel not in group.kernels:
+                group.kernels.append(cfg.kernel)
+            self._where.append(
+                (self._groups.index(group), group.ab.index(ab), group.kernels.index(cfg.kernel))
+            )
+        for group in self._groups:
+            group.matrices = np.stack(
+                [
+                    kernel_matrix(k, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle)
+                    for k in group.kernels
+                ]
+            )
+        self._layouts: dict[tuple[object, ...], BeamLayout] = {}
+
+    def grids(self) -> list[SectorGrid]:
+        return [g.grid for g in self._groups]
+
+    def _layout(self, batch: ScanBatch, group: _WidthGroup) -> BeamLayout:
+        key = (batch.ranges.shape[1], batch.angle_min, batch.angle_increment, batch.yaw, group.width_deg)
+        layout = self._layouts.get(key)
+        if layout is None:
+            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
+            layout = layout_beams(angles, group.grid)
+            if len(self._layouts) > 256:  # geometry churn: keep the cache bounded
+                self._layouts.clear()
+            self._layouts[key] = layout
+        return layout
+
+    def run(self, scans: Iterable[Scan], batch_size: int = 512) -> Iterator[BatchResult]:
+        """Evaluate a stream of scans batch by batch (memory is bounded by ``batch_size``)."""
+        for batch in batch_scans(scans, batch_size):
+            yield self.evaluate(batch)
+
+    def evaluate(self, batch: ScanBatch) -> BatchResult:
+        """Decisions of every configuration on every frame of ``batch``."""
+        policy = self.settings.binning
+        cleaned = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy)
+        horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
+        frames = len(batch)
+        per_group: list[tuple[Decisions, Decisions, FloatArray]] = []
+        unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
+        for gi, group in enumerate(self._groups):
+            r, known = sector_ranges(cleaned.values, self._layout(batch, group), policy, horizon)
+            unknown[gi] = (~known).sum(axis=1)
+            alphas = np.array([a for a, _ in group.ab])
+            betas = np.array([b for _, b in group.ab])
+            centers = group.grid.centers
+            p = clearance(r, centers, alphas, betas)  # (A, F, n)
+            ref = group.grid.reference
+            greedy = decide(p, centers, ref)  # (A, F)
+            q = smooth(p[None], group.matrices[:, None])  # (K, A, F, n)
+            dec = decide(q, centers, ref, r, self.settings.safety_distance)  # (K, A, F)
+            padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
+            r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
+            per_group.append((greedy, dec, r_chosen))
+        sector, heading, q_max, margin, blocked, r_ch, greedy_s = [], [], [], [], [], [], []
+        for gi, ai, ki in self._where:
+            greedy, dec, r_chosen = per_group[gi]
+            sector.append(dec.sector[ki, ai])
+            heading.append(dec.heading[ki, ai])
+            q_max.append(dec.q_max[ki, ai])
+            margin.append(dec.margin[ki, ai])
+            blocked.append(dec.blocked[ki, ai])
+            r_ch.append(r_chosen[ki, ai])
+            greedy_s.append(greedy.sector[ai])
+        return BatchResult(
+            batch=batch,
+            sector=np.stack(sector),
+            heading=np.stack(heading),
+            q_max=np.stack(q_max),
+            margin=np.stack(margin),
+            blocked=np.stack(blocked),
+            r_chosen=np.stack(r_ch),
+            greedy_sector=np.stack(greedy_s),
+            unknown_sectors=unknown,
+            readings=int(batch.ranges.size),
+            dropped_nan=cleaned.dropped_nan,
+            dropped_out_of_range=cleaned.dropped_out_of_range,
+        )
+
+    def detail(self, batch: ScanBatch, row: int, config_index: int) -> FrameDetail:
+        """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
+        cfg = self.configs[config_index]
+        gi, _, ki = self._where[config_index]
+        group = self._groups[gi]
+        policy = self.settings.binning
+        one = batch.ranges[row : row + 1]
+        cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
+        horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
+        r, known = sector_ranges(cleaned.values, self._layout(batch, group), policy, horizon)
+        p = clearance(r[0], group.grid.centers, cfg.alpha, cfg.beta)
+        q = smooth(p, group.matrices[ki])
+        dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)
+        return FrameDetail(cfg, group.grid, r[0], known[0], p, q, dec)

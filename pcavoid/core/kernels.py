@@ -1,0 +1,193 @@
+"""Weighing kernels G(d) of equations 4-7 and their peers, in a registry users can extend.
+
+A kernel is a function of the sector distance ``d = |x - x_i|`` (a float array, ``d >= 0``) and
+named float parameters. :class:`Kernel` binds a registered kernel to parameter values and a
+truncation radius; its :meth:`Kernel.weights` give ``G(0..radius)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+WeightFn = Callable[..., FloatArray]
+
+#: The paper takes at most 4 neighbours on each side (section II.C).
+DEFAULT_RADIUS: Final = 4
+
+
+@dataclass(frozen=True)
+class KernelType:
+    """A registered kernel: its formula, default parameters and their admissible values."""
+
+    name: str
+    fn: WeightFn
+    defaults: Mapping[str, float]
+    formula: str
+    positive: frozenset[str] = field(default_factory=frozenset)
+    """Parameters that must be > 0 (the others must be >= 0)."""
+
+
+KERNELS: dict[str, KernelType] = {}
+
+
+def register_kernel(
+    name: str,
+    fn: WeightFn,
+    defaults: Mapping[str, float] | None = None,
+    *,
+    formula: str = "",
+    positive: frozenset[str] | set[str] = frozenset(),
+    replace: bool = False,
+) -> KernelType:
+    """Add a kernel to the registry.
+
+    ``fn(d, **params)`` must return the weights at sector distances ``d`` (float array, d >= 0):
+    1 at ``d = 0``, non-increasing, non-negative. ``radius`` is reserved for truncation.
+    """
+    if name in KERNELS and not replace:
+        raise ConfigError(f"a kernel named {name!r} is already registered")
+    params = dict(defaults or {})
+    if "radius" in params:
+        raise ConfigError("'radius' is reserved for the truncation radius of every kernel")
+    kt = KernelType(name, fn, params, formula, frozenset(positive))
+    KERNELS[name] = kt
+    return kt
+
+
+def _greedy(d: FloatArray) -> FloatArray:
+    return (d == 0).astype(np.float64)
+
+
+def _gaussian(d: FloatArray, w: float) -> FloatArray:
+    return np.exp(-((d / w) ** 2))
+
+
+def _rational(d: FloatArray, a: float, k: float) -> FloatArray:
+    return a / (d**k + a)
+
+
+def _inverse_power(d: FloatArray, k: float) -> FloatArray:
+    return 1.0 / (1.0 + d**k)
+
+
+def _inverse_shifted(d: FloatArray, k: float) -> FloatArray:
+    return 1.0 / (1.0 + d) ** k
+
+
+def _triangular(d: FloatArray, l: float) -> FloatArray:  # noqa: E741 - VFH's own name
+    return np.maximum(l - d + 1.0, 0.0)
+
+
+def _box(d: FloatArray) -> FloatArray:
+    return np.ones_like(d)
+
+
+register_kernel("greedy", _greedy, formula="1 if d == 0 else 0  (Q = P, ref. [1])")
+register_kernel("gaussian", _gaussian, {"w": 1.0}, formula="exp(-(d/w)^2)  (eq. 4)", positive={"w"})
+register_kernel(
+    "rational", _rational, {"a": 1.0, "k": 2.0}, formula="a / (d^k + a)  (eq. 5)", positive={"a", "k"}
+)
+register_kernel(
+    "inverse-power", _inverse_power, {"k": 2.0}, formula="1 / (1 + d^k)  (eq. 6, read)", positive={"k"}
+)
+register_kernel(
+    "inverse-shifted", _inverse_shifted, {"k": 2.0}, formula="1 / (1 + d)^k  (eq. 7)", positive={"k"}
+)
+register_kernel("triangular", _triangular, {"l": 4.0}, formula="max(l - d + 1, 0)  (VFH)")
+register_kernel("box", _box, formula="1  (moving average over the radius)")
+
+
+def _fmt(value: float) -> str:
+    return "inf" if math.isinf(value) else f"{value:g}"
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A registered kernel with its parameters bound, truncated at ``radius`` sectors.
+
+    ``radius`` may be ``math.inf`` (no truncation: every sector of the view weighs in).
+    """
+
+    name: str
+    params: tuple[tuple[str, float], ...] = ()
+    radius: float = DEFAULT_RADIUS
+
+    def __post_init__(self) -> None:
+        kt = KERNELS.get(self.name)
+        if kt is None:
+            raise ConfigError(f"unknown kernel {self.name!r}; known kernels: {', '.join(KERNELS)}")
+        given = dict(self.params)
+        unknown = sorted(set(given) - set(kt.defaults))
+        if unknown:
+            allowed = ", ".join(["radius", *kt.defaults])
+            raise ConfigError(f"kernel {self.name!r} has no parameter {unknown[0]!r} (it takes: {allowed})")
+        full = {**kt.defaults, **given}
+        for key, value in full.items():
+            if not math.isfinite(value) or value < 0 or (key in kt.positive and value == 0):
+                need = "> 0" if key in kt.positive else ">= 0"
+                raise ConfigError(f"kernel {self.name!r}: {key} must be a finite number {need}, got {value:g}")
+        if not (self.radius >= 0) or (math.isfinite(self.radius) and self.radius != int(self.radius)):
+            raise ConfigError(f"kernel {self.name!r}: radius must be a whole number >= 0 or inf, got {self.radius}")
+        object.__setattr__(self, "params", tuple(sorted(full.items())))
+
+    @property
+    def type(self) -> KernelType:
+        return KERNELS[self.name]
+
+    @property
+    def label(self) -> str:
+        """Canonical spec, e.g. ``gaussian:w=1,radius=4``; :func:`parse_kernel` reads it back."""
+        if self.name == "greedy":
+            return "greedy"
+        parts = [f"{k}={_fmt(v)}" for k, v in self.params]
+        parts.append(f"radius={_fmt(self.radius)}")
+        return f"{self.name}:{','.join(parts)}"
+
+    def __call__(self, d: FloatArray) -> FloatArray:
+        """Weights at sector distances ``d`` (any shape, ``d >= 0``), zero beyond the radius."""
+        dist = np.abs(np.asarray(d, dtype=np.float64))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            w = np.asarray(self.type.fn(dist, **dict(self.params)), dtype=np.float64)
+        w = np.broadcast_to(w, dist.shape).copy()
+        w[dist > self.radius] = 0.0
+        return w
+
+    def weights(self, n: int) -> FloatArray:
+        """``G(0), G(1), ..., G(n - 1)``: the weights a view of ``n`` sectors can use."""
+        return self(np.arange(n, dtype=np.float64))
+
+
+def parse_kernel(spec: str) -> Kernel:
+    """Read ``NAME`` or ``NAME:key=value,...`` (e.g. ``gaussian:w=1.5,radius=4``)."""
+    name, _, rest = spec.strip().partition(":")
+    name = name.strip()
+    params: dict[str, float] = {}
+    radius: float = DEFAULT_RADIUS
+    seen: set[str] = set()
+    if rest.strip():
+        for item in rest.split(","):
+            key, eq, raw = item.partition("=")
+            key = key.strip()
+            if not eq or not key:
+                raise ConfigError(f"kernel spec {spec!r}: expected key=value, got {item.strip()!r}")
+            try:
+                value = float(raw)
+            except ValueError:
+                raise ConfigError(f"kernel spec {spec!r}: {key} must be a number, got {raw.strip()!r}") from None
+            if key in seen:
+                raise ConfigError(f"kernel spec {spec!r}: {key} is given twice")
+            seen.add(key)
+            if key == "radius":
+                radius = value
+            else:
+                params[key] = value
+    return Kernel(name, tuple(params.items()), radius)

@@ -1,0 +1,117 @@
+"""Frozen records that cross layers: scans from the readers, batches for the core."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class Scan(NamedTuple):
+    """One planar range scan (a NamedTuple: immutable, and cheap to make per message).
+
+    Attributes:
+        topic: where it was recorded.
+        time_ns: log (receive) time, integer nanoseconds since the epoch.
+        stamp_ns: the message header's stamp, integer nanoseconds.
+        frame_id: the sensor frame.
+        angle_min: angle of beam 0 in the sensor frame, radians.
+        angle_increment: angle between beams, radians (may be negative).
+        range_min, range_max: the driver's valid range limits, metres.
+        ranges: shape (B,), metres, read-only; REP 117 special values as recorded.
+        yaw: mounting yaw of the sensor frame in the robot frame, radians.
+    """
+
+    topic: str
+    time_ns: int
+    stamp_ns: int
+    frame_id: str
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: NDArray[np.float32]
+    yaw: float = 0.0
+
+    @property
+    def geometry(self) -> tuple[int, float, float, float, float, float]:
+        """Scans with equal geometry share one beam layout and stack into one batch."""
+        return (
+            int(self.ranges.shape[0]),
+            self.angle_min,
+            self.angle_increment,
+            self.range_min,
+            self.range_max,
+            self.yaw,
+        )
+
+
+@dataclass(frozen=True)
+class ScanBatch:
+    """Consecutive scans of one topic with one geometry, stacked for vectorised evaluation.
+
+    ``ranges`` has shape (F, B); ``time_ns``, ``stamp_ns`` and ``frame`` shape (F,) int64
+    (``frame`` counts the topic's scans from 0).
+    """
+
+    topic: str
+    frame_id: str
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    yaw: float
+    ranges: NDArray[np.float32]
+    time_ns: NDArray[np.int64]
+    stamp_ns: NDArray[np.int64]
+    frame: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return int(self.ranges.shape[0])
+
+
+def batch_scans(scans: Iterable[Scan], max_frames: int = 512) -> Iterator[ScanBatch]:
+    """Group a stream of scans into batches of one topic and one geometry, in stream order.
+
+    A batch closes when it holds ``max_frames`` scans or the next scan of its topic has another
+    geometry (beam counts may change between messages). Memory is bounded by the open batches:
+    one per topic.
+    """
+    open_: dict[str, list[Scan]] = {}
+    counters: dict[str, int] = {}
+
+    def close(topic: str) -> ScanBatch:
+        items = open_.pop(topic)
+        first = items[0]
+        start = counters.get(topic, 0)
+        counters[topic] = start + len(items)
+        ranges = np.stack([s.ranges for s in items]).astype(np.float32, copy=False)
+        return ScanBatch(
+            topic=topic,
+            frame_id=first.frame_id,
+            angle_min=first.angle_min,
+            angle_increment=first.angle_increment,
+            range_min=first.range_min,
+            range_max=first.range_max,
+            yaw=first.yaw,
+            ranges=ranges,
+            time_ns=np.fromiter((s.time_ns for s in items), np.int64, len(items)),
+            stamp_ns=np.fromiter((s.stamp_ns for s in items), np.int64, len(items)),
+            frame=np.arange(start, start + len(items), dtype=np.int64),
+        )
+
+    for scan in scans:
+        items = open_.get(scan.topic)
+        if items is not None and items[0].geometry != scan.geometry:
+            yield close(scan.topic)
+            items = None
+        if items is None:
+            items = open_[scan.topic] = []
+        items.append(scan)
+        if len(items) >= max_frames:
+            yield close(scan.topic)
+    for topic in list(open_):
+        yield close(topic)

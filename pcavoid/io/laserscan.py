@@ -1,0 +1,184 @@
+"""Decode sensor_msgs/LaserScan payloads (CDR or ROS 1) into :class:`pcavoid.core.Scan`.
+
+Two ways, one result:
+
+- a fast path that reads the fixed layout of the standard LaserScan with ``struct`` and numpy
+  views at computed offsets (no per-beam work), used only when the connection's definition is
+  the standard one (compared field by field, or by md5 for ROS 1);
+- rosbags' generated deserializers, built from the definition embedded in the log, for anything
+  else. The tests check that both agree on every sample and real log.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from functools import lru_cache
+from typing import Any, Final, NamedTuple
+
+import numpy as np
+
+from pcavoid.core.records import Scan
+from pcavoid.errors import DecodeError
+
+LASERSCAN_TYPES: Final = frozenset({"sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan"})
+ROS1_LASERSCAN_MD5: Final = "90c7ef2dc6895d81024acba2ac42f369"
+
+_LE_STAMP = struct.Struct("<iII")
+_BE_STAMP = struct.Struct(">iII")
+_LE_BODY = struct.Struct("<7fI")
+_BE_BODY = struct.Struct(">7fI")
+_ROS1_HEAD = struct.Struct("<IIII")
+_LE_F4 = np.dtype("<f4")
+_BE_F4 = np.dtype(">f4")
+
+
+def normalize_msgtype(msgtype: str) -> str:
+    """``sensor_msgs/LaserScan`` -> ``sensor_msgs/msg/LaserScan`` (ROS 2 spelling)."""
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return msgtype
+
+
+class Fields(NamedTuple):
+    """The LaserScan fields pcavoid uses, as decoded from one message (in :class:`Scan` order)."""
+
+    stamp_ns: int
+    frame_id: str
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray[Any, np.dtype[np.float32]]
+
+
+def decode_cdr_fast(data: bytes | memoryview) -> Fields:
+    """Standard ROS 2 LaserScan in plain CDR (little- or big-endian)."""
+    try:
+        if data[0] != 0 or data[1] > 1:
+            raise DecodeError(f"unsupported CDR encapsulation {bytes(data[:2]).hex()}")
+        little = data[1] == 1
+        sec, nanosec, flen = (_LE_STAMP if little else _BE_STAMP).unpack_from(data, 4)
+        start = 16
+        frame_id = bytes(data[start : start + max(flen - 1, 0)]).decode("utf-8", "replace")
+        pos = start + flen
+        pos = 4 + ((pos - 4 + 3) & ~3)  # CDR alignment is relative to the payload after the header
+        amin, _amax, ainc, _ti, _st, rmin, rmax, n = (_LE_BODY if little else _BE_BODY).unpack_from(data, pos)
+        pos += 32
+        if n * 4 > len(data) - pos:
+            raise DecodeError(f"ranges declares {n} beams but only {len(data) - pos} bytes follow")
+        ranges = np.frombuffer(data, dtype=_LE_F4 if little else _BE_F4, count=n, offset=pos)
+    except struct.error as err:
+        raise DecodeError(f"message is truncated ({len(data)} bytes)") from err
+    return Fields(sec * 1_000_000_000 + nanosec, frame_id, amin, ainc, rmin, rmax, ranges)
+
+
+def decode_ros1_fast(data: bytes | memoryview) -> Fields:
+    """Standard ROS 1 LaserScan (little-endian, unaligned)."""
+    try:
+        _seq, secs, nsecs, flen = _ROS1_HEAD.unpack_from(data, 0)
+        frame_id = bytes(data[16 : 16 + flen]).decode("utf-8", "replace")
+        pos = 16 + flen
+        amin, _amax, ainc, _ti, _st, rmin, rmax, n = _LE_BODY.unpack_from(data, pos)
+        pos += 32
+        if n * 4 > len(data) - pos:
+            raise DecodeError(f"ranges declares {n} beams but only {len(data) - pos} bytes follow")
+        ranges = np.frombuffer(data, dtype=_LE_F4, count=n, offset=pos)
+    except struct.error as err:
+        raise DecodeError(f"message is truncated ({len(data)} bytes)") from err
+    return Fields(secs * 1_000_000_000 + nsecs, frame_id, amin, ainc, rmin, rmax, ranges)
+
+
+def _from_msg(msg: Any) -> Fields:
+    stamp = msg.header.stamp
+    return Fields(
+        int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
+        str(msg.header.frame_id),
+        float(msg.angle_min),
+        float(msg.angle_increment),
+        float(msg.range_min),
+        float(msg.range_max),
+        np.asarray(msg.ranges, dtype=np.float32),
+    )
+
+
+@lru_cache(maxsize=64)
+def _typestore(msgdef: str, msgtype: str, ros1: bool) -> Any:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    if msgdef.strip():
+        store = get_typestore(Stores.EMPTY)
+        store.register(get_types_from_msg(msgdef, normalize_msgtype(msgtype)))
+        return store
+    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
+
+
+def _standard_fields(ros1: bool) -> object:
+    return _parsed_fields(_standard_msgdef(ros1), ros1)
+
+
+@lru_cache(maxsize=2)
+def _standard_msgdef(ros1: bool) -> str:
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    text, _ = store.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=1 if ros1 else 2)
+    return str(text)
+
+
+@lru_cache(maxsize=64)
+def _parsed_fields(msgdef: str, ros1: bool) -> object:
+    from rosbags.typesys import get_types_from_msg
+
+    types = get_types_from_msg(msgdef, "sensor_msgs/msg/LaserScan")
+    return sorted((name, repr(fields)) for name, (_consts, fields) in types.items())
+
+
+def is_standard(msgdef: str, encoding: str, digest: str = "") -> bool:
+    """Whether a connection's LaserScan definition is the standard one (fast path allowed)."""
+    ros1 = encoding == "ros1"
+    if ros1 and digest:
+        return digest == ROS1_LASERSCAN_MD5
+    if not msgdef.strip():
+        return True  # no definition in the log: the standard type is all anyone can assume
+    try:
+        return _parsed_fields(msgdef, ros1) == _standard_fields(ros1)
+    except Exception:  # an unparsable definition goes to the slow path, which reports it
+        return False
+
+
+def make_decoder(msgtype: str, msgdef: str, encoding: str, digest: str = "") -> Callable[[bytes | memoryview], Fields]:
+    """A decoder for one connection: the fast path when the definition is standard."""
+    if encoding not in ("cdr", "ros1"):
+        raise DecodeError(f"message encoding {encoding!r} is not supported (expected cdr or ros1)")
+    ros1 = encoding == "ros1"
+    if is_standard(msgdef, encoding, digest):
+        return decode_ros1_fast if ros1 else decode_cdr_fast
+    return make_slow_decoder(msgtype, msgdef, encoding)
+
+
+def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[bytes | memoryview], Fields]:
+    """rosbags' deserializer for the definition in the log (also the fast path's reference)."""
+    ros1 = encoding == "ros1"
+    name = normalize_msgtype(msgtype)
+    try:
+        store = _typestore(msgdef, msgtype, ros1)
+    except Exception as err:
+        raise DecodeError(f"the message definition of {msgtype} does not parse: {err}") from err
+
+    def decode(data: bytes | memoryview) -> Fields:
+        try:
+            raw = bytes(data)
+            msg = store.deserialize_ros1(raw, name) if ros1 else store.deserialize_cdr(raw, name)
+            return _from_msg(msg)
+        except DecodeError:
+            raise
+        except Exception as err:
+            raise DecodeError(f"message does not decode as {msgtype}: {err}") from err
+
+    return decode
+
+
+def to_scan(fields: Fields, topic: str, time_ns: int) -> Scan:
+    return Scan(topic, time_ns, *fields)

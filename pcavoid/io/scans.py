@@ -1,0 +1,85 @@
+"""From a log to a stream of :class:`pcavoid.core.Scan`: topic selection and decoding."""
+
+from __future__ import annotations
+
+from math import isfinite
+from collections.abc import Callable, Iterator, Sequence
+
+from pcavoid.core.records import Scan
+from pcavoid.errors import DecodeError, LogError, TopicError
+from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields, make_decoder
+from pcavoid.io.sources import Channel, LogReader, TopicInfo
+
+
+def scan_topics(reader: LogReader) -> list[TopicInfo]:
+    """The log's LaserScan topics, in the order the log lists them."""
+    return [t for t in reader.topics if t.msgtype in LASERSCAN_TYPES]
+
+
+def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[TopicInfo]:
+    """The topics to replay: those requested, or the only scan topic of the log.
+
+    Raises :class:`TopicError` (a usage error) naming the file and listing the candidates when
+    there are several scan topics and none is chosen, or a requested topic is missing or not a
+    LaserScan; :class:`LogError` when the log has no scan topic at all.
+    """
+    scans = scan_topics(reader)
+    names = ", ".join(t.name for t in scans) or "none"
+    if requested:
+        by_name = {t.name: t for t in reader.topics}
+        chosen = []
+        for name in requested:
+            info = by_name.get(name)
+            if info is None:
+                raise TopicError(f"{reader.path}: no topic {name!r} in the log (scan topics: {names})")
+            if info.msgtype not in LASERSCAN_TYPES:
+                raise TopicError(
+                    f"{reader.path}: topic {name!r} is {info.msgtype}, not a LaserScan (scan topics: {names})"
+                )
+            chosen.append(info)
+        return chosen
+    if not scans:
+        kinds = ", ".join(f"{t.name} ({t.msgtype})" for t in reader.topics[:8]) or "no topics at all"
+        raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds})")
+    if len(scans) > 1:
+        raise TopicError(f"{reader.path}: the log has {len(scans)} scan topics; choose one with --topic: {names}")
+    return scans
+
+
+def iter_scans(
+    reader: LogReader,
+    topics: Sequence[TopicInfo],
+    start: int | None = None,
+    stop: int | None = None,
+) -> Iterator[Scan]:
+    """Decoded scans of ``topics`` in ``[start, stop)`` (log time, ns).
+
+    Messages that do not decode, or whose geometry is unusable (``angle_increment`` zero or not
+    finite, limits not finite), are skipped and counted in ``reader.problems``.
+    """
+    decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
+    problems = reader.problems
+    for ch in (c for t in topics for c in t.channels):
+        try:
+            decoders[ch.key] = _decoder(ch)
+        except DecodeError as err:
+            raise DecodeError(f"{reader.path}: topic {ch.topic}: {err}") from err
+    names = [t.name for t in topics]
+    for raw in reader.messages(names, start, stop):
+        decode = decoders.get(raw.channel.key)
+        if decode is None:
+            continue
+        try:
+            fields = decode(raw.data)
+        except DecodeError:
+            problems.add(f"messages on {raw.channel.topic} that do not decode as LaserScan")
+            continue
+        _stamp, _frame, amin, ainc, _rmin, rmax, _ranges = fields
+        if not (ainc != 0.0 and isfinite(ainc) and isfinite(amin) and isfinite(rmax)):
+            problems.add(f"scans on {raw.channel.topic} with unusable geometry (angle_increment 0 or not finite)")
+            continue
+        yield Scan(raw.channel.topic, raw.time_ns, *fields)
+
+
+def _decoder(ch: Channel) -> Callable[[bytes | memoryview], Fields]:
+    return make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)

@@ -1,0 +1,372 @@
+"""Log readers: one small class per format, picked by :func:`open_log` from a dispatch table.
+
+Readers yield raw payloads with their channel and log time (integer ns); decoding is a separate
+step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow with the log.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Callable, Collection, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final, NamedTuple, Protocol
+
+from pcavoid.errors import LogError
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
+
+MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
+ROS1_MAGIC: Final = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC: Final = b"SQLite format 3\x00"
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One connection of a log: a topic with one type, encoding and definition.
+
+    ``msgtype`` is spelled the ROS 2 way (``sensor_msgs/msg/LaserScan``); ``encoding`` is the
+    payload encoding (``cdr`` or ``ros1``); ``digest`` the ROS 1 md5sum where known.
+    """
+
+    key: int
+    topic: str
+    msgtype: str
+    encoding: str
+    msgdef: str = ""
+    digest: str = ""
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic with its channels and message count (``None`` when the log does not say)."""
+
+    name: str
+    msgtype: str
+    count: int | None
+    channels: tuple[Channel, ...]
+
+
+class RawMessage(NamedTuple):
+    """One undecoded message: its channel, log time (ns) and payload."""
+
+    channel: Channel
+    time_ns: int
+    data: bytes | memoryview
+
+
+@dataclass
+class ReadProblems:
+    """Problems met while reading, by kind, with counts (one warning line per kind)."""
+
+    counts: Counter[str] = field(default_factory=Counter)
+
+    def add(self, kind: str, n: int = 1) -> None:
+        self.counts[kind] += n
+
+    def __bool__(self) -> bool:
+        return bool(self.counts)
+
+
+class LogReader(Protocol):
+    """What every format reader offers."""
+
+    path: Path
+    format: str
+    problems: ReadProblems
+
+    @property
+    def topics(self) -> list[TopicInfo]: ...
+
+    @property
+    def start_ns(self) -> int | None:
+        """Log time of the log's first message (ns), ``None`` when the log has none."""
+        ...
+
+    def messages(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage]:
+        """Messages of ``topics`` with log time in ``[start, stop)`` (ns), in log-time order."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def _group(channels: list[Channel], counts: dict[int, int | None]) -> list[TopicInfo]:
+    by_topic: dict[str, list[Channel]] = {}
+    for ch in channels:
+        by_topic.setdefault(ch.topic, []).append(ch)
+    out = []
+    for name, chans in by_topic.items():
+        known = [counts.get(c.key) for c in chans]
+        count = None if any(k is None for k in known) else sum(k for k in known if k is not None)
+        out.append(TopicInfo(name, chans[0].msgtype, count, tuple(chans)))
+    return out
+
+
+def _normalize(msgtype: str) -> str:
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
+
+
+class McapLog:
+    """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas), read with the ``mcap`` library."""
+
+    format = "mcap"
+
+    def __init__(self, path: Path) -> None:
+        from mcap.reader import make_reader
+
+        self.path = path
+        self.problems = ReadProblems()
+        self._file = path.open("rb")
+        try:
+            self._reader = make_reader(self._file)
+            summary = self._reader.get_summary()
+        except Exception as err:
+            self._file.close()
+            raise LogError(f"{path}: not a readable MCAP file ({err})") from err
+        self._channels: dict[int, Channel] = {}
+        counts: dict[int, int | None] = {}
+        self._start: int | None = None
+        if summary is None:
+            # An unindexed file: one streaming pass finds the channels and counts.
+            for schema, channel, _message in self._iter_unordered():
+                if channel.id not in self._channels:
+                    self._channels[channel.id] = self._channel(schema, channel)
+                    counts[channel.id] = 0
+                counts[channel.id] = (counts[channel.id] or 0) + 1
+                t = _message.log_time
+                self._start = t if self._start is None else min(self._start, t)
+        else:
+            stats = summary.statistics
+            if stats is not None and stats.message_count:
+                self._start = stats.message_start_time
+            for cid, channel in summary.channels.items():
+                schema = summary.schemas.get(channel.schema_id)
+                self._channels[cid] = self._channel(schema, channel)
+                counts[cid] = stats.channel_message_counts.get(cid, 0) if stats is not None else None
+        self._topics = _group(list(self._channels.values()), counts)
+
+    @staticmethod
+    def _channel(schema: Any, channel: Any) -> Channel:
+        name = schema.name if schema is not None else ""
+        msgdef = schema.data.decode("utf-8", "replace") if schema is not None else ""
+        return Channel(
+            key=channel.id,
+            topic=channel.topic,
+            msgtype=_normalize(name),
+            encoding=channel.message_encoding,
+            msgdef=msgdef,
+        )
+
+    def _iter_unordered(self) -> Iterator[Any]:
+        from mcap.reader import NonSeekingReader
+
+        self._file.seek(0)
+        yield from NonSeekingReader(self._file).iter_messages()
+
+    @property
+    def topics(self) -> list[TopicInfo]:
+        return self._topics
+
+    @property
+    def start_ns(self) -> int | None:
+        return self._start
+
+    def messages(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage]:
+        channels = self._channels
+        try:
+            for _schema, channel, message in self._reader.iter_messages(
+                topics=list(topics), start_time=start, end_time=stop
+            ):
+                yield RawMessage(channels[channel.id], message.log_time, message.data)
+        except LogError:
+            raise
+        except Exception as err:
+            raise LogError(f"{self.path}: {err}") from err
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class RosbagsLog:
+    """ROS 1 ``.bag`` files and ROS 2 bag folders (sqlite3 or MCAP storage), via rosbags."""
+
+    def __init__(self, path: Path) -> None:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = path
+        self.problems = ReadProblems()
+        self._reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+        try:
+            self._reader.open()
+        except Exception as err:
+            raise LogError(f"{path}: {_rosbags_reason(err)}") from err
+        self.format = "ros2" if self._reader.is2 else "ros1"
+        self._conns: dict[int, Any] = {}
+        channels = []
+        counts: dict[int, int | None] = {}
+        for conn in self._reader.connections:
+            encoding = "ros1" if not self._reader.is2 else getattr(conn.ext, "serialization_format", "cdr")
+            ch = Channel(
+                key=conn.id,
+                topic=conn.topic,
+                msgtype=conn.msgtype,
+                encoding=encoding,
+                msgdef=conn.msgdef.data if conn.msgdef is not None else "",
+                digest=conn.digest if not self._reader.is2 else "",
+            )
+            self._conns[conn.id] = (conn, ch)
+            channels.append(ch)
+            counts[conn.id] = conn.msgcount
+        self._topics = _group(channels, counts)
+
+    @property
+    def topics(self) -> list[TopicInfo]:
+        return self._topics
+
+    @property
+    def start_ns(self) -> int | None:
+        if not any(t.count for t in self._topics):
+            return None
+        return int(self._reader.start_time)
+
+    def messages(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage]:
+        wanted = set(topics)
+        conns = [conn for conn, ch in self._conns.values() if ch.topic in wanted]
+        if not conns:
+            return
+        try:
+            for conn, time_ns, raw in self._reader.messages(connections=conns, start=start, stop=stop):
+                yield RawMessage(self._conns[conn.id][1], time_ns, raw)
+        except LogError:
+            raise
+        except Exception as err:
+            raise LogError(f"{self.path}: {_rosbags_reason(err)}") from err
+
+    def close(self) -> None:
+        self._reader.close()
+
+
+def _rosbags_reason(err: BaseException) -> str:
+    text = str(err).strip()
+    if isinstance(err, AssertionError) or not text:
+        return f"rosbags cannot read it ({type(err).__name__} in its reader: the bag's index looks damaged)"
+    return text
+
+
+class Ros1SalvageLog:
+    """A ROS 1 bag whose index rosbags refuses, read record by record from its chunks."""
+
+    format = "ros1"
+
+    def __init__(self, path: Path, reason: str) -> None:
+        from pcavoid.io.ros1_salvage import Ros1SalvageReader
+
+        self.path = path
+        self.problems = ReadProblems()
+        self._reader = Ros1SalvageReader(path)
+        self.problems.add(f"bag index unusable ({reason}); read the chunks sequentially instead")
+        channels = [
+            Channel(c.conn_id, c.topic, _normalize(c.msgtype), "ros1", c.msgdef, c.md5sum)
+            for c in self._reader.connections
+        ]
+        self._by_id = {c.key: c for c in channels}
+        counts: dict[int, int | None] = dict(self._reader.counts())
+        self._topics = _group(channels, counts)
+        for kind, n in self._reader.report.damaged.items():
+            self.problems.add(kind, n)
+
+    @property
+    def topics(self) -> list[TopicInfo]:
+        return self._topics
+
+    @property
+    def start_ns(self) -> int | None:
+        for _conn, time_ns, _raw in self._reader.messages():
+            return time_ns
+        return None
+
+    def messages(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage]:
+        for conn, time_ns, raw in self._reader.messages(topics, start, stop):
+            yield RawMessage(self._by_id[conn.conn_id], time_ns, raw)
+
+    def close(self) -> None:
+        pass
+
+
+def _open_ros1(path: Path) -> LogReader:
+    try:
+        return RosbagsLog(path)
+    except LogError as err:
+        try:
+            return Ros1SalvageLog(path, str(err).removeprefix(f"{path}: "))
+        except LogError:
+            raise err from None
+
+
+def _sniff(path: Path) -> str:
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            return "ros2"
+        raise LogError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
+    if not path.exists():
+        raise LogError(f"{path}: no such file or folder")
+    with path.open("rb") as f:
+        head = f.read(16)
+    if not head:
+        raise LogError(f"{path}: the file is empty")
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROS1_MAGIC):
+        return "ros1"
+    if head.startswith(b"#ROSRECORD V") or head.startswith(b"#ROSBAG V"):
+        version = head.split(b"V", 1)[1].split(b"\n", 1)[0].decode("ascii", "replace")
+        raise LogError(f"{path}: ROS 1 bag format version {version} is not supported (only 2.0 is)")
+    if head.startswith(SQLITE_MAGIC):
+        if (path.parent / "metadata.yaml").exists():
+            return "ros2-file"
+        raise LogError(f"{path}: an sqlite3 file without metadata.yaml beside it; pass the ROS 2 bag folder")
+    raise LogError(f"{path}: not a log pcavoid can read (expected an MCAP file, a ROS 1 bag or a ROS 2 bag folder)")
+
+
+#: Format name -> opener. A new format is one new entry.
+OPENERS: dict[str, Callable[[Path], LogReader]] = {
+    "mcap": McapLog,
+    "ros1": _open_ros1,
+    "ros2": RosbagsLog,
+    "ros2-file": lambda p: RosbagsLog(p.parent),
+}
+
+
+class open_log:  # noqa: N801 - used like open()
+    """Open a log by what it is (magic bytes, or a bag folder), as a context manager."""
+
+    def __init__(self, path: str | Path) -> None:
+        p = Path(path)
+        kind = _sniff(p)
+        try:
+            self.reader: LogReader = OPENERS[kind](p)
+        except LogError:
+            raise
+        except Exception as err:
+            raise LogError(f"{p}: {_rosbags_reason(err)}") from err
+
+    def __enter__(self) -> LogReader:
+        return self.reader
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.reader.close()

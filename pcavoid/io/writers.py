@@ -1,0 +1,136 @@
+"""Write LaserScans to real log formats with the real writers (mcap, rosbags).
+
+Used to make the sample logs, test fixtures and benchmark logs; also handy to turn simulated or
+filtered scans into logs that Foxglove, PlotJuggler or rosbags open.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from pcavoid.core.records import Scan
+
+LASERSCAN = "sensor_msgs/msg/LaserScan"
+
+
+def _stores(ros1: bool) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+
+
+class LaserScanSerializer:
+    """Serialise :class:`Scan` records as sensor_msgs/LaserScan in CDR or ROS 1 encoding."""
+
+    def __init__(self, encoding: Literal["cdr", "ros1"] = "cdr") -> None:
+        self.encoding = encoding
+        self.store = _stores(encoding == "ros1")
+        types = self.store.types
+        self._scan = types[LASERSCAN]
+        self._header = types["std_msgs/msg/Header"]
+        self._time = types["builtin_interfaces/msg/Time"]
+        text, digest = self.store.generate_msgdef(LASERSCAN, ros_version=1 if encoding == "ros1" else 2)
+        self.msgdef: str = text
+        self.digest: str = digest
+        self._seq = 0
+
+    def __call__(self, scan: Scan, intensities: np.ndarray[Any, Any] | None = None) -> bytes:
+        sec, nanosec = divmod(int(scan.stamp_ns), 1_000_000_000)
+        stamp = self._time(sec=sec, nanosec=nanosec)
+        if self.encoding == "ros1":
+            header = self._header(seq=self._seq, stamp=stamp, frame_id=scan.frame_id)
+            self._seq += 1
+        else:
+            header = self._header(stamp=stamp, frame_id=scan.frame_id)
+        n = int(scan.ranges.shape[0])
+        msg = self._scan(
+            header=header,
+            angle_min=scan.angle_min,
+            angle_max=scan.angle_min + max(n - 1, 0) * scan.angle_increment,
+            angle_increment=scan.angle_increment,
+            time_increment=0.0,
+            scan_time=0.1,
+            range_min=scan.range_min,
+            range_max=scan.range_max,
+            ranges=np.asarray(scan.ranges, dtype=np.float32),
+            intensities=np.zeros(0, np.float32) if intensities is None else np.asarray(intensities, np.float32),
+        )
+        if self.encoding == "ros1":
+            return bytes(self.store.serialize_ros1(msg, LASERSCAN))
+        return bytes(self.store.serialize_cdr(msg, LASERSCAN))
+
+
+def write_mcap(
+    path: str | Path,
+    scans: Iterable[Scan],
+    *,
+    encoding: Literal["cdr", "ros1"] = "cdr",
+    compression: Literal["zstd", "lz4", "none"] = "zstd",
+    chunk_size: int = 1024 * 1024,
+) -> int:
+    """Write scans (any topics) to a plain MCAP file; returns the number of messages."""
+    from mcap.writer import CompressionType, Writer
+
+    ser = LaserScanSerializer(encoding)
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    count = 0
+    with Path(path).open("wb") as f:
+        writer = Writer(f, compression=comp, chunk_size=chunk_size)
+        writer.start(profile="ros1" if encoding == "ros1" else "ros2", library="pcavoid")
+        schema_name = "sensor_msgs/LaserScan" if encoding == "ros1" else LASERSCAN
+        schema = writer.register_schema(
+            name=schema_name, encoding="ros1msg" if encoding == "ros1" else "ros2msg", data=ser.msgdef.encode()
+        )
+        channels: dict[str, int] = {}
+        for scan in scans:
+            cid = channels.get(scan.topic)
+            if cid is None:
+                cid = channels[scan.topic] = writer.register_channel(scan.topic, encoding, schema)
+            writer.add_message(cid, log_time=scan.time_ns, data=ser(scan), publish_time=scan.time_ns, sequence=count)
+            count += 1
+        writer.finish()
+    return count
+
+
+def write_ros1_bag(path: str | Path, scans: Iterable[Scan], *, compression: str | None = None) -> int:
+    """Write scans to a ROS 1 bag (rosbags' writer); returns the number of messages."""
+    from rosbags.rosbag1 import Writer
+
+    ser = LaserScanSerializer("ros1")
+    count = 0
+    writer = Writer(Path(path))
+    if compression:
+        writer.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
+    with writer:
+        conns: dict[str, Any] = {}
+        for scan in scans:
+            conn = conns.get(scan.topic)
+            if conn is None:
+                conn = conns[scan.topic] = writer.add_connection(scan.topic, LASERSCAN, typestore=ser.store)
+            writer.write(conn, scan.time_ns, ser(scan))
+            count += 1
+    return count
+
+
+def write_ros2_bag(
+    path: str | Path, scans: Iterable[Scan], *, storage: Literal["sqlite3", "mcap"] = "sqlite3"
+) -> int:
+    """Write scans to a ROS 2 bag folder (rosbags' writer, with type definitions inside)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ser = LaserScanSerializer("cdr")
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    count = 0
+    with Writer(Path(path), version=9, storage_plugin=plugin) as writer:
+        conns: dict[str, Any] = {}
+        for scan in scans:
+            conn = conns.get(scan.topic)
+            if conn is None:
+                conn = conns[scan.topic] = writer.add_connection(scan.topic, LASERSCAN, typestore=ser.store)
+            writer.write(conn, scan.time_ns, ser(scan))
+            count += 1
+    return count

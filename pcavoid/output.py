@@ -1,0 +1,153 @@
+"""Decision tables (CSV or JSON Lines), written atomically: complete, or not at all."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import IO, Final
+
+import numpy as np
+
+from pcavoid.core.engine import BatchResult, Config
+from pcavoid.errors import ConfigError
+
+COLUMNS: Final = (
+    "time_ns",
+    "frame",
+    "topic",
+    "config",
+    "kernel",
+    "alpha",
+    "beta",
+    "sector_width_deg",
+    "sector",
+    "heading_deg",
+    "q_max",
+    "margin",
+    "range_m",
+    "status",
+)
+FORMATS: Final = {".csv": "csv", ".jsonl": "jsonl", ".ndjson": "jsonl"}
+
+
+def format_for(path: Path) -> str:
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise ConfigError(f"{path}: output format is chosen by suffix; use .csv or .jsonl")
+    return fmt
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
+    """Write to a temporary file beside ``path``; rename over it only when the block succeeds.
+
+    On any error or interrupt the temporary file is removed and an existing ``path`` is kept.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, mode, newline="", encoding="utf-8") as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _csv_quote(value: str) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="").writerow([value])
+    return buf.getvalue()
+
+
+class DecisionWriter:
+    """Writes one row per frame per configuration, frame-major within each batch."""
+
+    def __init__(self, stream: IO[str], fmt: str, configs: Sequence[Config]) -> None:
+        self.stream = stream
+        self.fmt = fmt
+        self.configs = list(configs)
+        self.rows = 0
+        self._prefix: dict[str, list[str]] = {}
+        if fmt == "csv":
+            stream.write(",".join(COLUMNS) + "\n")
+
+    def _prefixes(self, topic: str) -> list[str]:
+        pre = self._prefix.get(topic)
+        if pre is None:
+            t = _csv_quote(topic)
+            pre = [
+                f"{t},{i},{_csv_quote(c.kernel.label)},{c.alpha:g},{c.beta:g},{c.sector_width_deg:g}"
+                for i, c in enumerate(self.configs)
+            ]
+            self._prefix[topic] = pre
+        return pre
+
+    def write(self, result: BatchResult) -> None:
+        if self.fmt == "csv":
+            self._write_csv(result)
+        else:
+            self._write_jsonl(result)
+
+    def _write_csv(self, result: BatchResult) -> None:
+        b = result.batch
+        pre = self._prefixes(b.topic)
+        n_cfg = len(pre)
+        heading = np.degrees(result.heading).T.tolist()
+        sector = result.sector.T.tolist()
+        q_max = result.q_max.T.tolist()
+        margin = result.margin.T.tolist()
+        r = result.r_chosen.T.tolist()
+        status = np.where(result.blocked, "blocked", "ok").T.tolist()
+        lines = []
+        for f, (t, fr) in enumerate(zip(b.time_ns.tolist(), b.frame.tolist())):
+            hs, ss, qs, ms, rs, sts = heading[f], sector[f], q_max[f], margin[f], r[f], status[f]
+            for c in range(n_cfg):
+                if ss[c] < 0:
+                    lines.append(f"{t},{fr},{pre[c]},,,,,,{sts[c]}\n")
+                else:
+                    lines.append(
+                        f"{t},{fr},{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.4g},{sts[c]}\n"
+                    )
+        self.stream.write("".join(lines))
+        self.rows += len(lines)
+
+    def _write_jsonl(self, result: BatchResult) -> None:
+        b = result.batch
+        lines = []
+        heading = np.degrees(result.heading)
+        for f in range(len(b)):
+            for c, cfg in enumerate(self.configs):
+                none = result.sector[c, f] < 0
+                row = {
+                    "time_ns": int(b.time_ns[f]),
+                    "frame": int(b.frame[f]),
+                    "topic": b.topic,
+                    "config": c,
+                    "kernel": cfg.kernel.label,
+                    "alpha": cfg.alpha,
+                    "beta": cfg.beta,
+                    "sector_width_deg": cfg.sector_width_deg,
+                    "sector": None if none else int(result.sector[c, f]),
+                    "heading_deg": None if none else round(float(heading[c, f]), 3),
+                    "q_max": None if none else _num(result.q_max[c, f]),
+                    "margin": None if none else _num(result.margin[c, f]),
+                    "range_m": None if none else _num(result.r_chosen[c, f]),
+                    "status": "blocked" if result.blocked[c, f] else "ok",
+                }
+                lines.append(json.dumps(row, ensure_ascii=False) + "\n")
+        self.stream.write("".join(lines))
+        self.rows += len(lines)
+
+
+def _num(x: float) -> float | None:
+    v = float(x)
+    return v if math.isfinite(v) else None

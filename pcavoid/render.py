@@ -1,0 +1,65 @@
+"""Plain-text tables for the terminal (no colour codes: output is often piped or logged)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from pcavoid.core.engine import Config, Settings
+from pcavoid.replay import ReplayOutcome
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
+    """A space-aligned table; ``right`` marks columns aligned right (numbers)."""
+    right = list(right) if right is not None else [False] * len(headers)
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headers)]
+
+    def line(cells: Sequence[str]) -> str:
+        out = [c.rjust(w) if right[i] else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths))]
+        return "  ".join(out).rstrip()
+
+    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
+
+
+def _f(x: float, fmt: str) -> str:
+    return "-" if math.isnan(x) else format(x, fmt)
+
+
+def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: Settings) -> str:
+    """One block per topic: a row per configuration with frames, blocked, |heading|, switches."""
+    unknown = settings.binning.unknown.value
+    blocks = []
+    for topic in outcome.topics:
+        rows = []
+        for i, (cfg, s) in enumerate(zip(configs, outcome.summaries.get(topic, []))):
+            rows.append(
+                [
+                    str(i),
+                    cfg.kernel.label,
+                    f"{cfg.alpha:g}",
+                    f"{cfg.beta:g}",
+                    f"{cfg.sector_width_deg:g}",
+                    str(s.frames),
+                    str(s.blocked),
+                    _f(s.mean_abs_heading_deg, ".1f"),
+                    str(s.switches),
+                    _f(100 * s.agreement, ".1f"),
+                ]
+            )
+        head = (
+            f"{outcome.path}  topic {topic}  fov {settings.fov_deg:g} deg  edge {settings.edge.value}  "
+            f"unknown sectors {unknown}"
+        )
+        if not rows:
+            blocks.append(f"{head}\n(no frames in the window)")
+            continue
+        blocks.append(
+            head
+            + "\n"
+            + table(
+                ["#", "kernel", "alpha", "beta", "width", "frames", "blocked", "mean|hdg|", "switches", "agree%"],
+                rows,
+                [True, False, True, True, True, True, True, True, True, True],
+            )
+        )
+    return "\n\n".join(blocks)

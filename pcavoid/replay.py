@@ -1,0 +1,128 @@
+"""Replay a log: read, decode, evaluate every configuration, hand each batch to the sinks.
+
+The one function here, :func:`replay`, is what the ``replay`` command (and later reports and
+sweeps) call; it knows nothing of click or files beyond the log.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
+from pcavoid.core.records import Scan
+from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
+from pcavoid.io.scans import iter_scans, select_topics
+from pcavoid.io.sources import LogReader, open_log
+from pcavoid.timespec import parse_time
+
+Sink = Callable[[BatchResult], None]
+
+
+@dataclass
+class ReplayOutcome:
+    """What a replay did: per-topic summaries, and what it skipped (by kind, with counts)."""
+
+    path: Path
+    topics: list[str]
+    frames: int = 0
+    readings: int = 0
+    dropped_nan: int = 0
+    dropped_out_of_range: int = 0
+    summaries: dict[str, list[ConfigSummary]] = field(default_factory=dict)
+    problems: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def skipped(self) -> bool:
+        """True when messages or readings were skipped (the CLI then exits 3)."""
+        return bool(self.problems) or self.dropped_nan > 0 or self.dropped_out_of_range > 0
+
+    def warnings(self) -> list[str]:
+        lines = [f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}" for kind, n in self.problems.items()]
+        if self.dropped_nan or self.dropped_out_of_range:
+            parts = []
+            if self.dropped_nan:
+                parts.append(f"{self.dropped_nan} NaN (pass --no-return nan if the driver means 'no return')")
+            if self.dropped_out_of_range:
+                parts.append(f"{self.dropped_out_of_range} outside [range_min, range_max]")
+            share = (self.dropped_nan + self.dropped_out_of_range) / max(self.readings, 1)
+            lines.append(
+                f"{self.path}: skipped {self.dropped_nan + self.dropped_out_of_range} of {self.readings} "
+                f"readings ({share:.1%}): {'; '.join(parts)}"
+            )
+        return lines
+
+
+def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tuple[int | None, int | None]:
+    """``--start``/``--end`` texts as a half-open window ``[start, end)`` of log times (ns)."""
+    need_origin = any(t is not None and t.strip().startswith("+") for t in (start, end))
+    origin = reader.start_ns if need_origin else None
+    lo = parse_time(start, origin) if start is not None else None
+    hi = parse_time(end, origin) if end is not None else None
+    return lo, hi
+
+
+def replay_scans(
+    scans: Iterable[Scan],
+    evaluator: Evaluator,
+    outcome: ReplayOutcome,
+    sinks: Sequence[Sink] = (),
+    batch_size: int = 512,
+) -> Iterator[BatchResult]:
+    """Evaluate a scan stream, update ``outcome`` and feed ``sinks``; yields each batch result."""
+    accumulators: dict[str, SummaryAccumulator] = {}
+    n_cfg = len(evaluator.configs)
+    for result in evaluator.run(scans, batch_size):
+        topic = result.batch.topic
+        acc = accumulators.get(topic)
+        if acc is None:
+            acc = accumulators[topic] = SummaryAccumulator(topic, n_cfg)
+        acc.update(result)
+        outcome.frames += len(result.batch)
+        outcome.readings += result.readings
+        outcome.dropped_nan += result.dropped_nan
+        outcome.dropped_out_of_range += result.dropped_out_of_range
+        for sink in sinks:
+            sink(result)
+        yield result
+    for topic, acc in accumulators.items():
+        outcome.summaries[topic] = acc.summaries()
+
+
+def replay(
+    path: str | Path,
+    configs: Sequence[Config],
+    settings: Settings | None = None,
+    *,
+    topics: Sequence[str] = (),
+    start: str | None = None,
+    end: str | None = None,
+    sinks: Sequence[Sink] = (),
+    batch_size: int = 512,
+) -> ReplayOutcome:
+    """Replay the scan topics of the log at ``path`` under every configuration.
+
+    Args:
+        path: an MCAP file, a ROS 1 bag, or a ROS 2 bag folder.
+        configs: the configurations to evaluate (e.g. from :func:`pcavoid.core.config_grid`).
+        settings: choices shared by every configuration.
+        topics: scan topics to replay; by default the log's only LaserScan topic.
+        start, end: the window ``[start, end)``, in any form :func:`pcavoid.timespec.parse_time` reads.
+        sinks: called with each :class:`BatchResult` as it is computed (e.g. a table writer).
+
+    Raises:
+        LogError: the log cannot be read, or has no (or several, and none chosen) scan topics.
+    """
+    evaluator = Evaluator(configs, settings)
+    with open_log(path) as reader:
+        chosen = select_topics(reader, topics)
+        lo, hi = resolve_window(reader, start, end)
+        outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
+        scans = iter_scans(reader, chosen, lo, hi)
+        for _ in replay_scans(scans, evaluator, outcome, sinks, batch_size):
+            pass
+        outcome.problems.update(reader.problems.counts)
+    for name in outcome.topics:
+        outcome.summaries.setdefault(name, [])
+    return outcome

@@ -1,0 +1,184 @@
+"""Deterministic simulated 2D scenes and lidar scans, for sample logs, tests and benchmarks.
+
+Pure numpy. A scene is a set of wall segments and round obstacles; :func:`raycast` gives the
+range along each beam; :func:`corridor_run` drives a robot down a corridor and yields scans with
+range noise, dropouts and the isolated spurious max-range readings of cheap sensors.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.core.records import Scan
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Walls as segments ``(S, 4)`` of ``x0, y0, x1, y1`` and circles ``(C, 3)`` of ``x, y, r``."""
+
+    segments: FloatArray
+    circles: FloatArray
+
+
+def raycast(scene: Scene, x: float, y: float, angles: FloatArray, max_range: float) -> FloatArray:
+    """Distance to the first hit along each ray (world-frame angles), ``inf`` when none in range."""
+    dx, dy = np.cos(angles), np.sin(angles)
+    best = np.full(angles.shape, np.inf)
+    if len(scene.segments):
+        s = scene.segments
+        ex, ey = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
+        wx, wy = s[:, 0] - x, s[:, 1] - y
+        den = dx[:, None] * ey[None, :] - dy[:, None] * ex[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (wx[None, :] * ey[None, :] - wy[None, :] * ex[None, :]) / den
+            u = (wx[None, :] * dy[:, None] - wy[None, :] * dx[:, None]) / den
+        hit = (den != 0) & (t > 1e-9) & (u >= 0) & (u <= 1)
+        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
+    if len(scene.circles):
+        c = scene.circles
+        ox, oy = c[:, 0] - x, c[:, 1] - y
+        b = dx[:, None] * ox[None, :] + dy[:, None] * oy[None, :]
+        disc = b**2 - (ox**2 + oy**2 - c[:, 2] ** 2)[None, :]
+        with np.errstate(invalid="ignore"):
+            t = b - np.sqrt(disc)
+        hit = (disc >= 0) & (t > 1e-9)
+        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
+    return np.where(best <= max_range, best, np.inf)
+
+
+def corridor_scene(length: float = 40.0, half_width: float = 1.6) -> Scene:
+    """A straight corridor along +x with crates against the walls and a pillar mid-way."""
+    segments = np.array(
+        [
+            [-2.0, -half_width, length, -half_width],
+            [-2.0, half_width, length, half_width],
+            [length, -half_width, length, half_width],
+            # a crate on the right wall, one on the left, a doorway gap is left open
+            [6.0, -half_width, 6.0, -0.6],
+            [6.0, -0.6, 7.5, -0.6],
+            [7.5, -0.6, 7.5, -half_width],
+            [14.0, half_width, 14.0, 0.5],
+            [14.0, 0.5, 15.0, 0.5],
+            [15.0, 0.5, 15.0, half_width],
+        ]
+    )
+    circles = np.array([[10.5, 0.2, 0.25], [19.0, -0.5, 0.3], [24.0, 0.7, 0.2]])
+    return Scene(segments, circles)
+
+
+@dataclass(frozen=True)
+class LidarModel:
+    """A planar lidar: beams, limits and the faults of a cheap sensor.
+
+    ``spike_rate`` is the chance per frame of one burst of ``spike_beams`` adjacent beams that
+    read ``range_max`` although an obstacle is there (the paper's isolated erroneous maxima);
+    ``dropout_rate`` the share of beams that read NaN; ``noise`` the range noise sd, metres.
+    """
+
+    beams: int = 360
+    fov_deg: float = 270.0
+    range_min: float = 0.05
+    range_max: float = 12.0
+    noise: float = 0.01
+    spike_rate: float = 0.3
+    spike_beams: int = 3
+    dropout_rate: float = 0.002
+
+    @property
+    def angle_min(self) -> float:
+        return -math.radians(self.fov_deg) / 2
+
+    @property
+    def angle_increment(self) -> float:
+        return math.radians(self.fov_deg) / self.beams
+
+
+def corridor_run(
+    frames: int = 200,
+    *,
+    topic: str = "/scan",
+    frame_id: str = "base_laser",
+    lidar: LidarModel | None = None,
+    rate_hz: float = 10.0,
+    start_ns: int = 1_700_000_000_000_000_000,
+    seed: int = 7,
+    scene: Scene | None = None,
+) -> Iterator[Scan]:
+    """A robot weaving down the corridor at 0.5 m/s; scans in the robot frame (x ahead)."""
+    lidar = lidar or LidarModel()
+    scene = scene or corridor_scene()
+    rng = np.random.default_rng(seed)
+    rel = lidar.angle_min + np.arange(lidar.beams) * lidar.angle_increment
+    period = round(1e9 / rate_hz)
+    for k in range(frames):
+        t = k / rate_hz
+        x = (0.5 * t) % 30.0
+        y = 0.6 * math.sin(0.35 * t)
+        yaw = 0.4 * math.cos(0.35 * t)
+        r = raycast(scene, x, y, rel + yaw, lidar.range_max)
+        r = r + rng.normal(0.0, lidar.noise, r.shape)
+        r = np.where(np.isfinite(r), np.clip(r, lidar.range_min, lidar.range_max), r)
+        if rng.random() < lidar.spike_rate:
+            first = int(rng.integers(0, lidar.beams - lidar.spike_beams))
+            r[first : first + lidar.spike_beams] = lidar.range_max
+        r[rng.random(r.shape) < lidar.dropout_rate] = np.nan
+        ranges = r.astype(np.float32)
+        ranges.flags.writeable = False
+        time_ns = start_ns + k * period
+        yield Scan(
+            topic=topic,
+            time_ns=time_ns,
+            stamp_ns=time_ns - 5_000_000,
+            frame_id=frame_id,
+            angle_min=float(np.float32(lidar.angle_min)),
+            angle_increment=float(np.float32(lidar.angle_increment)),
+            range_min=lidar.range_min,
+            range_max=lidar.range_max,
+            ranges=ranges,
+        )
+
+
+def profile_scan(
+    sector_ranges: FloatArray,
+    *,
+    fov_deg: float = 180.0,
+    beams_per_sector: int = 5,
+    time_ns: int = 1_700_000_000_000_000_000,
+    topic: str = "/scan",
+    range_max: float = 12.0,
+) -> Scan:
+    """A scan whose sector ranges (min reduction, ``fov_deg`` view) are exactly ``sector_ranges``.
+
+    Beams sit at the middles of equal sub-sectors, so no beam is near a sector boundary.
+    """
+    values = np.asarray(sector_ranges, dtype=np.float64)
+    n = values.size * beams_per_sector
+    inc = math.radians(fov_deg) / n
+    ranges = np.repeat(values, beams_per_sector).astype(np.float32)
+    ranges.flags.writeable = False
+    return Scan(
+        topic=topic,
+        time_ns=time_ns,
+        stamp_ns=time_ns,
+        frame_id="laser",
+        angle_min=-math.radians(fov_deg) / 2 + inc / 2,
+        angle_increment=inc,
+        range_min=0.05,
+        range_max=range_max,
+        ranges=ranges,
+    )
+
+
+def paper_profile(n: int = 36) -> FloatArray:
+    """ALGORITHM.md section 5: 1 m everywhere, 10 m in sector 4, 8 m in sectors 22-26."""
+    r = np.ones(n)
+    r[4] = 10.0
+    r[22:27] = 8.0
+    return r
