@@ -189,7 +189,16 @@ def build_run(
     safety_distance: float,
 ) -> tuple[list[Any], Any]:
     """Configurations and settings from the shared options (library errors become usage errors)."""
-    from pcavoid.core import BinningPolicy, Edge, NoReturn, Reduction, Settings, Unknown, config_grid, parse_kernel
+    from pcavoid.core import (
+        BinningPolicy,
+        Edge,
+        NoReturn,
+        Reduction,
+        Settings,
+        Unknown,
+        config_grid,
+        parse_kernel,
+    )
 
     specs = list(kernels) or ["greedy", "gaussian"]
     parsed = list(dict.fromkeys(parse_kernel(s) for s in specs))

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from math import isfinite
 from collections.abc import Callable, Iterator, Sequence
+from math import isfinite
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError

@@ -112,6 +112,17 @@ def _normalize(msgtype: str) -> str:
     return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
 
 
+def _mcap_new_window() -> bool:
+    import inspect
+
+    from mcap.reader import McapReader
+
+    return "starting_at" in inspect.signature(McapReader.iter_messages).parameters
+
+
+_MCAP_NEW_WINDOW: Final = _mcap_new_window()
+
+
 class McapLog:
     """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas), read with the ``mcap`` library."""
 
@@ -181,10 +192,13 @@ class McapLog:
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
         channels = self._channels
+        window: dict[str, int] = {}
+        if start is not None:
+            window["starting_at" if _MCAP_NEW_WINDOW else "start_time"] = start
+        if stop is not None:
+            window["ending_before" if _MCAP_NEW_WINDOW else "end_time"] = stop
         try:
-            for _schema, channel, message in self._reader.iter_messages(
-                topics=list(topics), start_time=start, end_time=stop
-            ):
+            for _schema, channel, message in self._reader.iter_messages(topics=list(topics), **window):
                 yield RawMessage(channels[channel.id], message.log_time, message.data)
         except LogError:
             raise

@@ -1,0 +1,119 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pcavoid.core.sectors import (
+    BinningPolicy,
+    NoReturn,
+    Reduction,
+    SectorGrid,
+    Unknown,
+    beam_angles,
+    clean_ranges,
+    layout_beams,
+    sector_ranges,
+)
+from pcavoid.errors import ConfigError
+
+
+def test_default_grid_has_36_sectors_over_the_forward_half_plane() -> None:
+    grid = SectorGrid.from_degrees(180, 5)
+    assert grid.n == 36
+    assert np.degrees(grid.centers[0]) == pytest.approx(-87.5)
+    assert np.degrees(grid.centers[-1]) == pytest.approx(87.5)
+    assert not grid.is_full_circle
+
+
+@pytest.mark.parametrize("width", [7.0, 0.0, -5.0])
+def test_width_that_does_not_divide_the_fov_is_rejected(width: float) -> None:
+    with pytest.raises(ConfigError, match="sector width"):
+        SectorGrid.from_degrees(180, width)
+
+
+def test_sectors_are_half_open_and_outside_is_minus_one() -> None:
+    grid = SectorGrid.from_degrees(180, 5)
+    deg = np.array([-90.0, -85.0, -85.0001, 0.0, 89.999, 90.0, 135.0, -100.0])
+    assert grid.sector_of(np.radians(deg)).tolist() == [0, 1, 0, 18, 35, -1, -1, -1]
+
+
+def test_float32_angle_min_at_minus_half_pi_still_falls_in_sector_0() -> None:
+    grid = SectorGrid.from_degrees(180, 5)
+    amin = float(np.float32(-math.pi / 2))
+    assert amin < -math.pi / 2
+    assert grid.sector_of(np.array([amin])).tolist() == [0]
+
+
+def test_full_circle_wraps_angles() -> None:
+    grid = SectorGrid.from_degrees(360, 90)
+    deg = np.array([-180.0, -91.0, 0.0, 179.0, 180.0, 270.0, 359.0])
+    assert grid.sector_of(np.radians(deg)).tolist() == [0, 0, 2, 3, 0, 1, 1]
+
+
+def test_reference_direction_shifts_the_sectors() -> None:
+    grid = SectorGrid.from_degrees(180, 5, reference_deg=30)
+    assert grid.sector_of(np.radians(np.array([30.0, -60.0, 119.0]))).tolist() == [18, 0, 35]
+
+
+def test_rep117_special_values_and_limits() -> None:
+    r = np.array([[1.0, np.inf, -np.inf, np.nan, 0.01, 20.0, 10.0, 0.0]], dtype=np.float32)
+    c = clean_ranges(r, 0.05, 10.0, BinningPolicy())
+    out = c.values[0]
+    assert out[0] == pytest.approx(1.0)
+    assert out[1] == 10.0  # +inf: free up to range_max
+    assert out[2] == 0.0  # -inf: too close
+    assert np.isnan(out[3])  # NaN dropped
+    assert np.isnan(out[4]) and np.isnan(out[5])  # below range_min, above range_max
+    assert out[6] == 10.0  # a range_max reading counts as free space at range_max
+    assert np.isnan(out[7])  # 0 < range_min: dropped
+    assert c.dropped_nan == 1
+    assert c.dropped_out_of_range == 3
+
+
+def test_no_return_switches_and_horizon() -> None:
+    r = np.array([[np.nan, 0.0, 8.0, np.inf]], dtype=np.float32)
+    policy = BinningPolicy(horizon=5.0, no_return=frozenset({NoReturn.NAN, NoReturn.ZERO}))
+    c = clean_ranges(r, 0.05, 10.0, policy)
+    assert c.values[0].tolist() == [5.0, 5.0, 5.0, 5.0]
+    assert c.dropped_nan == 0 and c.dropped_out_of_range == 0
+
+
+def _layout(n_beams: int, fov: float = 180, width: float = 45):
+    grid = SectorGrid.from_degrees(fov, width)
+    inc = math.radians(fov) / n_beams
+    angles = beam_angles(-math.radians(fov) / 2 + inc / 2, inc, n_beams)
+    return grid, layout_beams(angles, grid)
+
+
+def test_sector_range_is_the_smallest_valid_beam() -> None:
+    grid, layout = _layout(8)
+    cleaned = np.array([[3.0, 2.0, np.nan, 4.0, 5.0, 5.0, np.nan, np.nan]])
+    r, known = sector_ranges(cleaned, layout, BinningPolicy(), horizon=10.0)
+    assert r.tolist() == [[2.0, 4.0, 5.0, 0.0]]
+    assert known.tolist() == [[True, True, True, False]]
+
+
+def test_unknown_sector_free_and_other_reductions() -> None:
+    grid, layout = _layout(8)
+    cleaned = np.array([[3.0, 2.0, 1.0, 4.0, 5.0, 6.0, np.nan, np.nan]])
+    r, _ = sector_ranges(cleaned, layout, BinningPolicy(unknown=Unknown.FREE), horizon=10.0)
+    assert r.tolist() == [[2.0, 1.0, 5.0, 10.0]]
+    r, _ = sector_ranges(cleaned, layout, BinningPolicy(reduction=Reduction.MEAN), horizon=10.0)
+    assert r.tolist() == [[2.5, 2.5, 5.5, 0.0]]
+    _, layout3 = _layout(12)
+    cleaned3 = np.array([[1.0, 9.0, 2.0, 4.0, 4.0, np.nan, 1, 1, 1, 2, 2, 2]])
+    r, _ = sector_ranges(cleaned3, layout3, BinningPolicy(reduction=Reduction.MEDIAN), horizon=10.0)
+    assert r.tolist() == [[2.0, 4.0, 1.0, 2.0]]
+
+
+def test_negative_increment_gives_the_same_sectors_reversed_order() -> None:
+    grid = SectorGrid.from_degrees(180, 45)
+    inc = math.radians(180) / 8
+    fwd = layout_beams(beam_angles(-math.pi / 2 + inc / 2, inc, 8), grid)
+    rev = layout_beams(beam_angles(math.pi / 2 - inc / 2, -inc, 8), grid)
+    values = np.arange(1.0, 9.0)[None, :]
+    r1, _ = sector_ranges(values, fwd, BinningPolicy(), 10.0)
+    r2, _ = sector_ranges(values[:, ::-1].copy(), rev, BinningPolicy(), 10.0)
+    assert r1.tolist() == r2.tolist() == [[1.0, 3.0, 5.0, 7.0]]

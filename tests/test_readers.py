@@ -1,0 +1,196 @@
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pcavoid.core.records import Scan
+from pcavoid.errors import LogError, TopicError
+from pcavoid.io.laserscan import decode_cdr_fast, is_standard, make_decoder, make_slow_decoder
+from pcavoid.io.scans import iter_scans, select_topics
+from pcavoid.io.sources import open_log
+from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
+from pcavoid.synth import corridor_run
+
+from .conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
+
+WRITERS = {
+    "mcap-cdr": lambda p, s: write_mcap(p / "log.mcap", s),
+    "mcap-ros1": lambda p, s: write_mcap(p / "log.mcap", s, encoding="ros1", compression="lz4"),
+    "mcap-uncompressed": lambda p, s: write_mcap(p / "log.mcap", s, compression="none"),
+    "ros1": lambda p, s: write_ros1_bag(p / "log.bag", s),
+    "ros1-bz2": lambda p, s: write_ros1_bag(p / "log.bag", s, compression="bz2"),
+    "ros2-sqlite3": lambda p, s: write_ros2_bag(p / "bag", s),
+    "ros2-mcap": lambda p, s: write_ros2_bag(p / "bag", s, storage="mcap"),
+}
+
+
+def _only(tmp: Path) -> Path:
+    (path,) = [p for p in tmp.iterdir() if not p.name.startswith(".")]
+    return path
+
+
+def _read(path: Path, topics: tuple[str, ...] = (), start: int | None = None, stop: int | None = None) -> list[Scan]:
+    with open_log(path) as reader:
+        return list(iter_scans(reader, select_topics(reader, topics), start, stop))
+
+
+@pytest.mark.parametrize("kind", sorted(WRITERS))
+def test_round_trip_through_each_format(tmp_path: Path, kind: str) -> None:
+    written = list(corridor_run(25))
+    WRITERS[kind](tmp_path, written)
+    read = _read(_only(tmp_path))
+    assert len(read) == 25
+    for a, b in zip(written, read):
+        assert (a.topic, a.time_ns, a.stamp_ns, a.frame_id) == (b.topic, b.time_ns, b.stamp_ns, b.frame_id)
+        assert np.float32(a.angle_min) == np.float32(b.angle_min)
+        assert np.float32(a.angle_increment) == np.float32(b.angle_increment)
+        assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
+        assert not b.ranges.flags.writeable
+
+
+def test_time_window_is_half_open(tmp_path: Path) -> None:
+    scans = list(corridor_run(10))
+    write_mcap(tmp_path / "w.mcap", scans)
+    t = [s.time_ns for s in scans]
+    got = _read(tmp_path / "w.mcap", start=t[2], stop=t[5])
+    assert [s.time_ns for s in got] == t[2:5]
+
+
+def test_several_scan_topics_need_a_choice(tmp_path: Path) -> None:
+    a = list(corridor_run(5, topic="/front/scan"))
+    b = list(corridor_run(5, topic="/rear/scan", seed=3))
+    write_mcap(tmp_path / "two.mcap", sorted(a + b, key=lambda s: s.time_ns))
+    with pytest.raises(TopicError, match=r"2 scan topics; choose one with --topic: /front/scan, /rear/scan"):
+        _read(tmp_path / "two.mcap")
+    assert {s.topic for s in _read(tmp_path / "two.mcap", ("/rear/scan",))} == {"/rear/scan"}
+    with pytest.raises(TopicError, match="no topic '/nope'"):
+        _read(tmp_path / "two.mcap", ("/nope",))
+
+
+def test_beam_counts_that_change_between_messages(tmp_path: Path) -> None:
+    scans = list(corridor_run(6))
+    varied = [s._replace(ranges=s.ranges[: 300 + 10 * i]) for i, s in enumerate(scans)]
+    write_mcap(tmp_path / "v.mcap", varied)
+    got = _read(tmp_path / "v.mcap")
+    assert [s.ranges.shape[0] for s in got] == [300, 310, 320, 330, 340, 350]
+
+
+def test_big_endian_cdr_decodes_like_little_endian() -> None:
+    scan = next(corridor_run(1))
+    le = LaserScanSerializer("cdr")(scan)
+    # Build the big-endian twin by hand: same layout, swapped words.
+    sec, nsec, flen = struct.unpack_from("<iII", le, 4)
+    frame = le[16 : 16 + flen]
+    pos = 4 + ((16 + flen - 4 + 3) & ~3)
+    floats = struct.unpack_from("<7fI", le, pos)
+    n = floats[-1]
+    ranges = np.frombuffer(le, "<f4", n, pos + 32)
+    be = bytearray(b"\x00\x00\x00\x00" + struct.pack(">iII", sec, nsec, flen) + frame)
+    be += b"\x00" * (pos - len(be))
+    be += struct.pack(">7fI", *floats) + ranges.astype(">f4").tobytes() + struct.pack(">I", 0)
+    a, b = decode_cdr_fast(le), decode_cdr_fast(bytes(be))
+    assert a.stamp_ns == b.stamp_ns and a.frame_id == b.frame_id == scan.frame_id
+    assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
+
+
+def test_fast_path_only_for_the_standard_definition() -> None:
+    ser = LaserScanSerializer("cdr")
+    assert is_standard(ser.msgdef, "cdr")
+    assert is_standard("", "cdr")
+    assert is_standard("", "ros1", LaserScanSerializer("ros1").digest)
+    custom = ser.msgdef.replace("float32[] intensities", "float32[] intensities\nuint8 extra")
+    assert not is_standard(custom, "cdr")
+    assert not is_standard("", "ros1", "0" * 32)
+
+
+def _fast_and_slow_agree(path: Path, topic: str) -> int:
+    with open_log(path) as reader:
+        (info,) = select_topics(reader, (topic,))
+        slow = {ch.key: make_slow_decoder(ch.msgtype, ch.msgdef, ch.encoding) for ch in info.channels}
+        fast = {ch.key: make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest) for ch in info.channels}
+        n = 0
+        for raw in reader.messages([topic]):
+            a, b = fast[raw.channel.key](raw.data), slow[raw.channel.key](raw.data)
+            assert a[:6] == b[:6]
+            assert np.array_equal(a.ranges, b.ranges, equal_nan=True)
+            n += 1
+    return n
+
+
+@pytest.mark.parametrize("name", SAMPLE_CORRIDOR_LOGS)
+def test_fast_decoding_matches_rosbags_on_the_sample_logs(name: str) -> None:
+    assert _fast_and_slow_agree(SAMPLES / name, "/scan") == 200
+
+
+@pytest.mark.real_logs
+@pytest.mark.parametrize(("rel", "topic", "count"), [r for r in REAL_SCAN_LOGS if "hokuyo" not in r[0]])
+def test_fast_decoding_matches_rosbags_on_real_logs(rel: str, topic: str, count: int) -> None:
+    assert _fast_and_slow_agree(real_log(rel), topic) == count
+
+
+@pytest.mark.real_logs
+@pytest.mark.parametrize(("rel", "topic", "count"), REAL_SCAN_LOGS)
+def test_every_real_laserscan_log_reads(rel: str, topic: str, count: int) -> None:
+    scans = _read(real_log(rel), (topic,))
+    assert len(scans) == count
+    assert all(math.isfinite(s.angle_increment) and s.angle_increment != 0 for s in scans)
+
+
+@pytest.mark.real_logs
+def test_ros2_bag_without_type_definitions_and_changing_beam_counts() -> None:
+    scans = _read(real_log("ros2/lidar360_nov1"))
+    counts = {s.ranges.shape[0] for s in scans}
+    assert len(counts) > 1 and min(counts) >= 452 and max(counts) <= 456
+
+
+@pytest.mark.real_logs
+def test_broken_index_bag_is_salvaged_with_a_warning() -> None:
+    path = real_log("ros1/hokuyo_scan_matcher_demo.bag")
+    with open_log(path) as reader:
+        scans = list(iter_scans(reader, select_topics(reader)))
+        kinds = list(reader.problems.counts)
+    assert len(scans) == 360
+    assert any("bag index unusable" in k for k in kinds)
+    times = [s.time_ns for s in scans]
+    assert times == sorted(times)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"", "the file is empty"),
+        (b"hello world, not a log", "not a log pcavoid can read"),
+        (b"#ROSRECORD V1.2\n" + b"\0" * 64, "version 1.2 is not supported"),
+    ],
+)
+def test_files_that_are_not_logs_get_one_clear_sentence(tmp_path: Path, content: bytes, message: str) -> None:
+    path = tmp_path / "bad.bag"
+    path.write_bytes(content)
+    with pytest.raises(LogError, match=message) as info:
+        open_log(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_missing_and_folder_without_metadata(tmp_path: Path) -> None:
+    with pytest.raises(LogError, match="no such file"):
+        open_log(tmp_path / "nope.mcap")
+    with pytest.raises(LogError, match="without metadata.yaml"):
+        open_log(tmp_path)
+
+
+def test_a_log_without_scans_says_what_it_has(tmp_path: Path) -> None:
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    path = tmp_path / "s.bag"
+    with Writer(path) as w:
+        conn = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        msg = store.types["std_msgs/msg/String"](data="hi")
+        w.write(conn, 5, store.serialize_ros1(msg, "std_msgs/msg/String"))
+    with pytest.raises(LogError, match=r"no sensor_msgs/LaserScan topic .*/chatter \(std_msgs/msg/String\)"):
+        _read(path)
