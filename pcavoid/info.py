@@ -49,10 +49,14 @@ def render_info(info: LogInfo) -> str:
     if info.scans:
         rows = []
         for s in info.scans:
-            beams = "-" if s.beams_min is None else (
-                f"{s.beams_min}" if s.beams_min == s.beams_max else f"{s.beams_min}-{s.beams_max}"
+            beams = (
+                "-"
+                if s.beams_min is None
+                else (f"{s.beams_min}" if s.beams_min == s.beams_max else f"{s.beams_min}-{s.beams_max}")
             )
-            span = "-" if s.messages == 0 else f"{math.degrees(s.angle_lo):.1f}..{math.degrees(s.angle_hi):.1f}"
+            span = (
+                "-" if s.messages == 0 else f"{math.degrees(s.angle_lo):.1f}..{math.degrees(s.angle_hi):.1f}"
+            )
             limits = "-" if s.messages == 0 else f"{s.range_min:g}-{s.range_max:g}"
             rows.append(
                 [
@@ -71,7 +75,19 @@ def render_info(info: LogInfo) -> str:
             )
         lines.append(
             table(
-                ["scan topic", "msgs", "Hz", "beams", "angles(deg)", "range(m)", "NaN", "+inf", "-inf", "zero", "out"],
+                [
+                    "scan topic",
+                    "msgs",
+                    "Hz",
+                    "beams",
+                    "angles(deg)",
+                    "range(m)",
+                    "NaN",
+                    "+inf",
+                    "-inf",
+                    "zero",
+                    "out",
+                ],
                 rows,
                 [False, True, True, True, True, True, True, True, True, True, True],
             )

@@ -108,7 +108,7 @@ class DecisionWriter:
         r = result.r_chosen.T.tolist()
         status = np.where(result.blocked, "blocked", "ok").T.tolist()
         lines = []
-        for f, (t, fr) in enumerate(zip(b.time_ns.tolist(), b.frame.tolist())):
+        for f, (t, fr) in enumerate(zip(b.time_ns.tolist(), b.frame.tolist(), strict=True)):
             hs, ss, qs, ms, rs, sts = heading[f], sector[f], q_max[f], margin[f], r[f], status[f]
             for c in range(n_cfg):
                 if ss[c] < 0:

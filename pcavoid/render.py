@@ -15,7 +15,8 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence
     widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headers)]
 
     def line(cells: Sequence[str]) -> str:
-        out = [c.rjust(w) if right[i] else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths))]
+        pairs = zip(cells, widths, strict=True)
+        out = [c.rjust(w) if right[i] else c.ljust(w) for i, (c, w) in enumerate(pairs)]
         return "  ".join(out).rstrip()
 
     return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
@@ -31,7 +32,7 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
     blocks = []
     for topic in outcome.topics:
         rows = []
-        for i, (cfg, s) in enumerate(zip(configs, outcome.summaries.get(topic, []))):
+        for i, (cfg, s) in enumerate(zip(configs, outcome.summaries.get(topic, []), strict=False)):
             rows.append(
                 [
                     str(i),
@@ -57,7 +58,18 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
             head
             + "\n"
             + table(
-                ["#", "kernel", "alpha", "beta", "width", "frames", "blocked", "mean|hdg|", "switches", "agree%"],
+                [
+                    "#",
+                    "kernel",
+                    "alpha",
+                    "beta",
+                    "width",
+                    "frames",
+                    "blocked",
+                    "mean|hdg|",
+                    "switches",
+                    "agree%",
+                ],
                 rows,
                 [True, False, True, True, True, True, True, True, True, True],
             )

@@ -39,7 +39,10 @@ class ReplayOutcome:
         return bool(self.problems) or self.dropped_nan > 0 or self.dropped_out_of_range > 0
 
     def warnings(self) -> list[str]:
-        lines = [f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}" for kind, n in self.problems.items()]
+        lines = [
+            f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}"
+            for kind, n in self.problems.items()
+        ]
         if self.dropped_nan or self.dropped_out_of_range:
             parts = []
             if self.dropped_nan:

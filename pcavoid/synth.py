@@ -115,7 +115,7 @@ def corridor_run(
     lidar = lidar or LidarModel()
     scene = scene or corridor_scene()
     rng = np.random.default_rng(seed)
-    rel = lidar.angle_min + np.arange(lidar.beams) * lidar.angle_increment
+    rel = lidar.angle_min + np.arange(lidar.beams, dtype=np.float64) * lidar.angle_increment
     period = round(1e9 / rate_hz)
     for k in range(frames):
         t = k / rate_hz

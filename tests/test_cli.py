@@ -19,7 +19,16 @@ from pcavoid.synth import corridor_run, paper_profile, profile_scan
 from .conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
 
 GOLDEN = Path(__file__).parent / "golden" / "corridor_decisions.csv"
-GOLDEN_ARGS = ["--kernel", "greedy", "--kernel", "gaussian", "--kernel", "rational:radius=6", "--alpha", "1,2"]
+GOLDEN_ARGS = [
+    "--kernel",
+    "greedy",
+    "--kernel",
+    "gaussian",
+    "--kernel",
+    "rational:radius=6",
+    "--alpha",
+    "1,2",
+]
 
 
 def run(*args: str | Path) -> tuple[int, str, str]:
@@ -56,7 +65,9 @@ def test_info_on_the_sample_log() -> None:
 
 def test_replay_writes_one_row_per_frame_per_configuration(tmp_path: Path) -> None:
     out = tmp_path / "d.csv"
-    code, stdout, err = run("replay", SAMPLES / "corridor.mcap", "--alpha", "1,2", "--sector-width", "5,10", "-o", out)
+    code, stdout, err = run(
+        "replay", SAMPLES / "corridor.mcap", "--alpha", "1,2", "--sector-width", "5,10", "-o", out
+    )
     assert code == 3  # the sample lidar drops a few NaN readings, and says so
     assert "skipped 147 of 72000 readings" in err and "NaN" in err
     table = rows(out)
@@ -84,7 +95,9 @@ def test_paper_claim_through_the_cli(tmp_path: Path) -> None:
     """ALGORITHM.md section 5 on a log made for it: greedy takes A (sector 4), Gaussian D (24)."""
     log = tmp_path / "paper.mcap"
     write_mcap(log, [profile_scan(paper_profile(), time_ns=1_000_000_000 * (k + 1)) for k in range(3)])
-    code, _, err = run("replay", log, "--beta", "0", "--kernel", "greedy", "--kernel", "gaussian", "-o", tmp_path / "d.csv")
+    code, _, err = run(
+        "replay", log, "--beta", "0", "--kernel", "greedy", "--kernel", "gaussian", "-o", tmp_path / "d.csv"
+    )
     assert code == 0, err
     by_kernel = {(r["kernel"], r["frame"]): r for r in rows(tmp_path / "d.csv")}
     for frame in ("0", "1", "2"):
@@ -129,7 +142,9 @@ def test_several_topics_is_a_usage_error_listing_them(tmp_path: Path) -> None:
 
 def test_window_options(tmp_path: Path) -> None:
     out = tmp_path / "w.csv"
-    code, _, _ = run("replay", SAMPLES / "corridor.mcap", "--start", "+1", "--end", "+2.5", "--kernel", "greedy", "-o", out)
+    code, _, _ = run(
+        "replay", SAMPLES / "corridor.mcap", "--start", "+1", "--end", "+2.5", "--kernel", "greedy", "-o", out
+    )
     assert code in (0, 3)
     times = [int(r["time_ns"]) for r in rows(out)]
     t0 = 1_700_000_000_000_000_000
@@ -150,7 +165,9 @@ def test_window_options(tmp_path: Path) -> None:
         (["-o", "out.txt"], 2, "use .csv or .jsonl"),
     ],
 )
-def test_usage_errors_exit_2_and_say_what_is_wrong(tmp_path: Path, args: list[str], code: int, message: str) -> None:
+def test_usage_errors_exit_2_and_say_what_is_wrong(
+    tmp_path: Path, args: list[str], code: int, message: str
+) -> None:
     os.chdir(tmp_path)
     got, _, err = run("replay", SAMPLES / "corridor.mcap", *args)
     assert got == code
@@ -162,7 +179,7 @@ def test_errors_are_one_line_naming_the_file_and_leave_nothing_behind(tmp_path: 
     bad = tmp_path / "broken.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n" + b"\x01" * 100)
     out = tmp_path / "d.csv"
-    code, stdout, err = run("replay", bad, "-o", out)
+    code, _, err = run("replay", bad, "-o", out)
     assert code == 1
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"Error: {bad}")
@@ -189,7 +206,9 @@ def test_debug_shows_the_traceback(tmp_path: Path) -> None:
 
 
 def test_csv_to_stdout_keeps_the_summary_on_stderr() -> None:
-    code, out, err = run("replay", SAMPLES / "paper_profile.mcap", "--kernel", "greedy", "--beta", "0", "-o", "-")
+    code, out, err = run(
+        "replay", SAMPLES / "paper_profile.mcap", "--kernel", "greedy", "--beta", "0", "-o", "-"
+    )
     assert code == 0
     table = list(csv.DictReader(io.StringIO(out)))
     assert len(table) == 10 and table[0]["sector"] == "4"

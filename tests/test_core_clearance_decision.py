@@ -80,7 +80,9 @@ def test_tie_goes_to_the_sector_closest_to_the_reference_then_lower_index() -> N
     assert float(d.margin) == 0.0
     q = np.array([0.1, 0.2, 0.4, 0.3])
     d = decide(q, centers)
-    assert (int(d.sector), float(d.heading), float(d.q_max)) == (2, pytest.approx(math.radians(22.5)), 0.4)
+    assert int(d.sector) == 2
+    assert float(d.heading) == pytest.approx(math.radians(22.5))
+    assert float(d.q_max) == 0.4
     assert float(d.margin) == pytest.approx(0.1)
 
 

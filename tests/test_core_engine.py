@@ -37,7 +37,9 @@ def test_paper_claim_end_to_end_in_the_core() -> None:
 
 
 def test_vectorised_evaluation_equals_frame_by_frame_detail() -> None:
-    kernels = [parse_kernel(s) for s in ("greedy", "gaussian:w=1.5", "rational", "triangular", "box:radius=2")]
+    kernels = [
+        parse_kernel(s) for s in ("greedy", "gaussian:w=1.5", "rational", "triangular", "box:radius=2")
+    ]
     configs = config_grid(kernels, [0.5, 2.0], [0.0, 1.0], [5.0, 10.0])
     ev = Evaluator(configs, Settings(safety_distance=0.3))
     scans = list(corridor_run(40))
@@ -78,7 +80,9 @@ def test_unknown_sectors_are_counted_and_all_blocked_frames_have_no_sector() -> 
     st.integers(1, 35),
     st.sampled_from(["greedy", "gaussian", "rational:radius=inf", "triangular", "box:radius=2"]),
 )
-def test_rotating_a_360_scan_by_whole_sectors_rotates_the_decision(r: list[float], shift: int, spec: str) -> None:
+def test_rotating_a_360_scan_by_whole_sectors_rotates_the_decision(
+    r: list[float], shift: int, spec: str
+) -> None:
     n = 36
     ranges = np.array(r)
     ev = Evaluator(

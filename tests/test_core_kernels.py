@@ -78,7 +78,9 @@ def test_label_reads_back_to_the_same_kernel() -> None:
 
 
 def test_users_can_register_a_kernel() -> None:
-    register_kernel("test-cauchy2", lambda d, s: 1 / (1 + (d / s) ** 2), {"s": 1.0}, positive={"s"}, replace=True)
+    register_kernel(
+        "test-cauchy2", lambda d, s: 1 / (1 + (d / s) ** 2), {"s": 1.0}, positive={"s"}, replace=True
+    )
     k = parse_kernel("test-cauchy2:s=2")
     assert k(np.array([2.0])) == pytest.approx([0.5])
     with pytest.raises(ConfigError, match="already registered"):

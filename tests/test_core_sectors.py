@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from pcavoid.core.sectors import (
+    BeamLayout,
     BinningPolicy,
     NoReturn,
     Reduction,
@@ -80,7 +81,7 @@ def test_no_return_switches_and_horizon() -> None:
     assert c.dropped_nan == 0 and c.dropped_out_of_range == 0
 
 
-def _layout(n_beams: int, fov: float = 180, width: float = 45):
+def _layout(n_beams: int, fov: float = 180, width: float = 45) -> tuple[SectorGrid, BeamLayout]:
     grid = SectorGrid.from_degrees(fov, width)
     inc = math.radians(fov) / n_beams
     angles = beam_angles(-math.radians(fov) / 2 + inc / 2, inc, n_beams)
@@ -88,7 +89,7 @@ def _layout(n_beams: int, fov: float = 180, width: float = 45):
 
 
 def test_sector_range_is_the_smallest_valid_beam() -> None:
-    grid, layout = _layout(8)
+    _, layout = _layout(8)
     cleaned = np.array([[3.0, 2.0, np.nan, 4.0, 5.0, 5.0, np.nan, np.nan]])
     r, known = sector_ranges(cleaned, layout, BinningPolicy(), horizon=10.0)
     assert r.tolist() == [[2.0, 4.0, 5.0, 0.0]]
@@ -96,7 +97,7 @@ def test_sector_range_is_the_smallest_valid_beam() -> None:
 
 
 def test_unknown_sector_free_and_other_reductions() -> None:
-    grid, layout = _layout(8)
+    _, layout = _layout(8)
     cleaned = np.array([[3.0, 2.0, 1.0, 4.0, 5.0, 6.0, np.nan, np.nan]])
     r, _ = sector_ranges(cleaned, layout, BinningPolicy(unknown=Unknown.FREE), horizon=10.0)
     assert r.tolist() == [[2.0, 1.0, 5.0, 10.0]]

@@ -33,7 +33,9 @@ def _only(tmp: Path) -> Path:
     return path
 
 
-def _read(path: Path, topics: tuple[str, ...] = (), start: int | None = None, stop: int | None = None) -> list[Scan]:
+def _read(
+    path: Path, topics: tuple[str, ...] = (), start: int | None = None, stop: int | None = None
+) -> list[Scan]:
     with open_log(path) as reader:
         return list(iter_scans(reader, select_topics(reader, topics), start, stop))
 
@@ -44,7 +46,7 @@ def test_round_trip_through_each_format(tmp_path: Path, kind: str) -> None:
     WRITERS[kind](tmp_path, written)
     read = _read(_only(tmp_path))
     assert len(read) == 25
-    for a, b in zip(written, read):
+    for a, b in zip(written, read, strict=True):
         assert (a.topic, a.time_ns, a.stamp_ns, a.frame_id) == (b.topic, b.time_ns, b.stamp_ns, b.frame_id)
         assert np.float32(a.angle_min) == np.float32(b.angle_min)
         assert np.float32(a.angle_increment) == np.float32(b.angle_increment)
@@ -178,7 +180,7 @@ def test_files_that_are_not_logs_get_one_clear_sentence(tmp_path: Path, content:
 def test_missing_and_folder_without_metadata(tmp_path: Path) -> None:
     with pytest.raises(LogError, match="no such file"):
         open_log(tmp_path / "nope.mcap")
-    with pytest.raises(LogError, match="without metadata.yaml"):
+    with pytest.raises(LogError, match=r"without metadata\.yaml"):
         open_log(tmp_path)
 
 

@@ -324,9 +324,7 @@ def test_hand_made_records(tmp_path: Path) -> None:
         fields(compression=b"none", op=b"\x05", size=struct.pack("<I", len(chunk_body))),
         chunk_body,
     )
-    strange_chunk = record(
-        fields(compression=b"zstd", op=b"\x05", size=struct.pack("<I", 3)), b"abc"
-    )
+    strange_chunk = record(fields(compression=b"zstd", op=b"\x05", size=struct.pack("<I", 3)), b"abc")
     no_equals = struct.pack("<I", 5) + b"opXXX"
     bag = (
         MAGIC
@@ -359,9 +357,7 @@ def test_hand_made_records(tmp_path: Path) -> None:
 def test_record_running_past_chunk_end(tmp_path: Path) -> None:
     inner = record(fields(conn=struct.pack("<I", 0), op=b"\x07", topic=b"/t"), fields(type=b"a/B"))
     inner += struct.pack("<I", 1000) + b"short"
-    chunk = record(
-        fields(compression=b"none", op=b"\x05", size=struct.pack("<I", len(inner))), inner
-    )
+    chunk = record(fields(compression=b"none", op=b"\x05", size=struct.pack("<I", len(inner))), inner)
     path = tmp_path / "x.bag"
     path.write_bytes(MAGIC + chunk)
     reader = Ros1SalvageReader(path)

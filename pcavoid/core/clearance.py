@@ -31,7 +31,9 @@ def clearance(
     a = np.asarray(alpha, dtype=np.float64)
     b = np.asarray(beta, dtype=np.float64)
     if a.shape != b.shape or a.ndim > 1:
-        raise ValueError(f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}")
+        raise ValueError(
+            f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
+        )
     cos = np.abs(np.cos(np.asarray(centers, dtype=np.float64)))
     if a.ndim == 1:
         a = a.reshape((-1,) + (1,) * r.ndim)
@@ -40,4 +42,5 @@ def clearance(
         weight = np.power(r, a) * np.power(cos, b)
     weight = np.where(r > 0, weight, 0.0)
     total = weight.sum(axis=-1, keepdims=True)
-    return np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+    p: FloatArray = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+    return p

@@ -64,7 +64,7 @@ def register_kernel(
 
 
 def _greedy(d: FloatArray) -> FloatArray:
-    return (d == 0).astype(np.float64)
+    return np.where(d == 0, 1.0, 0.0)
 
 
 def _gaussian(d: FloatArray, w: float) -> FloatArray:
@@ -134,9 +134,13 @@ class Kernel:
         for key, value in full.items():
             if not math.isfinite(value) or value < 0 or (key in kt.positive and value == 0):
                 need = "> 0" if key in kt.positive else ">= 0"
-                raise ConfigError(f"kernel {self.name!r}: {key} must be a finite number {need}, got {value:g}")
+                raise ConfigError(
+                    f"kernel {self.name!r}: {key} must be a finite number {need}, got {value:g}"
+                )
         if not (self.radius >= 0) or (math.isfinite(self.radius) and self.radius != int(self.radius)):
-            raise ConfigError(f"kernel {self.name!r}: radius must be a whole number >= 0 or inf, got {self.radius}")
+            raise ConfigError(
+                f"kernel {self.name!r}: radius must be a whole number >= 0 or inf, got {self.radius}"
+            )
         object.__setattr__(self, "params", tuple(sorted(full.items())))
 
     @property
@@ -157,9 +161,9 @@ class Kernel:
         dist = np.abs(np.asarray(d, dtype=np.float64))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             w = np.asarray(self.type.fn(dist, **dict(self.params)), dtype=np.float64)
-        w = np.broadcast_to(w, dist.shape).copy()
-        w[dist > self.radius] = 0.0
-        return w
+        out: FloatArray = np.broadcast_to(w, dist.shape).copy()
+        out[dist > self.radius] = 0.0
+        return out
 
     def weights(self, n: int) -> FloatArray:
         """``G(0), G(1), ..., G(n - 1)``: the weights a view of ``n`` sectors can use."""
@@ -182,7 +186,9 @@ def parse_kernel(spec: str) -> Kernel:
             try:
                 value = float(raw)
             except ValueError:
-                raise ConfigError(f"kernel spec {spec!r}: {key} must be a number, got {raw.strip()!r}") from None
+                raise ConfigError(
+                    f"kernel spec {spec!r}: {key} must be a number, got {raw.strip()!r}"
+                ) from None
             if key in seen:
                 raise ConfigError(f"kernel spec {spec!r}: {key} is given twice")
             seen.add(key)

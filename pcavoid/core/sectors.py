@@ -92,7 +92,7 @@ class SectorGrid:
     @property
     def centers(self) -> FloatArray:
         """Sector centres ``theta_i`` relative to the reference direction, shape (n,), radians."""
-        return -self.fov / 2 + (np.arange(self.n) + 0.5) * self.width
+        return -self.fov / 2 + (np.arange(self.n, dtype=np.float64) + 0.5) * self.width
 
     def sector_of(self, angles: FloatArray) -> IntArray:
         """Sector index of each angle (robot frame, radians); -1 outside the field of view."""

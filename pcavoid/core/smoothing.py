@@ -21,7 +21,9 @@ class Edge(str, Enum):
     WRAP = "wrap"  # a full 360 deg view is a circle
 
 
-def kernel_matrix(kernel: Kernel, n: int, edge: Edge = Edge.TRUNCATE, *, full_circle: bool = False) -> FloatArray:
+def kernel_matrix(
+    kernel: Kernel, n: int, edge: Edge = Edge.TRUNCATE, *, full_circle: bool = False
+) -> FloatArray:
     """The (n, n) matrix ``M`` with ``Q = P @ M`` (before normalising Q to sum 1).
 
     ``M[x, i] = G(|x - i|)`` with distance in sectors (circular under ``wrap``), so that
@@ -43,4 +45,5 @@ def smooth(p: FloatArray, matrix: FloatArray) -> FloatArray:
     """Q for P of shape (..., n): ``P @ matrix``, normalised to sum 1 (all zero stays zero)."""
     q = np.asarray(p, dtype=np.float64) @ matrix
     total = q.sum(axis=-1, keepdims=True)
-    return np.divide(q, total, out=np.zeros_like(q), where=total > 0)
+    out: FloatArray = np.divide(q, total, out=np.zeros_like(q), where=total > 0)
+    return out

@@ -61,7 +61,12 @@ class ScanStats:
 
     @property
     def rate_hz(self) -> float:
-        if self.messages < 2 or self.first_ns is None or self.last_ns is None or self.last_ns == self.first_ns:
+        if (
+            self.messages < 2
+            or self.first_ns is None
+            or self.last_ns is None
+            or self.last_ns == self.first_ns
+        ):
             return math.nan
         return (self.messages - 1) / ((self.last_ns - self.first_ns) * 1e-9)
 

@@ -65,7 +65,9 @@ class SummaryAccumulator:
                     topic=self.topic,
                     frames=self.frames,
                     blocked=int(self.blocked[i]),
-                    mean_abs_heading_deg=float(np.degrees(self.abs_heading_sum[i] / count)) if count else float("nan"),
+                    mean_abs_heading_deg=float(np.degrees(self.abs_heading_sum[i] / count))
+                    if count
+                    else float("nan"),
                     switches=int(self.switches[i]),
                     agreement=float(self.agree[i] / self.frames) if self.frames else float("nan"),
                 )

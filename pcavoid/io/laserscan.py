@@ -148,7 +148,9 @@ def is_standard(msgdef: str, encoding: str, digest: str = "") -> bool:
         return False
 
 
-def make_decoder(msgtype: str, msgdef: str, encoding: str, digest: str = "") -> Callable[[bytes | memoryview], Fields]:
+def make_decoder(
+    msgtype: str, msgdef: str, encoding: str, digest: str = ""
+) -> Callable[[bytes | memoryview], Fields]:
     """A decoder for one connection: the fast path when the definition is standard."""
     if encoding not in ("cdr", "ros1"):
         raise DecodeError(f"message encoding {encoding!r} is not supported (expected cdr or ros1)")

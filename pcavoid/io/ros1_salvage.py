@@ -59,9 +59,7 @@ OP_IDXDATA = 0x04
 OP_CHUNK = 0x05
 OP_CHUNKINFO = 0x06
 OP_CONNECTION = 0x07
-_KNOWN_OPS = frozenset(
-    {OP_MSGDATA, OP_BAGHEADER, OP_IDXDATA, OP_CHUNK, OP_CHUNKINFO, OP_CONNECTION}
-)
+_KNOWN_OPS = frozenset({OP_MSGDATA, OP_BAGHEADER, OP_IDXDATA, OP_CHUNK, OP_CHUNKINFO, OP_CONNECTION})
 
 #: Largest record header believed. Real headers hold a few short fields (< 1 KiB); a longer
 #: one means the reader is not at a record boundary any more.
@@ -410,9 +408,7 @@ class Ros1SalvageReader:
             report.note(CONFLICTING_CONNECTION)
         return None
 
-    def _index_end(
-        self, f: BinaryIO, head: _Head, op: int, size: int, report: SalvageReport
-    ) -> int:
+    def _index_end(self, f: BinaryIO, head: _Head, op: int, size: int, report: SalvageReport) -> int:
         """Where the record after an index-data or chunk-info record starts.
 
         Some writers declare a ``data_len`` that disagrees with the ``count`` entries they
@@ -428,9 +424,7 @@ class Ros1SalvageReader:
         if written == head.data_len:
             return head.end
         report.note(DAMAGED_INDEX)
-        if self._plausible(f, head.end, size) or not self._plausible(
-            f, head.data_pos + written, size
-        ):
+        if self._plausible(f, head.end, size) or not self._plausible(f, head.data_pos + written, size):
             return head.end
         return head.data_pos + written
 

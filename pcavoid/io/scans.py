@@ -42,7 +42,9 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
         kinds = ", ".join(f"{t.name} ({t.msgtype})" for t in reader.topics[:8]) or "no topics at all"
         raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds})")
     if len(scans) > 1:
-        raise TopicError(f"{reader.path}: the log has {len(scans)} scan topics; choose one with --topic: {names}")
+        raise TopicError(
+            f"{reader.path}: the log has {len(scans)} scan topics; choose one with --topic: {names}"
+        )
     return scans
 
 
@@ -76,7 +78,9 @@ def iter_scans(
             continue
         _stamp, _frame, amin, ainc, _rmin, rmax, _ranges = fields
         if not (ainc != 0.0 and isfinite(ainc) and isfinite(amin) and isfinite(rmax)):
-            problems.add(f"scans on {raw.channel.topic} with unusable geometry (angle_increment 0 or not finite)")
+            problems.add(
+                f"scans on {raw.channel.topic} with unusable geometry (angle_increment 0 or not finite)"
+            )
             continue
         yield Scan(raw.channel.topic, raw.time_ns, *fields)
 

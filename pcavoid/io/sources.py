@@ -192,7 +192,7 @@ class McapLog:
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
         channels = self._channels
-        window: dict[str, int] = {}
+        window: dict[str, Any] = {}
         if start is not None:
             window["starting_at" if _MCAP_NEW_WINDOW else "start_time"] = start
         if stop is not None:
@@ -345,14 +345,16 @@ def _sniff(path: Path) -> str:
         return "mcap"
     if head.startswith(ROS1_MAGIC):
         return "ros1"
-    if head.startswith(b"#ROSRECORD V") or head.startswith(b"#ROSBAG V"):
+    if head.startswith((b"#ROSRECORD V", b"#ROSBAG V")):
         version = head.split(b"V", 1)[1].split(b"\n", 1)[0].decode("ascii", "replace")
         raise LogError(f"{path}: ROS 1 bag format version {version} is not supported (only 2.0 is)")
     if head.startswith(SQLITE_MAGIC):
         if (path.parent / "metadata.yaml").exists():
             return "ros2-file"
         raise LogError(f"{path}: an sqlite3 file without metadata.yaml beside it; pass the ROS 2 bag folder")
-    raise LogError(f"{path}: not a log pcavoid can read (expected an MCAP file, a ROS 1 bag or a ROS 2 bag folder)")
+    raise LogError(
+        f"{path}: not a log pcavoid can read (expected an MCAP file, a ROS 1 bag or a ROS 2 bag folder)"
+    )
 
 
 #: Format name -> opener. A new format is one new entry.

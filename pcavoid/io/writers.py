@@ -57,7 +57,9 @@ class LaserScanSerializer:
             range_min=scan.range_min,
             range_max=scan.range_max,
             ranges=np.asarray(scan.ranges, dtype=np.float32),
-            intensities=np.zeros(0, np.float32) if intensities is None else np.asarray(intensities, np.float32),
+            intensities=np.zeros(0, np.float32)
+            if intensities is None
+            else np.asarray(intensities, np.float32),
         )
         if self.encoding == "ros1":
             return bytes(self.store.serialize_ros1(msg, LASERSCAN))
@@ -76,23 +78,29 @@ def write_mcap(
     from mcap.writer import CompressionType, Writer
 
     ser = LaserScanSerializer(encoding)
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
+        compression
+    ]
     count = 0
     with Path(path).open("wb") as f:
         writer = Writer(f, compression=comp, chunk_size=chunk_size)
         writer.start(profile="ros1" if encoding == "ros1" else "ros2", library="pcavoid")
         schema_name = "sensor_msgs/LaserScan" if encoding == "ros1" else LASERSCAN
         schema = writer.register_schema(
-            name=schema_name, encoding="ros1msg" if encoding == "ros1" else "ros2msg", data=ser.msgdef.encode()
+            name=schema_name,
+            encoding="ros1msg" if encoding == "ros1" else "ros2msg",
+            data=ser.msgdef.encode(),
         )
         channels: dict[str, int] = {}
         for scan in scans:
             cid = channels.get(scan.topic)
             if cid is None:
                 cid = channels[scan.topic] = writer.register_channel(scan.topic, encoding, schema)
-            writer.add_message(cid, log_time=scan.time_ns, data=ser(scan), publish_time=scan.time_ns, sequence=count)
+            writer.add_message(
+                cid, log_time=scan.time_ns, data=ser(scan), publish_time=scan.time_ns, sequence=count
+            )
             count += 1
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]
     return count
 
 

@@ -88,7 +88,9 @@ debug_option = click.option(
 )
 
 
-def _float_list(name: str, minimum: float | None = 0.0) -> Callable[[click.Context, click.Parameter, str], list[float]]:
+def _float_list(
+    name: str, minimum: float | None = 0.0
+) -> Callable[[click.Context, click.Parameter, str], list[float]]:
     def convert(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
         out = []
         for item in str(value).split(","):
@@ -96,7 +98,9 @@ def _float_list(name: str, minimum: float | None = 0.0) -> Callable[[click.Conte
             try:
                 x = float(item)
             except ValueError:
-                raise click.BadParameter(f"{item!r} is not a number (expected a comma list like 0.5,1,2)") from None
+                raise click.BadParameter(
+                    f"{item!r} is not a number (expected a comma list like 0.5,1,2)"
+                ) from None
             if not math.isfinite(x) or (minimum is not None and x < minimum):
                 raise click.BadParameter(f"{item!r}: {name} must be a finite number >= {minimum:g}")
             out.append(x)
@@ -118,10 +122,18 @@ def replay_options(f: F) -> F:
             "every kernel takes radius=N (default 4, 'inf' for none).",
         ),
         click.option(
-            "--alpha", default="1", show_default=True, callback=_float_list("alpha"), help="Range exponent of eq. 1 (comma list)."
+            "--alpha",
+            default="1",
+            show_default=True,
+            callback=_float_list("alpha"),
+            help="Range exponent of eq. 1 (comma list).",
         ),
         click.option(
-            "--beta", default="1", show_default=True, callback=_float_list("beta"), help="Alignment exponent of eq. 1 (comma list)."
+            "--beta",
+            default="1",
+            show_default=True,
+            callback=_float_list("beta"),
+            help="Alignment exponent of eq. 1 (comma list).",
         ),
         click.option(
             "--sector-width",
@@ -131,9 +143,18 @@ def replay_options(f: F) -> F:
             callback=_float_list("sector width"),
             help="Sector width in degrees (comma list); must divide the field of view.",
         ),
-        click.option("--fov", type=float, default=180.0, show_default=True, help="Field of view about the heading, degrees."),
         click.option(
-            "--horizon", type=float, default=None, help="Cap on sector ranges, metres [default: each scan's range_max]."
+            "--fov",
+            type=float,
+            default=180.0,
+            show_default=True,
+            help="Field of view about the heading, degrees.",
+        ),
+        click.option(
+            "--horizon",
+            type=float,
+            default=None,
+            help="Cap on sector ranges, metres [default: each scan's range_max].",
         ),
         click.option(
             "--edge",
@@ -164,10 +185,23 @@ def replay_options(f: F) -> F:
             help="Also read NaN or 0 as 'no return' (free up to range_max), for drivers that write them.",
         ),
         click.option(
-            "--safety-distance", type=float, default=0.0, show_default=True, help="A chosen sector closer than this (m) is blocked."
+            "--safety-distance",
+            type=float,
+            default=0.0,
+            show_default=True,
+            help="A chosen sector closer than this (m) is blocked.",
         ),
-        click.option("--topic", "topics", multiple=True, help="Scan topic to replay (repeatable) [default: the only one]."),
-        click.option("--start", default=None, help="Window start: ns, epoch seconds (with a '.'), RFC 3339, or +SECONDS from log start."),
+        click.option(
+            "--topic",
+            "topics",
+            multiple=True,
+            help="Scan topic to replay (repeatable) [default: the only one].",
+        ),
+        click.option(
+            "--start",
+            default=None,
+            help="Window start: ns, epoch seconds (with a '.'), RFC 3339, or +SECONDS from log start.",
+        ),
         click.option("--end", default=None, help="Window end (exclusive), in the same forms as --start."),
     ]
     for decorator in reversed(decorators):
@@ -256,7 +290,14 @@ def info(log: Path) -> None:
 )
 @debug_option
 @handle_errors
-def replay(log: Path, output: Path | None, topics: tuple[str, ...], start: str | None, end: str | None, **options: Any) -> None:
+def replay(
+    log: Path,
+    output: Path | None,
+    topics: tuple[str, ...],
+    start: str | None,
+    end: str | None,
+    **options: Any,
+) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
 
     Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
@@ -276,12 +317,16 @@ def replay(log: Path, output: Path | None, topics: tuple[str, ...], start: str |
         rows = 0
     elif to_stdout:
         writer = DecisionWriter(click.get_text_stream("stdout"), "csv", configs)
-        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write])
+        outcome = run_replay(
+            log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write]
+        )
         rows = writer.rows
     else:
         with atomic_output(output) as stream:
             writer = DecisionWriter(stream, fmt, configs)
-            outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write])
+            outcome = run_replay(
+                log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write]
+            )
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
     click.echo(summary, err=to_stdout)

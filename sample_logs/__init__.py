@@ -1,0 +1,1 @@
+"""Sample logs and the script that makes them."""
