@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import Scan
+from pcavoid.core.records import ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
-from pcavoid.io.scans import iter_scans, select_topics
+from pcavoid.io.batching import Batcher
+from pcavoid.io.scans import select_topics
 from pcavoid.io.sources import LogReader, open_log
 from pcavoid.timespec import parse_time
 
@@ -52,7 +53,7 @@ class ReplayOutcome:
             share = (self.dropped_nan + self.dropped_out_of_range) / max(self.readings, 1)
             lines.append(
                 f"{self.path}: skipped {self.dropped_nan + self.dropped_out_of_range} of {self.readings} "
-                f"readings ({share:.1%}): {'; '.join(parts)}"
+                f"readings in the field of view ({share:.1%}): {'; '.join(parts)}"
             )
         return lines
 
@@ -66,17 +67,16 @@ def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tup
     return lo, hi
 
 
-def replay_scans(
-    scans: Iterable[Scan],
+def replay_batches(
+    batches: Iterable[ScanBatch],
     evaluator: Evaluator,
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),
-    batch_size: int = 512,
 ) -> Iterator[BatchResult]:
-    """Evaluate a scan stream, update ``outcome`` and feed ``sinks``; yields each batch result."""
+    """Evaluate a stream of batches, update ``outcome`` and feed ``sinks``; yields each result."""
     accumulators: dict[str, SummaryAccumulator] = {}
     n_cfg = len(evaluator.configs)
-    for result in evaluator.run(scans, batch_size):
+    for result in (evaluator.evaluate(b) for b in batches):
         topic = result.batch.topic
         acc = accumulators.get(topic)
         if acc is None:
@@ -122,8 +122,9 @@ def replay(
         chosen = select_topics(reader, topics)
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
-        scans = iter_scans(reader, chosen, lo, hi)
-        for _ in replay_scans(scans, evaluator, outcome, sinks, batch_size):
+        batcher = Batcher(chosen, reader.problems, batch_size)
+        batches = batcher.run(reader.messages([t.name for t in chosen], lo, hi))
+        for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)
     for name in outcome.topics:

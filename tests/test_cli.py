@@ -69,7 +69,7 @@ def test_replay_writes_one_row_per_frame_per_configuration(tmp_path: Path) -> No
         "replay", SAMPLES / "corridor.mcap", "--alpha", "1,2", "--sector-width", "5,10", "-o", out
     )
     assert code == 3  # the sample lidar drops a few NaN readings, and says so
-    assert "skipped 147 of 72000 readings" in err and "NaN" in err
+    assert "skipped 89 of 48000 readings in the field of view" in err and "NaN" in err
     table = rows(out)
     assert list(table[0]) == list(COLUMNS)
     assert len(table) == 200 * 2 * 2 * 2

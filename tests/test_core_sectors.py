@@ -61,6 +61,7 @@ def test_reference_direction_shifts_the_sectors() -> None:
 def test_rep117_special_values_and_limits() -> None:
     r = np.array([[1.0, np.inf, -np.inf, np.nan, 0.01, 20.0, 10.0, 0.0]], dtype=np.float32)
     c = clean_ranges(r, 0.05, 10.0, BinningPolicy())
+    assert c.values.dtype == np.float32
     out = c.values[0]
     assert out[0] == pytest.approx(1.0)
     assert out[1] == 10.0  # +inf: free up to range_max
@@ -77,8 +78,13 @@ def test_no_return_switches_and_horizon() -> None:
     r = np.array([[np.nan, 0.0, 8.0, np.inf]], dtype=np.float32)
     policy = BinningPolicy(horizon=5.0, no_return=frozenset({NoReturn.NAN, NoReturn.ZERO}))
     c = clean_ranges(r, 0.05, 10.0, policy)
-    assert c.values[0].tolist() == [5.0, 5.0, 5.0, 5.0]
+    assert c.values[0].tolist() == [10.0, 10.0, 8.0, 10.0]
     assert c.dropped_nan == 0 and c.dropped_out_of_range == 0
+    grid = SectorGrid.from_degrees(180, 45)
+    inc = math.pi / 4
+    layout = layout_beams(beam_angles(-math.pi / 2 + inc / 2, inc, 4), grid)
+    r_sec, _ = sector_ranges(c.values[:, layout.order], layout, policy, horizon=5.0)
+    assert r_sec.tolist() == [[5.0, 5.0, 5.0, 5.0]]
 
 
 def _layout(n_beams: int, fov: float = 180, width: float = 45) -> tuple[SectorGrid, BeamLayout]:
@@ -91,7 +97,7 @@ def _layout(n_beams: int, fov: float = 180, width: float = 45) -> tuple[SectorGr
 def test_sector_range_is_the_smallest_valid_beam() -> None:
     _, layout = _layout(8)
     cleaned = np.array([[3.0, 2.0, np.nan, 4.0, 5.0, 5.0, np.nan, np.nan]])
-    r, known = sector_ranges(cleaned, layout, BinningPolicy(), horizon=10.0)
+    r, known = sector_ranges(cleaned[:, layout.order], layout, BinningPolicy(), horizon=10.0)
     assert r.tolist() == [[2.0, 4.0, 5.0, 0.0]]
     assert known.tolist() == [[True, True, True, False]]
 
@@ -99,13 +105,17 @@ def test_sector_range_is_the_smallest_valid_beam() -> None:
 def test_unknown_sector_free_and_other_reductions() -> None:
     _, layout = _layout(8)
     cleaned = np.array([[3.0, 2.0, 1.0, 4.0, 5.0, 6.0, np.nan, np.nan]])
-    r, _ = sector_ranges(cleaned, layout, BinningPolicy(unknown=Unknown.FREE), horizon=10.0)
+    r, _ = sector_ranges(cleaned[:, layout.order], layout, BinningPolicy(unknown=Unknown.FREE), horizon=10.0)
     assert r.tolist() == [[2.0, 1.0, 5.0, 10.0]]
-    r, _ = sector_ranges(cleaned, layout, BinningPolicy(reduction=Reduction.MEAN), horizon=10.0)
+    r, _ = sector_ranges(
+        cleaned[:, layout.order], layout, BinningPolicy(reduction=Reduction.MEAN), horizon=10.0
+    )
     assert r.tolist() == [[2.5, 2.5, 5.5, 0.0]]
     _, layout3 = _layout(12)
     cleaned3 = np.array([[1.0, 9.0, 2.0, 4.0, 4.0, np.nan, 1, 1, 1, 2, 2, 2]])
-    r, _ = sector_ranges(cleaned3, layout3, BinningPolicy(reduction=Reduction.MEDIAN), horizon=10.0)
+    r, _ = sector_ranges(
+        cleaned3[:, layout3.order], layout3, BinningPolicy(reduction=Reduction.MEDIAN), horizon=10.0
+    )
     assert r.tolist() == [[2.0, 4.0, 1.0, 2.0]]
 
 
@@ -115,6 +125,6 @@ def test_negative_increment_gives_the_same_sectors_reversed_order() -> None:
     fwd = layout_beams(beam_angles(-math.pi / 2 + inc / 2, inc, 8), grid)
     rev = layout_beams(beam_angles(math.pi / 2 - inc / 2, -inc, 8), grid)
     values = np.arange(1.0, 9.0)[None, :]
-    r1, _ = sector_ranges(values, fwd, BinningPolicy(), 10.0)
-    r2, _ = sector_ranges(values[:, ::-1].copy(), rev, BinningPolicy(), 10.0)
+    r1, _ = sector_ranges(values[:, fwd.order], fwd, BinningPolicy(), 10.0)
+    r2, _ = sector_ranges(values[:, ::-1][:, rev.order], rev, BinningPolicy(), 10.0)
     assert r1.tolist() == r2.tolist() == [[1.0, 3.0, 5.0, 7.0]]

@@ -104,7 +104,7 @@ class BatchResult:
     r_chosen: FloatArray
     greedy_sector: NDArray[np.intp]
     unknown_sectors: NDArray[np.int64]  # (W, F): sectors without a valid beam, per width
-    readings: int  # beams in the batch
+    readings: int  # beams inside the field of view, over the batch
     dropped_nan: int  # NaN readings dropped (not read as "no return")
     dropped_out_of_range: int  # finite readings outside [range_min, range_max]
 
@@ -188,13 +188,18 @@ class Evaluator:
     def evaluate(self, batch: ScanBatch) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``."""
         policy = self.settings.binning
-        cleaned = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy)
         horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
         frames = len(batch)
         per_group: list[tuple[Decisions, Decisions, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
+        dropped_nan = dropped_range = 0
         for gi, group in enumerate(self._groups):
-            r, known = sector_ranges(cleaned.values, self._layout(batch, group), policy, horizon)
+            layout = self._layout(batch, group)
+            # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
+            cleaned = clean_ranges(batch.ranges[:, layout.order], batch.range_min, batch.range_max, policy)
+            if gi == 0:  # every group has the same field of view, hence the same beams
+                dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
+            r, known = sector_ranges(cleaned.values, layout, policy, horizon)
             unknown[gi] = (~known).sum(axis=1)
             alphas = np.array([a for a, _ in group.ab])
             betas = np.array([b for _, b in group.ab])
@@ -227,9 +232,9 @@ class Evaluator:
             r_chosen=np.stack(r_ch),
             greedy_sector=np.stack(greedy_s),
             unknown_sectors=unknown,
-            readings=int(batch.ranges.size),
-            dropped_nan=cleaned.dropped_nan,
-            dropped_out_of_range=cleaned.dropped_out_of_range,
+            readings=int(self._layout(batch, self._groups[0]).order.size * frames),
+            dropped_nan=dropped_nan,
+            dropped_out_of_range=dropped_range,
         )
 
     def detail(self, batch: ScanBatch, row: int, config_index: int) -> FrameDetail:
@@ -238,10 +243,11 @@ class Evaluator:
         gi, _, ki = self._where[config_index]
         group = self._groups[gi]
         policy = self.settings.binning
-        one = batch.ranges[row : row + 1]
+        layout = self._layout(batch, group)
+        one = batch.ranges[row : row + 1, layout.order]
         cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
         horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
-        r, known = sector_ranges(cleaned.values, self._layout(batch, group), policy, horizon)
+        r, known = sector_ranges(cleaned.values, layout, policy, horizon)
         p = clearance(r[0], group.grid.centers, cfg.alpha, cfg.beta)
         q = smooth(p, group.matrices[ki])
         dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)

@@ -130,15 +130,19 @@ class BinningPolicy:
 
 @dataclass(frozen=True)
 class BeamLayout:
-    """Where the beams of one scan geometry fall, precomputed once per geometry.
+    """Where the beams of one scan geometry fall in one grid, precomputed once per geometry.
 
-    ``index`` has shape ``(n, m)``: for sector ``i`` the beam indices it holds, padded with ``B``
-    (one past the last beam), which :func:`sector_ranges` points at an always-invalid column.
+    ``order`` lists the beams inside the field of view grouped by sector (ascending); the
+    beams of sector ``present[j]`` are ``order[starts[j]:starts[j + 1]]``. Gathering a scan by
+    ``order`` makes every sector a contiguous run, so one ``reduceat`` reduces all of them.
     """
 
     n_beams: int
-    index: IntArray
-    counts: IntArray
+    n_sectors: int
+    order: IntArray  # (M,) beam indices
+    starts: IntArray  # (K,) offsets into order of the K sectors that hold beams
+    present: IntArray  # (K,) their sector indices
+    counts: IntArray  # (n,) beams per sector
 
 
 def beam_angles(angle_min: float, angle_increment: float, n_beams: int, yaw: float = 0.0) -> FloatArray:
@@ -150,22 +154,18 @@ def layout_beams(angles: FloatArray, grid: SectorGrid) -> BeamLayout:
     """Group beams (angles in the robot frame, radians, shape (B,)) by sector of ``grid``."""
     n_beams = int(angles.shape[0])
     sec = grid.sector_of(angles)
-    counts = np.bincount(sec[sec >= 0], minlength=grid.n).astype(np.intp)
-    m = max(int(counts.max(initial=0)), 1)
-    index = np.full((grid.n, m), n_beams, dtype=np.intp)
     inside = np.flatnonzero(sec >= 0)
-    order = inside[np.argsort(sec[inside], kind="stable")]
-    sorted_sec = sec[order]
-    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
-    slot = np.arange(order.size) - starts[sorted_sec]
-    index[sorted_sec, slot] = order
-    return BeamLayout(n_beams=n_beams, index=index, counts=counts)
+    order = inside[np.argsort(sec[inside], kind="stable")].astype(np.intp)
+    counts = np.bincount(sec[inside], minlength=grid.n).astype(np.intp)
+    present = np.flatnonzero(counts).astype(np.intp)
+    starts = (np.cumsum(counts) - counts)[present].astype(np.intp)
+    return BeamLayout(n_beams, grid.n, order, starts, present, counts)
 
 
 class Cleaned(NamedTuple):
     """Beams after REP 117 and the range limits, with what was dropped (counts over the batch)."""
 
-    values: FloatArray  # shape of the input, metres; NaN = dropped
+    values: NDArray[np.float32]  # shape of the input, metres; NaN = dropped
     dropped_nan: int
     dropped_out_of_range: int
 
@@ -180,60 +180,79 @@ def clean_ranges(
 
     ``+inf`` (and the readings named in ``policy.no_return``) mean free up to ``range_max``;
     ``-inf`` means an obstacle too close to measure (0); NaN and finite readings outside
-    ``[range_min, range_max]`` are dropped. The result is capped at the horizon.
+    ``[range_min, range_max]`` are dropped. Values are float32 (the precision of LaserScan) and
+    not yet capped at the horizon (:func:`sector_ranges` does that).
     """
-    r = np.asarray(ranges, dtype=np.float64)
-    rmin = float(range_min)
-    rmax = float(range_max)
-    inside = (r >= rmin) & (r <= rmax)
-    out = np.where(inside, r, np.nan)
-    out[r == np.inf] = rmax
-    out[r == -np.inf] = 0.0
-    nan = np.isnan(r)
-    if NoReturn.NAN in policy.no_return:
-        out[nan] = rmax
+    v = np.array(ranges, dtype=np.float32, copy=True)
+    rmin, rmax = np.float32(range_min), np.float32(range_max)
+    nan = np.isnan(v)
+    n_nan = int(np.count_nonzero(nan))
+    bad = ~((v >= rmin) & (v <= rmax))  # NaN, +-inf and out of range
+    n_bad = int(np.count_nonzero(bad))
+    if n_bad == 0:
+        return Cleaned(v, 0, 0)
+    isinf = np.isinf(v)
+    n_inf = int(np.count_nonzero(isinf))
+    zero = v == 0 if NoReturn.ZERO in policy.no_return else None
+    n_zero_free = int(np.count_nonzero(zero & bad)) if zero is not None else 0
+    if n_inf:
+        posinf = isinf & (v > 0)
+        neginf = isinf & (v < 0)
+    v[bad] = np.nan
+    if n_inf:
+        v[posinf] = rmax
+        v[neginf] = 0.0
+    if NoReturn.NAN in policy.no_return and n_nan:
+        v[nan] = rmax
         dropped_nan = 0
     else:
-        dropped_nan = int(nan.sum())
-    if NoReturn.ZERO in policy.no_return:
-        out[r == 0.0] = rmax
-    dropped = int(np.isnan(out).sum()) - dropped_nan
-    horizon = rmax if policy.horizon is None else policy.horizon
-    np.minimum(out, horizon, out=out)
-    return Cleaned(out, dropped_nan, dropped)
+        dropped_nan = n_nan
+    if zero is not None and n_zero_free:
+        v[zero] = rmax
+    return Cleaned(v, dropped_nan, n_bad - n_nan - n_inf - n_zero_free)
 
 
 def sector_ranges(
-    cleaned: FloatArray,
+    cleaned: NDArray[np.floating],
     layout: BeamLayout,
     policy: BinningPolicy,
     horizon: float,
 ) -> tuple[FloatArray, BoolArray]:
-    """Reduce cleaned beams (shape (F, B), NaN = invalid) to sector ranges.
+    """Reduce beams to sector ranges.
+
+    Args:
+        cleaned: beams already gathered by ``layout.order`` and cleaned, shape (F, M), NaN = invalid.
+        layout: the beam layout of the scans' geometry in the grid.
+        policy: the reduction and the unknown-sector rule.
+        horizon: cap on every sector range, metres.
 
     Returns ``(R, known)``, both shape (F, n): ``R`` in metres after the unknown-sector rule,
     ``known`` True where at least one valid beam touched the sector.
     """
-    if cleaned.ndim != 2 or cleaned.shape[1] != layout.n_beams:
-        raise ValueError(f"expected ranges of shape (F, {layout.n_beams}), got {cleaned.shape}")
+    if cleaned.ndim != 2 or cleaned.shape[1] != layout.order.size:
+        raise ValueError(f"expected beams of shape (F, {layout.order.size}), got {cleaned.shape}")
     frames = cleaned.shape[0]
-    padded = np.empty((frames, layout.n_beams + 1), dtype=np.float64)
-    padded[:, :-1] = cleaned
-    padded[:, -1] = np.nan
-    vals = padded[:, layout.index]  # (F, n, m)
-    valid = ~np.isnan(vals)
-    count = valid.sum(axis=2)
-    known = count > 0
-    if policy.reduction is Reduction.MIN:
-        r = np.where(valid, vals, np.inf).min(axis=2)
-    elif policy.reduction is Reduction.MEAN:
-        r = np.where(valid, vals, 0.0).sum(axis=2) / np.maximum(count, 1)
-    else:
-        srt = np.sort(np.where(valid, vals, np.inf), axis=2)  # invalid last
-        lo = np.maximum((count - 1) // 2, 0)[..., None]
-        hi = np.maximum(count // 2, 0)[..., None]
-        hi = np.minimum(hi, srt.shape[2] - 1)
-        r = 0.5 * (np.take_along_axis(srt, lo, 2) + np.take_along_axis(srt, hi, 2))[..., 0]
+    r = np.full((frames, layout.n_sectors), np.nan)
+    if layout.present.size:
+        if policy.reduction is Reduction.MIN:
+            r[:, layout.present] = np.fmin.reduceat(cleaned, layout.starts, axis=1)
+        elif policy.reduction is Reduction.MEAN:
+            capped = np.minimum(cleaned, np.float32(horizon))
+            valid = ~np.isnan(capped)
+            total = np.add.reduceat(np.where(valid, capped, 0.0), layout.starts, axis=1, dtype=np.float64)
+            count = np.add.reduceat(valid, layout.starts, axis=1, dtype=np.int64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r[:, layout.present] = total / count
+        else:
+            capped = np.minimum(cleaned, np.float32(horizon)).astype(np.float64)
+            ends = np.append(layout.starts[1:], cleaned.shape[1])
+            for sector, lo, hi in zip(layout.present, layout.starts, ends, strict=True):
+                block = capped[:, lo:hi]
+                ok = ~np.isnan(block).all(axis=1)
+                if ok.any():
+                    r[ok, sector] = np.nanmedian(block[ok], axis=1)
+    known = ~np.isnan(r)
+    np.minimum(r, horizon, out=r)
     fill = horizon if policy.unknown is Unknown.FREE else 0.0
-    r = np.where(known, r, fill)
+    r[~known] = fill
     return r, known

@@ -1,0 +1,202 @@
+"""Raw LaserScan payloads straight to :class:`ScanBatch` arrays, without a Python object per scan.
+
+Consecutive messages of a standard LaserScan connection with the same payload length and the
+same geometry (frame, beam count, angles, limits) sit at the same offsets. Joined, they form a
+2D byte array whose columns *are* the fields: the ranges of a whole batch are one strided numpy
+view. Anything else (another definition, a geometry change) goes through the per-message
+decoder, so the result is the same either way; the tests compare the two.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from math import isfinite
+
+import numpy as np
+
+from pcavoid.core.records import Scan, ScanBatch, batch_scans
+from pcavoid.errors import DecodeError
+from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder
+from pcavoid.io.sources import Channel, RawMessage, ReadProblems, TopicInfo
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Byte offsets of one payload layout (from decoding its first message)."""
+
+    length: int
+    stamp: tuple[int, int]  # offsets of sec, nanosec
+    key: np.ndarray  # byte offsets that must match for one geometry: frame_id, angles, limits, beams
+    geo: tuple[int, int, int, int]  # offsets of angle_min, angle_increment, range_min, range_max
+    ranges: int  # offset of the first range
+    beams: int
+    little: bool
+    ros1: bool
+
+
+def _layout(data: bytes | memoryview, ros1: bool) -> _Layout:
+    if ros1:
+        flen = int.from_bytes(data[12:16], "little")
+        body = 16 + flen
+        return _Layout(
+            len(data), (4, 8), _key(body), _geo(body), body + 32, _beams(data, body, True), True, True
+        )
+    little = data[1] == 1
+    flen = int.from_bytes(data[12:16], "little" if little else "big")
+    body = 4 + ((16 + flen - 4 + 3) & ~3)
+    return _Layout(
+        len(data), (4, 8), _key(body), _geo(body), body + 32, _beams(data, body, little), little, False
+    )
+
+
+def _key(body: int) -> np.ndarray:
+    # frame_id (length and text), angle_min, angle_increment, range_min, range_max, beam count;
+    # not angle_max, time_increment or scan_time, which drivers may jitter.
+    parts = [np.arange(12, body), np.arange(body, body + 4), np.arange(body + 8, body + 12)]
+    parts.append(np.arange(body + 20, body + 32))
+    return np.concatenate(parts)
+
+
+def _geo(body: int) -> tuple[int, int, int, int]:
+    return (body, body + 8, body + 20, body + 24)
+
+
+def _beams(data: bytes | memoryview, body: int, little: bool) -> int:
+    return int.from_bytes(data[body + 28 : body + 32], "little" if little else "big")
+
+
+@dataclass
+class _Pending:
+    channel: Channel
+    length: int
+    times: list[int] = field(default_factory=list)
+    payloads: list[bytes | memoryview] = field(default_factory=list)
+
+
+class Batcher:
+    """Turns the raw messages of LaserScan topics into batches of one topic and one geometry.
+
+    ``frame`` numbers count the scans of each topic from 0, in log-time order. Messages that do
+    not decode, or whose geometry is unusable, are skipped and counted in ``problems``.
+    """
+
+    def __init__(self, topics: Sequence[TopicInfo], problems: ReadProblems, max_frames: int = 512) -> None:
+        self.max_frames = max_frames
+        self.problems = problems
+        self._fast: dict[int, bool] = {}
+        self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
+        for ch in (c for t in topics for c in t.channels):
+            decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+            self._decoders[ch.key] = decoder
+            self._fast[ch.key] = decoder in (decode_cdr_fast, decode_ros1_fast)
+        self._pending: dict[str, _Pending] = {}
+        self._frames: dict[str, int] = {}
+
+    def run(self, messages: Iterable[RawMessage]) -> Iterator[ScanBatch]:
+        pending = self._pending
+        fast = self._fast
+        for channel, time_ns, data in messages:
+            key = channel.key
+            if key not in fast:
+                continue
+            p = pending.get(channel.topic)
+            if p is not None and (p.channel.key != key or len(data) != p.length):
+                yield from self._flush(p)
+                p = None
+            if p is None:
+                p = pending[channel.topic] = _Pending(channel, len(data))
+            p.times.append(time_ns)
+            p.payloads.append(data)
+            if len(p.payloads) >= self.max_frames:
+                yield from self._flush(p)
+        for p in list(pending.values()):
+            yield from self._flush(p)
+
+    def _flush(self, p: _Pending) -> Iterator[ScanBatch]:
+        self._pending.pop(p.channel.topic, None)
+        if not p.payloads:
+            return
+        if self._fast[p.channel.key]:
+            yield from self._flush_fast(p.channel, p.times, p.payloads)
+        else:
+            yield from self._flush_slow(p.channel, p.times, p.payloads)
+
+    def _flush_slow(
+        self, channel: Channel, times: list[int], payloads: list[bytes | memoryview]
+    ) -> Iterator[ScanBatch]:
+        decode = self._decoders[channel.key]
+        scans: list[Scan] = []
+        for t, data in zip(times, payloads, strict=True):
+            try:
+                fields = decode(data)
+            except DecodeError:
+                self.problems.add(f"messages on {channel.topic} that do not decode as LaserScan")
+                continue
+            if not _usable(fields.angle_min, fields.angle_increment, fields.range_max):
+                self._unusable(channel, 1)
+                continue
+            scans.append(Scan(channel.topic, t, *fields))
+        for batch in batch_scans(scans, self.max_frames):
+            yield self._renumber(batch)
+
+    def _flush_fast(
+        self, channel: Channel, times: list[int], payloads: list[bytes | memoryview]
+    ) -> Iterator[ScanBatch]:
+        try:
+            first = self._decoders[channel.key](payloads[0])
+        except DecodeError:
+            yield from self._flush_slow(channel, times, payloads)
+            return
+        lay = _layout(payloads[0], channel.encoding == "ros1")
+        if lay.ranges + 4 * lay.beams > lay.length:
+            yield from self._flush_slow(channel, times, payloads)
+            return
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), lay.length)
+        same = (rows[:, lay.key] == rows[0, lay.key]).all(axis=1)
+        if not same.all():  # the geometry changes inside the run: split where it does
+            cut = int(np.argmin(same))
+            yield from self._flush_fast(channel, times[:cut], payloads[:cut])
+            yield from self._flush_fast(channel, times[cut:], payloads[cut:])
+            return
+        if not _usable(first.angle_min, first.angle_increment, first.range_max):
+            self._unusable(channel, len(payloads))
+            return
+        end = "<" if lay.little else ">"
+        sec = rows[:, lay.stamp[0] : lay.stamp[0] + 4].view(f"{end}{'u4' if lay.ros1 else 'i4'}")[:, 0]
+        nsec = rows[:, lay.stamp[1] : lay.stamp[1] + 4].view(f"{end}u4")[:, 0]
+        stamps = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+        ranges = rows[:, lay.ranges : lay.ranges + 4 * lay.beams].view(f"{end}f4")
+        start = self._frames.get(channel.topic, 0)
+        n = len(payloads)
+        self._frames[channel.topic] = start + n
+        yield ScanBatch(
+            topic=channel.topic,
+            frame_id=first.frame_id,
+            angle_min=first.angle_min,
+            angle_increment=first.angle_increment,
+            range_min=first.range_min,
+            range_max=first.range_max,
+            yaw=0.0,
+            ranges=ranges,
+            time_ns=np.array(times, dtype=np.int64),
+            stamp_ns=stamps,
+            frame=np.arange(start, start + n, dtype=np.int64),
+        )
+
+    def _renumber(self, batch: ScanBatch) -> ScanBatch:
+        start = self._frames.get(batch.topic, 0)
+        self._frames[batch.topic] = start + len(batch)
+        frame = np.arange(start, start + len(batch), dtype=np.int64)
+        return ScanBatch(**{**batch.__dict__, "frame": frame})
+
+    def _unusable(self, channel: Channel, n: int) -> None:
+        self.problems.add(
+            f"scans on {channel.topic} with unusable geometry (angle_increment 0 or not finite)", n
+        )
+
+
+def _usable(angle_min: float, angle_increment: float, range_max: float) -> bool:
+    return (
+        angle_increment != 0.0 and isfinite(angle_increment) and isfinite(angle_min) and isfinite(range_max)
+    )
