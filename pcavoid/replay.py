@@ -123,7 +123,7 @@ def replay(
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
         batcher = Batcher(chosen, reader.problems, batch_size)
-        batches = batcher.run(reader.messages([t.name for t in chosen], lo, hi))
+        batches = batcher.run(reader.stream([t.name for t in chosen], lo, hi))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)

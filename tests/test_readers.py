@@ -196,3 +196,65 @@ def test_a_log_without_scans_says_what_it_has(tmp_path: Path) -> None:
         w.write(conn, 5, store.serialize_ros1(msg, "std_msgs/msg/String"))
     with pytest.raises(LogError, match=r"no sensor_msgs/LaserScan topic .*/chatter \(std_msgs/msg/String\)"):
         _read(path)
+
+
+def _flatten(items: list) -> dict[str, list[tuple[int, bytes]]]:  # type: ignore[type-arg]
+    from pcavoid.io.sources import RawBlock
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for item in items:
+        if isinstance(item, RawBlock):
+            for t, row in zip(item.time_ns.tolist(), item.rows, strict=True):
+                out.setdefault(item.channel.topic, []).append((t, row.tobytes()))
+        else:
+            out.setdefault(item.channel.topic, []).append((item.time_ns, bytes(item.data)))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("compression", "chunk_size", "two_topics", "varied"),
+    [
+        ("zstd", 1 << 20, False, False),  # uniform chunks: bulk 2D views
+        ("lz4", 20_000, True, False),  # two topics in each chunk, same lengths: split by channel
+        ("none", 30_000, True, True),  # varied lengths: the record walk
+    ],
+)
+def test_bulk_chunk_reading_equals_the_mcap_library(
+    tmp_path: Path, compression: str, chunk_size: int, two_topics: bool, varied: bool
+) -> None:
+    scans = list(corridor_run(60))
+    if varied:
+        scans = [s._replace(ranges=s.ranges[: 200 + (i % 7)]) for i, s in enumerate(scans)]
+    if two_topics:
+        scans += [s._replace(topic="/rear") for s in corridor_run(60, seed=9)]
+        scans.sort(key=lambda s: s.time_ns)
+    path = tmp_path / "b.mcap"
+    write_mcap(path, scans, compression=compression, chunk_size=chunk_size)  # type: ignore[arg-type]
+    t = sorted({s.time_ns for s in scans})
+    with open_log(path) as reader:
+        topics = [i.name for i in reader.topics]
+        for lo, hi in [(None, None), (t[5], t[40])]:
+            bulk = _flatten(list(reader.stream(topics, lo, hi)))
+            lib = _flatten(list(reader.messages(topics, lo, hi)))
+            assert bulk == lib
+            assert sum(len(v) for v in bulk.values()) > 0
+
+
+def test_replay_through_blocks_equals_replay_message_by_message(tmp_path: Path) -> None:
+    from pcavoid.core import Evaluator, config_grid, parse_kernel
+    from pcavoid.io.batching import Batcher
+
+    scans = list(corridor_run(90))
+    scans = [s._replace(ranges=s.ranges[: 300 if i < 45 else 280]) for i, s in enumerate(scans)]
+    path = tmp_path / "b.mcap"
+    write_mcap(path, scans, chunk_size=50_000)
+    ev = Evaluator(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], [1.0, 2.0]))
+    with open_log(path) as reader:
+        topics = select_topics(reader)
+        a = [ev.evaluate(b) for b in Batcher(topics, reader.problems, 64).run(reader.stream(["/scan"]))]
+        b = [ev.evaluate(b) for b in Batcher(topics, reader.problems, 64).run(reader.messages(["/scan"]))]
+    sa = np.concatenate([r.sector for r in a], axis=1)
+    sb = np.concatenate([r.sector for r in b], axis=1)
+    assert sa.shape == (4, 90)
+    assert np.array_equal(sa, sb)
+    assert np.concatenate([r.batch.frame for r in a]).tolist() == list(range(90))

@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from math import isfinite
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder
-from pcavoid.io.sources import Channel, RawMessage, ReadProblems, TopicInfo
+from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
 
 
 @dataclass(frozen=True)
@@ -93,10 +94,14 @@ class Batcher:
         self._pending: dict[str, _Pending] = {}
         self._frames: dict[str, int] = {}
 
-    def run(self, messages: Iterable[RawMessage]) -> Iterator[ScanBatch]:
+    def run(self, messages: Iterable[RawMessage | RawBlock]) -> Iterator[ScanBatch]:
         pending = self._pending
         fast = self._fast
-        for channel, time_ns, data in messages:
+        for item in messages:
+            if isinstance(item, RawBlock):
+                yield from self._block(item)
+                continue
+            channel, time_ns, data = item
             key = channel.key
             if key not in fast:
                 continue
@@ -112,6 +117,21 @@ class Batcher:
                 yield from self._flush(p)
         for p in list(pending.values()):
             yield from self._flush(p)
+
+    def _block(self, block: RawBlock) -> Iterator[ScanBatch]:
+        channel = block.channel
+        if channel.key not in self._fast:
+            return
+        p = self._pending.get(channel.topic)
+        if p is not None:  # keep the topic's order: what came before the block goes first
+            yield from self._flush(p)
+        for lo in range(0, block.rows.shape[0], self.max_frames):
+            rows = block.rows[lo : lo + self.max_frames]
+            times = block.time_ns[lo : lo + self.max_frames]
+            if self._fast[channel.key]:
+                yield from self._rows(channel, times, rows)
+            else:
+                yield from self._flush_slow(channel, times.tolist(), [r.tobytes() for r in rows])
 
     def _flush(self, p: _Pending) -> Iterator[ScanBatch]:
         self._pending.pop(p.channel.topic, None)
@@ -143,24 +163,34 @@ class Batcher:
     def _flush_fast(
         self, channel: Channel, times: list[int], payloads: list[bytes | memoryview]
     ) -> Iterator[ScanBatch]:
+        length = len(payloads[0])
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), length)
+        yield from self._rows(channel, np.array(times, dtype=np.int64), rows)
+
+    def _rows(
+        self, channel: Channel, times: NDArray[np.int64], rows: NDArray[np.uint8]
+    ) -> Iterator[ScanBatch]:
+        """Payloads of one length as rows; splits where the geometry changes."""
+        n = rows.shape[0]
+        if n == 0:
+            return
+        first_payload = rows[0].tobytes()
         try:
-            first = self._decoders[channel.key](payloads[0])
+            first = self._decoders[channel.key](first_payload)
         except DecodeError:
-            yield from self._flush_slow(channel, times, payloads)
+            first = None
+        lay = _layout(first_payload, channel.encoding == "ros1") if first is not None else None
+        if first is None or lay is None or lay.ranges + 4 * lay.beams > lay.length:
+            yield from self._flush_slow(channel, times.tolist(), [r.tobytes() for r in rows])
             return
-        lay = _layout(payloads[0], channel.encoding == "ros1")
-        if lay.ranges + 4 * lay.beams > lay.length:
-            yield from self._flush_slow(channel, times, payloads)
-            return
-        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), lay.length)
         same = (rows[:, lay.key] == rows[0, lay.key]).all(axis=1)
         if not same.all():  # the geometry changes inside the run: split where it does
             cut = int(np.argmin(same))
-            yield from self._flush_fast(channel, times[:cut], payloads[:cut])
-            yield from self._flush_fast(channel, times[cut:], payloads[cut:])
+            yield from self._rows(channel, times[:cut], rows[:cut])
+            yield from self._rows(channel, times[cut:], rows[cut:])
             return
         if not _usable(first.angle_min, first.angle_increment, first.range_max):
-            self._unusable(channel, len(payloads))
+            self._unusable(channel, n)
             return
         end = "<" if lay.little else ">"
         sec = rows[:, lay.stamp[0] : lay.stamp[0] + 4].view(f"{end}{'u4' if lay.ros1 else 'i4'}")[:, 0]
@@ -168,7 +198,6 @@ class Batcher:
         stamps = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
         ranges = rows[:, lay.ranges : lay.ranges + 4 * lay.beams].view(f"{end}f4")
         start = self._frames.get(channel.topic, 0)
-        n = len(payloads)
         self._frames[channel.topic] = start + n
         yield ScanBatch(
             topic=channel.topic,
@@ -179,7 +208,7 @@ class Batcher:
             range_max=first.range_max,
             yaw=0.0,
             ranges=ranges,
-            time_ns=np.array(times, dtype=np.int64),
+            time_ns=np.asarray(times, dtype=np.int64),
             stamp_ns=stamps,
             frame=np.arange(start, start + n, dtype=np.int64),
         )

@@ -14,6 +14,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Final, NamedTuple, Protocol
 
+import numpy as np
+from numpy.typing import NDArray
+
 from pcavoid.errors import LogError
 
 log = logging.getLogger(__name__)
@@ -58,6 +61,17 @@ class RawMessage(NamedTuple):
     data: bytes | memoryview
 
 
+class RawBlock(NamedTuple):
+    """Consecutive messages of one channel with equal-length payloads, as rows of one array.
+
+    ``time_ns`` has shape (N,) and ``rows`` shape (N, L): row ``i`` is message ``i``'s payload.
+    """
+
+    channel: Channel
+    time_ns: NDArray[np.int64]
+    rows: NDArray[np.uint8]
+
+
 @dataclass
 class ReadProblems:
     """Problems met while reading, by kind, with counts (one warning line per kind)."""
@@ -90,6 +104,15 @@ class LogReader(Protocol):
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
         """Messages of ``topics`` with log time in ``[start, stop)`` (ns), in log-time order."""
+        ...
+
+    def stream(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage | RawBlock]:
+        """Like :meth:`messages`, but a reader may hand over runs of messages as blocks.
+
+        Order holds per topic, not across topics.
+        """
         ...
 
     def close(self) -> None: ...
@@ -137,6 +160,7 @@ class McapLog:
         try:
             self._reader = make_reader(self._file)
             summary = self._reader.get_summary()
+            self._summary = summary
         except Exception as err:
             self._file.close()
             raise LogError(f"{path}: not a readable MCAP file ({err})") from err
@@ -205,6 +229,39 @@ class McapLog:
         except Exception as err:
             raise LogError(f"{self.path}: {err}") from err
 
+    def stream(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage | RawBlock]:
+        from pcavoid.io.mcap_chunks import Block, chunk_messages, chunks_in_order, read_chunk
+
+        summary = self._summary
+        chunks = (
+            chunks_in_order(summary.chunk_indexes) if summary is not None and summary.chunk_indexes else None
+        )
+        if chunks is None:  # unindexed, or chunks overlap in time: the library merges for us
+            yield from self.messages(topics, start, stop)
+            return
+        wanted = {cid for cid, ch in self._channels.items() if ch.topic in set(topics)}
+        size = self.path.stat().st_size
+        channels = self._channels
+        try:
+            for index in chunks:
+                if (start is not None and index.message_end_time < start) or (
+                    stop is not None and index.message_start_time >= stop
+                ):
+                    continue
+                if index.message_index_offsets and not wanted & set(index.message_index_offsets):
+                    continue
+                for item in chunk_messages(read_chunk(self._file, index, size), wanted, start, stop):
+                    if isinstance(item, Block):
+                        yield RawBlock(channels[item.channel_id], item.time_ns, item.rows)
+                    else:
+                        yield RawMessage(channels[item.channel_id], item.time_ns, item.data)
+        except LogError as err:
+            raise LogError(f"{self.path}: {err}") from err
+        except Exception as err:
+            raise LogError(f"{self.path}: {err}") from err
+
     def close(self) -> None:
         self._file.close()
 
@@ -267,6 +324,11 @@ class RosbagsLog:
         except Exception as err:
             raise LogError(f"{self.path}: {_rosbags_reason(err)}") from err
 
+    def stream(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage | RawBlock]:
+        return self.messages(topics, start, stop)
+
     def close(self) -> None:
         self._reader.close()
 
@@ -315,6 +377,11 @@ class Ros1SalvageLog:
     ) -> Iterator[RawMessage]:
         for conn, time_ns, raw in self._reader.messages(topics, start, stop):
             yield RawMessage(self._by_id[conn.conn_id], time_ns, raw)
+
+    def stream(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage | RawBlock]:
+        return self.messages(topics, start, stop)
 
     def close(self) -> None:
         pass

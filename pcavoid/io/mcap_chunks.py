@@ -1,0 +1,165 @@
+"""Read the message records of indexed MCAP chunks in bulk.
+
+The ``mcap`` library yields one record object per message through a heap merge, which costs
+several microseconds a message. For replay, pcavoid reads chunks itself, with the offsets from
+the file's chunk index (read by ``mcap``): one decompression per chunk, and when every record of
+a chunk is a message of the same length (a chunk of one sensor's scans), the whole chunk is one
+2D numpy view, one row per message. Mixed chunks are walked record by record.
+
+Chunk record layout (MCAP spec): opcode 0x06, u64 length, u64 message_start_time,
+u64 message_end_time, u64 uncompressed_size, u32 uncompressed_crc, string compression
+(u32 length + bytes), u64 records length, records. Message record: opcode 0x05, u64 length,
+u16 channel_id, u32 sequence, u64 log_time, u64 publish_time, data.
+"""
+
+from __future__ import annotations
+
+import itertools
+import struct
+from collections.abc import Collection, Iterator, Sequence
+from typing import IO, Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.errors import LogError
+
+CHUNK = 0x06
+MESSAGE = 0x05
+_CHUNK_HEAD = struct.Struct("<BQQQQIL")
+_REC_HEAD = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQQ")
+MSG_PREFIX = 9 + 22  # record opcode + length, then channel_id, sequence, log_time, publish_time
+
+
+class Block(NamedTuple):
+    """Consecutive messages of one channel with payloads of one length: ``rows`` (N, L) bytes."""
+
+    channel_id: int
+    time_ns: NDArray[np.int64]
+    rows: NDArray[np.uint8]
+
+
+class Single(NamedTuple):
+    channel_id: int
+    time_ns: int
+    data: memoryview
+
+
+def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
+    """Chunk indexes sorted by time, or ``None`` when chunks overlap in time (no bulk reading)."""
+    chunks = sorted(chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    for a, b in itertools.pairwise(chunks):
+        if b.message_start_time < a.message_end_time:
+            return None
+    return chunks
+
+
+def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.decompress(data))
+    raise LogError(f"chunk compression {compression!r} is not supported")
+
+
+def read_chunk(f: IO[bytes], index: Any, file_size: int) -> bytes | memoryview:
+    """The decompressed records of the chunk at ``index`` (an mcap ``ChunkIndex``)."""
+    if index.chunk_start_offset + index.chunk_length > file_size or index.chunk_length < _CHUNK_HEAD.size:
+        raise LogError(
+            f"the chunk index points past the end of the file (offset {index.chunk_start_offset}, "
+            f"length {index.chunk_length}, file size {file_size}): the file is truncated"
+        )
+    f.seek(index.chunk_start_offset)
+    raw = memoryview(f.read(index.chunk_length))
+    opcode, _length, _t0, _t1, size, _crc, clen = _CHUNK_HEAD.unpack_from(raw, 0)
+    if opcode != CHUNK:
+        raise LogError(f"no chunk record at offset {index.chunk_start_offset} (the index is stale)")
+    pos = _CHUNK_HEAD.size
+    compression = bytes(raw[pos : pos + clen]).decode("ascii", "replace")
+    pos += clen
+    (rec_len,) = struct.unpack_from("<Q", raw, pos)
+    pos += 8
+    if pos + rec_len > len(raw) or size > 1 << 34:
+        raise LogError(f"chunk at offset {index.chunk_start_offset} declares impossible sizes")
+    data = _decompress(compression, raw[pos : pos + rec_len], size)
+    if len(data) != size:
+        raise LogError(
+            f"chunk at offset {index.chunk_start_offset} decompresses to {len(data)} bytes, not {size}"
+        )
+    return data
+
+
+def chunk_messages(
+    data: bytes | memoryview, channels: Collection[int], start: int | None, stop: int | None
+) -> Iterator[Block | Single]:
+    """The messages of ``channels`` in one chunk's records, time-ordered per channel.
+
+    Records with log time outside ``[start, stop)`` are left out.
+    """
+    n_bytes = len(data)
+    if n_bytes == 0:
+        return
+    opcode, length = _REC_HEAD.unpack_from(data, 0)
+    stride = 9 + length
+    if opcode == MESSAGE and length >= 22 and n_bytes % stride == 0:
+        rows = np.frombuffer(data, dtype=np.uint8).reshape(n_bytes // stride, stride)
+        lengths = rows[:, 1:9].view("<u8")[:, 0]
+        if (rows[:, 0] == MESSAGE).all() and (lengths == length).all():
+            yield from _uniform(rows, channels, start, stop)
+            return
+    yield from _walk(data, channels, start, stop)
+
+
+def _uniform(
+    rows: NDArray[np.uint8], channels: Collection[int], start: int | None, stop: int | None
+) -> Iterator[Block]:
+    cids = rows[:, 9:11].view("<u2")[:, 0]
+    times = rows[:, 15:23].view("<u8")[:, 0].astype(np.int64)
+    keep = np.ones(rows.shape[0], dtype=bool)
+    if start is not None:
+        keep &= times >= start
+    if stop is not None:
+        keep &= times < stop
+    for cid in np.unique(cids).tolist():
+        if cid not in channels:
+            continue
+        sel = np.flatnonzero(keep & (cids == cid))
+        if sel.size == 0:
+            continue
+        t = times[sel]
+        if (np.diff(t) < 0).any():
+            order = np.argsort(t, kind="stable")
+            sel, t = sel[order], t[order]
+        if sel.size == rows.shape[0] and sel[-1] == sel.size - 1 and (np.diff(sel) == 1).all():
+            yield Block(int(cid), t, rows[:, MSG_PREFIX:])  # the whole chunk, in order: a view
+        else:
+            yield Block(int(cid), t, rows[sel, MSG_PREFIX:])
+
+
+def _walk(
+    data: bytes | memoryview, channels: Collection[int], start: int | None, stop: int | None
+) -> Iterator[Single]:
+    view = memoryview(data)
+    n_bytes = len(view)
+    pos = 0
+    found: list[Single] = []
+    while pos + 9 <= n_bytes:
+        opcode, length = _REC_HEAD.unpack_from(view, pos)
+        body = pos + 9
+        end = body + length
+        if end > n_bytes:
+            raise LogError(f"a record inside a chunk runs past the chunk's end ({end} > {n_bytes} bytes)")
+        if opcode == MESSAGE and length >= 22:
+            cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(view, body)
+            if cid in channels and (start is None or log_time >= start) and (stop is None or log_time < stop):
+                found.append(Single(cid, log_time, view[body + 22 : end]))
+        pos = end
+    found.sort(key=lambda m: m.time_ns)  # stable: equal times keep record order
+    yield from found
