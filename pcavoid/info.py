@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.stats import ScanStats
-from pcavoid.io.scans import iter_scans, scan_topics
+from pcavoid.io.batching import Batcher
+from pcavoid.io.scans import scan_topics
 from pcavoid.io.sources import TopicInfo, open_log
 from pcavoid.render import table
 from pcavoid.timespec import format_time
@@ -27,8 +28,9 @@ def describe(path: str | Path) -> LogInfo:
     with open_log(path) as reader:
         scan_infos = scan_topics(reader)
         stats = {t.name: ScanStats(t.name) for t in scan_infos}
-        for scan in iter_scans(reader, scan_infos):
-            stats[scan.topic].add(scan)
+        batcher = Batcher(scan_infos, reader.problems)
+        for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
+            stats[batch.topic].add(batch)
         warnings = [f"{n} {kind}" if n > 1 else kind for kind, n in reader.problems.counts.items()]
         return LogInfo(Path(path), reader.format, list(reader.topics), list(stats.values()), warnings)
 

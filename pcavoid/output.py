@@ -20,6 +20,7 @@ from pcavoid.errors import ConfigError
 
 COLUMNS: Final = (
     "time_ns",
+    "stamp_ns",
     "frame",
     "topic",
     "config",
@@ -108,14 +109,16 @@ class DecisionWriter:
         r = result.r_chosen.T.tolist()
         status = np.where(result.blocked, "blocked", "ok").T.tolist()
         lines = []
-        for f, (t, fr) in enumerate(zip(b.time_ns.tolist(), b.frame.tolist(), strict=True)):
+        times = zip(b.time_ns.tolist(), b.stamp_ns.tolist(), b.frame.tolist(), strict=True)
+        for f, (t, st, fr) in enumerate(times):
             hs, ss, qs, ms, rs, sts = heading[f], sector[f], q_max[f], margin[f], r[f], status[f]
+            head = f"{t},{st},{fr},"
             for c in range(n_cfg):
                 if ss[c] < 0:
-                    lines.append(f"{t},{fr},{pre[c]},,,,,,{sts[c]}\n")
+                    lines.append(f"{head}{pre[c]},,,,,,{sts[c]}\n")
                 else:
                     lines.append(
-                        f"{t},{fr},{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.4g},{sts[c]}\n"
+                        f"{head}{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.4g},{sts[c]}\n"
                     )
         self.stream.write("".join(lines))
         self.rows += len(lines)
@@ -129,6 +132,7 @@ class DecisionWriter:
                 none = result.sector[c, f] < 0
                 row = {
                     "time_ns": int(b.time_ns[f]),
+                    "stamp_ns": int(b.stamp_ns[f]),
                     "frame": int(b.frame[f]),
                     "topic": b.topic,
                     "config": c,

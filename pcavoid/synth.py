@@ -88,7 +88,7 @@ class LidarModel:
     range_max: float = 12.0
     noise: float = 0.01
     spike_rate: float = 0.3
-    spike_beams: int = 3
+    spike_beams: int = 12
     dropout_rate: float = 0.002
 
     @property

@@ -56,7 +56,7 @@ def test_help_lists_commands_and_exit_codes() -> None:
 def test_info_on_the_sample_log() -> None:
     code, out, err = run("info", SAMPLES / "corridor.mcap")
     assert code == 0, err
-    assert "format:  mcap" in out
+    assert "format:  mcap (indexed; cdr)" in out
     line = next(x for x in out.splitlines() if x.startswith("/scan"))
     cells = line.split()
     assert cells[:5] == ["/scan", "200", "10.0", "360", "-135.0..134.3"]

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from pcavoid.core.records import Scan
+from pcavoid.core.records import ScanBatch
 
 
 @dataclass
 class ScanStats:
-    """Accumulates figures over the scans of one topic; :meth:`add` one scan at a time."""
+    """Accumulates figures over the scans of one topic, batch by batch (memory stays flat)."""
 
     topic: str
     messages: int = 0
@@ -30,34 +30,36 @@ class ScanStats:
     neg_inf: int = 0
     zero: int = 0
     out_of_range: int = 0
-    frame_ids: set[str] | None = None
+    frame_ids: set[str] = field(default_factory=set)
 
-    def add(self, scan: Scan) -> None:
-        n = int(scan.ranges.shape[0])
-        self.messages += 1
-        t = scan.time_ns
-        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
-        self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
+    def add(self, batch: ScanBatch) -> None:
+        """Count the scans of one batch (one topic, one geometry)."""
+        frames, n = batch.ranges.shape
+        if frames == 0:
+            return
+        self.messages += frames
+        lo, hi = int(batch.time_ns.min()), int(batch.time_ns.max())
+        self.first_ns = lo if self.first_ns is None else min(self.first_ns, lo)
+        self.last_ns = hi if self.last_ns is None else max(self.last_ns, hi)
         self.beams_min = n if self.beams_min is None else min(self.beams_min, n)
         self.beams_max = n if self.beams_max is None else max(self.beams_max, n)
         if n:
-            end = scan.angle_min + (n - 1) * scan.angle_increment
-            self.angle_lo = min(self.angle_lo, scan.angle_min, end)
-            self.angle_hi = max(self.angle_hi, scan.angle_min, end)
-        self.range_min = min(self.range_min, scan.range_min)
-        self.range_max = max(self.range_max, scan.range_max)
-        r = np.asarray(scan.ranges)
-        self.readings += n
+            end = batch.angle_min + (n - 1) * batch.angle_increment
+            self.angle_lo = min(self.angle_lo, batch.angle_min, end)
+            self.angle_hi = max(self.angle_hi, batch.angle_min, end)
+        self.range_min = min(self.range_min, batch.range_min)
+        self.range_max = max(self.range_max, batch.range_max)
+        r = np.asarray(batch.ranges)
+        self.readings += r.size
         finite = np.isfinite(r)
-        self.nan += int(np.isnan(r).sum())
-        self.pos_inf += int((r == np.inf).sum())
-        self.neg_inf += int((r == -np.inf).sum())
-        self.zero += int((r == 0).sum())
-        self.out_of_range += int((finite & ((r < scan.range_min) | (r > scan.range_max))).sum())
-        if self.frame_ids is None:
-            self.frame_ids = set()
+        self.nan += int(np.count_nonzero(np.isnan(r)))
+        self.pos_inf += int(np.count_nonzero(r == np.inf))
+        self.neg_inf += int(np.count_nonzero(r == -np.inf))
+        self.zero += int(np.count_nonzero(r == 0))
+        rmin, rmax = np.float32(batch.range_min), np.float32(batch.range_max)
+        self.out_of_range += int(np.count_nonzero(finite & ((r < rmin) | (r > rmax))))
         if len(self.frame_ids) < 16:
-            self.frame_ids.add(scan.frame_id)
+            self.frame_ids.add(batch.frame_id)
 
     @property
     def rate_hz(self) -> float:

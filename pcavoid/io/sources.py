@@ -7,6 +7,7 @@ step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow w
 from __future__ import annotations
 
 import logging
+import re
 from collections import Counter
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
@@ -149,8 +150,6 @@ _MCAP_NEW_WINDOW: Final = _mcap_new_window()
 class McapLog:
     """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas), read with the ``mcap`` library."""
 
-    format = "mcap"
-
     def __init__(self, path: Path) -> None:
         from mcap.reader import make_reader
 
@@ -185,6 +184,9 @@ class McapLog:
                 self._channels[cid] = self._channel(schema, channel)
                 counts[cid] = stats.channel_message_counts.get(cid, 0) if stats is not None else None
         self._topics = _group(list(self._channels.values()), counts)
+        encodings = sorted({c.encoding for c in self._channels.values()})
+        indexed = "indexed" if summary is not None else "unindexed"
+        self.format = f"mcap ({indexed}; {', '.join(encodings) or 'no channels'})"
 
     @staticmethod
     def _channel(schema: Any, channel: Any) -> Channel:
@@ -280,7 +282,7 @@ class RosbagsLog:
             self._reader.open()
         except Exception as err:
             raise LogError(f"{path}: {_rosbags_reason(err)}") from err
-        self.format = "ros2" if self._reader.is2 else "ros1"
+        self.format = f"ros2 bag ({_storage(path)})" if self._reader.is2 else "ros1 bag"
         self._conns: dict[int, Any] = {}
         channels = []
         counts: dict[int, int | None] = {}
@@ -333,6 +335,16 @@ class RosbagsLog:
         self._reader.close()
 
 
+def _storage(path: Path) -> str:
+    meta = path / "metadata.yaml"
+    try:
+        text = meta.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return "unknown storage"
+    match = re.search(r"storage_identifier:\s*(\S+)", text)
+    return match.group(1) if match else "unknown storage"
+
+
 def _rosbags_reason(err: BaseException) -> str:
     text = str(err).strip()
     if isinstance(err, AssertionError) or not text:
@@ -343,7 +355,7 @@ def _rosbags_reason(err: BaseException) -> str:
 class Ros1SalvageLog:
     """A ROS 1 bag whose index rosbags refuses, read record by record from its chunks."""
 
-    format = "ros1"
+    format = "ros1 bag (index damaged: read sequentially)"
 
     def __init__(self, path: Path, reason: str) -> None:
         from pcavoid.io.ros1_salvage import Ros1SalvageReader
