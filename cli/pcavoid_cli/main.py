@@ -316,7 +316,7 @@ def replay(
         outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end)
         rows = 0
     elif to_stdout:
-        writer = DecisionWriter(click.get_text_stream("stdout"), "csv", configs)
+        writer = DecisionWriter(sys.stdout, "csv", configs)
         outcome = run_replay(
             log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write]
         )
