@@ -16,6 +16,8 @@ from typing import IO, Final
 import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config
+from pcavoid.core.kernels import format_number
+from pcavoid.core.records import ScanBatch
 from pcavoid.errors import ConfigError
 
 COLUMNS: Final = (
@@ -52,8 +54,12 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
     On any error or interrupt the temporary file is removed and an existing ``path`` is kept.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, str(path)) from err
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a finished file gets the usual mode
         with os.fdopen(fd, mode, newline="", encoding="utf-8") as f:
             yield f
         os.replace(tmp, path)
@@ -61,6 +67,12 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _csv_quote(value: str) -> str:
@@ -86,7 +98,8 @@ class DecisionWriter:
         if pre is None:
             t = _csv_quote(topic)
             pre = [
-                f"{t},{i},{_csv_quote(c.kernel.label)},{c.alpha:g},{c.beta:g},{c.sector_width_deg:g}"
+                f"{t},{i},{_csv_quote(c.kernel.label)},{format_number(c.alpha)},{format_number(c.beta)},"
+                f"{format_number(c.sector_width_deg)}"
                 for i, c in enumerate(self.configs)
             ]
             self._prefix[topic] = pre
@@ -108,6 +121,14 @@ class DecisionWriter:
         margin = result.margin.T.tolist()
         r = result.r_chosen.T.tolist()
         status = np.where(result.blocked, "blocked", "ok").T.tolist()
+        if not (np.isfinite(result.margin) | (result.sector < 0)).all():
+            margin = [[m if m == m else "" for m in row] for row in margin]  # NaN: no runner-up
+            lines = [
+                _fmt_row_slow(b, f, pre, sector, heading, q_max, margin, r, status) for f in range(len(b))
+            ]
+            self.stream.write("".join(lines))
+            self.rows += len(b) * n_cfg
+            return
         lines = []
         times = zip(b.time_ns.tolist(), b.stamp_ns.tolist(), b.frame.tolist(), strict=True)
         for f, (t, st, fr) in enumerate(times):
@@ -118,7 +139,7 @@ class DecisionWriter:
                     lines.append(f"{head}{pre[c]},,,,,,{sts[c]}\n")
                 else:
                     lines.append(
-                        f"{head}{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.4g},{sts[c]}\n"
+                        f"{head}{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.6g},{sts[c]}\n"
                     )
         self.stream.write("".join(lines))
         self.rows += len(lines)
@@ -150,6 +171,32 @@ class DecisionWriter:
                 lines.append(json.dumps(row, ensure_ascii=False) + "\n")
         self.stream.write("".join(lines))
         self.rows += len(lines)
+
+
+def _fmt_row_slow(
+    b: ScanBatch,
+    f: int,
+    pre: list[str],
+    sector: list[list[int]],
+    heading: list[list[float]],
+    q_max: list[list[float]],
+    margin: list[list[float | str]],
+    r: list[list[float]],
+    status: list[list[str]],
+) -> str:
+    head = f"{int(b.time_ns[f])},{int(b.stamp_ns[f])},{int(b.frame[f])},"
+    out = []
+    for c in range(len(pre)):
+        if sector[f][c] < 0:
+            out.append(f"{head}{pre[c]},,,,,,{status[f][c]}\n")
+        else:
+            m = margin[f][c]
+            ms = m if isinstance(m, str) else f"{m:.6g}"
+            out.append(
+                f"{head}{pre[c]},{sector[f][c]},{heading[f][c]:.3f},{q_max[f][c]:.6g},{ms},{r[f][c]:.6g},"
+                f"{status[f][c]}\n"
+            )
+    return "".join(out)
 
 
 def _num(x: float) -> float | None:

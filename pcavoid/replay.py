@@ -13,6 +13,7 @@ from pathlib import Path
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
 from pcavoid.core.records import ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
+from pcavoid.errors import ConfigError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.scans import select_topics
 from pcavoid.io.sources import LogReader, open_log
@@ -64,6 +65,8 @@ def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tup
     origin = reader.start_ns if need_origin else None
     lo = parse_time(start, origin) if start is not None else None
     hi = parse_time(end, origin) if end is not None else None
+    if lo is not None and hi is not None and hi < lo:
+        raise ConfigError(f"the window ends before it starts (--start {start} is after --end {end})")
     return lo, hi
 
 

@@ -9,6 +9,7 @@ from pcavoid.errors import ConfigError
 
 _INT = re.compile(r"^\d+$")
 _FLOAT = re.compile(r"^\d+\.\d*$")
+_FRACTION = re.compile(r"(?<=T\d\d:\d\d:\d\d)\.(\d+)")
 _REL = re.compile(r"^\+(\d+(\.\d*)?|\.\d+)s?$")
 
 
@@ -33,6 +34,12 @@ def parse_time(text: str, log_start_ns: int | None) -> int:
         seconds = m.group(1)
         whole, _, frac = seconds.partition(".")
         return log_start_ns + int(whole or 0) * 1_000_000_000 + int((frac + "0" * 9)[:9])
+    # datetime keeps microseconds only: take the fraction of a second apart, to the nanosecond.
+    frac_ns = 0
+    m = _FRACTION.search(s)
+    if m:
+        frac_ns = int((m.group(1) + "0" * 9)[:9])
+        s = s[: m.start()] + s[m.end() :]
     try:
         stamp = dt.datetime.fromisoformat(s.replace("Z", "+00:00").replace("z", "+00:00"))
     except ValueError:
@@ -43,7 +50,7 @@ def parse_time(text: str, log_start_ns: int | None) -> int:
     if stamp.tzinfo is None:
         stamp = stamp.replace(tzinfo=dt.timezone.utc)
     delta = stamp - dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
-    return (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + frac_ns
 
 
 def format_time(ns: int) -> str:

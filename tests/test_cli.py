@@ -223,3 +223,26 @@ def test_every_real_log_replays(tmp_path: Path, rel: str, topic: str, count: int
     assert code in (0, 3), err
     assert "Traceback" not in err
     assert len(rows(out)) == 2 * count
+
+
+def test_os_errors_name_the_output_and_leave_no_traceback(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code, _, err = run("replay", SAMPLES / "paper_profile.mcap", "-o", blocker / "d.csv")
+    assert code == 1
+    assert err.strip() == f"Error: {blocker / 'd.csv'}: Not a directory"
+
+
+def test_an_inverted_window_is_a_usage_error() -> None:
+    code, _, err = run("replay", SAMPLES / "corridor.mcap", "--start", "+2", "--end", "+1")
+    assert code == 2 and "the window ends before it starts" in err
+
+
+def test_output_files_get_the_usual_mode(tmp_path: Path) -> None:
+    out = tmp_path / "d.csv"
+    mask = os.umask(0o022)
+    try:
+        run("replay", SAMPLES / "paper_profile.mcap", "-o", out)
+    finally:
+        os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o644

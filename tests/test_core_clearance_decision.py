@@ -94,3 +94,27 @@ def test_blocked_status() -> None:
     assert d.sector.tolist() == [1] and d.blocked.tolist() == [True]
     d = decide(np.array([[0.4, 0.6]]), centers, ranges=np.array([[1.0, 0.5]]), safety_distance=0.3)
     assert d.blocked.tolist() == [False]
+
+
+def test_huge_alpha_or_ranges_never_give_nan() -> None:
+    centers = SectorGrid.from_degrees(180, 5).centers
+    p = clearance(paper_profile(), centers, alpha=400.0, beta=0.0)
+    assert np.isfinite(p).all() and p.sum() == pytest.approx(1.0) and int(p.argmax()) == 4
+    p = clearance(np.full(36, 1e300), centers, alpha=3.0, beta=1.0)
+    assert np.isfinite(p).all() and p.sum() == pytest.approx(1.0)
+
+
+def test_a_sector_centred_at_90_degrees_has_no_alignment_with_beta_above_zero() -> None:
+    grid = SectorGrid.from_degrees(360, 60)  # centres -150, -90, -30, 30, 90, 150
+    r = np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0])
+    p = clearance(r, grid.centers, 1.0, 1.0)
+    assert p.tolist() == [0.0] * 6
+    assert decide(p, grid.centers).blocked.item()
+
+
+def test_a_chosen_sector_with_no_clearance_is_blocked_even_without_a_safety_distance() -> None:
+    centers = SectorGrid.from_degrees(180, 36).centers
+    r = np.array([5.0, 5.0, 0.0, 5.0, 5.0])
+    q = smooth(clearance(r, centers, 1.0, 0.0), kernel_matrix(parse_kernel("box:radius=2"), 5))
+    d = decide(q, centers, ranges=r)
+    assert int(d.sector) == 2 and bool(d.blocked)

@@ -45,6 +45,8 @@ def test_default_truncation_radius_is_four_sectors() -> None:
         ("inverse-power:k=3", [0, 2], [1, 1 / 9]),
         ("inverse-shifted", [0, 1, 3], [1, 0.25, 1 / 16]),
         ("triangular:l=2", [0, 1, 2, 3], [3, 2, 1, 0]),
+        ("triangular:l=1.5", [0, 1, 2], [2.5, 1.5, 0]),
+        ("triangular:l=6", [0, 5, 6, 7], [7, 2, 1, 0]),
         ("box:radius=1", [0, 1, 2], [1, 1, 0]),
     ],
 )
@@ -70,7 +72,13 @@ def test_bad_kernel_specs_say_what_is_wrong(spec: str, message: str) -> None:
         parse_kernel(spec)
 
 
+def test_triangular_support_is_its_own_radius_unless_given() -> None:
+    assert parse_kernel("triangular:l=6").radius == 6
+    assert parse_kernel("triangular:l=6,radius=2").weights(4).tolist() == [7, 6, 5, 0]
+
+
 def test_label_reads_back_to_the_same_kernel() -> None:
+    assert parse_kernel(parse_kernel("gaussian:w=1.23456789").label).params == (("w", 1.23456789),)
     for name in PAPER_AND_PEERS:
         k = parse_kernel(name)
         assert parse_kernel(k.label) == k

@@ -36,7 +36,7 @@ def test_width_that_does_not_divide_the_fov_is_rejected(width: float) -> None:
 
 def test_sectors_are_half_open_and_outside_is_minus_one() -> None:
     grid = SectorGrid.from_degrees(180, 5)
-    deg = np.array([-90.0, -85.0, -85.0001, 0.0, 89.999, 90.0, 135.0, -100.0])
+    deg = np.array([-90.0, -85.0, -85.001, 0.0, 89.999, 90.0, 135.0, -100.0])
     assert grid.sector_of(np.radians(deg)).tolist() == [0, 1, 0, 18, 35, -1, -1, -1]
 
 
@@ -45,6 +45,18 @@ def test_float32_angle_min_at_minus_half_pi_still_falls_in_sector_0() -> None:
     amin = float(np.float32(-math.pi / 2))
     assert amin < -math.pi / 2
     assert grid.sector_of(np.array([amin])).tolist() == [0]
+
+
+@pytest.mark.parametrize(("beam_deg", "sector_deg"), [(0.5, 1.0), (0.25, 1.0), (5.0, 5.0), (1.0, 3.0)])
+def test_float32_scanner_beams_on_boundaries_open_their_sector(beam_deg: float, sector_deg: float) -> None:
+    """A scanner whose beams fall on sector boundaries, as float32 stores them (drift included)."""
+    grid = SectorGrid.from_degrees(180, sector_deg)
+    amin = float(np.float32(-math.pi / 2))
+    inc = float(np.float32(math.radians(beam_deg)))
+    n = round(180 / beam_deg)
+    sec = grid.sector_of(beam_angles(amin, inc, n))
+    per = round(sector_deg / beam_deg)
+    assert sec.tolist() == [k // per for k in range(n)]
 
 
 def test_full_circle_wraps_angles() -> None:
@@ -128,3 +140,17 @@ def test_negative_increment_gives_the_same_sectors_reversed_order() -> None:
     r1, _ = sector_ranges(values[:, fwd.order], fwd, BinningPolicy(), 10.0)
     r2, _ = sector_ranges(values[:, ::-1][:, rev.order], rev, BinningPolicy(), 10.0)
     assert r1.tolist() == r2.tolist() == [[1.0, 3.0, 5.0, 7.0]]
+
+
+def test_no_return_zero_also_when_zero_is_a_valid_reading() -> None:
+    c = clean_ranges(np.array([[0.0, 1.0]]), 0.0, 10.0, BinningPolicy(no_return=frozenset({NoReturn.ZERO})))
+    assert c.values.tolist() == [[10.0, 1.0]]
+    c = clean_ranges(np.array([[0.0, 1.0]]), 0.0, 10.0, BinningPolicy())
+    assert c.values.tolist() == [[0.0, 1.0]]
+
+
+def test_sector_count_and_horizon_are_bounded() -> None:
+    with pytest.raises(ConfigError, match="at most 3600"):
+        SectorGrid.from_degrees(180, 0.01)
+    with pytest.raises(ConfigError, match="finite positive"):
+        BinningPolicy(horizon=math.inf)

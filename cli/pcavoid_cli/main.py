@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -59,6 +60,16 @@ def handle_errors(f: F) -> F:
             if _debug(ctx):
                 raise
             raise click.ClickException(str(err)) from err
+        except BrokenPipeError:
+            # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            ctx.exit(EXIT_ERROR)
+        except OSError as err:
+            if _debug(ctx):
+                raise
+            where = err.filename if err.filename is not None else "pcavoid"
+            raise click.ClickException(f"{where}: {err.strerror or err}") from err
         except KeyboardInterrupt:
             if _debug(ctx):
                 raise

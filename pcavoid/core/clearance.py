@@ -35,12 +35,17 @@ def clearance(
             f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
         )
     cos = np.abs(np.cos(np.asarray(centers, dtype=np.float64)))
+    cos[cos < 1e-12] = 0.0  # cos(+-90 deg) is 6e-17 in floating point, and 0 in eq. 1
     if a.ndim == 1:
         a = a.reshape((-1,) + (1,) * r.ndim)
         b = b.reshape((-1,) + (1,) * r.ndim)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        weight = np.power(r, a) * np.power(cos, b)
-    weight = np.where(r > 0, weight, 0.0)
+    # P does not change when R is scaled, so scale by the largest R first: R^alpha cannot
+    # overflow for any alpha, and a frame is blocked only when no sector has clearance.
+    scale = r.max(axis=-1, keepdims=True) if r.size else r
+    rel = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
+    with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
+        weight = np.power(rel, a) * np.power(cos, b)
+    weight = np.where(rel > 0, weight, 0.0)
     total = weight.sum(axis=-1, keepdims=True)
     p: FloatArray = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
     return p

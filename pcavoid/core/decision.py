@@ -58,7 +58,9 @@ def decide(
         centers: sector centres relative to the reference direction, radians, shape (n,).
         reference: the reference direction in the robot frame (added to the heading), radians.
         ranges: sector ranges R broadcastable to ``q``, metres; needed for ``safety_distance``.
-        safety_distance: a chosen sector whose R is below this is ``blocked``, metres.
+        safety_distance: a chosen sector whose R is below this is ``blocked``, metres. A chosen
+            sector with ``R = 0`` (blocked or unknown, picked because its neighbours are clear)
+            is always ``blocked``: the avoider would drive into it.
     """
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
@@ -70,14 +72,14 @@ def decide(
         top2 = np.partition(q, n - 2, axis=-1)[..., n - 2 :]
         margin = top2[..., 1] - top2[..., 0]
     else:
-        margin = np.full(q_max.shape, np.inf)
+        margin = np.full(q_max.shape, np.nan)  # no runner-up
     none = q_max <= 0
     heading = np.asarray(centers, dtype=np.float64)[sector] + reference
     blocked = none.copy()
-    if ranges is not None and safety_distance > 0:
+    if ranges is not None:
         r = np.broadcast_to(ranges, q.shape)
         chosen_r = np.take_along_axis(r, sector[..., None], axis=-1)[..., 0]
-        blocked |= chosen_r < safety_distance
+        blocked |= (chosen_r < safety_distance) | (chosen_r <= 0)
     sector = np.where(none, NO_SECTOR, sector)
     heading = np.where(none, np.nan, heading)
     q_max = np.where(none, np.nan, q_max)

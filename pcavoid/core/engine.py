@@ -73,6 +73,14 @@ class Settings:
     safety_distance: float = 0.0
     reference_deg: float = 0.0
 
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.safety_distance) and self.safety_distance >= 0):
+            raise ConfigError(
+                f"safety distance must be a finite number of metres >= 0, got {self.safety_distance}"
+            )
+        if not math.isfinite(self.reference_deg):
+            raise ConfigError(f"reference direction must be finite, got {self.reference_deg}")
+
     def grid(self, sector_width_deg: float) -> SectorGrid:
         return SectorGrid.from_degrees(self.fov_deg, sector_width_deg, self.reference_deg)
 

@@ -34,6 +34,8 @@ class KernelType:
     formula: str
     positive: frozenset[str] = field(default_factory=frozenset)
     """Parameters that must be > 0 (the others must be >= 0)."""
+    radius_from: str | None = None
+    """A parameter whose value is the default truncation radius (the kernel's own support)."""
 
 
 KERNELS: dict[str, KernelType] = {}
@@ -46,6 +48,7 @@ def register_kernel(
     *,
     formula: str = "",
     positive: frozenset[str] | set[str] = frozenset(),
+    radius_from: str | None = None,
     replace: bool = False,
 ) -> KernelType:
     """Add a kernel to the registry.
@@ -58,7 +61,7 @@ def register_kernel(
     params = dict(defaults or {})
     if "radius" in params:
         raise ConfigError("'radius' is reserved for the truncation radius of every kernel")
-    kt = KernelType(name, fn, params, formula, frozenset(positive))
+    kt = KernelType(name, fn, params, formula, frozenset(positive), radius_from)
     KERNELS[name] = kt
     return kt
 
@@ -84,7 +87,7 @@ def _inverse_shifted(d: FloatArray, k: float) -> FloatArray:
 
 
 def _triangular(d: FloatArray, l: float) -> FloatArray:  # noqa: E741 - VFH's own name
-    return np.maximum(l - d + 1.0, 0.0)
+    return np.where(d <= l, l - d + 1.0, 0.0)
 
 
 def _box(d: FloatArray) -> FloatArray:
@@ -102,24 +105,30 @@ register_kernel(
 register_kernel(
     "inverse-shifted", _inverse_shifted, {"k": 2.0}, formula="1 / (1 + d)^k  (eq. 7)", positive={"k"}
 )
-register_kernel("triangular", _triangular, {"l": 4.0}, formula="max(l - d + 1, 0)  (VFH)")
+register_kernel("triangular", _triangular, {"l": 4.0}, formula="l - d + 1 for d <= l  (VFH)", radius_from="l")
 register_kernel("box", _box, formula="1  (moving average over the radius)")
 
 
-def _fmt(value: float) -> str:
-    return "inf" if math.isinf(value) else f"{value:g}"
+def format_number(value: float) -> str:
+    """Shortest text that reads back to the same float: 1 -> '1', 0.1 -> '0.1', inf -> 'inf'."""
+    if math.isinf(value):
+        return "inf"
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclass(frozen=True)
 class Kernel:
     """A registered kernel with its parameters bound, truncated at ``radius`` sectors.
 
-    ``radius`` may be ``math.inf`` (no truncation: every sector of the view weighs in).
+    ``radius`` may be ``math.inf`` (no truncation: every sector of the view weighs in); ``None``
+    means the kernel's default: 4 (the paper's), or the kernel's own support where it has one
+    (``triangular``: ``l``).
     """
 
     name: str
     params: tuple[tuple[str, float], ...] = ()
-    radius: float = DEFAULT_RADIUS
+    radius: float | None = None
 
     def __post_init__(self) -> None:
         kt = KERNELS.get(self.name)
@@ -137,11 +146,20 @@ class Kernel:
                 raise ConfigError(
                     f"kernel {self.name!r}: {key} must be a finite number {need}, got {value:g}"
                 )
-        if not (self.radius >= 0) or (math.isfinite(self.radius) and self.radius != int(self.radius)):
+        radius = self.radius
+        if radius is None:
+            radius = math.floor(full[kt.radius_from]) if kt.radius_from else DEFAULT_RADIUS
+        if not (radius >= 0) or (math.isfinite(radius) and radius != int(radius)):
             raise ConfigError(
-                f"kernel {self.name!r}: radius must be a whole number >= 0 or inf, got {self.radius}"
+                f"kernel {self.name!r}: radius must be a whole number >= 0 or inf, got {radius}"
             )
         object.__setattr__(self, "params", tuple(sorted(full.items())))
+        object.__setattr__(self, "radius", float(radius))
+
+    @property
+    def radius_value(self) -> float:
+        """The truncation radius in sectors (resolved: never ``None``)."""
+        return DEFAULT_RADIUS if self.radius is None else self.radius
 
     @property
     def type(self) -> KernelType:
@@ -152,8 +170,8 @@ class Kernel:
         """Canonical spec, e.g. ``gaussian:w=1,radius=4``; :func:`parse_kernel` reads it back."""
         if self.name == "greedy":
             return "greedy"
-        parts = [f"{k}={_fmt(v)}" for k, v in self.params]
-        parts.append(f"radius={_fmt(self.radius)}")
+        parts = [f"{k}={format_number(v)}" for k, v in self.params]
+        parts.append(f"radius={format_number(self.radius_value)}")
         return f"{self.name}:{','.join(parts)}"
 
     def __call__(self, d: FloatArray) -> FloatArray:
@@ -162,7 +180,7 @@ class Kernel:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             w = np.asarray(self.type.fn(dist, **dict(self.params)), dtype=np.float64)
         out: FloatArray = np.broadcast_to(w, dist.shape).copy()
-        out[dist > self.radius] = 0.0
+        out[dist > self.radius_value] = 0.0
         return out
 
     def weights(self, n: int) -> FloatArray:
@@ -175,7 +193,7 @@ def parse_kernel(spec: str) -> Kernel:
     name, _, rest = spec.strip().partition(":")
     name = name.strip()
     params: dict[str, float] = {}
-    radius: float = DEFAULT_RADIUS
+    radius: float | None = None
     seen: set[str] = set()
     if rest.strip():
         for item in rest.split(","):

@@ -20,11 +20,17 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
-#: Beams whose angle lies within this many sector widths *below* a sector boundary are counted in
-#: the sector above it. LaserScan angles are float32, so a scanner configured for exactly -pi/2
-#: stores -1.5707964 (4e-8 rad below -pi/2); without this tolerance its first beam would fall
-#: outside a 180 deg field of view.
-BOUNDARY_TOLERANCE: Final = 1e-6
+#: Beams whose angle lies within this many radians *below* a sector boundary are counted in the
+#: sector above it. LaserScan angles are float32: a scanner configured for exactly -pi/2 stores
+#: -1.5707964 (4e-8 rad below), and ``angle_min + k * angle_increment`` drifts by up to about
+#: ``k * 6e-8 * |angle_increment|`` more, so a beam meant to sit on a boundary can land a little
+#: below it. 1e-5 rad (0.0006 deg) covers several thousand beams and is far below any range
+#: sensor's angular accuracy.
+BOUNDARY_TOLERANCE: Final = 1e-5
+
+
+#: More sectors than this is a typo, not a configuration (the kernel matrix is n x n).
+MAX_SECTORS: Final = 3600
 
 
 class Reduction(str, Enum):
@@ -74,6 +80,11 @@ class SectorGrid:
             raise ConfigError(f"sector width must be positive, got {math.degrees(self.width):g} degrees")
         ratio = self.fov / self.width
         n = round(ratio)
+        if n > MAX_SECTORS:
+            raise ConfigError(
+                f"sector width {math.degrees(self.width):g} deg gives {n} sectors; "
+                f"at most {MAX_SECTORS} are allowed"
+            )
         if n < 1 or abs(ratio - n) > 1e-6:
             raise ConfigError(
                 f"sector width {math.degrees(self.width):g} deg does not divide the field of view "
@@ -98,7 +109,7 @@ class SectorGrid:
         """Sector index of each angle (robot frame, radians); -1 outside the field of view."""
         rel = np.asarray(angles, dtype=np.float64) - self.reference
         rel = (rel + math.pi) % (2 * math.pi) - math.pi  # wrap to [-pi, pi)
-        pos = (rel + self.fov / 2) / self.width + BOUNDARY_TOLERANCE
+        pos = (rel + self.fov / 2 + BOUNDARY_TOLERANCE) / self.width
         if self.is_full_circle:
             pos = pos % self.n
         idx = np.floor(pos).astype(np.intp)
@@ -124,8 +135,8 @@ class BinningPolicy:
     no_return: frozenset[NoReturn] = frozenset()
 
     def __post_init__(self) -> None:
-        if self.horizon is not None and not (self.horizon > 0):
-            raise ConfigError(f"horizon must be a positive distance in metres, got {self.horizon}")
+        if self.horizon is not None and not (0 < self.horizon < math.inf):
+            raise ConfigError(f"horizon must be a finite positive distance in metres, got {self.horizon}")
 
 
 @dataclass(frozen=True)
@@ -189,11 +200,11 @@ def clean_ranges(
     n_nan = int(np.count_nonzero(nan))
     bad = ~((v >= rmin) & (v <= rmax))  # NaN, +-inf and out of range
     n_bad = int(np.count_nonzero(bad))
-    if n_bad == 0:
+    zero = v == 0 if NoReturn.ZERO in policy.no_return else None
+    if n_bad == 0 and (zero is None or not zero.any()):
         return Cleaned(v, 0, 0)
     isinf = np.isinf(v)
     n_inf = int(np.count_nonzero(isinf))
-    zero = v == 0 if NoReturn.ZERO in policy.no_return else None
     n_zero_free = int(np.count_nonzero(zero & bad)) if zero is not None else 0
     if n_inf:
         posinf = isinf & (v > 0)
@@ -207,7 +218,7 @@ def clean_ranges(
         dropped_nan = 0
     else:
         dropped_nan = n_nan
-    if zero is not None and n_zero_free:
+    if zero is not None:
         v[zero] = rmax
     return Cleaned(v, dropped_nan, n_bad - n_nan - n_inf - n_zero_free)
 

@@ -1,0 +1,38 @@
+from __future__ import annotations
+
+import pytest
+
+from pcavoid.errors import ConfigError
+from pcavoid.timespec import format_time, parse_time
+
+T0 = 1_700_000_000_000_000_000
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("1700000000000000123", T0 + 123),
+        ("1700000000.25", T0 + 250_000_000),
+        ("2023-11-14T22:13:20Z", T0),
+        ("2023-11-14T22:13:20.300000001Z", T0 + 300_000_001),
+        ("2023-11-14T23:13:20.5+01:00", T0 + 500_000_000),
+        ("2023-11-14T22:13:20", T0),
+        ("+1.5", T0 + 1_500_000_000),
+        ("+2s", T0 + 2_000_000_000),
+    ],
+)
+def test_time_forms(text: str, expected: int) -> None:
+    assert parse_time(text, T0) == expected
+
+
+def test_format_time_reads_back() -> None:
+    t = T0 + 123_456_789
+    assert format_time(t) == "2023-11-14T22:13:20.123456789Z"
+    assert parse_time(format_time(t), None) == t
+
+
+def test_relative_time_needs_a_start_and_nonsense_is_refused() -> None:
+    with pytest.raises(ConfigError, match="relative to the log's start"):
+        parse_time("+1", None)
+    with pytest.raises(ConfigError, match="cannot read time 'soon'"):
+        parse_time("soon", T0)
