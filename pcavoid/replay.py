@@ -17,6 +17,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.scans import select_topics
 from pcavoid.io.sources import LogReader, open_log
+from pcavoid.prefetch import prefetch
 from pcavoid.timespec import parse_time
 
 Sink = Callable[[BatchResult], None]
@@ -126,7 +127,7 @@ def replay(
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
         batcher = Batcher(chosen, reader.problems, batch_size)
-        batches = batcher.run(reader.stream([t.name for t in chosen], lo, hi))
+        batches = prefetch(batcher.run(reader.stream([t.name for t in chosen], lo, hi)))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)
