@@ -258,3 +258,58 @@ def test_replay_through_blocks_equals_replay_message_by_message(tmp_path: Path) 
     assert sa.shape == (4, 90)
     assert np.array_equal(sa, sb)
     assert np.concatenate([r.batch.frame for r in a]).tolist() == list(range(90))
+
+
+def test_a_laserscan_with_a_non_standard_definition_is_decoded_by_rosbags(tmp_path: Path) -> None:
+    """A driver's own LaserScan with an extra field: no fast path, rosbags decodes it from the log."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    base = LaserScanSerializer("cdr")
+    custom = base.msgdef.replace("float32[] intensities", "float32[] intensities\nuint8 quality", 1)
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(custom, "sensor_msgs/msg/LaserScan"))
+    scans = list(corridor_run(12))
+    path = tmp_path / "custom.mcap"
+    types = store.types
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/LaserScan", "ros2msg", custom.encode())
+        cid = w.register_channel("/scan", "cdr", sid)
+        for s in scans:
+            sec, nsec = divmod(s.stamp_ns, 1_000_000_000)
+            header = types["std_msgs/msg/Header"](
+                stamp=types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=s.frame_id
+            )
+            msg = types["sensor_msgs/msg/LaserScan"](
+                header=header,
+                angle_min=s.angle_min,
+                angle_max=0.0,
+                angle_increment=s.angle_increment,
+                time_increment=0.0,
+                scan_time=0.0,
+                range_min=s.range_min,
+                range_max=s.range_max,
+                ranges=np.asarray(s.ranges),
+                intensities=np.zeros(0, np.float32),
+                quality=7,
+            )
+            w.add_message(
+                cid,
+                log_time=s.time_ns,
+                data=bytes(store.serialize_cdr(msg, "sensor_msgs/msg/LaserScan")),
+                publish_time=s.time_ns,
+            )
+        w.finish()  # type: ignore[no-untyped-call]
+    with open_log(path) as reader:
+        (info,) = select_topics(reader)
+        assert not is_standard(info.channels[0].msgdef, "cdr")
+    got = _read(path)
+    assert [s.time_ns for s in got] == [s.time_ns for s in scans]
+    assert all(np.array_equal(a.ranges, b.ranges, equal_nan=True) for a, b in zip(scans, got, strict=True))
+    from pcavoid.core import config_grid, parse_kernel
+    from pcavoid.replay import replay
+
+    outcome = replay(path, config_grid([parse_kernel("gaussian")]))
+    assert outcome.frames == 12 and not any("decode" in k for k in outcome.problems)
