@@ -104,24 +104,28 @@ def write_mcap(
     return count
 
 
+def _write_rosbags(writer: Any, ser: LaserScanSerializer, scans: Iterable[Scan]) -> int:
+    """Write scans through an open rosbags writer (ROS 1 or ROS 2), one connection per topic."""
+    conns: dict[str, Any] = {}
+    count = 0
+    for scan in scans:
+        conn = conns.get(scan.topic)
+        if conn is None:
+            conn = conns[scan.topic] = writer.add_connection(scan.topic, LASERSCAN, typestore=ser.store)
+        writer.write(conn, scan.time_ns, ser(scan))
+        count += 1
+    return count
+
+
 def write_ros1_bag(path: str | Path, scans: Iterable[Scan], *, compression: str | None = None) -> int:
     """Write scans to a ROS 1 bag (rosbags' writer); returns the number of messages."""
     from rosbags.rosbag1 import Writer
 
-    ser = LaserScanSerializer("ros1")
-    count = 0
     writer = Writer(Path(path))
     if compression:
         writer.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
     with writer:
-        conns: dict[str, Any] = {}
-        for scan in scans:
-            conn = conns.get(scan.topic)
-            if conn is None:
-                conn = conns[scan.topic] = writer.add_connection(scan.topic, LASERSCAN, typestore=ser.store)
-            writer.write(conn, scan.time_ns, ser(scan))
-            count += 1
-    return count
+        return _write_rosbags(writer, LaserScanSerializer("ros1"), scans)
 
 
 def write_ros2_bag(
@@ -130,15 +134,6 @@ def write_ros2_bag(
     """Write scans to a ROS 2 bag folder (rosbags' writer, with type definitions inside)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    ser = LaserScanSerializer("cdr")
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    count = 0
     with Writer(Path(path), version=9, storage_plugin=plugin) as writer:
-        conns: dict[str, Any] = {}
-        for scan in scans:
-            conn = conns.get(scan.topic)
-            if conn is None:
-                conn = conns[scan.topic] = writer.add_connection(scan.topic, LASERSCAN, typestore=ser.store)
-            writer.write(conn, scan.time_ns, ser(scan))
-            count += 1
-    return count
+        return _write_rosbags(writer, LaserScanSerializer("cdr"), scans)
