@@ -35,7 +35,7 @@ def reference(
     for k, r in enumerate(ranges):
         a = angle_min + k * inc
         rel = (a + math.pi) % (2 * math.pi) - math.pi
-        i = math.floor((rel + fov / 2) / width + 1e-6)
+        i = math.floor((rel + fov / 2 + 1e-5) / width)  # docs/decisions.md: 1e-5 rad boundary tolerance
         if fov_deg == 360:
             i %= n
         if not 0 <= i < n:

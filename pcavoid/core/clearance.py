@@ -8,6 +8,24 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 
+def peak_isolation(p: FloatArray, *, circular: bool = False) -> FloatArray:
+    """How far P's most isolated sector rises above both its neighbours, per row of ``p``.
+
+    For sector ``i`` the rise is ``P_i - max(P_{i-1}, P_{i+1})`` (a missing neighbour at the edge
+    of a partial view counts as 0; with ``circular`` the view is a ring). Returns the largest
+    rise of each row, shape ``p.shape[:-1]``: the paper's point A stands out as a large value.
+    """
+    x = np.asarray(p, dtype=np.float64)
+    if circular:
+        left, right = np.roll(x, 1, axis=-1), np.roll(x, -1, axis=-1)
+    else:
+        pad = np.zeros(x.shape[:-1] + (1,))
+        left = np.concatenate([pad, x[..., :-1]], axis=-1)
+        right = np.concatenate([x[..., 1:], pad], axis=-1)
+    rise: FloatArray = (x - np.maximum(left, right)).max(axis=-1)
+    return rise
+
+
 def clearance(
     ranges: FloatArray,
     centers: FloatArray,

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.clearance import clearance
+from pcavoid.core.clearance import clearance, peak_isolation
 from pcavoid.core.decision import Decisions, decide
 from pcavoid.core.kernels import Kernel
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
@@ -111,6 +111,7 @@ class BatchResult:
     blocked: NDArray[np.bool_]
     r_chosen: FloatArray
     greedy_sector: NDArray[np.intp]
+    isolation: FloatArray  # (C, F): the largest rise of one sector's P above both neighbours
     unknown_sectors: NDArray[np.int64]  # (W, F): sectors without a valid beam, per width
     readings: int  # beams inside the field of view, over the batch
     dropped_nan: int  # NaN readings dropped (not read as "no return")
@@ -198,7 +199,7 @@ class Evaluator:
         policy = self.settings.binning
         horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
         frames = len(batch)
-        per_group: list[tuple[Decisions, Decisions, FloatArray]] = []
+        per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         dropped_nan = dropped_range = 0
         for gi, group in enumerate(self._groups):
@@ -219,10 +220,12 @@ class Evaluator:
             dec = decide(q, centers, ref, r, self.settings.safety_distance)  # (K, A, F)
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
-            per_group.append((greedy, dec, r_chosen))
-        sector, heading, q_max, margin, blocked, r_ch, greedy_s = [], [], [], [], [], [], []
+            iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
+            per_group.append((greedy, dec, r_chosen, iso))
+        sector, heading, q_max, margin, blocked, r_ch, greedy_s, isolation = [], [], [], [], [], [], [], []
         for gi, ai, ki in self._where:
-            greedy, dec, r_chosen = per_group[gi]
+            greedy, dec, r_chosen, iso = per_group[gi]
+            isolation.append(iso[ai])
             sector.append(dec.sector[ki, ai])
             heading.append(dec.heading[ki, ai])
             q_max.append(dec.q_max[ki, ai])
@@ -239,6 +242,7 @@ class Evaluator:
             blocked=np.stack(blocked),
             r_chosen=np.stack(r_ch),
             greedy_sector=np.stack(greedy_s),
+            isolation=np.stack(isolation),
             unknown_sectors=unknown,
             readings=int(self._layout(batch, self._groups[0]).order.size * frames),
             dropped_nan=dropped_nan,
