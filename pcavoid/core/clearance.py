@@ -19,7 +19,7 @@ def peak_isolation(p: FloatArray, *, circular: bool = False) -> FloatArray:
     if circular:
         left, right = np.roll(x, 1, axis=-1), np.roll(x, -1, axis=-1)
     else:
-        pad = np.zeros(x.shape[:-1] + (1,))
+        pad = np.zeros((*x.shape[:-1], 1))
         left = np.concatenate([pad, x[..., :-1]], axis=-1)
         right = np.concatenate([x[..., 1:], pad], axis=-1)
     rise: FloatArray = (x - np.maximum(left, right)).max(axis=-1)
