@@ -8,6 +8,7 @@ import io
 import json
 import math
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -67,6 +68,76 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_dir(path: Path) -> Iterator[Path]:
+    """Build a folder under a temporary name beside ``path``; put it in place only on success.
+
+    On success an existing ``path`` is replaced; on any error or interrupt the temporary folder
+    is removed and an existing ``path`` is left as it was.
+    """
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=parent))
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, str(path)) from err
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())
+        yield tmp
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=parent))
+            os.replace(path, old / path.name)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+REPORT_MARKER: Final = "pcavoid-report.json"
+
+
+@contextlib.contextmanager
+def atomic_report_dir(path: Path) -> Iterator[Path]:
+    """:func:`atomic_dir` for a report folder, which also records that the report is complete.
+
+    An existing folder is replaced only if it is empty or an earlier pcavoid report (it holds
+    ``pcavoid-report.json``): pointing ``-o`` at a folder of your own never deletes it.
+    """
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise OSError(20, "exists and is not a folder", str(path))
+        if any(path.iterdir()) and not (path / REPORT_MARKER).exists():
+            raise ConfigError(
+                f"{path}: the folder exists and is not a pcavoid report; choose a new or empty folder"
+            )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, str(path)) from err
+    with atomic_dir(path) as tmp:
+        yield tmp
+        (tmp / REPORT_MARKER).write_text(
+            json.dumps({"complete": True, "tool": "pcavoid"}) + "\n", encoding="utf-8"
+        )
+
+
+@contextlib.contextmanager
+def atomic_files(folder: Path) -> Iterator[Path]:
+    """Write files into a temporary folder inside ``folder``; move them all in only on success."""
+    tmp = Path(tempfile.mkdtemp(prefix=".pcavoid.", suffix=".partial", dir=folder))
+    try:
+        yield tmp
+        for item in sorted(tmp.iterdir()):
+            os.chmod(item, 0o666 & ~_umask())
+            os.replace(item, folder / item.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _umask() -> int:

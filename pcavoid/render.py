@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 
 from pcavoid.core.engine import Config, Settings
+from pcavoid.core.kernels import format_number
 from pcavoid.replay import ReplayOutcome
 
 
@@ -26,27 +27,49 @@ def _f(x: float, fmt: str) -> str:
     return "-" if math.isnan(x) else format(x, fmt)
 
 
+SUMMARY_HEADERS = [
+    "#",
+    "kernel",
+    "alpha",
+    "beta",
+    "width",
+    "frames",
+    "blocked",
+    "mean|hdg|",
+    "switches",
+    "agree%",
+]
+
+
+def summary_rows(
+    outcome: ReplayOutcome, topic: str, configs: Sequence[Config]
+) -> tuple[list[str], list[list[str]]]:
+    """The summary of one topic as text cells: a row per configuration."""
+    rows = []
+    for i, (cfg, s) in enumerate(zip(configs, outcome.summaries.get(topic, []), strict=False)):
+        rows.append(
+            [
+                str(i),
+                cfg.kernel.label,
+                format_number(cfg.alpha),
+                format_number(cfg.beta),
+                format_number(cfg.sector_width_deg),
+                str(s.frames),
+                str(s.blocked),
+                _f(s.mean_abs_heading_deg, ".1f"),
+                str(s.switches),
+                _f(100 * s.agreement, ".1f"),
+            ]
+        )
+    return SUMMARY_HEADERS, rows
+
+
 def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: Settings) -> str:
     """One block per topic: a row per configuration with frames, blocked, |heading|, switches."""
     unknown = settings.binning.unknown.value
     blocks = []
     for topic in outcome.topics:
-        rows = []
-        for i, (cfg, s) in enumerate(zip(configs, outcome.summaries.get(topic, []), strict=False)):
-            rows.append(
-                [
-                    str(i),
-                    cfg.kernel.label,
-                    f"{cfg.alpha:g}",
-                    f"{cfg.beta:g}",
-                    f"{cfg.sector_width_deg:g}",
-                    str(s.frames),
-                    str(s.blocked),
-                    _f(s.mean_abs_heading_deg, ".1f"),
-                    str(s.switches),
-                    _f(100 * s.agreement, ".1f"),
-                ]
-            )
+        headers, rows = summary_rows(outcome, topic, configs)
         head = (
             f"{outcome.path}  topic {topic}  fov {settings.fov_deg:g} deg  edge {settings.edge.value}  "
             f"unknown sectors {unknown}"
@@ -54,24 +77,5 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
         if not rows:
             blocks.append(f"{head}\n(no frames in the window)")
             continue
-        blocks.append(
-            head
-            + "\n"
-            + table(
-                [
-                    "#",
-                    "kernel",
-                    "alpha",
-                    "beta",
-                    "width",
-                    "frames",
-                    "blocked",
-                    "mean|hdg|",
-                    "switches",
-                    "agree%",
-                ],
-                rows,
-                [True, False, True, True, True, True, True, True, True, True],
-            )
-        )
+        blocks.append(head + "\n" + table(headers, rows, [c != 1 for c in range(len(headers))]))
     return "\n\n".join(blocks)

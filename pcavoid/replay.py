@@ -97,6 +97,18 @@ def replay_batches(
         outcome.summaries[topic] = acc.summaries()
 
 
+def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
+    """(messages on the scan topics that would be replayed, log start time in ns), cheaply.
+
+    Counts come from the log's index where it has one (``None`` when it does not say).
+    """
+    with open_log(path) as reader:
+        chosen = select_topics(reader, topics)
+        counts = [t.count for t in chosen]
+        total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
+        return total, reader.start_ns
+
+
 def replay(
     path: str | Path,
     configs: Sequence[Config],

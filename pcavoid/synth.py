@@ -54,22 +54,26 @@ def raycast(scene: Scene, x: float, y: float, angles: FloatArray, max_range: flo
 
 
 def corridor_scene(length: float = 40.0, half_width: float = 1.6) -> Scene:
-    """A straight corridor along +x with crates against the walls and a pillar mid-way."""
+    """A straight corridor along +x with crates against the walls and posts beside the path.
+
+    The obstacles leave the band ``|y| < 0.8`` free, where :func:`corridor_run`'s robot weaves.
+    """
+    c = 0.9  # how far the crates reach from the centre line
     segments = np.array(
         [
             [-2.0, -half_width, length, -half_width],
             [-2.0, half_width, length, half_width],
             [length, -half_width, length, half_width],
-            # a crate on the right wall, one on the left, a doorway gap is left open
-            [6.0, -half_width, 6.0, -0.6],
-            [6.0, -0.6, 7.5, -0.6],
-            [7.5, -0.6, 7.5, -half_width],
-            [14.0, half_width, 14.0, 0.5],
-            [14.0, 0.5, 15.0, 0.5],
-            [15.0, 0.5, 15.0, half_width],
+            # a crate against the right wall, one against the left
+            [4.0, -half_width, 4.0, -c],
+            [4.0, -c, 5.5, -c],
+            [5.5, -c, 5.5, -half_width],
+            [8.0, half_width, 8.0, c],
+            [8.0, c, 9.0, c],
+            [9.0, c, 9.0, half_width],
         ]
     )
-    circles = np.array([[10.5, 0.2, 0.25], [19.0, -0.5, 0.3], [24.0, 0.7, 0.2]])
+    circles = np.array([[6.5, 1.1, 0.2], [11.0, -1.1, 0.2], [14.0, 1.05, 0.15]])
     return Scene(segments, circles)
 
 
@@ -120,7 +124,7 @@ def corridor_run(
     for k in range(frames):
         t = k / rate_hz
         x = (0.5 * t) % 30.0
-        y = 0.6 * math.sin(0.35 * t)
+        y = 0.5 * math.sin(0.35 * t)
         yaw = 0.4 * math.cos(0.35 * t)
         r = raycast(scene, x, y, rel + yaw, lidar.range_max)
         r = r + rng.normal(0.0, lidar.noise, r.shape)

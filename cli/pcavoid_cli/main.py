@@ -347,3 +347,125 @@ def replay(
         click.echo(f"warning: {line}", err=True)
     if outcome.skipped:
         sys.exit(EXIT_SKIPPED)
+
+
+def _progress(total: int | None, label: str) -> Any:
+    """A progress bar on stderr when stderr is a terminal; otherwise nothing at all."""
+    import contextlib
+
+    if not sys.stderr.isatty():
+        return contextlib.nullcontext(None)
+    return click.progressbar(length=total, label=label, file=sys.stderr, show_eta=True)
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Folder to write figure1, figure2 and figure3 into (made if missing).",
+)
+@click.option(
+    "--kernel", "kernel", default="gaussian", show_default=True, metavar="SPEC", help="Kernel of figure 3."
+)
+@click.option("--alpha", type=float, default=1.0, show_default=True, help="Range exponent of eq. 1.")
+@click.option(
+    "--beta", type=float, default=0.0, show_default=True, help="Alignment exponent (section 5 uses 0)."
+)
+@click.option(
+    "--edge",
+    type=click.Choice(["truncate", "renormalize"]),
+    default="truncate",
+    show_default=True,
+    help="Kernel at the edges.",
+)
+@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png", show_default=True)
+@debug_option
+@handle_errors
+def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt: str) -> None:
+    """Draw the paper's figures 1-3 from the test profile of ALGORITHM.md section 5.
+
+    Figure 1: P over sectors with the isolated maximum A. Figure 2: the weighing functions of
+    the registry. Figure 3: P (solid) and Q (broken) with A, B and D.
+    """
+    from pcavoid.core import Config, Edge, parse_kernel
+
+    k = parse_kernel(kernel)
+    Config(k, alpha, beta)  # validates alpha and beta
+    from pcavoid.output import atomic_files
+    from pcavoid.report.figures import paper_figures
+
+    output.mkdir(parents=True, exist_ok=True)
+    with atomic_files(output) as tmp:
+        paths = paper_figures(tmp, k, alpha, beta, fmt=fmt, edge=Edge(edge))
+    for p in paths:
+        click.echo(str(output / p.name))
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.argument("log", type=click.Path(path_type=Path))
+@replay_options
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Report folder (index.html and figures); replaced only when the report is complete.",
+)
+@click.option(
+    "--frame", "frames", type=int, multiple=True, help="Also show this frame (repeatable; per topic, from 0)."
+)
+@click.option(
+    "--time",
+    "times",
+    multiple=True,
+    help="Also show the frame closest to this time (repeatable; forms of --start).",
+)
+@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png", show_default=True)
+@debug_option
+@handle_errors
+def report(
+    log: Path,
+    output: Path,
+    topics: tuple[str, ...],
+    start: str | None,
+    end: str | None,
+    frames: tuple[int, ...],
+    times: tuple[str, ...],
+    fmt: str,
+    **options: Any,
+) -> None:
+    """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
+
+    The report shows each configuration's heading over the log, P and Q and a top view of the
+    scan for a few frames (where the configurations disagree most, where P has its most
+    isolated peak, and any --frame or --time), the kernels, and a summary table.
+    """
+    from pcavoid.output import atomic_report_dir
+    from pcavoid.replay import probe
+    from pcavoid.report.report import build_report
+    from pcavoid.timespec import parse_time
+
+    configs, settings = build_run(**options)
+    total, origin = probe(log, topics)
+    when = [parse_time(t, origin) for t in times]
+    with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
+        result = build_report(
+            log,
+            tmp,
+            configs,
+            settings,
+            topics=topics,
+            start=start,
+            end=end,
+            frames=frames,
+            times=when,
+            fmt=fmt,
+            progress=bar.update if bar is not None else None,
+        )
+    click.echo(f"wrote {len(result.files)} files to {output}; open {output / 'index.html'}", err=True)
+    for line in result.outcome.warnings():
+        click.echo(f"warning: {line}", err=True)
+    if result.outcome.skipped:
+        sys.exit(EXIT_SKIPPED)

@@ -1,0 +1,296 @@
+"""``pcavoid report``: replay a log and write a folder with ``index.html`` and its figures.
+
+The figures are a fixed set, whatever the log's length: per topic a heading timeline and, for
+each selected frame, P/Q panels per configuration and a top view of the scan; once, the kernels.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
+from pcavoid.core.sectors import beam_angles, clean_ranges
+from pcavoid.render import summary_rows
+from pcavoid.replay import ReplayOutcome, replay
+from pcavoid.report.collect import FramePicker, Pick, Timeline
+from pcavoid.report.figures import new_figure, save
+from pcavoid.report.plots import color, plot_kernels, plot_p_and_q, plot_polar_scan, plot_timeline, safe
+from pcavoid.timespec import format_time
+
+#: More configurations than this are summarised in the table but not each drawn in a panel.
+MAX_PANELS = 12
+
+
+@dataclass
+class ReportResult:
+    outcome: ReplayOutcome
+    files: list[Path] = field(default_factory=list)
+
+
+@dataclass
+class _TopicState:
+    timeline: Timeline
+    picker: FramePicker
+    first_ns: int | None = None
+
+
+def build_report(
+    log: Path,
+    out_dir: Path,
+    configs: Sequence[Config],
+    settings: Settings,
+    *,
+    topics: Sequence[str] = (),
+    start: str | None = None,
+    end: str | None = None,
+    frames: Sequence[int] = (),
+    times: Sequence[int] = (),
+    fmt: str = "png",
+    progress: Callable[[int], None] | None = None,
+    on_draw: Callable[[str], None] | None = None,
+) -> ReportResult:
+    """Replay ``log`` under ``configs`` and write the report into ``out_dir`` (which must exist)."""
+    states: dict[str, _TopicState] = {}
+
+    def collect(result: BatchResult) -> None:
+        topic = result.batch.topic
+        st = states.get(topic)
+        if st is None:
+            st = states[topic] = _TopicState(Timeline(len(configs)), FramePicker(tuple(frames), tuple(times)))
+        if st.first_ns is None:
+            st.first_ns = int(result.batch.time_ns[0])
+        st.timeline.add(result)
+        st.picker.add(result)
+        if progress is not None:
+            progress(len(result.batch))
+
+    outcome = replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[collect])
+    res = ReportResult(outcome)
+    evaluator = Evaluator(configs, settings)
+    labels = [f"#{i} {c.label}" for i, c in enumerate(configs)]
+    sections: list[str] = []
+    for topic in outcome.topics:
+        st = states.get(topic)
+        if st is None or st.first_ns is None:
+            sections.append(f"<h2>Topic {_e(topic)}</h2><p>No frames in the window.</p>")
+            continue
+        slug = _slug(topic, len(sections))
+        if on_draw:
+            on_draw(f"timeline of {topic}")
+        timeline = _draw_timeline(out_dir / f"timeline_{slug}.{fmt}", log, topic, st, labels, settings)
+        res.files.append(timeline)
+        parts = [
+            f"<h2>Topic {_e(topic)}</h2>",
+            _summary_table(outcome, topic, configs),
+            f'<figure><img src="{_e(timeline.name)}" alt="heading timeline of {_e(topic)}">'
+            f"<figcaption>Chosen heading of each configuration over the log"
+            f"{_e(_decimation_note(st.timeline))}.</figcaption></figure>",
+        ]
+        for pick in st.picker.selected():
+            if on_draw:
+                on_draw(f"frame {pick.frame} of {topic}")
+            pq, polar = _draw_frame(out_dir, slug, fmt, log, pick, evaluator, configs, labels, settings)
+            res.files += [pq, polar]
+            when = format_time(pick.time_ns)
+            parts.append(
+                f"<h3>Frame {pick.frame} at {_e(when)}</h3>"
+                f"<p>Selected: {_e(pick.reason)}. Sensor frame: <code>{_e(pick.batch.frame_id)}</code>, "
+                f"{pick.batch.ranges.shape[1]} beams.</p>"
+                + _img(pq, f"P and Q of frame {pick.frame}")
+                + _img(polar, f"top view of frame {pick.frame}")
+            )
+        sections.append("\n".join(parts))
+    if on_draw:
+        on_draw("kernels")
+    kernels_fig = _draw_kernels(out_dir / f"kernels.{fmt}", configs)
+    res.files.append(kernels_fig)
+    index = out_dir / "index.html"
+    index.write_text(_page(log, outcome, settings, sections, kernels_fig), encoding="utf-8")
+    res.files.append(index)
+    return res
+
+
+def _e(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _slug(topic: str, i: int) -> str:
+    clean = "".join(ch if ch.isalnum() else "_" for ch in topic.strip("/"))[:40].strip("_")
+    return f"{i}_{clean or 'topic'}"
+
+
+def _img(path: Path, alt: str) -> str:
+    name = _e(path.name)
+    if path.suffix == ".pdf":
+        return f'<p><a href="{name}">{_e(alt)} (PDF)</a></p>'
+    return f'<figure><img src="{name}" alt="{_e(alt)}"></figure>'
+
+
+def _decimation_note(t: Timeline) -> str:
+    return (
+        "" if t.stride == 1 else f" (one point per {t.stride} frames; a bin is blocked if any frame in it is)"
+    )
+
+
+def _title(log: Path, topic: str, when: str) -> str:
+    return safe(f"{log.name}  {topic}  {when}")
+
+
+def _draw_timeline(
+    path: Path, log: Path, topic: str, st: _TopicState, labels: list[str], settings: Settings
+) -> Path:
+    t = st.timeline
+    first = st.first_ns or 0
+    fig = new_figure((10.0, 4.8))
+    ax = fig.add_subplot()
+    t_s = ((t.time_ns - first) * 1e-9).astype(np.float64)
+    plot_timeline(
+        ax,
+        t_s,
+        t.heading[:MAX_PANELS],
+        t.blocked[:MAX_PANELS],
+        [safe(x) for x in labels[:MAX_PANELS]],
+        settings.fov_deg,
+    )
+    ax.set_title(
+        _title(log, topic, f"from {format_time(first)}") + "\nchosen heading per configuration", fontsize=10
+    )
+    return save(fig, path)
+
+
+def _draw_frame(
+    out_dir: Path,
+    slug: str,
+    fmt: str,
+    log: Path,
+    pick: Pick,
+    evaluator: Evaluator,
+    configs: Sequence[Config],
+    labels: list[str],
+    settings: Settings,
+) -> tuple[Path, Path]:
+    batch = pick.batch
+    shown = list(range(min(len(configs), MAX_PANELS)))
+    details = [evaluator.detail(batch, 0, c) for c in shown]
+    cols = 1 if len(shown) == 1 else 2
+    rows = math.ceil(len(shown) / cols)
+    fig = new_figure((6.0 * cols, 3.3 * rows + 0.6))
+    when = format_time(pick.time_ns)
+    for i, (c, d) in enumerate(zip(shown, details, strict=True)):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        greedy_sector = int(np.argmax(d.p)) if d.p.any() else None
+        chosen = int(d.decision.sector) if int(d.decision.sector) >= 0 else None
+        plot_p_and_q(
+            ax,
+            d.p,
+            d.q,
+            chosen=chosen,
+            greedy=greedy_sector,
+            label_points=bool(d.p.any()),
+            q_label=f"Q(x) #{c}",
+        )
+        status = (
+            "blocked"
+            if bool(d.decision.blocked)
+            else f"heading {math.degrees(float(d.decision.heading)):.1f} deg"
+        )
+        ax.set_title(
+            safe(f"{labels[c]}: sector {int(d.decision.sector)}, {status}"), fontsize=9, color=color(c)
+        )
+    fig.suptitle(
+        _title(log, batch.topic, f"frame {pick.frame} at {when}") + "\nP (solid) and Q (broken)", fontsize=10
+    )
+    pq = save(fig, out_dir / f"frame_{slug}_{pick.frame}_pq.{fmt}")
+
+    policy = settings.binning
+    angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
+    cleaned = (
+        clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values[0].astype(np.float64)
+    )
+    horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
+    shade = next((i for i, cfg in enumerate(configs[: len(shown)]) if cfg.kernel.name != "greedy"), 0)
+    headings = [
+        (safe(labels[c]), None if int(d.decision.sector) < 0 else float(d.decision.heading))
+        for c, d in zip(shown, details, strict=True)
+    ]
+    fig = new_figure((7.5, 7.4 if details[shade].grid.is_full_circle else 5.8))
+    ax = fig.add_subplot()
+    plot_polar_scan(ax, angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
+    ax.set_title(
+        _title(log, batch.topic, f"frame {pick.frame} at {when}")
+        + f"\nsectors shaded by Q of #{shade}; arrows: chosen heading per configuration",
+        fontsize=9,
+    )
+    polar = save(fig, out_dir / f"frame_{slug}_{pick.frame}_top.{fmt}")
+    return pq, polar
+
+
+def _draw_kernels(path: Path, configs: Sequence[Config]) -> Path:
+    kernels = list(dict.fromkeys(c.kernel for c in configs))
+    fig = new_figure((8.5, 4.2))
+    ax = fig.add_subplot()
+    plot_kernels(ax, kernels)
+    ax.set_title("Kernels of this report: weight over sector distance", fontsize=10)
+    return save(fig, path)
+
+
+def _summary_table(outcome: ReplayOutcome, topic: str, configs: Sequence[Config]) -> str:
+    headers, rows = summary_rows(outcome, topic, configs)
+    head = "".join(f"<th>{_e(h)}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;
+padding:0 1em;color:#222}
+h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
+td:nth-child(2),th:nth-child(2){text-align:left;font-family:monospace}
+img{max-width:100%;height:auto;border:1px solid #eee}figure{margin:1em 0}
+figcaption{font-size:.85em;color:#555}.warn{color:#a40}dl{display:grid;grid-template-columns:max-content auto;
+gap:.2em 1em}dt{font-weight:600}dd{margin:0}code{background:#f4f4f4;padding:0 .2em}
+"""
+
+
+def _page(log: Path, outcome: ReplayOutcome, settings: Settings, sections: list[str], kernels: Path) -> str:
+    b = settings.binning
+    horizon = "each scan's range_max" if b.horizon is None else f"{b.horizon:g} m"
+    meta = [
+        ("log", str(log)),
+        ("topics", ", ".join(outcome.topics)),
+        ("frames", f"{outcome.frames}"),
+        ("field of view", f"{settings.fov_deg:g} deg, edge mode {settings.edge.value}"),
+        ("sectors", f"reduction {b.reduction.value}, horizon {horizon}, unknown sectors {b.unknown.value}"),
+        ("no-return readings", ", ".join(sorted(v.value for v in b.no_return)) or "+inf only (REP 117)"),
+        ("safety distance", f"{settings.safety_distance:g} m"),
+    ]
+    dl = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in meta)
+    warnings = "".join(f'<li class="warn">{_e(w)}</li>' for w in outcome.warnings())
+    warn_html = f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>pcavoid report: {_e(log.name)}</title>
+<style>{CSS}</style>
+</head>
+<body>
+<h1>pcavoid report: {_e(log.name)}</h1>
+<dl>{dl}</dl>
+{warn_html}
+{"".join(sections)}
+<h2>Kernels</h2>
+{_img(kernels, "the kernels of this report")}
+<p><small>Made by pcavoid. The algorithm follows ALGORITHM.md; every further choice is in docs/decisions.md.
+</small></p>
+</body>
+</html>
+"""
