@@ -451,6 +451,11 @@ def report(
     total, origin = probe(log, topics)
     when = [parse_time(t, origin) for t in times]
     with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
+
+        def drawing(what: str) -> None:
+            bar.label = f"drawing {what}"
+            bar.render_progress()
+
         result = build_report(
             log,
             tmp,
@@ -463,6 +468,7 @@ def report(
             times=when,
             fmt=fmt,
             progress=bar.update if bar is not None else None,
+            on_draw=drawing if bar is not None else None,
         )
     click.echo(f"wrote {len(result.files)} files to {output}; open {output / 'index.html'}", err=True)
     for line in result.outcome.warnings():

@@ -21,7 +21,7 @@ from pcavoid.core.records import ScanBatch
 class Timeline:
     """Headings (degrees) and blocked flags of C configurations over time, decimated in bins."""
 
-    def __init__(self, n_configs: int, cap: int = 4000) -> None:
+    def __init__(self, n_configs: int, cap: int = 2000) -> None:
         self.cap = cap
         self.stride = 1
         self.time_ns = np.zeros(0, dtype=np.int64)
