@@ -246,3 +246,12 @@ def test_output_files_get_the_usual_mode(tmp_path: Path) -> None:
     finally:
         os.umask(mask)
     assert out.stat().st_mode & 0o777 == 0o644
+
+
+def test_every_command_has_help_and_is_in_the_readme() -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert set(main.commands) == {"info", "replay", "figures", "report"}
+    for name in main.commands:
+        code, out, _ = run(name, "--help")
+        assert code == 0 and "Exit codes" in out
+        assert f"### `pcavoid {name}" in readme, name
