@@ -88,9 +88,9 @@ def build_report(
         parts = [
             f"<h2>Topic {_e(topic)}</h2>",
             _summary_table(outcome, topic, configs),
-            f'<figure><img src="{_e(timeline.name)}" alt="heading timeline of {_e(topic)}">'
-            f"<figcaption>Chosen heading of each configuration over the log"
-            f"{_e(_decimation_note(st.timeline))}.</figcaption></figure>",
+            _img(timeline, f"heading timeline of {topic}"),
+            f"<p class=caption>Chosen heading of each configuration over the log"
+            f"{_e(_decimation_note(st.timeline))}.</p>",
         ]
         for pick in st.picker.selected():
             if on_draw:
@@ -254,8 +254,9 @@ h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
 table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 td:nth-child(2),th:nth-child(2){text-align:left;font-family:monospace}
 img{max-width:100%;height:auto;border:1px solid #eee}figure{margin:1em 0}
-figcaption{font-size:.85em;color:#555}.warn{color:#a40}dl{display:grid;grid-template-columns:max-content auto;
-gap:.2em 1em}dt{font-weight:600}dd{margin:0}code{background:#f4f4f4;padding:0 .2em}
+figcaption,.caption{font-size:.85em;color:#555}.warn{color:#a40}
+dl{display:grid;grid-template-columns:max-content auto;gap:.2em 1em}dt{font-weight:600}dd{margin:0}
+code{background:#f4f4f4;padding:0 .2em}
 """
 
 
