@@ -102,7 +102,7 @@ REPORT_MARKER: Final = "pcavoid-report.json"
 
 
 @contextlib.contextmanager
-def atomic_report_dir(path: Path) -> Iterator[Path]:
+def atomic_report_dir(path: Path, marker: str = REPORT_MARKER) -> Iterator[Path]:
     """:func:`atomic_dir` for a report folder, which also records that the report is complete.
 
     An existing folder is replaced only if it is empty or an earlier pcavoid report (it holds
@@ -112,7 +112,7 @@ def atomic_report_dir(path: Path) -> Iterator[Path]:
     if path.exists():
         if not path.is_dir():
             raise OSError(20, "exists and is not a folder", str(path))
-        if any(path.iterdir()) and not (path / REPORT_MARKER).exists():
+        if any(path.iterdir()) and not (path / marker).exists():
             raise ConfigError(
                 f"{path}: the folder exists and is not a pcavoid report; choose a new or empty folder"
             )
@@ -122,9 +122,7 @@ def atomic_report_dir(path: Path) -> Iterator[Path]:
         raise OSError(err.errno, err.strerror, str(path)) from err
     with atomic_dir(path) as tmp:
         yield tmp
-        (tmp / REPORT_MARKER).write_text(
-            json.dumps({"complete": True, "tool": "pcavoid"}) + "\n", encoding="utf-8"
-        )
+        (tmp / marker).write_text(json.dumps({"complete": True, "tool": "pcavoid"}) + "\n", encoding="utf-8")
 
 
 @contextlib.contextmanager

@@ -475,3 +475,220 @@ def report(
         click.echo(f"warning: {line}", err=True)
     if result.outcome.skipped:
         sys.exit(EXIT_SKIPPED)
+
+
+_GRID_OPTION = {  # grid-file key -> (option name in build_run, converter)
+    "alpha": "alpha",
+    "beta": "beta",
+    "sector_width": "widths",
+    "fov": "fov",
+    "horizon": "horizon",
+    "edge": "edge",
+    "reduction": "reduction",
+    "unknown": "unknown",
+    "no_return": "no_return",
+    "safety_distance": "safety_distance",
+}
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.argument("logs", nargs=-1, required=True)
+@replay_options
+@click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
+@click.option(
+    "--robot-width", type=float, default=None, help="Corridor width for the clearance metrics, m [0.5]."
+)
+@click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
+@click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
+@click.option(
+    "--top", type=click.IntRange(min=1), default=10, show_default=True, help="Rows of the printed ranking."
+)
+@click.option(
+    "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Logs in parallel processes."
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Folder for the results.",
+)
+@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png", show_default=True)
+@debug_option
+@handle_errors
+def sweep(
+    logs: tuple[str, ...],
+    output: Path,
+    topics: tuple[str, ...],
+    start: str | None,
+    end: str | None,
+    grid_file: Path | None,
+    robot_width: float | None,
+    seed: int | None,
+    rank_by: str | None,
+    top: int,
+    jobs: int,
+    fmt: str,
+    **options: Any,
+) -> None:
+    """Evaluate every configuration of a grid on every frame of LOGS and rank them.
+
+    LOGS are files, globs or folders (searched for .mcap, .bag and ROS 2 bag folders). The grid
+    comes from the options (every combination of --kernel, --alpha, --beta, --sector-width)
+    and/or --grid FILE; options given on the command line override the file. Writes
+    results.csv, results.jsonl, heat maps and a trade-off plot into OUTPUT.
+    """
+    from pcavoid.core.metrics import METRICS
+    from pcavoid.output import atomic_report_dir
+    from pcavoid.render import table
+    from pcavoid.sweep import DEFAULT_RANK, SweepOptions, find_logs, ranking, result_rows, write_results
+    from pcavoid.sweep import pooled as pool
+    from pcavoid.sweep import sweep as run_sweep
+
+    ctx = click.get_current_context()
+    scalars: dict[str, Any] = {}
+    if grid_file is not None:
+        from pcavoid.grid import load_grid
+
+        grid = load_grid(grid_file)
+        given = {
+            n for n in ctx.params if ctx.get_parameter_source(n) is click.core.ParameterSource.COMMANDLINE
+        }
+        if grid.kernels is not None and "kernels" not in given:
+            options["kernels"] = [k.label for k in grid.kernels]
+        for key, values in grid.lists.items():
+            if _GRID_OPTION[key] not in given:
+                options[_GRID_OPTION[key]] = values
+        for key, value in grid.scalars.items():
+            if key in _GRID_OPTION and _GRID_OPTION[key] not in given:
+                options[_GRID_OPTION[key]] = value
+        scalars = grid.scalars
+        if "topic" in scalars and not topics:
+            topics = (scalars["topic"],)
+    if len(topics) > 1:
+        raise click.UsageError("a sweep reads one scan topic per log: give --topic once")
+    sweep_opts = SweepOptions(
+        robot_width=robot_width if robot_width is not None else scalars.get("robot_width", 0.5),
+        seed=seed if seed is not None else scalars.get("seed", 0),
+    )
+    metric = rank_by or scalars.get("rank_by", DEFAULT_RANK)
+    if metric not in METRICS:
+        raise click.UsageError(f"--rank-by {metric!r} is not a metric; metrics: {', '.join(METRICS)}")
+    configs, settings = build_run(**options)
+    paths = find_logs(logs)
+    if not paths:
+        raise click.UsageError("no logs found in " + ", ".join(logs))
+    click.echo(f"sweeping {len(configs)} configurations over {len(paths)} log(s)", err=True)
+
+    def done(r: Any) -> None:
+        if r.error:
+            click.echo(f"warning: {r.error}; skipped", err=True)
+        elif sys.stderr.isatty():
+            click.echo(f"  {r.log}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
+
+    with atomic_report_dir(output, marker="pcavoid-sweep.json") as tmp:
+        results = run_sweep(
+            paths,
+            configs,
+            settings,
+            sweep_opts,
+            topic=topics[0] if topics else None,
+            start=start,
+            end=end,
+            jobs=jobs,
+            on_done=done,
+        )
+        total = pool(results)
+        if total is None:
+            from pcavoid.errors import LogError
+
+            raise LogError("no log could be swept: " + "; ".join(r.error or r.log for r in results))
+        order = ranking(total, metric)
+        rows = result_rows(results, configs, order)
+        write_results(tmp, rows)
+        from pcavoid.report.sweep_plots import draw_sweep_plots
+
+        per_config = [total.values(i) for i in range(len(configs))]
+        draw_sweep_plots(tmp, configs, per_config, metric, METRICS[metric], fmt)
+        _write_manifest(tmp, results, metric, len(configs))
+    pooled_rows = [r for r in rows if r["log"] == "(pooled)"]
+    pooled_rows.sort(key=lambda r: int(r["rank"]))  # type: ignore[call-overload]
+    shown = pooled_rows[:top]
+    headers = [
+        "rank",
+        "#",
+        "kernel",
+        "alpha",
+        "beta",
+        "width",
+        metric,
+        "clear",
+        "clear_p5",
+        "regret",
+        "jitter",
+        "switch",
+        "spike",
+        "blocked",
+    ]
+    cols = [
+        "clearance_mean",
+        "clearance_p5",
+        "regret_mean",
+        "jitter_mean_deg",
+        "switch_rate",
+        "spike_rate",
+        "blocked_rate",
+    ]
+    body = [
+        [
+            str(r["rank"]),
+            str(r["config"]),
+            str(r["kernel"]),
+            f"{r['alpha']:g}",
+            f"{r['beta']:g}",
+            f"{r['sector_width_deg']:g}",
+            _fmt(r[metric]),
+            *(_fmt(r[c]) for c in cols),
+        ]
+        for r in shown
+    ]
+    frames = int(total.frames[0])
+    ok = sum(1 for r in results if r.sums is not None)
+    click.echo(
+        f"ranked by {metric} ({'higher' if METRICS[metric] else 'lower'} is better), "
+        f"{frames} frames from {ok} log(s); top {len(shown)} of {len(configs)}"
+    )
+    click.echo(table(headers, body, [c != 2 for c in range(len(headers))]))
+    click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)
+    failed = [r for r in results if r.sums is None]
+    problems = [f"{r.log}: {n} {kind}" for r in results for kind, n in r.problems.items()]
+    for line in problems:
+        click.echo(f"warning: {line}", err=True)
+    if failed or problems:
+        sys.exit(EXIT_SKIPPED)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.3g}"
+    return str(value)
+
+
+def _write_manifest(folder: Path, results: Sequence[Any], metric: str, n_configs: int) -> None:
+    import json
+
+    logs = [
+        {
+            "log": r.log,
+            "topic": r.topic,
+            "ok": r.sums is not None,
+            "error": r.error,
+            "seconds": round(r.seconds, 3),
+            "problems": r.problems,
+        }
+        for r in results
+    ]
+    (folder / "sweep-logs.json").write_text(
+        json.dumps({"rank_by": metric, "configurations": n_configs, "logs": logs}, indent=1) + "\n",
+        encoding="utf-8",
+    )

@@ -50,6 +50,8 @@ def decide(
     reference: float = 0.0,
     ranges: FloatArray | None = None,
     safety_distance: float = 0.0,
+    *,
+    with_margin: bool = True,
 ) -> Decisions:
     """Choose a sector per row of ``q`` (shape (..., n)).
 
@@ -58,6 +60,7 @@ def decide(
         centers: sector centres relative to the reference direction, radians, shape (n,).
         reference: the reference direction in the robot frame (added to the heading), radians.
         ranges: sector ranges R broadcastable to ``q``, metres; needed for ``safety_distance``.
+        with_margin: compute the margin (skip it when only the sectors are needed).
         safety_distance: a chosen sector whose R is below this is ``blocked``, metres. A chosen
             sector with ``R = 0`` (blocked or unknown, picked because its neighbours are clear)
             is always ``blocked``: the avoider would drive into it.
@@ -68,7 +71,9 @@ def decide(
     tied = q >= (q_max * (1.0 - TIE_RTOL))[..., None]
     rank = tie_rank(np.asarray(centers, dtype=np.float64))
     sector = np.where(tied, rank, n).argmin(axis=-1).astype(np.intp)
-    if n > 1:
+    if not with_margin:
+        margin = np.full(q_max.shape, np.nan)
+    elif n > 1:
         top2 = np.partition(q, n - 2, axis=-1)[..., n - 2 :]
         margin = top2[..., 1] - top2[..., 0]
     else:

@@ -112,6 +112,7 @@ class BatchResult:
     r_chosen: FloatArray
     greedy_sector: NDArray[np.intp]
     isolation: FloatArray  # (C, F): the largest rise of one sector's P above both neighbours
+    ranges: list[FloatArray]  # per width group, (F, n): the sector ranges R
     unknown_sectors: NDArray[np.int64]  # (W, F): sectors without a valid beam, per width
     readings: int  # beams inside the field of view, over the batch
     dropped_nan: int  # NaN readings dropped (not read as "no return")
@@ -202,6 +203,7 @@ class Evaluator:
         per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         dropped_nan = dropped_range = 0
+        ranges: list[FloatArray] = []
         for gi, group in enumerate(self._groups):
             layout = self._layout(batch, group)
             # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
@@ -210,14 +212,8 @@ class Evaluator:
                 dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
             r, known = sector_ranges(cleaned.values, layout, policy, horizon)
             unknown[gi] = (~known).sum(axis=1)
-            alphas = np.array([a for a, _ in group.ab])
-            betas = np.array([b for _, b in group.ab])
-            centers = group.grid.centers
-            p = clearance(r, centers, alphas, betas)  # (A, F, n)
-            ref = group.grid.reference
-            greedy = decide(p, centers, ref)  # (A, F)
-            q = smooth(p[None], group.matrices[:, None])  # (K, A, F, n)
-            dec = decide(q, centers, ref, r, self.settings.safety_distance)  # (K, A, F)
+            ranges.append(r)
+            p, greedy, dec = self._decide(gi, r)
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
             iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
@@ -243,11 +239,40 @@ class Evaluator:
             r_chosen=np.stack(r_ch),
             greedy_sector=np.stack(greedy_s),
             isolation=np.stack(isolation),
+            ranges=ranges,
             unknown_sectors=unknown,
             readings=int(self._layout(batch, self._groups[0]).order.size * frames),
             dropped_nan=dropped_nan,
             dropped_out_of_range=dropped_range,
         )
+
+    def _decide(
+        self, gi: int, r: FloatArray, with_margin: bool = True
+    ) -> tuple[FloatArray, Decisions, Decisions]:
+        """P (A, F, n), greedy decisions (A, F) and kernel decisions (K, A, F) of one width group."""
+        group = self._groups[gi]
+        alphas = np.array([a for a, _ in group.ab])
+        betas = np.array([b for _, b in group.ab])
+        centers = group.grid.centers
+        ref = group.grid.reference
+        p = clearance(r, centers, alphas, betas)  # (A, F, n)
+        greedy = decide(p, centers, ref, with_margin=with_margin)  # (A, F)
+        q = smooth(p[None], group.matrices[:, None])  # (K, A, F, n)
+        dec = decide(q, centers, ref, r, self.settings.safety_distance, with_margin=with_margin)  # (K, A, F)
+        return p, greedy, dec
+
+    @property
+    def group_of(self) -> list[int]:
+        """The width group of each configuration (an index into :meth:`grids`)."""
+        return [gi for gi, _, _ in self._where]
+
+    def sectors_from_ranges(self, ranges: Sequence[FloatArray]) -> NDArray[np.intp]:
+        """Chosen sectors (C, F) of every configuration for given sector ranges, one (F, n) array
+        per width group, e.g. :attr:`BatchResult.ranges` with some values changed."""
+        per_group = [
+            self._decide(gi, np.asarray(r, dtype=np.float64), False)[2] for gi, r in enumerate(ranges)
+        ]
+        return np.stack([per_group[gi].sector[ki, ai] for gi, ai, ki in self._where])
 
     def detail(self, batch: ScanBatch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""

@@ -1,0 +1,164 @@
+"""Sweep grid files (YAML): a documented schema, every key checked, errors that name the key.
+
+Schema (every key optional; see docs/sweep.md):
+
+    kernels:            # list of kernel specs, or mappings whose list values expand
+      - greedy
+      - gaussian:w=1.5
+      - {name: rational, a: [0.5, 1], k: 2, radius: 6}
+    alpha: [0.5, 1, 2]  # a number or a list of numbers (>= 0)
+    beta: [0, 1, 2]
+    sector_width: [5, 10]   # degrees; each must divide fov
+    fov: 180                # degrees
+    horizon: 8              # metres; omit for each scan's range_max
+    edge: truncate          # truncate | renormalize | wrap
+    reduction: min          # min | mean | median
+    unknown: blocked        # blocked | free
+    no_return: [nan]        # nan and/or zero
+    safety_distance: 0      # metres
+    robot_width: 0.5        # metres, for the clearance metrics
+    seed: 0                 # spike injection seed
+    rank_by: clearance_p5   # a metric name
+    topic: /scan
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pcavoid.core.kernels import Kernel, format_number, parse_kernel
+from pcavoid.errors import ConfigError
+
+KEYS = {
+    "kernels",
+    "alpha",
+    "beta",
+    "sector_width",
+    "fov",
+    "horizon",
+    "edge",
+    "reduction",
+    "unknown",
+    "no_return",
+    "safety_distance",
+    "robot_width",
+    "seed",
+    "rank_by",
+    "topic",
+}
+CHOICES = {
+    "edge": ("truncate", "renormalize", "wrap"),
+    "reduction": ("min", "mean", "median"),
+    "unknown": ("blocked", "free"),
+}
+
+
+@dataclass
+class Grid:
+    """A grid file's contents, checked. ``None`` means "not in the file"."""
+
+    path: Path
+    kernels: list[Kernel] | None = None
+    lists: dict[str, list[float]] = field(default_factory=dict)  # alpha, beta, sector_width
+    scalars: dict[str, Any] = field(default_factory=dict)
+
+
+def _number(path: Path, key: str, value: Any, *, minimum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise ConfigError(f"{path}: {key}: expected a number, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ConfigError(f"{path}: {key}: must be >= {minimum:g}, got {value!r}")
+    return float(value)
+
+
+def _numbers(path: Path, key: str, value: Any) -> list[float]:
+    items = value if isinstance(value, list) else [value]
+    if not items:
+        raise ConfigError(f"{path}: {key}: the list is empty")
+    return [
+        _number(path, f"{key}[{i}]" if isinstance(value, list) else key, v, minimum=0)
+        for i, v in enumerate(items)
+    ]
+
+
+def _kernels(path: Path, value: Any) -> list[Kernel]:
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{path}: kernels: expected a list of kernel specs")
+    out: list[Kernel] = []
+    for i, item in enumerate(value):
+        where = f"{path}: kernels[{i}]"
+        try:
+            if isinstance(item, str):
+                out.append(parse_kernel(item))
+            elif isinstance(item, dict):
+                if "name" not in item or not isinstance(item["name"], str):
+                    raise ConfigError("a kernel mapping needs a 'name'")
+                params = {k: v for k, v in item.items() if k != "name"}
+                names = list(params)
+                values = [v if isinstance(v, list) else [v] for v in params.values()]
+                for combo in itertools.product(*values):
+                    for k, v in zip(names, combo, strict=True):
+                        _number(path, f"kernels[{i}].{k}", v)
+                    spec = ",".join(
+                        f"{k}={format_number(float(v))}" for k, v in zip(names, combo, strict=True)
+                    )
+                    out.append(parse_kernel(f"{item['name']}:{spec}" if spec else item["name"]))
+            else:
+                raise ConfigError(f"expected a spec string or a mapping, got {item!r}")
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {str(err).removeprefix(str(path) + ': ')}") from None
+    return list(dict.fromkeys(out))
+
+
+def load_grid(path: str | Path) -> Grid:
+    """Read and check a grid file; raises :class:`ConfigError` naming the file and the key."""
+    import yaml
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"{p}: {err.strerror}") from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from err
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping of keys (kernels, alpha, beta, ...) at the top")
+    unknown = sorted(set(map(str, data)) - KEYS)
+    if unknown:
+        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (known keys: {', '.join(sorted(KEYS))})")
+    grid = Grid(p)
+    if "kernels" in data:
+        grid.kernels = _kernels(p, data["kernels"])
+    for key in ("alpha", "beta", "sector_width"):
+        if key in data:
+            grid.lists[key] = _numbers(p, key, data[key])
+    for key in ("fov", "horizon", "safety_distance", "robot_width"):
+        if key in data and data[key] is not None:
+            grid.scalars[key] = _number(p, key, data[key], minimum=0)
+    for key, options in CHOICES.items():
+        if key in data:
+            if data[key] not in options:
+                raise ConfigError(f"{p}: {key}: expected one of {', '.join(options)}, got {data[key]!r}")
+            grid.scalars[key] = data[key]
+    if "no_return" in data:
+        items = data["no_return"] if isinstance(data["no_return"], list) else [data["no_return"]]
+        for v in items:
+            if v not in ("nan", "zero"):
+                raise ConfigError(f"{p}: no_return: expected nan and/or zero, got {v!r}")
+        grid.scalars["no_return"] = tuple(items)
+    if "seed" in data:
+        if isinstance(data["seed"], bool) or not isinstance(data["seed"], int):
+            raise ConfigError(f"{p}: seed: expected a whole number, got {data['seed']!r}")
+        grid.scalars["seed"] = data["seed"]
+    for key in ("rank_by", "topic"):
+        if key in data:
+            if not isinstance(data[key], str):
+                raise ConfigError(f"{p}: {key}: expected text, got {data[key]!r}")
+            grid.scalars[key] = data[key]
+    return grid
