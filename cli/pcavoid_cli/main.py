@@ -661,7 +661,11 @@ def sweep(
     click.echo(table(headers, body, [c != 2 for c in range(len(headers))]))
     click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)
     failed = [r for r in results if r.sums is None]
-    problems = [f"{r.log}: {n} {kind}" for r in results for kind, n in r.problems.items()]
+    problems = [
+        f"{r.log}: {n} {kind}" if n > 1 else f"{r.log}: {kind}"
+        for r in results
+        for kind, n in r.problems.items()
+    ]
     for line in problems:
         click.echo(f"warning: {line}", err=True)
     if failed or problems:
