@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -38,6 +39,7 @@ COLUMNS: Final = (
     "range_m",
     "status",
 )
+ROW: Final = "%s%s,%s,%.6g,%.6g,%.6g,%s\n"
 FORMATS: Final = {".csv": "csv", ".jsonl": "jsonl", ".ndjson": "jsonl"}
 
 
@@ -159,6 +161,7 @@ class DecisionWriter:
         self.configs = list(configs)
         self.rows = 0
         self._prefix: dict[str, list[str]] = {}
+        self._sector_text: dict[int, dict[int, str]] = {}
         if fmt == "csv":
             stream.write(",".join(COLUMNS) + "\n")
 
@@ -184,34 +187,74 @@ class DecisionWriter:
         b = result.batch
         pre = self._prefixes(b.topic)
         n_cfg = len(pre)
-        heading = np.degrees(result.heading).T.tolist()
+        if not (np.isfinite(result.margin) | (result.sector < 0)).all():
+            self._write_csv_slow(result, pre)
+            return
+        # "sector,heading" depends only on the sector (per configuration): format it once
+        sh = self._sector_text
+        for c in range(n_cfg):
+            known = sh.setdefault(c, {})
+            uniq, first = np.unique(result.sector[c], return_index=True)
+            for s_, i_ in zip(uniq.tolist(), first.tolist(), strict=True):
+                if s_ not in known:
+                    known[s_] = f"{s_},{math.degrees(float(result.heading[c, i_])):.3f}"
+        times = zip(b.time_ns.tolist(), b.stamp_ns.tolist(), b.frame.tolist(), strict=True)
+        texts = [sh[c] for c in range(n_cfg)]
+        if (result.sector >= 0).all():
+            # one %-format over the whole batch (frame-major): the formatting loop runs in C
+            heads = [f"{t},{st},{fr}," for t, st, fr in times]
+            frames = len(heads)
+            sector_txt = np.empty(result.sector.shape, dtype=object)
+            for c in range(n_cfg):
+                table = np.array(
+                    [texts[c].get(i, "") for i in range(int(result.sector[c].max()) + 1)], dtype=object
+                )
+                sector_txt[c] = table[result.sector[c]]
+            status = np.where(result.blocked, "blocked", "ok").astype(object)
+            cols = zip(
+                np.repeat(np.array(heads, dtype=object), n_cfg).tolist(),
+                pre * frames,
+                sector_txt.T.ravel().tolist(),
+                result.q_max.T.ravel().tolist(),
+                result.margin.T.ravel().tolist(),
+                result.r_chosen.T.ravel().tolist(),
+                status.T.ravel().tolist(),
+                strict=True,
+            )
+            self.stream.write((ROW * (frames * n_cfg)) % tuple(itertools.chain.from_iterable(cols)))
+            self.rows += frames * n_cfg
+            return
         sector = result.sector.T.tolist()
         q_max = result.q_max.T.tolist()
         margin = result.margin.T.tolist()
         r = result.r_chosen.T.tolist()
-        status = np.where(result.blocked, "blocked", "ok").T.tolist()
-        if not (np.isfinite(result.margin) | (result.sector < 0)).all():
-            margin = [[m if m == m else "" for m in row] for row in margin]  # NaN: no runner-up
-            lines = [
-                _fmt_row_slow(b, f, pre, sector, heading, q_max, margin, r, status) for f in range(len(b))
-            ]
-            self.stream.write("".join(lines))
-            self.rows += len(b) * n_cfg
-            return
+        status_l = np.where(result.blocked, "blocked", "ok").T.tolist()
         lines = []
-        times = zip(b.time_ns.tolist(), b.stamp_ns.tolist(), b.frame.tolist(), strict=True)
         for f, (t, st, fr) in enumerate(times):
-            hs, ss, qs, ms, rs, sts = heading[f], sector[f], q_max[f], margin[f], r[f], status[f]
+            ss, qs, ms, rs, sts = sector[f], q_max[f], margin[f], r[f], status_l[f]
             head = f"{t},{st},{fr},"
             for c in range(n_cfg):
                 if ss[c] < 0:
                     lines.append(f"{head}{pre[c]},,,,,,{sts[c]}\n")
                 else:
-                    lines.append(
-                        f"{head}{pre[c]},{ss[c]},{hs[c]:.3f},{qs[c]:.6g},{ms[c]:.6g},{rs[c]:.6g},{sts[c]}\n"
-                    )
+                    lines.append(ROW % (head, pre[c], texts[c][ss[c]], qs[c], ms[c], rs[c], sts[c]))
         self.stream.write("".join(lines))
         self.rows += len(lines)
+
+    def _write_csv_slow(self, result: BatchResult, pre: list[str]) -> None:
+        """Batches with a non-finite margin (a single sector: no runner-up)."""
+        b = result.batch
+        heading = np.degrees(result.heading).T.tolist()
+        sector = result.sector.T.tolist()
+        q_max = result.q_max.T.tolist()
+        margin: list[list[float | str]] = [
+            [m if m == m else "" for m in row] for row in result.margin.T.tolist()
+        ]
+        r = result.r_chosen.T.tolist()
+        status = np.where(result.blocked, "blocked", "ok").T.tolist()
+        lines = [_fmt_row_slow(b, f, pre, sector, heading, q_max, margin, r, status) for f in range(len(b))]
+        self.stream.write("".join(lines))
+        self.rows += len(b) * len(pre)
 
     def _write_jsonl(self, result: BatchResult) -> None:
         b = result.batch

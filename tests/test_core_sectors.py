@@ -154,3 +154,24 @@ def test_sector_count_and_horizon_are_bounded() -> None:
         SectorGrid.from_degrees(180, 0.01)
     with pytest.raises(ConfigError, match="finite positive"):
         BinningPolicy(horizon=math.inf)
+
+
+def test_regular_layout_fast_path_equals_a_per_sector_nanmin() -> None:
+    rng = np.random.default_rng(3)
+    grid = SectorGrid.from_degrees(180, 10)
+    inc = math.radians(1.0)
+    layout = layout_beams(beam_angles(-math.pi / 2 + inc / 2, inc, 180), grid)
+    assert layout.regular == 10
+    values = rng.uniform(0.1, 9.0, (7, 180)).astype(np.float32)
+    values[rng.random(values.shape) < 0.3] = np.nan
+    values[0, 20:30] = np.nan  # one sector without any valid beam
+    r, known = sector_ranges(layout.gather(values), layout, BinningPolicy(), horizon=8.0)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            expected = np.nanmin(values.reshape(7, 18, 10), axis=2)
+    assert np.array_equal(known, ~np.isnan(expected))
+    assert np.allclose(r[known], np.minimum(expected[known], 8.0))
+    assert (r[~known] == 0).all()

@@ -207,7 +207,7 @@ class Evaluator:
         for gi, group in enumerate(self._groups):
             layout = self._layout(batch, group)
             # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
-            cleaned = clean_ranges(batch.ranges[:, layout.order], batch.range_min, batch.range_max, policy)
+            cleaned = clean_ranges(layout.gather(batch.ranges), batch.range_min, batch.range_max, policy)
             if gi == 0:  # every group has the same field of view, hence the same beams
                 dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
             r, known = sector_ranges(cleaned.values, layout, policy, horizon)
@@ -281,7 +281,7 @@ class Evaluator:
         group = self._groups[gi]
         policy = self.settings.binning
         layout = self._layout(batch, group)
-        one = batch.ranges[row : row + 1, layout.order]
+        one = layout.gather(batch.ranges[row : row + 1])
         cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
         horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
         r, known = sector_ranges(cleaned.values, layout, policy, horizon)

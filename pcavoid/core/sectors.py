@@ -155,6 +155,21 @@ class BeamLayout:
     present: IntArray  # (K,) their sector indices
     counts: IntArray  # (n,) beams per sector
 
+    @property
+    def regular(self) -> int:
+        """Beams per sector when every sector holds the same number (> 0), else 0."""
+        c = self.counts
+        return int(c[0]) if c.size and c[0] > 0 and bool((c == c[0]).all()) else 0
+
+    def gather(self, ranges: NDArray[np.floating]) -> NDArray[np.floating]:
+        """``ranges[:, order]``, as a slice (no copy) when the beams are one contiguous run."""
+        o = self.order
+        if o.size > 1 and o[1] - o[0] in (1, -1) and bool((np.diff(o) == o[1] - o[0]).all()):
+            step = int(o[1] - o[0])
+            stop = int(o[-1]) + step
+            return ranges[:, int(o[0]) : (stop if stop >= 0 else None) : step]
+        return ranges[:, o]
+
 
 def beam_angles(angle_min: float, angle_increment: float, n_beams: int, yaw: float = 0.0) -> FloatArray:
     """Beam ``k`` lies at ``angle_min + k * angle_increment`` (``angle_max`` is not trusted)."""
@@ -245,7 +260,16 @@ def sector_ranges(
     frames = cleaned.shape[0]
     r = np.full((frames, layout.n_sectors), np.nan)
     if layout.present.size:
-        if policy.reduction is Reduction.MIN:
+        m = layout.regular
+        if policy.reduction is Reduction.MIN and m:
+            # every sector holds m beams: fold the m columns of each sector (much faster than
+            # reduceat's many short reductions); fmin ignores NaN unless all are NaN
+            blocks = cleaned.reshape(frames, layout.n_sectors, m)
+            low = blocks[:, :, 0].astype(np.float64)
+            for j in range(1, m):
+                np.fmin(low, blocks[:, :, j], out=low)
+            r[:] = low
+        elif policy.reduction is Reduction.MIN:
             r[:, layout.present] = np.fmin.reduceat(cleaned, layout.starts, axis=1)
         elif policy.reduction is Reduction.MEAN:
             capped = np.minimum(cleaned, np.float32(horizon))

@@ -197,6 +197,8 @@ class Batcher:
         nsec = rows[:, lay.stamp[1] : lay.stamp[1] + 4].view(f"{end}u4")[:, 0]
         stamps = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
         ranges = rows[:, lay.ranges : lay.ranges + 4 * lay.beams].view(f"{end}f4")
+        if not ranges.flags.aligned:  # ROS 1 has no alignment: one copy beats slow unaligned loops
+            ranges = np.ascontiguousarray(ranges, dtype=np.float32)
         start = self._frames.get(channel.topic, 0)
         self._frames[channel.topic] = start + n
         yield ScanBatch(

@@ -329,7 +329,37 @@ class RosbagsLog:
     def stream(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage | RawBlock]:
-        return self.messages(topics, start, stop)
+        bag = self._reader.readers[0] if len(self._reader.readers) == 1 else None
+        infos = getattr(bag, "chunk_infos", None)
+        if self._reader.is2 or not infos:
+            yield from self.messages(topics, start, stop)
+            return
+        from pcavoid.io.mcap_chunks import Block
+        from pcavoid.io.ros1_chunks import chunk_messages, chunks_in_order, read_chunk
+
+        chunks = chunks_in_order(infos)
+        if chunks is None:  # chunks overlap in time: rosbags merges them for us
+            yield from self.messages(topics, start, stop)
+            return
+        wanted = {cid for cid, (_conn, ch) in self._conns.items() if ch.topic in set(topics)}
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("rb") as f:
+                for info in chunks:
+                    if (start is not None and info.end_time < start) or (
+                        stop is not None and info.start_time >= stop
+                    ):
+                        continue
+                    if not wanted & set(info.connection_counts):
+                        continue
+                    for item in chunk_messages(read_chunk(f, info.pos, size), wanted, start, stop):
+                        ch = self._conns[item.channel_id][1]
+                        if isinstance(item, Block):
+                            yield RawBlock(ch, item.time_ns, item.rows)
+                        else:
+                            yield RawMessage(ch, item.time_ns, item.data)
+        except LogError as err:
+            raise LogError(f"{self.path}: {err}") from err
 
     def close(self) -> None:
         self._reader.close()

@@ -1,0 +1,207 @@
+"""Read the message records of ROS 1 bag chunks in bulk (for healthy, indexed bags).
+
+rosbags yields one message at a time from its index, which costs microseconds a message. For
+replay, pcavoid reads each chunk once (at the positions of the bag's chunk-info records, as
+rosbags read them) and, when the chunk's messages of a connection are records of one layout
+one after another (what a recorder writes for one sensor), turns them into one 2D numpy view.
+Anything else is walked record by record. Format: http://wiki.ros.org/Bags/Format/2.0
+"""
+
+from __future__ import annotations
+
+import bz2
+import itertools
+import struct
+from collections.abc import Collection, Iterator, Sequence
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.errors import LogError
+from pcavoid.io.mcap_chunks import Block, Single
+
+_U32 = struct.Struct("<I")
+OP_MSG_DATA = 2
+OP_CHUNK = 5
+
+
+def _fields(header: bytes | memoryview) -> dict[bytes, tuple[int, int]]:
+    """Field name -> (offset, length) of its value, within ``header``."""
+    out: dict[bytes, tuple[int, int]] = {}
+    pos = 0
+    n = len(header)
+    while pos + 4 <= n:
+        (flen,) = _U32.unpack_from(header, pos)
+        start = pos + 4
+        end = start + flen
+        if end > n:
+            raise LogError("a record header field runs past the header")
+        field = bytes(header[start:end])
+        eq = field.find(b"=")
+        if eq < 0:
+            raise LogError("a record header field has no '='")
+        out[field[:eq]] = (start + eq + 1, flen - eq - 1)
+        pos = end
+    return out
+
+
+def chunks_in_order(chunk_infos: Sequence[Any]) -> list[Any] | None:
+    """Chunk infos sorted by time, or ``None`` when chunks overlap in time."""
+    chunks = sorted(chunk_infos, key=lambda c: (c.start_time, c.pos))
+    for a, b in itertools.pairwise(chunks):
+        if b.start_time < a.end_time:
+            return None
+    return chunks
+
+
+def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
+    """The decompressed records of the chunk record at ``pos``."""
+    f.seek(pos)
+    head = f.read(4)
+    if len(head) < 4:
+        raise LogError(f"the chunk at offset {pos} is past the end of the file (truncated)")
+    (hlen,) = _U32.unpack(head)
+    if pos + 8 + hlen > file_size:
+        raise LogError(f"the chunk at offset {pos} declares a header longer than the file")
+    header = f.read(hlen)
+    fields = _fields(header)
+    op = fields.get(b"op")
+    if op is None or header[op[0]] != OP_CHUNK:
+        raise LogError(f"no chunk record at offset {pos} (the index is stale)")
+    comp_at = fields.get(b"compression")
+    size_at = fields.get(b"size")
+    if comp_at is None or size_at is None:
+        raise LogError(f"the chunk at offset {pos} has no compression or size field")
+    compression = bytes(header[comp_at[0] : comp_at[0] + comp_at[1]]).decode("ascii", "replace")
+    (size,) = _U32.unpack_from(header, size_at[0])
+    (dlen,) = _U32.unpack(f.read(4))
+    if pos + 8 + hlen + dlen > file_size:
+        raise LogError(f"the chunk at offset {pos} runs past the end of the file (truncated)")
+    data = f.read(dlen)
+    if compression == "none":
+        out: bytes = data
+    elif compression == "bz2":
+        out = bz2.decompress(data)
+    elif compression == "lz4":
+        import lz4.frame
+
+        out = bytes(lz4.frame.decompress(data))
+    else:
+        raise LogError(f"chunk compression {compression!r} is not supported")
+    if len(out) != size:
+        raise LogError(f"the chunk at offset {pos} decompresses to {len(out)} bytes, not {size}")
+    return out
+
+
+def _record(data: bytes | memoryview, pos: int) -> tuple[int, int, int, dict[bytes, tuple[int, int]]]:
+    """(header start, data start, record end, header fields) of the record at ``pos``."""
+    n = len(data)
+    if pos + 4 > n:
+        raise LogError("a record inside a chunk is cut off")
+    (hlen,) = _U32.unpack_from(data, pos)
+    hstart = pos + 4
+    if hstart + hlen + 4 > n:
+        raise LogError("a record header inside a chunk runs past the chunk's end")
+    fields = _fields(memoryview(data)[hstart : hstart + hlen])
+    (dlen,) = _U32.unpack_from(data, hstart + hlen)
+    dstart = hstart + hlen + 4
+    if dstart + dlen > n:
+        raise LogError("a record inside a chunk runs past the chunk's end")
+    return hstart, dstart, dstart + dlen, fields
+
+
+def chunk_messages(
+    data: bytes | memoryview, connections: Collection[int], start: int | None, stop: int | None
+) -> Iterator[Block | Single]:
+    """Messages of ``connections`` in one chunk's records, time-ordered per connection."""
+    view = memoryview(data)
+    n = len(view)
+    pos = 0
+    # skip the connection records that open the chunk
+    while pos < n:
+        hstart, dstart, end, fields = _record(view, pos)
+        op = fields.get(b"op")
+        if op is not None and view[hstart + op[0]] == OP_MSG_DATA:
+            break
+        pos = end
+    if pos >= n:
+        return
+    stride = end - pos
+    rest = n - pos
+    conn_at, time_at = fields.get(b"conn"), fields.get(b"time")
+    op_at = fields.get(b"op")
+    if conn_at is not None and time_at is not None and op_at is not None and rest % stride == 0:
+        rows = np.frombuffer(view[pos:], dtype=np.uint8).reshape(rest // stride, stride)
+        hoff = hstart - pos
+        hlen_ok = (rows[:, 0:4] == rows[0, 0:4]).all()
+        # every record must have the first one's header but for the conn and time values
+        same = np.ones(dstart - pos, dtype=bool)
+        same[hoff + conn_at[0] : hoff + conn_at[0] + 4] = False
+        same[hoff + time_at[0] : hoff + time_at[0] + 8] = False
+        cols = np.flatnonzero(same)
+        if (
+            hlen_ok
+            and (rows[:, hoff + op_at[0]] == OP_MSG_DATA).all()
+            and (rows[:, cols] == rows[0, cols]).all()
+        ):
+            yield from _uniform(rows, hoff, conn_at[0], time_at[0], dstart - pos, connections, start, stop)
+            return
+    yield from _walk(view, pos, connections, start, stop)
+
+
+def _uniform(
+    rows: NDArray[np.uint8],
+    hoff: int,
+    conn_off: int,
+    time_off: int,
+    data_off: int,
+    connections: Collection[int],
+    start: int | None,
+    stop: int | None,
+) -> Iterator[Block]:
+    cids = rows[:, hoff + conn_off : hoff + conn_off + 4].view("<u4")[:, 0]
+    secs = rows[:, hoff + time_off : hoff + time_off + 4].view("<u4")[:, 0].astype(np.int64)
+    nsecs = rows[:, hoff + time_off + 4 : hoff + time_off + 8].view("<u4")[:, 0].astype(np.int64)
+    times = secs * 1_000_000_000 + nsecs
+    keep = np.ones(rows.shape[0], dtype=bool)
+    if start is not None:
+        keep &= times >= start
+    if stop is not None:
+        keep &= times < stop
+    for cid in np.unique(cids).tolist():
+        if cid not in connections:
+            continue
+        sel = np.flatnonzero(keep & (cids == cid))
+        if sel.size == 0:
+            continue
+        t = times[sel]
+        if (np.diff(t) < 0).any():
+            order = np.argsort(t, kind="stable")
+            sel, t = sel[order], t[order]
+        if sel.size == rows.shape[0] and (np.diff(sel) == 1).all():
+            yield Block(int(cid), t, rows[:, data_off:])
+        else:
+            yield Block(int(cid), t, rows[sel, data_off:])
+
+
+def _walk(
+    view: memoryview, pos: int, connections: Collection[int], start: int | None, stop: int | None
+) -> Iterator[Single]:
+    n = len(view)
+    found: list[Single] = []
+    while pos < n:
+        hstart, dstart, end, fields = _record(view, pos)
+        op = fields.get(b"op")
+        if op is not None and view[hstart + op[0]] == OP_MSG_DATA:
+            conn_at, time_at = fields.get(b"conn"), fields.get(b"time")
+            if conn_at is None or time_at is None:
+                raise LogError("a message record has no conn or time field")
+            (cid,) = _U32.unpack_from(view, hstart + conn_at[0])
+            secs, nsecs = struct.unpack_from("<II", view, hstart + time_at[0])
+            t = secs * 1_000_000_000 + nsecs
+            if cid in connections and (start is None or t >= start) and (stop is None or t < stop):
+                found.append(Single(cid, t, view[dstart:end]))
+        pos = end
+    found.sort(key=lambda m: m.time_ns)
+    yield from found
