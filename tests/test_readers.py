@@ -313,3 +313,42 @@ def test_a_laserscan_with_a_non_standard_definition_is_decoded_by_rosbags(tmp_pa
 
     outcome = replay(path, config_grid([parse_kernel("gaussian")]))
     assert outcome.frames == 12 and not any("decode" in k for k in outcome.problems)
+
+
+@pytest.mark.parametrize(
+    ("compression", "two_topics", "varied"),
+    [(None, False, False), ("bz2", True, False), ("lz4", True, True)],
+)
+def test_bulk_ros1_chunk_reading_equals_rosbags(
+    tmp_path: Path, compression: str | None, two_topics: bool, varied: bool
+) -> None:
+    from rosbags.rosbag1 import Writer
+
+    scans = list(corridor_run(80))
+    if varied:
+        scans = [s._replace(ranges=s.ranges[: 200 + (i % 5)]) for i, s in enumerate(scans)]
+    if two_topics:
+        scans += [s._replace(topic="/rear") for s in corridor_run(80, seed=4)]
+        scans.sort(key=lambda s: s.time_ns)
+    path = tmp_path / "b.bag"
+    ser = LaserScanSerializer("ros1")
+    writer = Writer(path)
+    writer.chunk_threshold = 40_000  # several chunks
+    if compression:
+        writer.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
+    with writer:
+        conns = {}
+        for s in scans:
+            if s.topic not in conns:
+                conns[s.topic] = writer.add_connection(
+                    s.topic, "sensor_msgs/msg/LaserScan", typestore=ser.store
+                )
+            writer.write(conns[s.topic], s.time_ns, ser(s))
+    t = sorted({s.time_ns for s in scans})
+    with open_log(path) as reader:
+        topics = [i.name for i in reader.topics]
+        for lo, hi in [(None, None), (t[7], t[50])]:
+            bulk = _flatten(list(reader.stream(topics, lo, hi)))
+            lib = _flatten(list(reader.messages(topics, lo, hi)))
+            assert bulk == lib
+            assert sum(len(v) for v in bulk.values()) > 0
