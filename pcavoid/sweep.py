@@ -53,7 +53,7 @@ class SweepOptions:
 
     robot_width: float = 0.5
     seed: int = 0
-    timing_frames: int = 8
+    timing_frames: int = 4
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.robot_width) and self.robot_width > 0):
@@ -116,7 +116,7 @@ class _Measure:
 
     def add(self, batch: ScanBatch) -> None:
         ev, s = self.ev, self.sums
-        res = ev.evaluate(batch)
+        res = ev.evaluate(batch, decisions_only=True)
         if self.timing is None:
             self.timing = batch.take(slice(0, self.opt.timing_frames))
         frames = len(batch)

@@ -106,3 +106,14 @@ def test_the_core_imports_no_io_plotting_or_cli_library() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_decisions_only_gives_the_same_decisions() -> None:
+    kernels = [parse_kernel(s) for s in ("greedy", "gaussian", "rational:radius=inf", "box:radius=2")]
+    ev = Evaluator(config_grid(kernels, [0.5, 2.0], [0.0, 1.0], [5.0, 15.0]), Settings(safety_distance=0.4))
+    (batch,) = list(batch_scans(list(corridor_run(60)), 64))
+    full, fast = ev.evaluate(batch), ev.evaluate(batch, decisions_only=True)
+    for name in ("sector", "heading", "blocked", "greedy_sector"):
+        assert np.array_equal(getattr(full, name), getattr(fast, name), equal_nan=True), name
+    assert np.isnan(fast.q_max).all() and np.isnan(fast.margin).all()
+    assert np.array_equal(ev.sectors_from_ranges(full.ranges), full.sector)

@@ -195,8 +195,12 @@ class Evaluator:
         for batch in batch_scans(scans, batch_size):
             yield self.evaluate(batch)
 
-    def evaluate(self, batch: ScanBatch) -> BatchResult:
-        """Decisions of every configuration on every frame of ``batch``."""
+    def evaluate(self, batch: ScanBatch, *, decisions_only: bool = False) -> BatchResult:
+        """Decisions of every configuration on every frame of ``batch``.
+
+        With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
+        ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
+        """
         policy = self.settings.binning
         horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
         frames = len(batch)
@@ -213,10 +217,13 @@ class Evaluator:
             r, known = sector_ranges(cleaned.values, layout, policy, horizon)
             unknown[gi] = (~known).sum(axis=1)
             ranges.append(r)
-            p, greedy, dec = self._decide(gi, r)
+            p, greedy, dec = self._decide(gi, r, with_margin=not decisions_only)
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
-            iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
+            if decisions_only:
+                iso = np.full(p.shape[:-1], np.nan)
+            else:
+                iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
             per_group.append((greedy, dec, r_chosen, iso))
         sector, heading, q_max, margin, blocked, r_ch, greedy_s, isolation = [], [], [], [], [], [], [], []
         for gi, ai, ki in self._where:
@@ -233,7 +240,7 @@ class Evaluator:
             batch=batch,
             sector=np.stack(sector),
             heading=np.stack(heading),
-            q_max=np.stack(q_max),
+            q_max=np.full((len(q_max), frames), np.nan) if decisions_only else np.stack(q_max),
             margin=np.stack(margin),
             blocked=np.stack(blocked),
             r_chosen=np.stack(r_ch),
@@ -257,7 +264,7 @@ class Evaluator:
         ref = group.grid.reference
         p = clearance(r, centers, alphas, betas)  # (A, F, n)
         greedy = decide(p, centers, ref, with_margin=with_margin)  # (A, F)
-        q = smooth(p[None], group.matrices[:, None])  # (K, A, F, n)
+        q = smooth(p[None], group.matrices[:, None], normalize=with_margin)  # (K, A, F, n)
         dec = decide(q, centers, ref, r, self.settings.safety_distance, with_margin=with_margin)  # (K, A, F)
         return p, greedy, dec
 

@@ -41,9 +41,15 @@ def kernel_matrix(
     return m
 
 
-def smooth(p: FloatArray, matrix: FloatArray) -> FloatArray:
-    """Q for P of shape (..., n): ``P @ matrix``, normalised to sum 1 (all zero stays zero)."""
+def smooth(p: FloatArray, matrix: FloatArray, *, normalize: bool = True) -> FloatArray:
+    """Q for P of shape (..., n): ``P @ matrix``, normalised to sum 1 (all zero stays zero).
+
+    ``normalize=False`` skips the normalisation, which does not move argmax Q (for callers that
+    need only the decision).
+    """
     q = np.asarray(p, dtype=np.float64) @ matrix
+    if not normalize:
+        return q
     total = q.sum(axis=-1, keepdims=True)
     out: FloatArray = np.divide(q, total, out=np.zeros_like(q), where=total > 0)
     return out
