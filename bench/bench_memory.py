@@ -22,13 +22,15 @@ from bench_replay import make_log
 def peak_rss_kb(log: Path) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         code = (
-            "import resource, sys\n"
+            "import sys\n"
             "from pcavoid_cli.main import main\n"
             "try:\n"
             f"    main(['replay', {str(log)!r}, '--no-return', 'nan', '-o', {tmp + '/d.csv'!r}])\n"
             "except SystemExit:\n"
             "    pass\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+            # VmHWM: this process's own peak (ru_maxrss would carry the parent's over fork+exec)
+            "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')][0].split()[1]\n"
+            "print(hwm, file=sys.stderr)\n"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return int(out.stderr.strip().splitlines()[-1])

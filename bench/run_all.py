@@ -100,9 +100,7 @@ def startup() -> list[str]:
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
         seconds, heavy = out.stderr.strip().splitlines()[-1].split()
-        lines.append(
-            f"  pcavoid {args[0]:6s} {seconds} s in-process; loads of matplotlib/sweep/report: {heavy}"
-        )
+        lines.append(f"  pcavoid {args[0]:6s} {seconds} s in-process; loads of {', '.join(HEAVY)}: {heavy}")
     return lines
 
 
