@@ -13,7 +13,7 @@ from pathlib import Path
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
 from pcavoid.core.records import ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
-from pcavoid.errors import ConfigError
+from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.scans import select_topics
 from pcavoid.io.sources import LogReader, open_log
@@ -143,6 +143,10 @@ def replay(
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)
+    if outcome.frames == 0:
+        where = " in the window" if (start is not None or end is not None) else ""
+        why = f" ({next(iter(outcome.problems))})" if outcome.problems else ""
+        raise LogError(f"{path}: no scans to replay{where}{why}")
     for name in outcome.topics:
         outcome.summaries.setdefault(name, [])
     return outcome

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import itertools
 import struct
+import zlib
 from collections.abc import Collection, Iterator, Sequence
-from typing import IO, Any, NamedTuple
+from typing import IO, Any, Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,44 +56,61 @@ def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
     return chunks
 
 
-def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return bytes(lz4.frame.decompress(data))
-    raise LogError(f"chunk compression {compression!r} is not supported")
+#: A chunk declaring a larger uncompressed size is treated as damaged, not allocated.
+MAX_CHUNK_BYTES: Final = 1 << 30
 
 
-def read_chunk(f: IO[bytes], index: Any, file_size: int) -> bytes | memoryview:
-    """The decompressed records of the chunk at ``index`` (an mcap ``ChunkIndex``)."""
+def decompress_chunk(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
+    """The records of a chunk; :class:`ValueError` (with the reason) when they cannot be had."""
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(f"declares an uncompressed size of {size} bytes")
+    try:
+        if compression == "":
+            out: bytes | memoryview = data
+        elif compression == "zstd":
+            import zstandard
+
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(size, 1))
+        elif compression == "lz4":
+            import lz4.frame
+
+            out = bytes(lz4.frame.decompress(data))
+        else:
+            raise ValueError(f"compression {compression!r} is not supported")
+    except ValueError:
+        raise
+    except Exception as err:  # zstd/lz4 errors on damaged data
+        raise ValueError(f"{compression} data is damaged: {err}") from err
+    if len(out) != size:
+        raise ValueError(f"decompresses to {len(out)} bytes, not the declared {size}")
+    return out
+
+
+def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True) -> bytes | memoryview:
+    """The decompressed records of the chunk at ``index`` (an mcap ``ChunkIndex``).
+
+    Raises :class:`ValueError` with the reason when the chunk is damaged (past the end of the
+    file, stale index, bad sizes, decompression or CRC failure).
+    """
     if index.chunk_start_offset + index.chunk_length > file_size or index.chunk_length < _CHUNK_HEAD.size:
-        raise LogError(
-            f"the chunk index points past the end of the file (offset {index.chunk_start_offset}, "
-            f"length {index.chunk_length}, file size {file_size}): the file is truncated"
-        )
+        raise ValueError("it lies past the end of the file (truncated)")
     f.seek(index.chunk_start_offset)
     raw = memoryview(f.read(index.chunk_length))
-    opcode, _length, _t0, _t1, size, _crc, clen = _CHUNK_HEAD.unpack_from(raw, 0)
+    opcode, _length, _t0, _t1, size, crc, clen = _CHUNK_HEAD.unpack_from(raw, 0)
     if opcode != CHUNK:
-        raise LogError(f"no chunk record at offset {index.chunk_start_offset} (the index is stale)")
+        raise ValueError("the index points at no chunk (stale index)")
     pos = _CHUNK_HEAD.size
+    if pos + clen + 8 > len(raw):
+        raise ValueError("its header is damaged")
     compression = bytes(raw[pos : pos + clen]).decode("ascii", "replace")
     pos += clen
     (rec_len,) = struct.unpack_from("<Q", raw, pos)
     pos += 8
-    if pos + rec_len > len(raw) or size > 1 << 34:
-        raise LogError(f"chunk at offset {index.chunk_start_offset} declares impossible sizes")
-    data = _decompress(compression, raw[pos : pos + rec_len], size)
-    if len(data) != size:
-        raise LogError(
-            f"chunk at offset {index.chunk_start_offset} decompresses to {len(data)} bytes, not {size}"
-        )
+    if pos + rec_len > len(raw):
+        raise ValueError("it declares more record bytes than it holds")
+    data = decompress_chunk(compression, raw[pos : pos + rec_len], size)
+    if check_crc and crc != 0 and zlib.crc32(data) != crc:
+        raise ValueError("it fails its CRC check")
     return data
 
 

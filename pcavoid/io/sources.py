@@ -148,33 +148,38 @@ _MCAP_NEW_WINDOW: Final = _mcap_new_window()
 
 
 class McapLog:
-    """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas), read with the ``mcap`` library."""
+    """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas).
 
-    def __init__(self, path: Path) -> None:
+    With a readable summary, chunks are read through its index (``mcap`` reads the summary).
+    Without one (unindexed, truncated, or a summary ``mcap`` cannot read), the file is read
+    record by record from the start and whatever is intact is kept (:mod:`pcavoid.io.mcap_scan`).
+    """
+
+    def __init__(self, path: Path, *, check_crc: bool = True) -> None:
         from mcap.reader import make_reader
 
         self.path = path
         self.problems = ReadProblems()
+        self.check_crc = check_crc
         self._file = path.open("rb")
-        try:
-            self._reader = make_reader(self._file)
-            summary = self._reader.get_summary()
-            self._summary = summary
-        except Exception as err:
-            self._file.close()
-            raise LogError(f"{path}: not a readable MCAP file ({err})") from err
+        self._size = path.stat().st_size
         self._channels: dict[int, Channel] = {}
         counts: dict[int, int | None] = {}
         self._start: int | None = None
+        self._summary: Any = None
+        self._reader: Any = None
+        why = ""
+        try:
+            self._reader = make_reader(self._file)
+            self._summary = self._reader.get_summary()
+        except Exception as err:  # a damaged footer or summary: read the records instead
+            why = f" ({_summary_reason(err)})"
+            self._summary = None
+        summary = self._summary
         if summary is None:
-            # An unindexed file: one streaming pass finds the channels and counts.
-            for schema, channel, _message in self._iter_unordered():
-                if channel.id not in self._channels:
-                    self._channels[channel.id] = self._channel(schema, channel)
-                    counts[channel.id] = 0
-                counts[channel.id] = (counts[channel.id] or 0) + 1
-                t = _message.log_time
-                self._start = t if self._start is None else min(self._start, t)
+            self._scan_channels(counts)
+            if why:
+                self.problems.add(f"summary unreadable{why}; read the records from the start instead")
         else:
             stats = summary.statistics
             if stats is not None and stats.message_count:
@@ -185,8 +190,36 @@ class McapLog:
                 counts[cid] = stats.channel_message_counts.get(cid, 0) if stats is not None else None
         self._topics = _group(list(self._channels.values()), counts)
         encodings = sorted({c.encoding for c in self._channels.values()})
-        indexed = "indexed" if summary is not None else "unindexed"
+        indexed = "indexed" if summary is not None else "no usable index: read sequentially"
         self.format = f"mcap ({indexed}; {', '.join(encodings) or 'no channels'})"
+
+    def _scan(self) -> Any:
+        from pcavoid.io.mcap_scan import McapScan
+
+        return McapScan(self._file, self._size, check_crc=self.check_crc)
+
+    def _scan_channels(self, counts: dict[int, int | None]) -> None:
+        """One pass over the records: the channels, their message counts and the first time."""
+        from pcavoid.io.mcap_scan import ChannelRec, MessageRec
+
+        scan = self._scan()
+        for rec in scan.records():
+            if isinstance(rec, MessageRec):
+                counts[rec.channel_id] = (counts.get(rec.channel_id) or 0) + 1
+                self._start = rec.log_time if self._start is None else min(self._start, rec.log_time)
+            elif isinstance(rec, ChannelRec) and rec.id not in self._channels:
+                schema = scan.schemas.get(rec.schema_id)
+                self._channels[rec.id] = Channel(
+                    key=rec.id,
+                    topic=rec.topic,
+                    msgtype=_normalize(schema.name if schema else ""),
+                    encoding=rec.message_encoding,
+                    msgdef=schema.data.decode("utf-8", "replace") if schema else "",
+                )
+                counts.setdefault(rec.id, 0)
+        if not self._channels and scan.problems:
+            first = next(iter(scan.problems))
+            raise LogError(f"{self.path}: nothing could be read: {first}")
 
     @staticmethod
     def _channel(schema: Any, channel: Any) -> Channel:
@@ -200,12 +233,6 @@ class McapLog:
             msgdef=msgdef,
         )
 
-    def _iter_unordered(self) -> Iterator[Any]:
-        from mcap.reader import NonSeekingReader
-
-        self._file.seek(0)
-        yield from NonSeekingReader(self._file).iter_messages()
-
     @property
     def topics(self) -> list[TopicInfo]:
         return self._topics
@@ -217,6 +244,9 @@ class McapLog:
     def messages(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
+        if self._summary is None:
+            yield from self._scan_messages(topics, start, stop)
+            return
         channels = self._channels
         window: dict[str, Any] = {}
         if start is not None:
@@ -229,7 +259,30 @@ class McapLog:
         except LogError:
             raise
         except Exception as err:
-            raise LogError(f"{self.path}: {err}") from err
+            raise LogError(f"{self.path}: {_first_line(err)}") from err
+
+    def _scan_messages(
+        self, topics: Collection[str], start: int | None, stop: int | None
+    ) -> Iterator[RawMessage]:
+        from pcavoid.io.mcap_scan import MessageRec
+
+        wanted = {cid for cid, ch in self._channels.items() if ch.topic in set(topics)}
+        scan = self._scan()
+        last: dict[int, int] = {}
+        for rec in scan.records():
+            if not isinstance(rec, MessageRec) or rec.channel_id not in wanted:
+                continue
+            t = rec.log_time
+            if (start is not None and t < start) or (stop is not None and t >= stop):
+                continue
+            if t < last.get(rec.channel_id, t):
+                self.problems.add(
+                    f"messages on {self._channels[rec.channel_id].topic} whose log time goes backwards"
+                )
+            last[rec.channel_id] = t
+            yield RawMessage(self._channels[rec.channel_id], t, rec.data)
+        for kind, n in scan.problems.items():
+            self.problems.add(kind, n)
 
     def stream(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
@@ -237,15 +290,15 @@ class McapLog:
         from pcavoid.io.mcap_chunks import Block, chunk_messages, chunks_in_order, read_chunk
 
         summary = self._summary
-        chunks = (
-            chunks_in_order(summary.chunk_indexes) if summary is not None and summary.chunk_indexes else None
-        )
-        if chunks is None:  # unindexed, or chunks overlap in time: the library merges for us
+        indexed = summary is not None and bool(summary.chunk_indexes)
+        chunks = chunks_in_order(summary.chunk_indexes) if indexed else None
+        if chunks is None:  # unindexed, or chunks overlap in time: messages() merges by time
             yield from self.messages(topics, start, stop)
             return
         wanted = {cid for cid, ch in self._channels.items() if ch.topic in set(topics)}
-        size = self.path.stat().st_size
         channels = self._channels
+        delivered: Counter[int] = Counter()
+        damaged = 0
         try:
             for index in chunks:
                 if (start is not None and index.message_end_time < start) or (
@@ -254,18 +307,42 @@ class McapLog:
                     continue
                 if index.message_index_offsets and not wanted & set(index.message_index_offsets):
                     continue
-                for item in chunk_messages(read_chunk(self._file, index, size), wanted, start, stop):
+                try:
+                    data = read_chunk(self._file, index, self._size, self.check_crc)
+                except ValueError as err:
+                    self.problems.add(f"damaged chunks skipped ({err})")
+                    damaged += 1
+                    continue
+                for item in chunk_messages(data, wanted, start, stop):
                     if isinstance(item, Block):
+                        delivered[item.channel_id] += len(item.time_ns)
                         yield RawBlock(channels[item.channel_id], item.time_ns, item.rows)
                     else:
+                        delivered[item.channel_id] += 1
                         yield RawMessage(channels[item.channel_id], item.time_ns, item.data)
         except LogError as err:
             raise LogError(f"{self.path}: {err}") from err
-        except Exception as err:
-            raise LogError(f"{self.path}: {err}") from err
+        if damaged and start is None and stop is None:
+            expected = {t.name: t.count for t in self._topics if t.name in set(topics)}
+            for name, count in expected.items():
+                got = sum(delivered[c.key] for t in self._topics if t.name == name for c in t.channels)
+                if count is not None and got < count:
+                    self.problems.add(f"messages on {name} lost in damaged chunks", count - got)
 
     def close(self) -> None:
         self._file.close()
+
+
+def _summary_reason(err: BaseException) -> str:
+    text = _first_line(err)
+    if "exceeds limit" in text or "EndOfFile" in type(err).__name__ or "truncat" in text.lower():
+        return "the file is truncated or its summary is damaged"
+    return f"its summary cannot be read: {text}"
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
 
 
 class RosbagsLog:
@@ -452,6 +529,8 @@ def _sniff(path: Path) -> str:
         raise LogError(f"{path}: the file is empty")
     if head.startswith(MCAP_MAGIC):
         return "mcap"
+    if head.startswith(b"\x89MC") or head[1:5] == b"MCAP":
+        raise LogError(f"{path}: starts like an MCAP file but its magic is wrong ({head[:8].hex(' ')})")
     if head.startswith(ROS1_MAGIC):
         return "ros1"
     if head.startswith((b"#ROSRECORD V", b"#ROSBAG V")):
