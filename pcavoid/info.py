@@ -21,6 +21,7 @@ class LogInfo:
     topics: list[TopicInfo]
     scans: list[ScanStats]
     warnings: list[str] = field(default_factory=list)
+    lost: bool = False  # something could not be read as recorded (the command exits 3)
 
 
 def describe(path: str | Path) -> LogInfo:
@@ -31,8 +32,10 @@ def describe(path: str | Path) -> LogInfo:
         batcher = Batcher(scan_infos, reader.problems)
         for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
             stats[batch.topic].add(batch)
-        warnings = [f"{n} {kind}" if n > 1 else kind for kind, n in reader.problems.counts.items()]
-        return LogInfo(Path(path), reader.format, list(reader.topics), list(stats.values()), warnings)
+        found = [*reader.problems.counts.items(), *reader.problems.notes.items()]
+        warnings = [f"{n} {kind}" if n > 1 else kind for kind, n in found]
+        lost = bool(reader.problems.counts)
+        return LogInfo(Path(path), reader.format, list(reader.topics), list(stats.values()), warnings, lost)
 
 
 def _pct(x: float) -> str:

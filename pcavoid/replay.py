@@ -35,6 +35,7 @@ class ReplayOutcome:
     dropped_out_of_range: int = 0
     summaries: dict[str, list[ConfigSummary]] = field(default_factory=dict)
     problems: dict[str, int] = field(default_factory=dict)
+    notes: dict[str, int] = field(default_factory=dict)
 
     @property
     def skipped(self) -> bool:
@@ -44,7 +45,7 @@ class ReplayOutcome:
     def warnings(self) -> list[str]:
         lines = [
             f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}"
-            for kind, n in self.problems.items()
+            for kind, n in [*self.problems.items(), *self.notes.items()]
         ]
         if self.dropped_nan or self.dropped_out_of_range:
             parts = []
@@ -119,6 +120,7 @@ def replay(
     end: str | None = None,
     sinks: Sequence[Sink] = (),
     batch_size: int = 512,
+    strict: bool = False,
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration.
 
@@ -129,6 +131,8 @@ def replay(
         topics: scan topics to replay; by default the log's only LaserScan topic.
         start, end: the window ``[start, end)``, in any form :func:`pcavoid.timespec.parse_time` reads.
         sinks: called with each :class:`BatchResult` as it is computed (e.g. a table writer).
+        strict: raise :class:`LogError` when the log is damaged (anything a reader had to skip
+            or salvage) instead of replaying what could be read.
 
     Raises:
         LogError: the log cannot be read, or has no (or several, and none chosen) scan topics.
@@ -143,6 +147,11 @@ def replay(
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)
+        outcome.notes.update(reader.problems.notes)
+    if strict and outcome.problems:
+        kind, n = next(iter(outcome.problems.items()))
+        count = f"{n} " if n > 1 else ""
+        raise LogError(f"{path}: {count}{kind} (refused: --strict)")
     if outcome.frames == 0:
         where = " in the window" if (start is not None or end is not None) else ""
         why = f" ({next(iter(outcome.problems))})" if outcome.problems else ""

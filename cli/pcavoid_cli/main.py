@@ -214,6 +214,11 @@ def replay_options(f: F) -> F:
             help="Window start: ns, epoch seconds (with a '.'), RFC 3339, or +SECONDS from log start.",
         ),
         click.option("--end", default=None, help="Window end (exclusive), in the same forms as --start."),
+        click.option(
+            "--strict",
+            is_flag=True,
+            help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
+        ),
     ]
     for decorator in reversed(decorators):
         f = decorator(f)
@@ -285,7 +290,7 @@ def info(log: Path) -> None:
     click.echo(render_info(report))
     for line in report.warnings:
         click.echo(f"warning: {line}", err=True)
-    if report.warnings:
+    if report.lost:
         sys.exit(EXIT_SKIPPED)
 
 
@@ -307,6 +312,7 @@ def replay(
     topics: tuple[str, ...],
     start: str | None,
     end: str | None,
+    strict: bool,
     **options: Any,
 ) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
@@ -324,19 +330,26 @@ def replay(
         if not output.parent.exists():
             raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
     if output is None:
-        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end)
+        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, strict=strict)
         rows = 0
     elif to_stdout:
         writer = DecisionWriter(sys.stdout, "csv", configs)
         outcome = run_replay(
-            log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write]
+            log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write], strict=strict
         )
         rows = writer.rows
     else:
         with atomic_output(output) as stream:
             writer = DecisionWriter(stream, fmt, configs)
             outcome = run_replay(
-                log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write]
+                log,
+                configs,
+                settings,
+                topics=topics,
+                start=start,
+                end=end,
+                sinks=[writer.write],
+                strict=strict,
             )
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
@@ -434,6 +447,7 @@ def report(
     frames: tuple[int, ...],
     times: tuple[str, ...],
     fmt: str,
+    strict: bool,
     **options: Any,
 ) -> None:
     """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
@@ -467,6 +481,7 @@ def report(
             frames=frames,
             times=when,
             fmt=fmt,
+            strict=strict,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -529,6 +544,7 @@ def sweep(
     top: int,
     jobs: int,
     fmt: str,
+    strict: bool,
     **options: Any,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
@@ -598,6 +614,14 @@ def sweep(
             jobs=jobs,
             on_done=done,
         )
+        if strict:
+            bad = [r for r in results if r.error or r.problems]
+            if bad:
+                from pcavoid.errors import LogError
+
+                first = bad[0]
+                why = first.error or f"{first.log}: {next(iter(first.problems))}"
+                raise LogError(f"{why} (refused: --strict)")
         total = pool(results)
         if total is None:
             from pcavoid.errors import LogError

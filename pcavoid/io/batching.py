@@ -93,6 +93,7 @@ class Batcher:
             self._fast[ch.key] = decoder in (decode_cdr_fast, decode_ros1_fast)
         self._pending: dict[str, _Pending] = {}
         self._frames: dict[str, int] = {}
+        self._last_stamp: dict[str, int] = {}
 
     def run(self, messages: Iterable[RawMessage | RawBlock]) -> Iterator[ScanBatch]:
         pending = self._pending
@@ -197,6 +198,14 @@ class Batcher:
         nsec = rows[:, lay.stamp[1] : lay.stamp[1] + 4].view(f"{end}u4")[:, 0]
         stamps = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
         ranges = rows[:, lay.ranges : lay.ranges + 4 * lay.beams].view(f"{end}f4")
+        tail = lay.ranges + 4 * lay.beams
+        if tail + 4 <= lay.length:  # the intensities count follows the ranges (no padding: both 4-byte)
+            counts = rows[:, tail : tail + 4].view(f"{end}u4")[:, 0]
+            odd = int(np.count_nonzero((counts != 0) & (counts != lay.beams)))
+            if odd:
+                kind = f"scans on {channel.topic} whose intensities length differs from ranges"
+                self.problems.note(f"{kind} (intensities unused)", odd)
+        self._check_stamps(channel.topic, stamps)
         if not ranges.flags.aligned:  # ROS 1 has no alignment: one copy beats slow unaligned loops
             ranges = np.ascontiguousarray(ranges, dtype=np.float32)
         start = self._frames.get(channel.topic, 0)
@@ -215,7 +224,18 @@ class Batcher:
             frame=np.arange(start, start + n, dtype=np.int64),
         )
 
+    def _check_stamps(self, topic: str, stamps: NDArray[np.int64]) -> None:
+        if stamps.size == 0:
+            return
+        prev = self._last_stamp.get(topic)
+        seq = stamps if prev is None else np.concatenate([[prev], stamps])
+        back = int(np.count_nonzero(np.diff(seq) < 0))
+        if back:
+            self.problems.note(f"scans on {topic} whose header stamp goes backwards", back)
+        self._last_stamp[topic] = int(stamps[-1])
+
     def _renumber(self, batch: ScanBatch) -> ScanBatch:
+        self._check_stamps(batch.topic, batch.stamp_ns)
         start = self._frames.get(batch.topic, 0)
         self._frames[batch.topic] = start + len(batch)
         frame = np.arange(start, start + len(batch), dtype=np.int64)

@@ -75,12 +75,20 @@ class RawBlock(NamedTuple):
 
 @dataclass
 class ReadProblems:
-    """Problems met while reading, by kind, with counts (one warning line per kind)."""
+    """Problems met while reading, by kind, with counts (one warning line per kind).
+
+    ``counts`` are losses or salvages (something could not be read as recorded: the commands
+    exit 3, ``--strict`` refuses); ``notes`` are oddities that lose nothing (a warning only).
+    """
 
     counts: Counter[str] = field(default_factory=Counter)
+    notes: Counter[str] = field(default_factory=Counter)
 
     def add(self, kind: str, n: int = 1) -> None:
         self.counts[kind] += n
+
+    def note(self, kind: str, n: int = 1) -> None:
+        self.notes[kind] += n
 
     def __bool__(self) -> bool:
         return bool(self.counts)
@@ -276,7 +284,7 @@ class McapLog:
             if (start is not None and t < start) or (stop is not None and t >= stop):
                 continue
             if t < last.get(rec.channel_id, t):
-                self.problems.add(
+                self.problems.note(
                     f"messages on {self._channels[rec.channel_id].topic} whose log time goes backwards"
                 )
             last[rec.channel_id] = t

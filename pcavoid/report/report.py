@@ -52,6 +52,7 @@ def build_report(
     frames: Sequence[int] = (),
     times: Sequence[int] = (),
     fmt: str = "png",
+    strict: bool = False,
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
@@ -70,7 +71,9 @@ def build_report(
         if progress is not None:
             progress(len(result.batch))
 
-    outcome = replay(log, configs, settings, topics=topics, start=start, end=end, sinks=[collect])
+    outcome = replay(
+        log, configs, settings, topics=topics, start=start, end=end, sinks=[collect], strict=strict
+    )
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)
     labels = [f"#{i} {c.label}" for i, c in enumerate(configs)]
