@@ -154,7 +154,12 @@ def replay(
         raise LogError(f"{path}: {count}{kind} (refused: --strict)")
     if outcome.frames == 0:
         where = " in the window" if (start is not None or end is not None) else ""
-        why = f" ({next(iter(outcome.problems))})" if outcome.problems else ""
+        if outcome.problems:
+            why = f" ({next(iter(outcome.problems))})"
+        elif all(t.count == 0 for t in chosen):
+            why = f" (topic {', '.join(t.name for t in chosen)} has no messages)"
+        else:
+            why = ""
         raise LogError(f"{path}: no scans to replay{where}{why}")
     for name in outcome.topics:
         outcome.summaries.setdefault(name, [])

@@ -184,6 +184,8 @@ class McapLog:
             why = f" ({_summary_reason(err)})"
             self._summary = None
         summary = self._summary
+        if summary is not None and not summary.channels:
+            summary = self._summary = None  # a summary without channels (not repeated): read the records
         if summary is None:
             self._scan_channels(counts)
             if why:
@@ -467,6 +469,22 @@ def _rosbags_reason(err: BaseException) -> str:
     return text
 
 
+#: What the sequential ROS 1 reader's damage kinds mean for a user, and whether data was lost.
+_SALVAGE_KINDS = {
+    "truncated record": ("record(s) cut off by the end of the file (truncated: what follows is lost)", True),
+    "damaged record": ("damaged record(s) (the rest of the file could not be followed)", True),
+    "damaged chunk": ("damaged chunk(s) skipped (their messages are lost)", True),
+    "unknown compression": ("chunk(s) with an unknown compression skipped", True),
+    "unknown record": ("record(s) of an unknown kind skipped", False),
+    "damaged index record": ("damaged index record(s) ignored (the chunks were read instead)", False),
+    "unknown connection": ("message(s) for an unknown connection skipped", True),
+    "conflicting connection": (
+        "connection record(s) contradicting an earlier one (the first was kept)",
+        False,
+    ),
+}
+
+
 class Ros1SalvageLog:
     """A ROS 1 bag whose index rosbags refuses, read record by record from its chunks."""
 
@@ -487,7 +505,11 @@ class Ros1SalvageLog:
         counts: dict[int, int | None] = dict(self._reader.counts())
         self._topics = _group(channels, counts)
         for kind, n in self._reader.report.damaged.items():
-            self.problems.add(kind, n)
+            text, lost = _SALVAGE_KINDS.get(kind, (kind, True))
+            if lost:
+                self.problems.add(text, n)
+            else:
+                self.problems.note(text, n)
 
     @property
     def topics(self) -> list[TopicInfo]:

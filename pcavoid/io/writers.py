@@ -73,8 +73,13 @@ def write_mcap(
     encoding: Literal["cdr", "ros1"] = "cdr",
     compression: Literal["zstd", "lz4", "none"] = "zstd",
     chunk_size: int = 1024 * 1024,
+    **writer_options: Any,
 ) -> int:
-    """Write scans (any topics) to a plain MCAP file; returns the number of messages."""
+    """Write scans (any topics) to a plain MCAP file; returns the number of messages.
+
+    ``writer_options`` go to :class:`mcap.writer.Writer` (e.g. ``index_types``,
+    ``repeat_channels``, ``enable_crcs``: the tests write damaged and unindexed files with them).
+    """
     from mcap.writer import CompressionType, Writer
 
     ser = LaserScanSerializer(encoding)
@@ -83,7 +88,7 @@ def write_mcap(
     ]
     count = 0
     with Path(path).open("wb") as f:
-        writer = Writer(f, compression=comp, chunk_size=chunk_size)
+        writer = Writer(f, compression=comp, chunk_size=chunk_size, **writer_options)
         writer.start(profile="ros1" if encoding == "ros1" else "ros2", library="pcavoid")
         schema_name = "sensor_msgs/LaserScan" if encoding == "ros1" else LASERSCAN
         schema = writer.register_schema(
