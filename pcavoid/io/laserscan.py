@@ -167,7 +167,8 @@ def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[byt
     try:
         store = _typestore(msgdef, msgtype, ros1)
     except Exception as err:
-        raise DecodeError(f"the message definition of {msgtype} does not parse: {err}") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DecodeError(f"the message definition of {msgtype} does not parse ({first})") from err
 
     def decode(data: bytes | memoryview) -> Fields:
         try:

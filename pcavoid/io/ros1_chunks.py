@@ -56,41 +56,55 @@ def chunks_in_order(chunk_infos: Sequence[Any]) -> list[Any] | None:
 
 
 def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
-    """The decompressed records of the chunk record at ``pos``."""
+    """The decompressed records of the chunk record at ``pos``.
+
+    Raises :class:`ValueError` with the reason when the chunk is damaged.
+    """
     f.seek(pos)
     head = f.read(4)
     if len(head) < 4:
-        raise LogError(f"the chunk at offset {pos} is past the end of the file (truncated)")
+        raise ValueError("it lies past the end of the file (truncated)")
     (hlen,) = _U32.unpack(head)
     if pos + 8 + hlen > file_size:
-        raise LogError(f"the chunk at offset {pos} declares a header longer than the file")
+        raise ValueError("its header runs past the end of the file")
     header = f.read(hlen)
-    fields = _fields(header)
+    try:
+        fields = _fields(header)
+    except LogError as err:
+        raise ValueError(str(err)) from None
     op = fields.get(b"op")
     if op is None or header[op[0]] != OP_CHUNK:
-        raise LogError(f"no chunk record at offset {pos} (the index is stale)")
+        raise ValueError("the index points at no chunk (stale index)")
     comp_at = fields.get(b"compression")
     size_at = fields.get(b"size")
-    if comp_at is None or size_at is None:
-        raise LogError(f"the chunk at offset {pos} has no compression or size field")
+    if comp_at is None or size_at is None or size_at[1] < 4:
+        raise ValueError("its header has no compression or size field")
     compression = bytes(header[comp_at[0] : comp_at[0] + comp_at[1]]).decode("ascii", "replace")
     (size,) = _U32.unpack_from(header, size_at[0])
-    (dlen,) = _U32.unpack(f.read(4))
+    tail = f.read(4)
+    if len(tail) < 4:
+        raise ValueError("it is cut off (truncated)")
+    (dlen,) = _U32.unpack(tail)
     if pos + 8 + hlen + dlen > file_size:
-        raise LogError(f"the chunk at offset {pos} runs past the end of the file (truncated)")
+        raise ValueError("it runs past the end of the file (truncated)")
     data = f.read(dlen)
-    if compression == "none":
-        out: bytes = data
-    elif compression == "bz2":
-        out = bz2.decompress(data)
-    elif compression == "lz4":
-        import lz4.frame
+    try:
+        if compression == "none":
+            out: bytes = data
+        elif compression == "bz2":
+            out = bz2.decompress(data)
+        elif compression == "lz4":
+            import lz4.frame
 
-        out = bytes(lz4.frame.decompress(data))
-    else:
-        raise LogError(f"chunk compression {compression!r} is not supported")
+            out = bytes(lz4.frame.decompress(data))
+        else:
+            raise ValueError(f"compression {compression!r} is not supported")
+    except ValueError:
+        raise
+    except Exception as err:  # bz2/lz4 errors on damaged data
+        raise ValueError(f"its {compression} data is damaged ({err})") from err
     if len(out) != size:
-        raise LogError(f"the chunk at offset {pos} decompresses to {len(out)} bytes, not {size}")
+        raise ValueError(f"it decompresses to {len(out)} bytes, not the declared {size}")
     return out
 
 

@@ -439,7 +439,15 @@ class RosbagsLog:
                         continue
                     if not wanted & set(info.connection_counts):
                         continue
-                    for item in chunk_messages(read_chunk(f, info.pos, size), wanted, start, stop):
+                    try:
+                        data = read_chunk(f, info.pos, size)
+                    except ValueError as err:
+                        self.problems.add(f"damaged chunks skipped ({err})")
+                        lost = sum(n for cid, n in info.connection_counts.items() if cid in wanted)
+                        if lost:
+                            self.problems.add("messages lost in damaged chunks", lost)
+                        continue
+                    for item in chunk_messages(data, wanted, start, stop):
                         ch = self._conns[item.channel_id][1]
                         if isinstance(item, Block):
                             yield RawBlock(ch, item.time_ns, item.rows)
