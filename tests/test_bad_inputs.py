@@ -362,3 +362,33 @@ def test_a_copy_that_stops_half_way_through_a_ros2_bag_folder(tmp_path: Path) ->
     assert result.exit_code in (1, 3) and "Traceback" not in result.stderr
     assert str(src) in result.stderr
     shutil.rmtree(src)
+
+
+def test_an_interrupted_replay_leaves_no_output(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pcavoid import output
+
+    log = mcap_chunks(tmp_path / "ok.mcap")
+    calls = []
+
+    def interrupt(self: object, result: object) -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(output.DecisionWriter, "write", interrupt)
+    out = tmp_path / "out.csv"
+    result = CliRunner().invoke(main, ["replay", str(log), "-o", str(out)])
+    assert result.exit_code == 130
+    assert "interrupted" in result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.mcap"]
+
+
+@pytest.mark.parametrize(("name", "code"), [("MCAP truncated in a chunk", 3), ("time going backwards", 0)])
+def test_info_on_a_damaged_log_says_so(tmp_path: Path, name: str, code: int) -> None:
+    case = CORPUS[name]
+    (tmp_path / "in").mkdir()
+    log = case.build(tmp_path / "in")
+    result = CliRunner().invoke(main, ["info", str(log)])
+    assert result.exit_code == code
+    assert case.text in result.stderr
+    assert "/scan" in result.stdout
