@@ -29,7 +29,7 @@ def describe(path: str | Path) -> LogInfo:
     with open_log(path) as reader:
         scan_infos = scan_topics(reader)
         stats = {t.name: ScanStats(t.name) for t in scan_infos}
-        batcher = Batcher(scan_infos, reader.problems)
+        batcher = Batcher(scan_infos, reader.problems, source=str(reader.path))
         for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
             stats[batch.topic].add(batch)
         found = [*reader.problems.counts.items(), *reader.problems.notes.items()]

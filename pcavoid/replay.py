@@ -142,7 +142,7 @@ def replay(
         chosen = select_topics(reader, topics)
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
-        batcher = Batcher(chosen, reader.problems, batch_size)
+        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path))
         batches = prefetch(batcher.run(reader.stream([t.name for t in chosen], lo, hi)))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass

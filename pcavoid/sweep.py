@@ -213,7 +213,9 @@ def sweep_log(
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
             for batch in prefetch(
-                Batcher([chosen], reader.problems).run(reader.stream([chosen.name], lo, hi))
+                Batcher([chosen], reader.problems, source=str(reader.path)).run(
+                    reader.stream([chosen.name], lo, hi)
+                )
             ):
                 measure.add(batch)
             measure.time_configs()

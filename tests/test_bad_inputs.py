@@ -245,6 +245,44 @@ def schema_does_not_decode(tmp: Path) -> Path:
     return p
 
 
+def schema_does_not_parse(tmp: Path) -> Path:
+    """Found by the fuzzer: rosbags' multi-line parse error must become one line."""
+    from mcap.writer import Writer
+
+    p = tmp / "parse.mcap"
+    with p.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema(
+            "sensor_msgs/msg/LaserScan", "ros2msg", b"float32[ ranges\nstd_msgs/Header header"
+        )
+        cid = w.register_channel("/scan", "cdr", sid)
+        w.add_message(cid, log_time=T0, data=b"\x00\x01\x00\x00" + b"\x00" * 40, publish_time=T0)
+        w.finish()  # type: ignore[no-untyped-call]
+    return p
+
+
+def ros1_damaged_lz4_chunk(tmp: Path) -> Path:
+    """Found by the fuzzer: a damaged lz4 chunk in a healthy bag skips that chunk only."""
+    from rosbags.rosbag1 import Writer
+
+    p = tmp / "lz4.bag"
+    ser = LaserScanSerializer("ros1")
+    w = Writer(p)
+    w.chunk_threshold = 8_000
+    w.set_compression(Writer.CompressionFormat.LZ4)
+    with w:
+        conn = w.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ser.store)
+        for s in clean_scans():
+            w.write(conn, s.time_ns, ser(s))
+    data = bytearray(p.read_bytes())
+    at = data.find(b"compression=lz4", len(data) // 3)  # a chunk header a third of the way in
+    frame = data.find(b"\x04\x22\x4d\x18", at)  # that chunk's lz4 frame (lz4 has no checksum by
+    data[frame + 1] ^= 0xFF  # default: damage its magic, which lz4 does detect)
+    p.write_bytes(bytes(data))
+    return p
+
+
 def topic_not_utf8(tmp: Path) -> Path:
     scans = clean_scans(20, topic="/sc@n")
     p = tmp / "utf8.mcap"
@@ -291,6 +329,8 @@ CORPUS: dict[str, Case] = {
     "a scan of all NaN": Case(all_nan, 3, "skipped 1800 of 1800 readings", (10, 10)),
     "time going backwards": Case(time_backwards, 0, "header stamp goes backwards", (20, 20)),
     "a schema that does not decode": Case(schema_does_not_decode, 1, "do not decode as LaserScan"),
+    "a schema that does not parse": Case(schema_does_not_parse, 1, "does not parse"),
+    "ROS 1 bag, damaged lz4 chunk": Case(ros1_damaged_lz4_chunk, 3, "damaged chunks skipped", (5, 59)),
     "a topic name that is not UTF-8": Case(
         topic_not_utf8, 3, "summary unreadable", (20, 20), ("--topic", "/sc\ufffdn")
     ),

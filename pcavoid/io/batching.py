@@ -82,13 +82,19 @@ class Batcher:
     not decode, or whose geometry is unusable, are skipped and counted in ``problems``.
     """
 
-    def __init__(self, topics: Sequence[TopicInfo], problems: ReadProblems, max_frames: int = 512) -> None:
+    def __init__(
+        self, topics: Sequence[TopicInfo], problems: ReadProblems, max_frames: int = 512, source: str = ""
+    ) -> None:
         self.max_frames = max_frames
         self.problems = problems
         self._fast: dict[int, bool] = {}
         self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
         for ch in (c for t in topics for c in t.channels):
-            decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+            try:
+                decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+            except DecodeError as err:
+                where = f"{source}: " if source else ""
+                raise DecodeError(f"{where}topic {ch.topic}: {err}") from err
             self._decoders[ch.key] = decoder
             self._fast[ch.key] = decoder in (decode_cdr_fast, decode_ros1_fast)
         self._pending: dict[str, _Pending] = {}

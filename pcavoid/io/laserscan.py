@@ -167,7 +167,8 @@ def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[byt
     try:
         store = _typestore(msgdef, msgtype, ros1)
     except Exception as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        lines = [x.strip() for x in str(err).strip().splitlines() if x.strip()]
+        first = " ".join(lines[:2]) if lines else type(err).__name__
         raise DecodeError(f"the message definition of {msgtype} does not parse ({first})") from err
 
     def decode(data: bytes | memoryview) -> Fields:
