@@ -32,7 +32,7 @@ FloatArray = NDArray[np.float64]
 
 #: Clearance histograms: 1 cm bins up to this many metres (a longer clearance counts in the last).
 CLEARANCE_BINS_M: Final = 0.01
-CLEARANCE_MAX_M: Final = 100.0
+CLEARANCE_MAX_M: Final = 200.0
 
 
 def corridor_clearance(
@@ -183,6 +183,8 @@ def histogram_add(
 ) -> None:
     """Add ``values[c, f]`` where ``mask`` to row ``c`` of ``hist`` (bins of ``bin_width``)."""
     n_bins = hist.shape[1]
-    idx = np.clip((np.nan_to_num(values) / bin_width).astype(np.int64), 0, n_bins - 1)
+    # + 1e-9: a value that is a whole number of bins (a heading change of one sector) must not
+    # fall into the bin below through float round-off
+    idx = np.clip(np.floor(np.nan_to_num(values) / bin_width + 1e-9).astype(np.int64), 0, n_bins - 1)
     rows = np.broadcast_to(np.arange(hist.shape[0])[:, None], idx.shape)
     np.add.at(hist, (rows[mask], idx[mask]), 1)

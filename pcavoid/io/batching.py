@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder
+from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
 from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
 
 
@@ -109,6 +110,9 @@ class Batcher:
                 yield from self._block(item)
                 continue
             channel, time_ns, data = item
+            if not 0 <= time_ns <= MAX_TIME_NS:
+                self.problems.add(BAD_TIME)
+                continue
             key = channel.key
             if key not in fast:
                 continue

@@ -55,6 +55,8 @@ class Fields(NamedTuple):
 
 def decode_cdr_fast(data: bytes | memoryview) -> Fields:
     """Standard ROS 2 LaserScan in plain CDR (little- or big-endian)."""
+    if len(data) < 16:
+        raise DecodeError(f"message is truncated ({len(data)} bytes)")
     try:
         if data[0] != 0 or data[1] > 1:
             raise DecodeError(f"unsupported CDR encapsulation {bytes(data[:2]).hex()}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import struct
 import zlib
+from collections import Counter
 from collections.abc import Collection, Iterator, Sequence
 from typing import IO, Any, Final, NamedTuple
 
@@ -61,29 +62,48 @@ MAX_CHUNK_BYTES: Final = 1 << 30
 
 
 def decompress_chunk(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
-    """The records of a chunk; :class:`ValueError` (with the reason) when they cannot be had."""
+    """The records of a chunk; :class:`ValueError` (with the reason) when they cannot be had.
+
+    Never produces (or allocates for) more than ``size`` + 1 bytes, whatever the compressed
+    data claims: a damaged or hostile chunk cannot make pcavoid allocate gigabytes.
+    """
     if size > MAX_CHUNK_BYTES:
         raise ValueError(f"declares an uncompressed size of {size} bytes")
+    limit = size + 1
     try:
-        if compression == "":
+        if compression in ("", "none"):
             out: bytes | memoryview = data
         elif compression == "zstd":
             import zstandard
 
+            declared = zstandard.frame_content_size(bytes(data[:18]))
+            if declared not in (-1, size):  # -1: the frame does not say
+                raise ValueError(f"its zstd frame holds {declared} bytes, not the declared {size}")
             out = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(size, 1))
         elif compression == "lz4":
             import lz4.frame
 
-            out = bytes(lz4.frame.decompress(data))
+            out = lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=limit)
+        elif compression == "bz2":
+            import bz2
+
+            out = bz2.BZ2Decompressor().decompress(bytes(data), max_length=limit)
         else:
             raise ValueError(f"compression {compression!r} is not supported")
     except ValueError:
         raise
-    except Exception as err:  # zstd/lz4 errors on damaged data
-        raise ValueError(f"{compression} data is damaged: {err}") from err
+    except Exception as err:  # zstd/lz4/bz2 errors on damaged data
+        raise ValueError(f"{compression} data is damaged ({_one_line(err)})") from err
     if len(out) != size:
-        raise ValueError(f"decompresses to {len(out)} bytes, not the declared {size}")
+        raise ValueError(
+            f"decompresses to {len(out)}{'+' if len(out) == limit else ''} bytes, not the declared {size}"
+        )
     return out
+
+
+def _one_line(err: BaseException) -> str:
+    lines = [x.strip() for x in str(err).splitlines() if x.strip()]
+    return lines[0] if lines else type(err).__name__
 
 
 def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True) -> bytes | memoryview:
@@ -114,15 +134,25 @@ def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True)
     return data
 
 
-def chunk_messages(
-    data: bytes | memoryview, channels: Collection[int], start: int | None, stop: int | None
-) -> Iterator[Block | Single]:
-    """The messages of ``channels`` in one chunk's records, time-ordered per channel.
+#: Log times at or past this (int64's limit, the year 2262) can only come from damage.
+MAX_TIME_NS: Final = 2**63 - 1
+BAD_TIME = "messages with an impossible log time (past the year 2262: damaged) skipped"
 
-    Records with log time outside ``[start, stop)`` are left out.
+
+def chunk_messages(
+    data: bytes | memoryview,
+    channels: Collection[int],
+    start: int | None,
+    stop: int | None,
+    problems: Counter[str] | None = None,
+) -> Iterator[Block | Single]:
+    """The messages of ``channels`` in one chunk's records, in log-time order.
+
+    Records with log time outside ``[start, stop)`` are left out. Raises :class:`LogError`
+    when a record runs past the chunk's end (what came before it has been yielded).
     """
     n_bytes = len(data)
-    if n_bytes == 0:
+    if n_bytes < 9:
         return
     opcode, length = _REC_HEAD.unpack_from(data, 0)
     stride = 9 + length
@@ -130,54 +160,90 @@ def chunk_messages(
         rows = np.frombuffer(data, dtype=np.uint8).reshape(n_bytes // stride, stride)
         lengths = rows[:, 1:9].view("<u8")[:, 0]
         if (rows[:, 0] == MESSAGE).all() and (lengths == length).all():
-            yield from _uniform(rows, channels, start, stop)
+            cids = rows[:, 9:11].view("<u2")[:, 0]
+            times = rows[:, 15:23].view("<u8")[:, 0]
+            yield from uniform_blocks(rows, cids, times, MSG_PREFIX, channels, start, stop, problems)
             return
-    yield from _walk(data, channels, start, stop)
+    yield from _walk(data, channels, start, stop, problems)
 
 
-def _uniform(
-    rows: NDArray[np.uint8], channels: Collection[int], start: int | None, stop: int | None
+def uniform_blocks(
+    rows: NDArray[np.uint8],
+    cids: NDArray[np.integer],
+    times_u64: NDArray[np.unsignedinteger],
+    data_offset: int,
+    channels: Collection[int],
+    start: int | None,
+    stop: int | None,
+    problems: Counter[str] | None = None,
 ) -> Iterator[Block]:
-    cids = rows[:, 9:11].view("<u2")[:, 0]
-    times = rows[:, 15:23].view("<u8")[:, 0].astype(np.int64)
-    keep = np.ones(rows.shape[0], dtype=bool)
+    """Rows of one record layout as blocks: the wanted channels' messages in log-time order.
+
+    Consecutive messages of one channel make one block, so messages of several channels of one
+    topic interleave in time as they should (a chunk of one channel is one block, a view).
+    """
+    bad = times_u64 > np.uint64(MAX_TIME_NS)
+    if problems is not None and bad.any():
+        problems[BAD_TIME] += int(np.count_nonzero(bad))
+    times = np.where(bad, 0, times_u64).astype(np.int64)
+    keep = ~bad & np.isin(cids, np.fromiter(channels, dtype=np.int64, count=len(channels)))
     if start is not None:
         keep &= times >= start
     if stop is not None:
         keep &= times < stop
-    for cid in np.unique(cids).tolist():
-        if cid not in channels:
-            continue
-        sel = np.flatnonzero(keep & (cids == cid))
-        if sel.size == 0:
-            continue
-        t = times[sel]
-        if (np.diff(t) < 0).any():
-            order = np.argsort(t, kind="stable")
-            sel, t = sel[order], t[order]
-        if sel.size == rows.shape[0] and sel[-1] == sel.size - 1 and (np.diff(sel) == 1).all():
-            yield Block(int(cid), t, rows[:, MSG_PREFIX:])  # the whole chunk, in order: a view
+    sel = np.flatnonzero(keep)
+    if sel.size == 0:
+        return
+    t = times[sel]
+    if (np.diff(t) < 0).any():
+        order = np.argsort(t, kind="stable")
+        sel, t = sel[order], t[order]
+    c = cids[sel]
+    cuts = np.flatnonzero(c[1:] != c[:-1]) + 1
+    bounds = [0, *cuts.tolist(), sel.size]
+    whole = sel.size == rows.shape[0] and len(bounds) == 2 and bool((np.diff(sel) == 1).all())
+    for lo, hi in itertools.pairwise(bounds):
+        cid = int(c[lo])
+        if whole:
+            yield Block(cid, t, rows[:, data_offset:])  # the whole chunk, in order: a view
         else:
-            yield Block(int(cid), t, rows[sel, MSG_PREFIX:])
+            yield Block(cid, t[lo:hi], rows[sel[lo:hi], data_offset:])
 
 
 def _walk(
-    data: bytes | memoryview, channels: Collection[int], start: int | None, stop: int | None
+    data: bytes | memoryview,
+    channels: Collection[int],
+    start: int | None,
+    stop: int | None,
+    problems: Counter[str] | None = None,
 ) -> Iterator[Single]:
     view = memoryview(data)
     n_bytes = len(view)
     pos = 0
     found: list[Single] = []
-    while pos + 9 <= n_bytes:
-        opcode, length = _REC_HEAD.unpack_from(view, pos)
-        body = pos + 9
-        end = body + length
-        if end > n_bytes:
-            raise LogError(f"a record inside a chunk runs past the chunk's end ({end} > {n_bytes} bytes)")
-        if opcode == MESSAGE and length >= 22:
-            cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(view, body)
-            if cid in channels and (start is None or log_time >= start) and (stop is None or log_time < stop):
-                found.append(Single(cid, log_time, view[body + 22 : end]))
-        pos = end
+    damaged: LogError | None = None
+    try:
+        while pos + 9 <= n_bytes:
+            opcode, length = _REC_HEAD.unpack_from(view, pos)
+            body = pos + 9
+            end = body + length
+            if end > n_bytes:
+                raise LogError(f"a record inside a chunk runs past the chunk's end ({end} > {n_bytes} bytes)")
+            if opcode == MESSAGE and length >= 22:
+                cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(view, body)
+                if log_time > MAX_TIME_NS:
+                    if problems is not None:
+                        problems[BAD_TIME] += 1
+                elif (
+                    cid in channels
+                    and (start is None or log_time >= start)
+                    and (stop is None or log_time < stop)
+                ):
+                    found.append(Single(cid, log_time, view[body + 22 : end]))
+            pos = end
+    except LogError as err:
+        damaged = err  # keep what came before it
     found.sort(key=lambda m: m.time_ns)  # stable: equal times keep record order
     yield from found
+    if damaged is not None:
+        raise damaged

@@ -9,7 +9,6 @@ Anything else is walked record by record. Format: http://wiki.ros.org/Bags/Forma
 
 from __future__ import annotations
 
-import bz2
 import itertools
 import struct
 from collections.abc import Collection, Iterator, Sequence
@@ -19,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
-from pcavoid.io.mcap_chunks import Block, Single
+from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, uniform_blocks
 
 _U32 = struct.Struct("<I")
 OP_MSG_DATA = 2
@@ -88,24 +87,7 @@ def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
     if pos + 8 + hlen + dlen > file_size:
         raise ValueError("it runs past the end of the file (truncated)")
     data = f.read(dlen)
-    try:
-        if compression == "none":
-            out: bytes = data
-        elif compression == "bz2":
-            out = bz2.decompress(data)
-        elif compression == "lz4":
-            import lz4.frame
-
-            out = bytes(lz4.frame.decompress(data))
-        else:
-            raise ValueError(f"compression {compression!r} is not supported")
-    except ValueError:
-        raise
-    except Exception as err:  # bz2/lz4 errors on damaged data
-        raise ValueError(f"its {compression} data is damaged ({err})") from err
-    if len(out) != size:
-        raise ValueError(f"it decompresses to {len(out)} bytes, not the declared {size}")
-    return out
+    return decompress_chunk(compression, data, size)
 
 
 def _record(data: bytes | memoryview, pos: int) -> tuple[int, int, int, dict[bytes, tuple[int, int]]]:
@@ -175,28 +157,10 @@ def _uniform(
     stop: int | None,
 ) -> Iterator[Block]:
     cids = rows[:, hoff + conn_off : hoff + conn_off + 4].view("<u4")[:, 0]
-    secs = rows[:, hoff + time_off : hoff + time_off + 4].view("<u4")[:, 0].astype(np.int64)
-    nsecs = rows[:, hoff + time_off + 4 : hoff + time_off + 8].view("<u4")[:, 0].astype(np.int64)
-    times = secs * 1_000_000_000 + nsecs
-    keep = np.ones(rows.shape[0], dtype=bool)
-    if start is not None:
-        keep &= times >= start
-    if stop is not None:
-        keep &= times < stop
-    for cid in np.unique(cids).tolist():
-        if cid not in connections:
-            continue
-        sel = np.flatnonzero(keep & (cids == cid))
-        if sel.size == 0:
-            continue
-        t = times[sel]
-        if (np.diff(t) < 0).any():
-            order = np.argsort(t, kind="stable")
-            sel, t = sel[order], t[order]
-        if sel.size == rows.shape[0] and (np.diff(sel) == 1).all():
-            yield Block(int(cid), t, rows[:, data_off:])
-        else:
-            yield Block(int(cid), t, rows[sel, data_off:])
+    secs = rows[:, hoff + time_off : hoff + time_off + 4].view("<u4")[:, 0].astype(np.uint64)
+    nsecs = rows[:, hoff + time_off + 4 : hoff + time_off + 8].view("<u4")[:, 0].astype(np.uint64)
+    times = secs * np.uint64(1_000_000_000) + nsecs
+    yield from uniform_blocks(rows, cids, times, data_off, connections, start, stop)
 
 
 def _walk(
@@ -204,8 +168,13 @@ def _walk(
 ) -> Iterator[Single]:
     n = len(view)
     found: list[Single] = []
+    damaged: LogError | None = None
     while pos < n:
-        hstart, dstart, end, fields = _record(view, pos)
+        try:
+            hstart, dstart, end, fields = _record(view, pos)
+        except LogError as err:
+            damaged = err  # keep what came before it
+            break
         op = fields.get(b"op")
         if op is not None and view[hstart + op[0]] == OP_MSG_DATA:
             conn_at, time_at = fields.get(b"conn"), fields.get(b"time")
@@ -219,3 +188,5 @@ def _walk(
         pos = end
     found.sort(key=lambda m: m.time_ns)
     yield from found
+    if damaged is not None:
+        raise damaged

@@ -155,6 +155,10 @@ def _mcap_new_window() -> bool:
 _MCAP_NEW_WINDOW: Final = _mcap_new_window()
 
 
+#: A chunk that decompressed and passed its checks, but holds a record that runs past its end.
+DAMAGED_INSIDE = "chunks with a damaged record inside (the rest of each such chunk is lost)"
+
+
 class McapLog:
     """A plain MCAP file (ros2msg/cdr or ros1msg/ros1 schemas).
 
@@ -194,6 +198,8 @@ class McapLog:
             stats = summary.statistics
             if stats is not None and stats.message_count:
                 self._start = stats.message_start_time
+            elif summary.chunk_indexes:  # statistics are optional in MCAP: the chunks know
+                self._start = min(c.message_start_time for c in summary.chunk_indexes)
             for cid, channel in summary.channels.items():
                 schema = summary.schemas.get(channel.schema_id)
                 self._channels[cid] = self._channel(schema, channel)
@@ -291,8 +297,8 @@ class McapLog:
                 )
             last[rec.channel_id] = t
             yield RawMessage(self._channels[rec.channel_id], t, rec.data)
-        for kind, n in scan.problems.items():
-            self.problems.add(kind, n)
+        for kind, n in scan.problems.items():  # the same file read twice has the same problems
+            self.problems.counts[kind] = max(self.problems.counts[kind], n)
 
     def stream(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
@@ -323,13 +329,17 @@ class McapLog:
                     self.problems.add(f"damaged chunks skipped ({err})")
                     damaged += 1
                     continue
-                for item in chunk_messages(data, wanted, start, stop):
-                    if isinstance(item, Block):
-                        delivered[item.channel_id] += len(item.time_ns)
-                        yield RawBlock(channels[item.channel_id], item.time_ns, item.rows)
-                    else:
-                        delivered[item.channel_id] += 1
-                        yield RawMessage(channels[item.channel_id], item.time_ns, item.data)
+                try:
+                    for item in chunk_messages(data, wanted, start, stop, self.problems.counts):
+                        if isinstance(item, Block):
+                            delivered[item.channel_id] += len(item.time_ns)
+                            yield RawBlock(channels[item.channel_id], item.time_ns, item.rows)
+                        else:
+                            delivered[item.channel_id] += 1
+                            yield RawMessage(channels[item.channel_id], item.time_ns, item.data)
+                except LogError:
+                    self.problems.add(DAMAGED_INSIDE)
+                    damaged += 1
         except LogError as err:
             raise LogError(f"{self.path}: {err}") from err
         if damaged and start is None and stop is None:
@@ -447,12 +457,15 @@ class RosbagsLog:
                         if lost:
                             self.problems.add("messages lost in damaged chunks", lost)
                         continue
-                    for item in chunk_messages(data, wanted, start, stop):
-                        ch = self._conns[item.channel_id][1]
-                        if isinstance(item, Block):
-                            yield RawBlock(ch, item.time_ns, item.rows)
-                        else:
-                            yield RawMessage(ch, item.time_ns, item.data)
+                    try:
+                        for item in chunk_messages(data, wanted, start, stop):
+                            ch = self._conns[item.channel_id][1]
+                            if isinstance(item, Block):
+                                yield RawBlock(ch, item.time_ns, item.rows)
+                            else:
+                                yield RawMessage(ch, item.time_ns, item.data)
+                    except LogError:
+                        self.problems.add(DAMAGED_INSIDE)
         except LogError as err:
             raise LogError(f"{self.path}: {err}") from err
 
@@ -471,7 +484,8 @@ def _storage(path: Path) -> str:
 
 
 def _rosbags_reason(err: BaseException) -> str:
-    text = str(err).strip()
+    lines = [x.strip() for x in str(err).strip().splitlines() if x.strip()]
+    text = " ".join(lines[:2])
     if isinstance(err, AssertionError) or not text:
         return f"rosbags cannot read it ({type(err).__name__} in its reader: the bag's index looks damaged)"
     return text
