@@ -18,8 +18,8 @@ import itertools
 import struct
 import zlib
 from collections import Counter
-from collections.abc import Collection, Iterator, Sequence
-from typing import IO, Any, Final, NamedTuple
+from collections.abc import Callable, Collection, Iterator, Sequence
+from typing import IO, Any, Final, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,13 +48,32 @@ class Single(NamedTuple):
     data: memoryview
 
 
-def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
-    """Chunk indexes sorted by time, or ``None`` when chunks overlap in time (no bulk reading)."""
-    chunks = sorted(chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+T = TypeVar("T")
+
+
+def in_time_order(
+    items: Sequence[T], start: Callable[[T], int], end: Callable[[T], int], offset: Callable[[T], int]
+) -> list[T] | None:
+    """Chunks sorted by their first message time, or ``None`` when any two overlap in time.
+
+    Reading non-overlapping chunks in this order gives messages in log-time order; overlapping
+    ones need a merge (the libraries' own iterators do that).
+    """
+    chunks = sorted(items, key=lambda c: (start(c), offset(c)))
     for a, b in itertools.pairwise(chunks):
-        if b.message_start_time < a.message_end_time:
+        if start(b) < end(a):
             return None
     return chunks
+
+
+def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
+    """MCAP chunk indexes in time order (see :func:`in_time_order`)."""
+    return in_time_order(
+        chunk_indexes,
+        lambda c: c.message_start_time,
+        lambda c: c.message_end_time,
+        lambda c: c.chunk_start_offset,
+    )
 
 
 #: A chunk declaring a larger uncompressed size is treated as damaged, not allocated.

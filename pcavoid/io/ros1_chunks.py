@@ -9,7 +9,6 @@ Anything else is walked record by record. Format: http://wiki.ros.org/Bags/Forma
 
 from __future__ import annotations
 
-import itertools
 import struct
 from collections.abc import Collection, Iterator, Sequence
 from typing import IO, Any
@@ -18,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
-from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, uniform_blocks
+from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, in_time_order, uniform_blocks
 
 _U32 = struct.Struct("<I")
 OP_MSG_DATA = 2
@@ -46,12 +45,8 @@ def _fields(header: bytes | memoryview) -> dict[bytes, tuple[int, int]]:
 
 
 def chunks_in_order(chunk_infos: Sequence[Any]) -> list[Any] | None:
-    """Chunk infos sorted by time, or ``None`` when chunks overlap in time."""
-    chunks = sorted(chunk_infos, key=lambda c: (c.start_time, c.pos))
-    for a, b in itertools.pairwise(chunks):
-        if b.start_time < a.end_time:
-            return None
-    return chunks
+    """ROS 1 chunk infos in time order (see :func:`pcavoid.io.mcap_chunks.in_time_order`)."""
+    return in_time_order(chunk_infos, lambda c: c.start_time, lambda c: c.end_time, lambda c: c.pos)
 
 
 def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
