@@ -255,3 +255,43 @@ def test_every_command_has_help_and_is_in_the_readme() -> None:
         code, out, _ = run(name, "--help")
         assert code == 0 and "Exit codes" in out
         assert f"### `pcavoid {name}" in readme, name
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["info", "sample_logs/corridor.mcap"],
+        ["replay", "sample_logs/corridor.mcap", "--kernel", "greedy", "--kernel", "gaussian"],
+        [
+            "replay",
+            "sample_logs/paper_profile.mcap",
+            "--beta",
+            "0",
+            "--kernel",
+            "greedy",
+            "--kernel",
+            "gaussian",
+            "--kernel",
+            "gaussian:w=1.5,radius=4",
+        ],
+    ],
+)
+def test_the_readme_shows_what_the_commands_print(args: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(repo)
+    readme = (repo / "README.md").read_text()
+    _, out, _ = run(*args)
+    for line in out.splitlines():
+        if line.strip():
+            assert line in readme, line
+
+
+def test_the_readme_shows_what_sweep_prints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(repo)
+    readme = (repo / "README.md").read_text()
+    kernels = ["greedy", "gaussian", "rational", "triangular", "box:radius=2"]
+    args = ["sweep", "sample_logs/corridor.mcap", *[x for k in kernels for x in ("--kernel", k)]]
+    _, out, _ = run(*args, "--rank-by", "spike_rate", "-o", tmp_path / "s")
+    for line in out.splitlines():
+        assert line in readme, line
