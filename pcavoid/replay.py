@@ -6,12 +6,12 @@ sweeps) call; it knows nothing of click or files beyond the log.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import ScanBatch
+from pcavoid.core.records import Mount, ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
@@ -121,6 +121,7 @@ def replay(
     sinks: Sequence[Sink] = (),
     batch_size: int = 512,
     strict: bool = False,
+    mounts: Mapping[str, Mount] | None = None,
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration.
 
@@ -131,6 +132,8 @@ def replay(
         topics: scan topics to replay; by default the log's only LaserScan topic.
         start, end: the window ``[start, end)``, in any form :func:`pcavoid.timespec.parse_time` reads.
         sinks: called with each :class:`BatchResult` as it is computed (e.g. a table writer).
+        mounts: how each sensor frame sits on the robot (e.g. from
+            :func:`pcavoid.io.layout.load_layout`); frames not named are taken as facing ahead.
         strict: raise :class:`LogError` when the log is damaged (anything a reader had to skip
             or salvage) instead of replaying what could be read.
 
@@ -142,7 +145,7 @@ def replay(
         chosen = select_topics(reader, topics)
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
-        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path))
+        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=mounts)
         batches = prefetch(batcher.run(reader.stream([t.name for t in chosen], lo, hi)))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass

@@ -10,7 +10,7 @@ from __future__ import annotations
 import glob
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +26,7 @@ from pcavoid.core.metrics import (
     histogram_add,
     spike_sectors,
 )
-from pcavoid.core.records import ScanBatch
+from pcavoid.core.records import Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.io.batching import Batcher
@@ -201,6 +201,7 @@ def sweep_log(
     topic: str | None = None,
     start: str | None = None,
     end: str | None = None,
+    mounts: Mapping[str, Mount] | None = None,
 ) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
@@ -213,7 +214,7 @@ def sweep_log(
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
             for batch in prefetch(
-                Batcher([chosen], reader.problems, source=str(reader.path)).run(
+                Batcher([chosen], reader.problems, source=str(reader.path), mounts=mounts).run(
                     reader.stream([chosen.name], lo, hi)
                 )
             ):
@@ -240,20 +241,23 @@ def sweep(
     end: str | None = None,
     jobs: int = 1,
     on_done: Callable[[LogResult], None] | None = None,
+    mounts: Mapping[str, Mount] | None = None,
 ) -> list[LogResult]:
     """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
     Evaluator(configs, settings)  # refuse a bad grid before starting anything
     if jobs <= 1 or len(logs) <= 1:
         results = []
         for log in logs:
-            r = sweep_log(log, configs, settings, options, topic=topic, start=start, end=end)
+            r = sweep_log(log, configs, settings, options, topic=topic, start=start, end=end, mounts=mounts)
             if on_done:
                 on_done(r)
             results.append(r)
         return results
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = [
-            pool.submit(sweep_log, log, configs, settings, options, topic=topic, start=start, end=end)
+            pool.submit(
+                sweep_log, log, configs, settings, options, topic=topic, start=start, end=end, mounts=mounts
+            )
             for log in logs
         ]
         out = []

@@ -215,6 +215,12 @@ def replay_options(f: F) -> F:
         ),
         click.option("--end", default=None, help="Window end (exclusive), in the same forms as --start."),
         click.option(
+            "--layout",
+            type=click.Path(path_type=Path, dir_okay=False),
+            default=None,
+            help="YAML file of sensor mounts (yaw_deg, roll_deg per frame id): docs/decisions.md.",
+        ),
+        click.option(
             "--strict",
             is_flag=True,
             help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
@@ -313,6 +319,7 @@ def replay(
     start: str | None,
     end: str | None,
     strict: bool,
+    layout: Path | None,
     **options: Any,
 ) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
@@ -324,18 +331,29 @@ def replay(
     from pcavoid.replay import replay as run_replay
 
     configs, settings = build_run(**options)
+    mounts = _mounts(layout)
     to_stdout = output is not None and str(output) == "-"
     if output is not None and not to_stdout:
         fmt = format_for(output)
         if not output.parent.exists():
             raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
     if output is None:
-        outcome = run_replay(log, configs, settings, topics=topics, start=start, end=end, strict=strict)
+        outcome = run_replay(
+            log, configs, settings, topics=topics, start=start, end=end, strict=strict, mounts=mounts
+        )
         rows = 0
     elif to_stdout:
         writer = DecisionWriter(sys.stdout, "csv", configs)
         outcome = run_replay(
-            log, configs, settings, topics=topics, start=start, end=end, sinks=[writer.write], strict=strict
+            log,
+            configs,
+            settings,
+            topics=topics,
+            start=start,
+            end=end,
+            sinks=[writer.write],
+            strict=strict,
+            mounts=mounts,
         )
         rows = writer.rows
     else:
@@ -350,6 +368,7 @@ def replay(
                 end=end,
                 sinks=[writer.write],
                 strict=strict,
+                mounts=mounts,
             )
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
@@ -360,6 +379,14 @@ def replay(
         click.echo(f"warning: {line}", err=True)
     if outcome.skipped:
         sys.exit(EXIT_SKIPPED)
+
+
+def _mounts(layout: Path | None) -> Any:
+    if layout is None:
+        return None
+    from pcavoid.io.layout import load_layout
+
+    return load_layout(layout)
 
 
 def _progress(total: int | None, label: str) -> Any:
@@ -448,6 +475,7 @@ def report(
     times: tuple[str, ...],
     fmt: str,
     strict: bool,
+    layout: Path | None,
     **options: Any,
 ) -> None:
     """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
@@ -482,6 +510,7 @@ def report(
             times=when,
             fmt=fmt,
             strict=strict,
+            mounts=_mounts(layout),
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -545,6 +574,7 @@ def sweep(
     jobs: int,
     fmt: str,
     strict: bool,
+    layout: Path | None,
     **options: Any,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
@@ -613,6 +643,7 @@ def sweep(
             end=end,
             jobs=jobs,
             on_done=done,
+            mounts=_mounts(layout),
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]

@@ -10,6 +10,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 
+class Mount(NamedTuple):
+    """How a planar sensor sits on the robot: its yaw (radians, positive = left) and whether it
+    is rolled by pi (mounted upside down, which mirrors its angles)."""
+
+    yaw: float = 0.0
+    flipped: bool = False
+
+    def apply(self, angle_min: float, angle_increment: float) -> tuple[float, float, float]:
+        """``(angle_min, angle_increment, yaw)`` of the scan as seen in the robot frame."""
+        if self.flipped:
+            return -angle_min, -angle_increment, self.yaw
+        return angle_min, angle_increment, self.yaw
+
+
 class Scan(NamedTuple):
     """One planar range scan (a NamedTuple: immutable, and cheap to make per message).
 

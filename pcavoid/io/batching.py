@@ -9,14 +9,14 @@ decoder, so the result is the same either way; the tests compare the two.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from math import isfinite
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.records import Scan, ScanBatch, batch_scans
+from pcavoid.core.records import Mount, Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
@@ -84,8 +84,14 @@ class Batcher:
     """
 
     def __init__(
-        self, topics: Sequence[TopicInfo], problems: ReadProblems, max_frames: int = 512, source: str = ""
+        self,
+        topics: Sequence[TopicInfo],
+        problems: ReadProblems,
+        max_frames: int = 512,
+        source: str = "",
+        mounts: Mapping[str, Mount] | None = None,
     ) -> None:
+        self.mounts = dict(mounts or {})
         self.max_frames = max_frames
         self.problems = problems
         self._fast: dict[int, bool] = {}
@@ -167,7 +173,12 @@ class Batcher:
             if not _usable(fields.angle_min, fields.angle_increment, fields.range_max):
                 self._unusable(channel, 1)
                 continue
-            scans.append(Scan(channel.topic, t, *fields))
+            amin, ainc, yaw = self._mount(channel.topic, fields.frame_id).apply(
+                fields.angle_min, fields.angle_increment
+            )
+            scans.append(
+                Scan(channel.topic, t, *fields)._replace(angle_min=amin, angle_increment=ainc, yaw=yaw)
+            )
         for batch in batch_scans(scans, self.max_frames):
             yield self._renumber(batch)
 
@@ -220,19 +231,31 @@ class Batcher:
             ranges = np.ascontiguousarray(ranges, dtype=np.float32)
         start = self._frames.get(channel.topic, 0)
         self._frames[channel.topic] = start + n
+        amin, ainc, yaw = self._mount(channel.topic, first.frame_id).apply(
+            first.angle_min, first.angle_increment
+        )
         yield ScanBatch(
             topic=channel.topic,
             frame_id=first.frame_id,
-            angle_min=first.angle_min,
-            angle_increment=first.angle_increment,
+            angle_min=amin,
+            angle_increment=ainc,
             range_min=first.range_min,
             range_max=first.range_max,
-            yaw=0.0,
+            yaw=yaw,
             ranges=ranges,
             time_ns=np.asarray(times, dtype=np.int64),
             stamp_ns=stamps,
             frame=np.arange(start, start + n, dtype=np.int64),
         )
+
+    def _mount(self, topic: str, frame_id: str) -> Mount:
+        mount = self.mounts.get(frame_id)
+        if mount is None:
+            if self.mounts:
+                unnamed = f"scans on {topic} in frame {frame_id!r}, which the layout does not name"
+                self.problems.note(f"{unnamed} (read as mounted facing ahead)")
+            return Mount()
+        return mount
 
     def _check_stamps(self, topic: str, stamps: NDArray[np.int64]) -> None:
         if stamps.size == 0:

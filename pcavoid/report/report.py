@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import html
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
+from pcavoid.core.records import Mount
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.render import summary_rows
 from pcavoid.replay import ReplayOutcome, replay
@@ -53,6 +54,7 @@ def build_report(
     times: Sequence[int] = (),
     fmt: str = "png",
     strict: bool = False,
+    mounts: Mapping[str, Mount] | None = None,
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
@@ -72,7 +74,15 @@ def build_report(
             progress(len(result.batch))
 
     outcome = replay(
-        log, configs, settings, topics=topics, start=start, end=end, sinks=[collect], strict=strict
+        log,
+        configs,
+        settings,
+        topics=topics,
+        start=start,
+        end=end,
+        sinks=[collect],
+        strict=strict,
+        mounts=mounts,
     )
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)

@@ -1,0 +1,65 @@
+"""Sensor layout files: where each sensor frame sits on the robot, when the log has no TF.
+
+    base_frame: base_link
+    sensors:
+      base_laser: {yaw_deg: 180}                # mounted facing backwards
+      front_laser: {yaw_deg: 0, roll_deg: 180}  # mounted upside down: its angles run the other way
+      base_sonar_01_link: {yaw_deg: 180, x: -0.25, y: 0.0}
+
+``yaw_deg`` turns the sensor about the vertical axis (positive = left); ``roll_deg`` is 0 or
+180 (a planar sensor rolled by pi sees its scan mirrored). ``x`` and ``y`` (metres) are read
+and checked; bearings are taken about the sensor (docs/decisions.md).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from pcavoid.core.records import Mount
+from pcavoid.errors import ConfigError
+
+SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
+
+
+def load_layout(path: str | Path) -> dict[str, Mount]:
+    """Mounts by frame id; :class:`ConfigError` naming the file and the key on any bad entry."""
+    import yaml
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"{p}: {err.strerror}") from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from err
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping with 'sensors' (and optionally 'base_frame')")
+    unknown = sorted(set(map(str, data)) - {"base_frame", "sensors"})
+    if unknown:
+        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (known keys: base_frame, sensors)")
+    sensors = data.get("sensors")
+    if not isinstance(sensors, dict) or not sensors:
+        raise ConfigError(f"{p}: sensors: expected a mapping of frame ids to mounts")
+    mounts = {}
+    for frame, entry in sensors.items():
+        where = f"{p}: sensors.{frame}"
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{where}: expected a mapping like {{yaw_deg: 90}}")
+        bad = sorted(set(map(str, entry)) - SENSOR_KEYS)
+        if bad:
+            raise ConfigError(
+                f"{where}: unknown key {bad[0]!r} (known keys: {', '.join(sorted(SENSOR_KEYS))})"
+            )
+        values: dict[str, float] = {}
+        for key in SENSOR_KEYS:
+            v: Any = entry.get(key, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"{where}.{key}: expected a number, got {v!r}")
+            values[key] = float(v)
+        roll = values["roll_deg"] % 360
+        if roll not in (0.0, 180.0):
+            raise ConfigError(f"{where}.roll_deg: a planar sensor can only be rolled by 0 or 180 degrees")
+        mounts[str(frame)] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
+    return mounts
