@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 from pcavoid_cli.main import main
 
-from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.layout import load_layout
@@ -28,7 +28,7 @@ def _open_at(sector: int, n: int = 36, fov_deg: float = 180.0) -> list:  # type:
 
 
 def _heading(path: Path, mounts: dict[str, Mount] | None, fov: float = 180.0, width: float = 5.0) -> float:
-    results = []
+    results: list[BatchResult] = []
     replay(
         path,
         config_grid([parse_kernel("greedy")], betas=[0.0], widths_deg=[width]),
