@@ -98,6 +98,17 @@ def replay_batches(
         outcome.summaries[topic] = acc.summaries()
 
 
+def log_mounts(
+    reader: LogReader, base_frame: str | None, overrides: Mapping[str, Mount] | None = None
+) -> dict[str, Mount]:
+    """Mounts from the log's TF (up to ``base_frame``), overridden by ``overrides`` (a layout)."""
+    from pcavoid.io.tf import tf_mounts
+
+    found = tf_mounts(reader, base_frame) if base_frame else {}
+    found.update({k.lstrip("/"): v for k, v in (overrides or {}).items()})
+    return found
+
+
 def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
     """(messages on the scan topics that would be replayed, log start time in ns), cheaply.
 
@@ -122,6 +133,7 @@ def replay(
     batch_size: int = 512,
     strict: bool = False,
     mounts: Mapping[str, Mount] | None = None,
+    base_frame: str | None = "base_link",
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration.
 
@@ -132,8 +144,10 @@ def replay(
         topics: scan topics to replay; by default the log's only LaserScan topic.
         start, end: the window ``[start, end)``, in any form :func:`pcavoid.timespec.parse_time` reads.
         sinks: called with each :class:`BatchResult` as it is computed (e.g. a table writer).
-        mounts: how each sensor frame sits on the robot (e.g. from
-            :func:`pcavoid.io.layout.load_layout`); frames not named are taken as facing ahead.
+        mounts: how sensor frames sit on the robot (e.g. from
+            :func:`pcavoid.io.layout.load_layout`); they override the log's TF.
+        base_frame: the robot frame that TF chains are composed up to (``None``: ignore TF).
+            Frames with no mount in TF or ``mounts`` are taken as facing ahead.
         strict: raise :class:`LogError` when the log is damaged (anything a reader had to skip
             or salvage) instead of replaying what could be read.
 
@@ -145,7 +159,8 @@ def replay(
         chosen = select_topics(reader, topics)
         lo, hi = resolve_window(reader, start, end)
         outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
-        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=mounts)
+        all_mounts = log_mounts(reader, base_frame, mounts)
+        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts)
         batches = prefetch(batcher.run(reader.stream([t.name for t in chosen], lo, hi)))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass

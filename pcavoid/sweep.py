@@ -33,7 +33,7 @@ from pcavoid.io.batching import Batcher
 from pcavoid.io.scans import select_topics
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
-from pcavoid.replay import resolve_window
+from pcavoid.replay import log_mounts, resolve_window
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -202,6 +202,7 @@ def sweep_log(
     start: str | None = None,
     end: str | None = None,
     mounts: Mapping[str, Mount] | None = None,
+    base_frame: str | None = "base_link",
 ) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
@@ -214,9 +215,12 @@ def sweep_log(
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
             for batch in prefetch(
-                Batcher([chosen], reader.problems, source=str(reader.path), mounts=mounts).run(
-                    reader.stream([chosen.name], lo, hi)
-                )
+                Batcher(
+                    [chosen],
+                    reader.problems,
+                    source=str(reader.path),
+                    mounts=log_mounts(reader, base_frame, mounts),
+                ).run(reader.stream([chosen.name], lo, hi))
             ):
                 measure.add(batch)
             measure.time_configs()
@@ -242,13 +246,24 @@ def sweep(
     jobs: int = 1,
     on_done: Callable[[LogResult], None] | None = None,
     mounts: Mapping[str, Mount] | None = None,
+    base_frame: str | None = "base_link",
 ) -> list[LogResult]:
     """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
     Evaluator(configs, settings)  # refuse a bad grid before starting anything
     if jobs <= 1 or len(logs) <= 1:
         results = []
         for log in logs:
-            r = sweep_log(log, configs, settings, options, topic=topic, start=start, end=end, mounts=mounts)
+            r = sweep_log(
+                log,
+                configs,
+                settings,
+                options,
+                topic=topic,
+                start=start,
+                end=end,
+                mounts=mounts,
+                base_frame=base_frame,
+            )
             if on_done:
                 on_done(r)
             results.append(r)
@@ -256,7 +271,16 @@ def sweep(
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = [
             pool.submit(
-                sweep_log, log, configs, settings, options, topic=topic, start=start, end=end, mounts=mounts
+                sweep_log,
+                log,
+                configs,
+                settings,
+                options,
+                topic=topic,
+                start=start,
+                end=end,
+                mounts=mounts,
+                base_frame=base_frame,
             )
             for log in logs
         ]

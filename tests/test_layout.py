@@ -68,7 +68,7 @@ def test_layout_file_through_the_cli(tmp_path: Path) -> None:
     other = tmp_path / "other.yaml"
     other.write_text("sensors:\n  front: {yaw_deg: 90}\n")
     result = CliRunner().invoke(main, ["replay", str(p), "--layout", str(other)])
-    assert "in frame 'laser', which the layout does not name" in result.stderr
+    assert "in frame 'laser', with no mount in TF or the layout" in result.stderr
 
 
 @pytest.mark.parametrize(

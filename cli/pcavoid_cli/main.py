@@ -221,6 +221,12 @@ def replay_options(f: F) -> F:
             help="YAML file of sensor mounts (yaw_deg, roll_deg per frame id): docs/decisions.md.",
         ),
         click.option(
+            "--base-frame",
+            default="base_link",
+            show_default=True,
+            help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
+        ),
+        click.option(
             "--strict",
             is_flag=True,
             help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
@@ -320,6 +326,7 @@ def replay(
     end: str | None,
     strict: bool,
     layout: Path | None,
+    base_frame: str,
     **options: Any,
 ) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
@@ -339,7 +346,15 @@ def replay(
             raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
     if output is None:
         outcome = run_replay(
-            log, configs, settings, topics=topics, start=start, end=end, strict=strict, mounts=mounts
+            log,
+            configs,
+            settings,
+            topics=topics,
+            start=start,
+            end=end,
+            strict=strict,
+            mounts=mounts,
+            base_frame=base_frame,
         )
         rows = 0
     elif to_stdout:
@@ -354,6 +369,7 @@ def replay(
             sinks=[writer.write],
             strict=strict,
             mounts=mounts,
+            base_frame=base_frame,
         )
         rows = writer.rows
     else:
@@ -369,6 +385,7 @@ def replay(
                 sinks=[writer.write],
                 strict=strict,
                 mounts=mounts,
+                base_frame=base_frame,
             )
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
@@ -476,6 +493,7 @@ def report(
     fmt: str,
     strict: bool,
     layout: Path | None,
+    base_frame: str,
     **options: Any,
 ) -> None:
     """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
@@ -511,6 +529,7 @@ def report(
             fmt=fmt,
             strict=strict,
             mounts=_mounts(layout),
+            base_frame=base_frame,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -575,6 +594,7 @@ def sweep(
     fmt: str,
     strict: bool,
     layout: Path | None,
+    base_frame: str,
     **options: Any,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
@@ -644,6 +664,7 @@ def sweep(
             jobs=jobs,
             on_done=done,
             mounts=_mounts(layout),
+            base_frame=base_frame,
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]

@@ -91,7 +91,7 @@ class Batcher:
         source: str = "",
         mounts: Mapping[str, Mount] | None = None,
     ) -> None:
-        self.mounts = dict(mounts or {})
+        self.mounts = {k.lstrip("/"): v for k, v in (mounts or {}).items()}
         self.max_frames = max_frames
         self.problems = problems
         self._fast: dict[int, bool] = {}
@@ -249,11 +249,11 @@ class Batcher:
         )
 
     def _mount(self, topic: str, frame_id: str) -> Mount:
-        mount = self.mounts.get(frame_id)
+        mount = self.mounts.get(frame_id.lstrip("/"))
         if mount is None:
             if self.mounts:
-                unnamed = f"scans on {topic} in frame {frame_id!r}, which the layout does not name"
-                self.problems.note(f"{unnamed} (read as mounted facing ahead)")
+                unknown = f"scans on {topic} in frame {frame_id!r}, with no mount in TF or the layout"
+                self.problems.note(f"{unknown} (read as facing ahead)")
             return Mount()
         return mount
 

@@ -162,9 +162,11 @@ def make_decoder(
     return make_slow_decoder(msgtype, msgdef, encoding)
 
 
-def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[bytes | memoryview], Fields]:
-    """rosbags' deserializer for the definition in the log (also the fast path's reference)."""
+def make_message_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[bytes | memoryview], Any]:
+    """rosbags' deserializer of any type, from the definition in the log (or a default store)."""
     ros1 = encoding == "ros1"
+    if encoding not in ("cdr", "ros1"):
+        raise DecodeError(f"message encoding {encoding!r} is not supported (expected cdr or ros1)")
     name = normalize_msgtype(msgtype)
     try:
         store = _typestore(msgdef, msgtype, ros1)
@@ -173,13 +175,24 @@ def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[byt
         first = " ".join(lines[:2]) if lines else type(err).__name__
         raise DecodeError(f"the message definition of {msgtype} does not parse ({first})") from err
 
-    def decode(data: bytes | memoryview) -> Fields:
+    def decode(data: bytes | memoryview) -> Any:
         try:
             raw = bytes(data)
-            msg = store.deserialize_ros1(raw, name) if ros1 else store.deserialize_cdr(raw, name)
+            return store.deserialize_ros1(raw, name) if ros1 else store.deserialize_cdr(raw, name)
+        except Exception as err:
+            raise DecodeError(f"message does not decode as {msgtype}: {err}") from err
+
+    return decode
+
+
+def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[bytes | memoryview], Fields]:
+    """rosbags' deserializer for the definition in the log (also the fast path's reference)."""
+    decode_msg = make_message_decoder(msgtype, msgdef, encoding)
+
+    def decode(data: bytes | memoryview) -> Fields:
+        msg = decode_msg(data)
+        try:
             return _from_msg(msg)
-        except DecodeError:
-            raise
         except Exception as err:
             raise DecodeError(f"message does not decode as {msgtype}: {err}") from err
 

@@ -61,5 +61,5 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
         roll = values["roll_deg"] % 360
         if roll not in (0.0, 180.0):
             raise ConfigError(f"{where}.roll_deg: a planar sensor can only be rolled by 0 or 180 degrees")
-        mounts[str(frame)] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
+        mounts[str(frame).lstrip("/")] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
     return mounts

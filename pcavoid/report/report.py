@@ -55,6 +55,7 @@ def build_report(
     fmt: str = "png",
     strict: bool = False,
     mounts: Mapping[str, Mount] | None = None,
+    base_frame: str | None = "base_link",
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
@@ -83,6 +84,7 @@ def build_report(
         sinks=[collect],
         strict=strict,
         mounts=mounts,
+        base_frame=base_frame,
     )
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)

@@ -1,0 +1,138 @@
+"""Sensor mounts from the log's TF: ``/tf_static`` (and the first ``/tf`` transform per frame).
+
+Each transform is a 3D rigid motion (translation, unit quaternion) from a parent frame to a
+child frame. A sensor's mount is the chain from the base frame down to the sensor frame,
+composed; for a planar sensor pcavoid needs its yaw in the base frame and whether it is rolled
+by pi (its z axis pointing down mirrors its scan), which :func:`planar_mount` reads off the
+composed rotation. Frame ids are compared without a leading ``/`` (tf1 wrote them with one).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.core.records import Mount
+from pcavoid.errors import DecodeError
+from pcavoid.io.laserscan import make_message_decoder
+from pcavoid.io.sources import LogReader
+
+TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
+#: Dynamic /tf is read only this far (the first transform of each frame is taken as its mount).
+MAX_TF_MESSAGES: Final = 5000
+
+
+@dataclass(frozen=True)
+class Transform:
+    """``parent`` to ``child``: ``p_parent = R @ p_child + t``."""
+
+    parent: str
+    child: str
+    rotation: NDArray[np.float64]  # (3, 3)
+    translation: NDArray[np.float64]  # (3,)
+
+
+def frame(name: str) -> str:
+    return name.lstrip("/")
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> NDArray[np.float64]:
+    """Rotation matrix of a quaternion (normalised first; the identity for a zero quaternion)."""
+    q = np.array([w, x, y, z], dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if not math.isfinite(norm) or norm == 0:
+        return np.eye(3)
+    w, x, y, z = q / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def compose(
+    transforms: Mapping[str, Transform], child: str, base: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """``(R, t)`` of ``child`` in ``base`` by walking parents up from ``child``; ``None`` if not linked."""
+    rotation, translation = np.eye(3), np.zeros(3)
+    node = frame(child)
+    seen = set()
+    while node != frame(base):
+        if node in seen or node not in transforms:
+            return None  # a loop, or the chain stops before the base frame
+        seen.add(node)
+        tr = transforms[node]
+        # p_parent = R_tr p_node + t_tr, and p_node = rotation p_child + translation
+        rotation, translation = tr.rotation @ rotation, tr.rotation @ translation + tr.translation
+        node = frame(tr.parent)
+    return rotation, translation
+
+
+def planar_mount(rotation: NDArray[np.float64]) -> Mount:
+    """The yaw of the sensor's x axis in the base xy plane, and whether its z axis points down."""
+    x_axis = rotation[:, 0]
+    return Mount(yaw=math.atan2(float(x_axis[1]), float(x_axis[0])), flipped=bool(rotation[2, 2] < 0))
+
+
+def read_transforms(reader: LogReader) -> dict[str, Transform]:
+    """Every static transform, and the first dynamic one of each child frame, by child frame."""
+    topics = [
+        t
+        for t in reader.topics
+        if t.msgtype in TF_TYPES and t.name in ("/tf_static", "/tf", "tf", "tf_static")
+    ]
+    static = [t for t in topics if "static" in t.name]
+    dynamic = [t for t in topics if "static" not in t.name]
+    out: dict[str, Transform] = {}
+    for group, limit in ((static, None), (dynamic, MAX_TF_MESSAGES)):
+        if not group:
+            continue
+        decoders = {
+            c.key: make_message_decoder(c.msgtype, c.msgdef, c.encoding) for t in group for c in t.channels
+        }
+        n = 0
+        for raw in reader.messages([t.name for t in group]):
+            n += 1
+            if limit is not None and n > limit:
+                break
+            try:
+                msg = decoders[raw.channel.key](raw.data)
+            except DecodeError:
+                reader.problems.note(f"messages on {raw.channel.topic} that do not decode (TF ignored)")
+                continue
+            for tr in _transforms(msg):
+                if limit is None or tr.child not in out:  # static: the latest; dynamic: the first
+                    out[tr.child] = tr
+    return out
+
+
+def _transforms(msg: Any) -> Iterable[Transform]:
+    for tr in getattr(msg, "transforms", []):
+        t = tr.transform.translation
+        r = tr.transform.rotation
+        yield Transform(
+            parent=frame(str(tr.header.frame_id)),
+            child=frame(str(tr.child_frame_id)),
+            rotation=quaternion_matrix(float(r.x), float(r.y), float(r.z), float(r.w)),
+            translation=np.array([float(t.x), float(t.y), float(t.z)]),
+        )
+
+
+def tf_mounts(reader: LogReader, base_frame: str) -> dict[str, Mount]:
+    """Mounts of every frame linked to ``base_frame`` in the log's TF (empty without TF)."""
+    transforms = read_transforms(reader)
+    mounts = {}
+    for child in transforms:
+        chain = compose(transforms, child, base_frame)
+        if chain is not None:
+            mounts[child] = planar_mount(chain[0])
+    if transforms:
+        mounts.setdefault(frame(base_frame), Mount())
+    return mounts
