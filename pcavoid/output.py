@@ -19,7 +19,7 @@ import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config
 from pcavoid.core.kernels import format_number
-from pcavoid.core.records import ScanBatch
+from pcavoid.core.records import ConeBatch, ScanBatch
 from pcavoid.errors import ConfigError
 
 COLUMNS: Final = (
@@ -286,7 +286,7 @@ class DecisionWriter:
 
 
 def _fmt_row_slow(
-    b: ScanBatch,
+    b: ScanBatch | ConeBatch,
     f: int,
     pre: list[str],
     sector: list[list[int]],

@@ -11,11 +11,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import Mount, ScanBatch
+from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
-from pcavoid.io.scans import select_topics
+from pcavoid.io.scans import laser_only, select_sources
+from pcavoid.io.sonar import SonarFramer
 from pcavoid.io.sources import LogReader, open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.timespec import parse_time
@@ -73,7 +74,7 @@ def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tup
 
 
 def replay_batches(
-    batches: Iterable[ScanBatch],
+    batches: Iterable[ScanBatch | ConeBatch],
     evaluator: Evaluator,
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),
@@ -115,7 +116,7 @@ def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int
     Counts come from the log's index where it has one (``None`` when it does not say).
     """
     with open_log(path) as reader:
-        chosen = select_topics(reader, topics)
+        chosen = laser_only(reader, topics, "report")
         counts = [t.count for t in chosen]
         total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
         return total, reader.start_ns
@@ -156,12 +157,21 @@ def replay(
     """
     evaluator = Evaluator(configs, settings)
     with open_log(path) as reader:
-        chosen = select_topics(reader, topics)
+        kind, chosen = select_sources(reader, topics)
         lo, hi = resolve_window(reader, start, end)
-        outcome = ReplayOutcome(Path(path), [t.name for t in chosen])
+        label = [",".join(t.name for t in chosen)] if kind == "range" else [t.name for t in chosen]
+        outcome = ReplayOutcome(Path(path), label)
         all_mounts = log_mounts(reader, base_frame, mounts)
-        batcher = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts)
-        batches = prefetch(batcher.run(reader.stream([t.name for t in chosen], lo, hi)))
+        framer: Batcher | SonarFramer
+        if kind == "range":
+            framer = SonarFramer(
+                chosen, reader.problems, all_mounts, source=str(reader.path), max_frames=batch_size
+            )
+        else:
+            framer = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts)
+        batches: Iterable[ScanBatch | ConeBatch] = prefetch(
+            framer.run(reader.stream([t.name for t in chosen], lo, hi))
+        )
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)

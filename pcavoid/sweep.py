@@ -30,7 +30,7 @@ from pcavoid.core.records import Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.io.batching import Batcher
-from pcavoid.io.scans import select_topics
+from pcavoid.io.scans import laser_only
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.replay import log_mounts, resolve_window
@@ -210,7 +210,7 @@ def sweep_log(
     try:
         evaluator = Evaluator(configs, settings)
         with open_log(path) as reader:
-            (chosen,) = select_topics(reader, [topic] if topic else [])
+            (chosen,) = laser_only(reader, [topic] if topic else [], "sweep")
             result.topic = chosen.name
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)

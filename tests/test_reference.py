@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from pcavoid.core import BinningPolicy, Config, Edge, Evaluator, Settings, Unknown, parse_kernel
-from pcavoid.core.records import Scan
+from pcavoid.core.records import Scan, ScanBatch
 
 RMIN, RMAX = 0.05, 12.0
 
@@ -148,6 +148,7 @@ def test_evaluator_matches_the_reference(
     (result,) = ev.run([scan])
     assert int(result.sector[0, 0]) == expected
     if expected >= 0:
-        (batch,) = [result.batch]
+        batch = result.batch
+        assert isinstance(batch, ScanBatch)
         detail = ev.detail(batch, 0, 0)
         assert np.allclose(detail.q, q_ref, rtol=1e-6, atol=1e-12)

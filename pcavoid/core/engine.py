@@ -17,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.clearance import clearance, peak_isolation
+from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.decision import Decisions, decide
 from pcavoid.core.kernels import Kernel
-from pcavoid.core.records import Scan, ScanBatch, batch_scans
+from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
 from pcavoid.core.sectors import (
     BeamLayout,
     BinningPolicy,
@@ -103,7 +104,7 @@ class BatchResult:
     width, for comparisons; ``r_chosen`` the chosen sector's range (NaN where none).
     """
 
-    batch: ScanBatch
+    batch: ScanBatch | ConeBatch
     sector: NDArray[np.intp]
     heading: FloatArray
     q_max: FloatArray
@@ -130,6 +131,13 @@ class FrameDetail:
     p: FloatArray
     q: FloatArray
     decision: Decisions
+
+
+def _horizon(policy: BinningPolicy, batch: ScanBatch | ConeBatch) -> float:
+    """The look-ahead cap: the policy's, or the scan's range_max (a ring's largest max_range)."""
+    if policy.horizon is not None:
+        return policy.horizon
+    return float(np.max(batch.range_max))
 
 
 @dataclass
@@ -195,26 +203,38 @@ class Evaluator:
         for batch in batch_scans(scans, batch_size):
             yield self.evaluate(batch)
 
-    def evaluate(self, batch: ScanBatch, *, decisions_only: bool = False) -> BatchResult:
+    def evaluate(self, batch: ScanBatch | ConeBatch, *, decisions_only: bool = False) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
         With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
         """
         policy = self.settings.binning
-        horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
+        horizon = _horizon(policy, batch)
         frames = len(batch)
         per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         dropped_nan = dropped_range = 0
         ranges: list[FloatArray] = []
+        readings = 0
+        if isinstance(batch, ConeBatch):
+            cone_values, dropped_nan, dropped_range = clean_readings(
+                batch.values, batch.range_min, batch.range_max, policy
+            )
+            readings = int(np.count_nonzero(~np.isnan(batch.values)))
         for gi, group in enumerate(self._groups):
-            layout = self._layout(batch, group)
-            # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
-            cleaned = clean_ranges(layout.gather(batch.ranges), batch.range_min, batch.range_max, policy)
-            if gi == 0:  # every group has the same field of view, hence the same beams
-                dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
-            r, known = sector_ranges(cleaned.values, layout, policy, horizon)
+            if isinstance(batch, ConeBatch):
+                r, known = cone_sector_ranges(
+                    batch.center, batch.half_width, cone_values, group.grid, policy, horizon
+                )
+            else:
+                layout = self._layout(batch, group)
+                # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
+                cleaned = clean_ranges(layout.gather(batch.ranges), batch.range_min, batch.range_max, policy)
+                if gi == 0:  # every group has the same field of view, hence the same beams
+                    dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
+                    readings = int(layout.order.size * frames)
+                r, known = sector_ranges(cleaned.values, layout, policy, horizon)
             unknown[gi] = (~known).sum(axis=1)
             ranges.append(r)
             p, greedy, dec = self._decide(gi, r, with_margin=not decisions_only)
@@ -248,7 +268,7 @@ class Evaluator:
             isolation=np.stack(isolation),
             ranges=ranges,
             unknown_sectors=unknown,
-            readings=int(self._layout(batch, self._groups[0]).order.size * frames),
+            readings=readings,
             dropped_nan=dropped_nan,
             dropped_out_of_range=dropped_range,
         )

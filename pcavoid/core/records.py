@@ -103,6 +103,34 @@ class ScanBatch:
         )
 
 
+@dataclass(frozen=True)
+class ConeBatch:
+    """Frames of a ring of range sensors (sonar, infrared): each reading covers a cone.
+
+    ``values`` has shape (F, S) for S sensors, metres, NaN where a sensor did not report in
+    the frame; ``center`` and ``half_width`` (S,) are each sensor's axis in the robot frame and
+    half its field of view, radians; ``range_min``/``range_max`` (S,) its limits.
+    """
+
+    topic: str
+    sensors: tuple[str, ...]
+    center: NDArray[np.float64]
+    half_width: NDArray[np.float64]
+    range_min: NDArray[np.float64]
+    range_max: NDArray[np.float64]
+    values: NDArray[np.float64]
+    time_ns: NDArray[np.int64]
+    stamp_ns: NDArray[np.int64]
+    frame: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def frame_id(self) -> str:
+        return ",".join(self.sensors)
+
+
 def batch_scans(scans: Iterable[Scan], max_frames: int = 512) -> Iterator[ScanBatch]:
     """Group a stream of scans into batches of one topic and one geometry, in stream order.
 

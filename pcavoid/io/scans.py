@@ -48,6 +48,39 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
     return scans
 
 
+RANGE_TYPES = frozenset({"sensor_msgs/msg/Range", "sensor_msgs/Range"})
+
+
+def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> tuple[str, list[TopicInfo]]:
+    """``("laser", topics)`` or ``("range", topics)``: what to replay.
+
+    Requested topics must all be LaserScans, or all Range topics (one ring of sensors).
+    Without a request: the log's only LaserScan topic; with none, all its Range topics as one
+    ring; errors as :func:`select_topics`.
+    """
+    by_name = {t.name: t for t in reader.topics}
+    ranges = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
+    if requested and all(name in by_name and by_name[name].msgtype in RANGE_TYPES for name in requested):
+        return "range", [by_name[name] for name in requested]
+    if requested and any(name in by_name and by_name[name].msgtype in RANGE_TYPES for name in requested):
+        raise TopicError(f"{reader.path}: replay LaserScan topics or Range topics, not both at once")
+    if not requested and not scan_topics(reader) and ranges:
+        return "range", ranges
+    return "laser", select_topics(reader, requested)
+
+
+def laser_only(reader: LogReader, requested: Sequence[str], command: str) -> list[TopicInfo]:
+    """:func:`select_topics` for commands that do not take Range rings yet (a clear refusal)."""
+    kind, chosen = select_sources(reader, requested)
+    if kind == "range":
+        names = ", ".join(t.name for t in chosen)
+        raise LogError(
+            f"{reader.path}: {names} holds sensor_msgs/Range readings: `pcavoid replay` reads them; "
+            f"`pcavoid {command}` of range sensors is not supported yet"
+        )
+    return chosen
+
+
 def iter_scans(
     reader: LogReader,
     topics: Sequence[TopicInfo],

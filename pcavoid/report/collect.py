@@ -100,7 +100,7 @@ class FramePicker:
 
     def add(self, result: BatchResult) -> None:
         b = result.batch
-        if len(b) == 0:
+        if len(b) == 0 or not isinstance(b, ScanBatch):  # frames of sonar rings are not drawn yet
             return
         if result.sector.shape[0] > 1:
             score = disagreement(result)
