@@ -6,6 +6,7 @@ sweeps) call; it knows nothing of click or files beyond the log.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,6 +136,7 @@ def replay(
     strict: bool = False,
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
+    z_band: tuple[float, float] = (-math.inf, math.inf),
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration.
 
@@ -148,6 +150,7 @@ def replay(
         mounts: how sensor frames sit on the robot (e.g. from
             :func:`pcavoid.io.layout.load_layout`); they override the log's TF.
         base_frame: the robot frame that TF chains are composed up to (``None``: ignore TF).
+        z_band: heights (m, in the cloud's frame) of the PointCloud2 points read as obstacles.
             Frames with no mount in TF or ``mounts`` are taken as facing ahead.
         strict: raise :class:`LogError` when the log is damaged (anything a reader had to skip
             or salvage) instead of replaying what could be read.
@@ -168,7 +171,9 @@ def replay(
                 chosen, reader.problems, all_mounts, source=str(reader.path), max_frames=batch_size
             )
         else:
-            framer = Batcher(chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts)
+            framer = Batcher(
+                chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts, z_band=z_band
+            )
         batches: Iterable[ScanBatch | ConeBatch] = prefetch(
             framer.run(reader.stream([t.name for t in chosen], lo, hi))
         )

@@ -203,6 +203,7 @@ def sweep_log(
     end: str | None = None,
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
+    z_band: tuple[float, float] = (-math.inf, math.inf),
 ) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
@@ -220,6 +221,7 @@ def sweep_log(
                     reader.problems,
                     source=str(reader.path),
                     mounts=log_mounts(reader, base_frame, mounts),
+                    z_band=z_band,
                 ).run(reader.stream([chosen.name], lo, hi))
             ):
                 measure.add(batch)
@@ -247,6 +249,7 @@ def sweep(
     on_done: Callable[[LogResult], None] | None = None,
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
+    z_band: tuple[float, float] = (-math.inf, math.inf),
 ) -> list[LogResult]:
     """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
     Evaluator(configs, settings)  # refuse a bad grid before starting anything
@@ -263,6 +266,7 @@ def sweep(
                 end=end,
                 mounts=mounts,
                 base_frame=base_frame,
+                z_band=z_band,
             )
             if on_done:
                 on_done(r)
@@ -281,6 +285,7 @@ def sweep(
                 end=end,
                 mounts=mounts,
                 base_frame=base_frame,
+                z_band=z_band,
             )
             for log in logs
         ]

@@ -227,6 +227,12 @@ def replay_options(f: F) -> F:
             help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
         ),
         click.option(
+            "--z-min", type=float, default=-math.inf, help="PointCloud2: lowest point height kept, m [all]."
+        ),
+        click.option(
+            "--z-max", type=float, default=math.inf, help="PointCloud2: highest point height kept, m [all]."
+        ),
+        click.option(
             "--strict",
             is_flag=True,
             help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
@@ -327,6 +333,8 @@ def replay(
     strict: bool,
     layout: Path | None,
     base_frame: str,
+    z_min: float,
+    z_max: float,
     **options: Any,
 ) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
@@ -355,6 +363,7 @@ def replay(
             strict=strict,
             mounts=mounts,
             base_frame=base_frame,
+            z_band=(z_min, z_max),
         )
         rows = 0
     elif to_stdout:
@@ -370,6 +379,7 @@ def replay(
             strict=strict,
             mounts=mounts,
             base_frame=base_frame,
+            z_band=(z_min, z_max),
         )
         rows = writer.rows
     else:
@@ -386,6 +396,7 @@ def replay(
                 strict=strict,
                 mounts=mounts,
                 base_frame=base_frame,
+                z_band=(z_min, z_max),
             )
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
@@ -494,6 +505,8 @@ def report(
     strict: bool,
     layout: Path | None,
     base_frame: str,
+    z_min: float,
+    z_max: float,
     **options: Any,
 ) -> None:
     """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
@@ -530,6 +543,7 @@ def report(
             strict=strict,
             mounts=_mounts(layout),
             base_frame=base_frame,
+            z_band=(z_min, z_max),
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -595,6 +609,8 @@ def sweep(
     strict: bool,
     layout: Path | None,
     base_frame: str,
+    z_min: float,
+    z_max: float,
     **options: Any,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
@@ -665,6 +681,7 @@ def sweep(
             on_done=done,
             mounts=_mounts(layout),
             base_frame=base_frame,
+            z_band=(z_min, z_max),
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]

@@ -9,6 +9,7 @@ decoder, so the result is the same either way; the tests compare the two.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from math import isfinite
@@ -18,7 +19,8 @@ from numpy.typing import NDArray
 
 from pcavoid.core.records import Mount, Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
-from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder
+from pcavoid.io.cloud import CLOUD_TYPES, cloud_to_fields
+from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder, make_message_decoder
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
 from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
 
@@ -90,6 +92,7 @@ class Batcher:
         max_frames: int = 512,
         source: str = "",
         mounts: Mapping[str, Mount] | None = None,
+        z_band: tuple[float, float] = (-math.inf, math.inf),
     ) -> None:
         self.mounts = {k.lstrip("/"): v for k, v in (mounts or {}).items()}
         self.max_frames = max_frames
@@ -98,7 +101,10 @@ class Batcher:
         self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
         for ch in (c for t in topics for c in t.channels):
             try:
-                decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+                if ch.msgtype in CLOUD_TYPES:
+                    decoder = _cloud_decoder(ch.msgtype, ch.msgdef, ch.encoding, z_band)
+                else:
+                    decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
             except DecodeError as err:
                 where = f"{source}: " if source else ""
                 raise DecodeError(f"{where}topic {ch.topic}: {err}") from err
@@ -278,6 +284,20 @@ class Batcher:
         self.problems.add(
             f"scans on {channel.topic} with unusable geometry (angle_increment 0 or not finite)", n
         )
+
+
+def _cloud_decoder(
+    msgtype: str, msgdef: str, encoding: str, z_band: tuple[float, float]
+) -> Callable[[bytes | memoryview], Fields]:
+    decode_msg = make_message_decoder(msgtype, msgdef, encoding)
+
+    def decode(data: bytes | memoryview) -> Fields:
+        try:
+            return cloud_to_fields(decode_msg(data), *z_band)
+        except (AttributeError, TypeError, ValueError) as err:
+            raise DecodeError(f"message does not decode as {msgtype}: {err}") from err
+
+    return decode
 
 
 def _usable(angle_min: float, angle_increment: float, range_max: float) -> bool:

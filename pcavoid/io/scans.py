@@ -7,6 +7,7 @@ from math import isfinite
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError
+from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields, make_decoder
 from pcavoid.io.sources import Channel, LogReader, TopicInfo
 
@@ -32,12 +33,15 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
             info = by_name.get(name)
             if info is None:
                 raise TopicError(f"{reader.path}: no topic {name!r} in the log (scan topics: {names})")
-            if info.msgtype not in LASERSCAN_TYPES:
+            if info.msgtype not in LASERSCAN_TYPES | CLOUD_TYPES:
                 raise TopicError(
                     f"{reader.path}: topic {name!r} is {info.msgtype}, not a LaserScan (scan topics: {names})"
                 )
             chosen.append(info)
         return chosen
+    clouds = [t for t in reader.topics if t.msgtype in CLOUD_TYPES]
+    if not scans and len(clouds) == 1:
+        return clouds  # a PointCloud2 topic, when it is the only candidate
     if not scans:
         kinds = ", ".join(f"{t.name} ({t.msgtype})" for t in reader.topics[:8]) or "no topics at all"
         raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds})")

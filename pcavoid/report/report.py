@@ -56,6 +56,7 @@ def build_report(
     strict: bool = False,
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
+    z_band: tuple[float, float] = (-math.inf, math.inf),
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
@@ -85,6 +86,7 @@ def build_report(
         strict=strict,
         mounts=mounts,
         base_frame=base_frame,
+        z_band=z_band,
     )
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)

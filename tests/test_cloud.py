@@ -1,0 +1,76 @@
+"""PointCloud2 as a planar scan: points of a height band, by range and bearing."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from click.testing import CliRunner
+from pcavoid_cli.main import main
+
+from pcavoid.io.cloud import BINS, cloud_to_fields
+
+from .conftest import real_log
+
+
+def _cloud(points: list[tuple[float, float, float]]) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    t = get_typestore(Stores.ROS2_HUMBLE).types
+    fields = [
+        t["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1)
+        for i, n in enumerate("xyz")
+    ]
+    data = np.array(points, dtype="<f4").tobytes()
+    header = t["std_msgs/msg/Header"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=5), frame_id="lidar"
+    )
+    return t["sensor_msgs/msg/PointCloud2"](
+        header=header,
+        height=1,
+        width=len(points),
+        fields=fields,
+        is_bigendian=False,
+        point_step=12,
+        row_step=12 * len(points),
+        data=np.frombuffer(data, np.uint8),
+        is_dense=True,
+    )
+
+
+def test_points_in_the_band_become_beams_by_bearing() -> None:
+    a = math.radians(30)
+    msg = _cloud(
+        [(2 * math.cos(a), 2 * math.sin(a), 0.5), (3.0, 0.0, 5.0), (0.0, 0.0, 0.5), (1.0, -1.0, 0.2)]
+    )
+    f = cloud_to_fields(msg, 0.0, 1.0)
+    assert f.stamp_ns == 1_000_000_005 and f.frame_id == "lidar"
+    assert f.ranges.shape == (BINS,) and f.angle_increment == 2 * math.pi / BINS
+    angles = f.angle_min + np.arange(BINS) * f.angle_increment
+    hit = np.flatnonzero(np.isfinite(f.ranges))
+    assert len(hit) == 2  # the point above the band and the (0, 0) point are left out
+    found = sorted((round(math.degrees(angles[i])), round(float(f.ranges[i]), 3)) for i in hit)
+    assert found == [(-45, 1.414), (30, 2.0)]
+
+
+def test_the_sick_cloud_decides_like_its_laserscan_on_most_frames(tmp_path: Path) -> None:
+    bag = real_log("ros1/sick_lms1xx_radar.bag")
+    common = ["--fov", "270", "--horizon", "25"]
+    runs = {
+        "cloud": ["--topic", "/cloud", "--no-return", "nan"],
+        "scan": ["--topic", "/sick_lms_1xx/scan", "--no-return", "zero"],
+    }
+    rows = {}
+    for name, args in runs.items():
+        out = tmp_path / f"{name}.csv"
+        result = CliRunner().invoke(main, ["replay", str(bag), *common, *args, "-o", str(out)])
+        assert result.exit_code in (0, 3), result.stderr
+        rows[name] = list(csv.DictReader(out.open()))
+    pairs = list(zip(rows["cloud"], rows["scan"], strict=True))
+    close = sum(
+        1 for a, b in pairs if a["sector"] and b["sector"] and abs(int(a["sector"]) - int(b["sector"])) <= 1
+    )
+    assert close / len(pairs) > 0.6  # measured: 115 of 178 decisions (64.6 %)
