@@ -3,15 +3,34 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pcavoid.core.records import Mount
 from pcavoid.core.stats import ScanStats
+from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
-from pcavoid.io.scans import scan_topics
-from pcavoid.io.sources import TopicInfo, open_log
+from pcavoid.io.cloud import CLOUD_TYPES
+from pcavoid.io.scans import RANGE_TYPES, scan_topics
+from pcavoid.io.sonar import SonarFramer
+from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
 from pcavoid.render import table
+from pcavoid.replay import log_mounts
 from pcavoid.timespec import format_time
+
+
+@dataclass
+class SourceInfo:
+    """A scan source other than a LaserScan topic: a projected cloud or a ring of range sensors."""
+
+    name: str
+    kind: str
+    frames: int
+    rate_hz: float
+    detail: str
+    mount: str
+    problem: str = ""
 
 
 @dataclass
@@ -22,20 +41,110 @@ class LogInfo:
     scans: list[ScanStats]
     warnings: list[str] = field(default_factory=list)
     lost: bool = False  # something could not be read as recorded (the command exits 3)
+    mounts: dict[str, str] = field(default_factory=dict)  # scan topic -> where its mount comes from
+    sources: list[SourceInfo] = field(default_factory=list)
 
 
-def describe(path: str | Path) -> LogInfo:
-    """Read every scan message of the log once and summarise each scan topic."""
+def describe(
+    path: str | Path, layout: Mapping[str, Mount] | None = None, base_frame: str | None = "base_link"
+) -> LogInfo:
+    """Read every scan message of the log once and summarise each scan source."""
     with open_log(path) as reader:
+        tf = log_mounts(reader, base_frame)
+        mounts = {**tf, **{k.lstrip("/"): v for k, v in (layout or {}).items()}}
         scan_infos = scan_topics(reader)
         stats = {t.name: ScanStats(t.name) for t in scan_infos}
-        batcher = Batcher(scan_infos, reader.problems, source=str(reader.path))
+        batcher = Batcher(scan_infos, reader.problems, source=str(reader.path), mounts=mounts)
         for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
             stats[batch.topic].add(batch)
+        where = {t: _mount_source(st.frame_ids, tf, layout) for t, st in stats.items()}
+        sources = [_cloud_source(reader, t, tf, layout) for t in reader.topics if t.msgtype in CLOUD_TYPES]
+        rings = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
+        if rings:
+            sources.append(_ring_source(reader, rings, mounts, tf, layout))
         found = [*reader.problems.counts.items(), *reader.problems.notes.items()]
         warnings = [f"{n} {kind}" if n > 1 else kind for kind, n in found]
         lost = bool(reader.problems.counts)
-        return LogInfo(Path(path), reader.format, list(reader.topics), list(stats.values()), warnings, lost)
+        return LogInfo(
+            Path(path),
+            reader.format,
+            list(reader.topics),
+            list(stats.values()),
+            warnings,
+            lost,
+            where,
+            sources,
+        )
+
+
+def _mount_source(frames: set[str], tf: Mapping[str, Mount], layout: Mapping[str, Mount] | None) -> str:
+    names = {f.lstrip("/") for f in frames}
+    if layout and names and names <= {k.lstrip("/") for k in layout}:
+        return "layout"
+    if names and names <= set(tf):
+        return "TF"
+    return "as recorded"
+
+
+def _rate(times: list[int]) -> float:
+    return (
+        (len(times) - 1) / ((max(times) - min(times)) * 1e-9)
+        if len(times) > 1 and max(times) > min(times)
+        else math.nan
+    )
+
+
+def _cloud_source(
+    reader: LogReader, topic: TopicInfo, tf: Mapping[str, Mount], layout: Mapping[str, Mount] | None
+) -> SourceInfo:
+    times: list[int] = []
+    frames: set[str] = set()
+    try:
+        problems = ReadProblems()
+        for batch in Batcher([topic], problems, source=str(reader.path)).run(reader.stream([topic.name])):
+            times += batch.time_ns.tolist()
+            frames.add(batch.frame_id)
+        problem = next(iter(problems.counts), "")
+    except LogError as err:
+        problem = str(err).removeprefix(f"{reader.path}: ")
+    detail = "points of the height band in 0.25 deg bearing bins"
+    return SourceInfo(
+        topic.name,
+        "PointCloud2",
+        len(times),
+        _rate(times),
+        detail,
+        _mount_source(frames, tf, layout),
+        problem,
+    )
+
+
+def _ring_source(
+    reader: LogReader,
+    rings: list[TopicInfo],
+    mounts: Mapping[str, Mount],
+    tf: Mapping[str, Mount],
+    layout: Mapping[str, Mount] | None,
+) -> SourceInfo:
+    name = ",".join(t.name for t in rings)
+    framer = SonarFramer(rings, ReadProblems(), mounts, source=str(reader.path))
+    times: list[int] = []
+    problem = ""
+    try:
+        for batch in framer.run(reader.stream([t.name for t in rings])):
+            times += batch.time_ns.tolist()
+    except LogError as err:
+        problem = str(err).removeprefix(f"{reader.path}: ")
+    sensors = ", ".join(framer.sensors) or "-"
+    return SourceInfo(
+        name,
+        "Range ring",
+        len(times),
+        _rate(times),
+        f"sensors: {sensors}",
+        _mount_source(set(framer.sensors), tf, layout),
+        problem,
+    )
 
 
 def _pct(x: float) -> str:
@@ -76,6 +185,7 @@ def render_info(info: LogInfo) -> str:
                     _pct(s.share(s.neg_inf)),
                     _pct(s.share(s.zero)),
                     _pct(s.share(s.out_of_range)),
+                    info.mounts.get(s.topic, "as recorded"),
                 ]
             )
         lines.append(
@@ -92,12 +202,28 @@ def render_info(info: LogInfo) -> str:
                     "-inf",
                     "zero",
                     "out",
+                    "mount",
                 ],
                 rows,
-                [False, True, True, True, True, True, True, True, True, True, True],
+                [False, True, True, True, True, True, True, True, True, True, True, False],
             )
         )
-    other = [t for t in info.topics if t.name not in {s.topic for s in info.scans}]
+    if info.sources:
+        lines.append("")
+        rows_s = [
+            [
+                src.name,
+                src.kind,
+                str(src.frames),
+                "-" if math.isnan(src.rate_hz) else f"{src.rate_hz:.1f}",
+                src.mount,
+                src.detail if not src.problem else f"cannot be used: {src.problem}",
+            ]
+            for src in info.sources
+        ]
+        lines.append(table(["other source", "kind", "frames", "Hz", "mount", "notes"], rows_s))
+    used = {s.topic for s in info.scans} | {n for src in info.sources for n in src.name.split(",")}
+    other = [t for t in info.topics if t.name not in used]
     if other:
         lines.append("")
         lines.append(

@@ -130,3 +130,15 @@ def test_tiago_sonar_replays_with_a_layout(tmp_path: Path) -> None:
     frames = {line.split(",")[2] for line in out.read_text().splitlines()[1:]}
     assert 190 <= len(frames) <= 210  # 609 readings of three sensors
     assert math.isclose(len(frames), 609 / 3, rel_tol=0.05)
+
+
+def test_info_lists_the_ring_and_says_why_it_cannot_be_used_without_mounts(tmp_path: Path) -> None:
+    bag = tmp_path / "ring.bag"
+    _ring_bag(bag, cycles=5)
+    result = CliRunner().invoke(main, ["info", str(bag)])
+    assert result.exit_code == 0
+    assert "Range ring" in result.stdout and "cannot be used: no mounting pose" in result.stdout
+    result = CliRunner().invoke(main, ["info", str(bag), "--layout", str(_layout(tmp_path))])
+    line = next(x for x in result.stdout.splitlines() if x.startswith("/sonar"))
+    assert line.split()[3:6] == ["5", "25.0", "layout"]
+    assert "sensors: sonar_0, sonar_1, sonar_2, sonar_3" in line

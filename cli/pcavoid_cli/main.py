@@ -298,13 +298,24 @@ def main() -> None:
 
 @main.command(epilog=EXIT_CODES_HELP)
 @click.argument("log", type=click.Path(path_type=Path))
+@click.option(
+    "--layout",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="YAML file of sensor mounts.",
+)
+@click.option("--base-frame", default="base_link", show_default=True, help="Robot frame for the log's TF.")
 @debug_option
 @handle_errors
-def info(log: Path) -> None:
-    """Show the scan topics of LOG: counts, rate, beams, angles, ranges and special values."""
+def info(log: Path, layout: Path | None, base_frame: str) -> None:
+    """Show the scan sources of LOG: counts, rate, beams, angles, ranges, special values, mounts.
+
+    LaserScan topics, PointCloud2 topics (projected) and rings of Range sensors; a source that
+    cannot be used says why.
+    """
     from pcavoid.info import describe, render_info
 
-    report = describe(log)
+    report = describe(log, _mounts(layout), base_frame)
     click.echo(render_info(report))
     for line in report.warnings:
         click.echo(f"warning: {line}", err=True)

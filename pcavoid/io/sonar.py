@@ -101,7 +101,7 @@ class SonarFramer:
         if frame_id not in self.mounts:
             raise LogError(
                 f"{self.source}: no mounting pose for the range sensor frame {frame_id!r} (no TF chain to "
-                "the base frame in the log); pass --layout FILE with a yaw_deg for each sensor frame"
+                "the base frame); pass --layout FILE with a yaw_deg for each sensor frame"
             )
         self.sensors.append(frame_id)
         self._fov.append(fov)
