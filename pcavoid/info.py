@@ -13,7 +13,7 @@ from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.scans import RANGE_TYPES, scan_topics
-from pcavoid.io.sonar import SonarFramer
+from pcavoid.io.sonar import SonarFramer, ring_label
 from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
 from pcavoid.render import table
 from pcavoid.replay import log_mounts
@@ -126,7 +126,7 @@ def _ring_source(
     tf: Mapping[str, Mount],
     layout: Mapping[str, Mount] | None,
 ) -> SourceInfo:
-    name = ",".join(t.name for t in rings)
+    name = ring_label([t.name for t in rings])
     framer = SonarFramer(rings, ReadProblems(), mounts, source=str(reader.path))
     times: list[int] = []
     problem = ""
@@ -135,7 +135,9 @@ def _ring_source(
             times += batch.time_ns.tolist()
     except LogError as err:
         problem = str(err).removeprefix(f"{reader.path}: ")
-    sensors = ", ".join(framer.sensors) or "-"
+    names = framer.sensors
+    sensors = ", ".join(names) if len(names) <= 4 else f"{len(names)} sensors, {names[0]} .. {names[-1]}"
+    sensors = sensors or "-"
     return SourceInfo(
         name,
         "Range ring",
@@ -222,8 +224,8 @@ def render_info(info: LogInfo) -> str:
             for src in info.sources
         ]
         lines.append(table(["other source", "kind", "frames", "Hz", "mount", "notes"], rows_s))
-    used = {s.topic for s in info.scans} | {n for src in info.sources for n in src.name.split(",")}
-    other = [t for t in info.topics if t.name not in used]
+    used = {s.topic for s in info.scans} | {src.name for src in info.sources}
+    other = [t for t in info.topics if t.name not in used and t.msgtype not in CLOUD_TYPES | RANGE_TYPES]
     if other:
         lines.append("")
         lines.append(

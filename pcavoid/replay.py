@@ -17,7 +17,7 @@ from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.scans import laser_only, select_sources
-from pcavoid.io.sonar import SonarFramer
+from pcavoid.io.sonar import SonarFramer, ring_label
 from pcavoid.io.sources import LogReader, open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.timespec import parse_time
@@ -162,7 +162,7 @@ def replay(
     with open_log(path) as reader:
         kind, chosen = select_sources(reader, topics)
         lo, hi = resolve_window(reader, start, end)
-        label = [",".join(t.name for t in chosen)] if kind == "range" else [t.name for t in chosen]
+        label = [ring_label([t.name for t in chosen])] if kind == "range" else [t.name for t in chosen]
         outcome = ReplayOutcome(Path(path), label)
         all_mounts = log_mounts(reader, base_frame, mounts)
         framer: Batcher | SonarFramer

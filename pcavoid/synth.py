@@ -186,3 +186,109 @@ def paper_profile(n: int = 36) -> FloatArray:
     r[4] = 10.0
     r[22:27] = 8.0
     return r
+
+
+def raycast_with_normals(
+    scene: Scene, x: float, y: float, angles: FloatArray, max_range: float
+) -> tuple[FloatArray, FloatArray]:
+    """Like :func:`raycast`, and the angle between each ray and the surface normal it hits.
+
+    The incidence is 0 for a ray hitting a wall head on and near pi/2 for a grazing one (NaN
+    where nothing is hit).
+    """
+    dx, dy = np.cos(angles), np.sin(angles)
+    best = np.full(angles.shape, np.inf)
+    nx = np.zeros(angles.shape)
+    ny = np.zeros(angles.shape)
+    if len(scene.segments):
+        s = scene.segments
+        ex, ey = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
+        wx, wy = s[:, 0] - x, s[:, 1] - y
+        den = dx[:, None] * ey[None, :] - dy[:, None] * ex[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (wx[None, :] * ey[None, :] - wy[None, :] * ex[None, :]) / den
+            u = (wx[None, :] * dy[:, None] - wy[None, :] * dx[:, None]) / den
+        t = np.where((den != 0) & (t > 1e-9) & (u >= 0) & (u <= 1), t, np.inf)
+        k = t.argmin(axis=1)
+        tk = t[np.arange(angles.size), k]
+        better = tk < best
+        length = np.hypot(ex, ey)
+        best = np.where(better, tk, best)
+        nx = np.where(better, -ey[k] / length[k], nx)
+        ny = np.where(better, ex[k] / length[k], ny)
+    if len(scene.circles):
+        c = scene.circles
+        ox, oy = c[:, 0] - x, c[:, 1] - y
+        b = dx[:, None] * ox[None, :] + dy[:, None] * oy[None, :]
+        disc = b**2 - (ox**2 + oy**2 - c[:, 2] ** 2)[None, :]
+        with np.errstate(invalid="ignore"):
+            t = np.where(disc >= 0, b - np.sqrt(disc), np.inf)
+        t = np.where(t > 1e-9, t, np.inf)
+        k = t.argmin(axis=1)
+        tk = t[np.arange(angles.size), k]
+        better = tk < best
+        hx, hy = x + tk * dx, y + tk * dy
+        best = np.where(better, tk, best)
+        with np.errstate(invalid="ignore"):
+            nx = np.where(better, (hx - c[k, 0]) / c[k, 2], nx)
+            ny = np.where(better, (hy - c[k, 1]) / c[k, 2], ny)
+    cos_inc = np.abs(dx * nx + dy * ny)
+    incidence = np.where(np.isfinite(best), np.arccos(np.clip(cos_inc, 0.0, 1.0)), np.nan)
+    return np.where(best <= max_range, best, np.inf), incidence
+
+
+@dataclass(frozen=True)
+class SonarRing:
+    """A ring of cheap ultrasonic sensors and their faults.
+
+    ``sensors`` sonars evenly around the robot at ``radius`` m, each with a cone of ``fov`` rad
+    and ``0.02 .. max_range`` m. Each reading is the nearest return in its cone (sampled by
+    ``rays`` rays) whose incidence is steeper than ``specular_deg``: a wall grazed at a
+    shallower angle reflects the ping away (specular reflection), so a cone that sees only such
+    walls reads ``max_range``. With chance ``crosstalk`` a reading is a neighbour's echo (a
+    random shorter distance); readings are quantised to ``step`` m.
+    """
+
+    sensors: int = 16
+    radius: float = 0.25
+    fov: float = 0.5
+    max_range: float = 3.0
+    rays: int = 9
+    specular_deg: float = 55.0
+    crosstalk: float = 0.03
+    step: float = 0.01
+
+    def yaw(self, i: int) -> float:
+        return 2 * math.pi * i / self.sensors
+
+
+def sonar_ring_run(
+    cycles: int = 60,
+    *,
+    ring: SonarRing | None = None,
+    start_ns: int = 1_700_000_000_000_000_000,
+    seed: int = 3,
+    scene: Scene | None = None,
+) -> Iterator[tuple[int, int, float]]:
+    """``(time_ns, sensor, range)`` of a ring firing one sensor after another down the corridor."""
+    ring = ring or SonarRing()
+    scene = scene or corridor_scene()
+    rng = np.random.default_rng(seed)
+    offsets = np.linspace(-ring.fov / 2, ring.fov / 2, ring.rays)
+    period = 5_000_000  # 5 ms between sensors: 80 ms a cycle for 16
+    for c in range(cycles):
+        for i in range(ring.sensors):
+            k = c * ring.sensors + i
+            t = k * period * 1e-9
+            x = 0.3 * t
+            y = 0.5 * math.sin(0.35 * t)
+            heading = 0.4 * math.cos(0.35 * t)
+            a = heading + ring.yaw(i)
+            sx, sy = x + ring.radius * math.cos(a), y + ring.radius * math.sin(a)
+            dist, inc = raycast_with_normals(scene, sx, sy, a + offsets, ring.max_range)
+            seen = dist[np.isfinite(dist) & (inc <= math.radians(ring.specular_deg))]
+            value = float(seen.min()) if seen.size else ring.max_range
+            if rng.random() < ring.crosstalk:
+                value = float(rng.uniform(0.1, value))
+            value = min(max(round(value / ring.step) * ring.step, 0.02), ring.max_range)
+            yield start_ns + k * period, i, value

@@ -8,8 +8,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from pcavoid.io.writers import write_mcap, write_ros1_bag, write_ros2_bag
-from pcavoid.synth import corridor_run, paper_profile, profile_scan
+from pcavoid.io.writers import write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
+from pcavoid.synth import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
 
 HERE = Path(__file__).resolve().parent
 FRAMES = 200
@@ -34,6 +34,18 @@ def make(out: Path = HERE) -> list[Path]:
     period = 100_000_000
     start = 1_700_000_000_000_000_000
     write_mcap(path, (profile_scan(paper_profile(), time_ns=start + k * period) for k in range(10)))
+    made.append(path)
+    path = out / "sonar_ring.bag"
+    path.unlink(missing_ok=True)
+    ring = SonarRing()
+    write_sonar_bag(
+        path,
+        sonar_ring_run(100, ring=ring),
+        sensors=ring.sensors,
+        fov=ring.fov,
+        max_range=ring.max_range,
+        radius=ring.radius,
+    )
     made.append(path)
     return made
 

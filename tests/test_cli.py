@@ -120,7 +120,7 @@ def test_sample_logs_are_what_their_script_makes(tmp_path: Path) -> None:
     from sample_logs.make_samples import make
 
     make(tmp_path)
-    for name in [*SAMPLE_CORRIDOR_LOGS, "paper_profile.mcap"]:
+    for name in [*SAMPLE_CORRIDOR_LOGS, "paper_profile.mcap", "sonar_ring.bag"]:
         a, b = tmp_path / "a.csv", tmp_path / "b.csv"
         run("replay", SAMPLES / name, "-o", a)
         run("replay", tmp_path / name, "-o", b)

@@ -142,3 +142,16 @@ def test_info_lists_the_ring_and_says_why_it_cannot_be_used_without_mounts(tmp_p
     line = next(x for x in result.stdout.splitlines() if x.startswith("/sonar"))
     assert line.split()[3:6] == ["5", "25.0", "layout"]
     assert "sensors: sonar_0, sonar_1, sonar_2, sonar_3" in line
+
+
+def test_the_sample_ring_reads_its_mounts_from_tf_static() -> None:
+    from .conftest import SAMPLES
+
+    bag = SAMPLES / "sonar_ring.bag"
+    args = ["replay", str(bag), "--fov", "360", "--edge", "wrap", "--sector-width", "10"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code in (0, 3), result.stderr
+    assert "topic /sonar/* (16 topics)" in result.stdout
+    assert " 100 " in result.stdout  # 100 cycles of 16 sonars
+    info = CliRunner().invoke(main, ["info", str(bag)])
+    assert "Range ring  100" in info.stdout and "  TF  " in info.stdout

@@ -23,6 +23,17 @@ from pcavoid.io.sources import RawBlock, RawMessage, ReadProblems, TopicInfo
 RANGE_TYPES: Final = frozenset({"sensor_msgs/msg/Range", "sensor_msgs/Range"})
 
 
+def ring_label(names: Sequence[str]) -> str:
+    """``/sonar_base``, ``/a,/b``, or ``/sonar/* (16 topics)`` for many topics of one prefix."""
+    if len(names) <= 3:
+        return ",".join(names)
+    prefix = names[0]
+    for name in names[1:]:
+        while not name.startswith(prefix):
+            prefix = prefix[:-1]
+    return f"{prefix}* ({len(names)} topics)"
+
+
 class SonarFramer:
     """Turns the raw messages of Range topics into :class:`ConeBatch` frames."""
 
@@ -39,7 +50,7 @@ class SonarFramer:
         self.mounts = {k.lstrip("/"): v for k, v in mounts.items()}
         self.source = source
         self.max_frames = max_frames
-        self.label = ",".join(t.name for t in topics)
+        self.label = ring_label([t.name for t in topics])
         self._decoders: dict[int, Callable[[bytes | memoryview], Any]] = {}
         for ch in (c for t in topics for c in t.channels):
             try:

@@ -142,3 +142,75 @@ def write_ros2_bag(
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(Path(path), version=9, storage_plugin=plugin) as writer:
         return _write_rosbags(writer, LaserScanSerializer("cdr"), scans)
+
+
+def write_sonar_bag(
+    path: str | Path,
+    readings: Iterable[tuple[int, int, float]],
+    *,
+    sensors: int,
+    fov: float,
+    max_range: float,
+    radius: float = 0.25,
+    base_frame: str = "base_link",
+) -> int:
+    """A ROS 1 bag of a sonar ring: ``/sonar/NN`` Range topics (one per sensor) and /tf_static.
+
+    ``readings`` are ``(time_ns, sensor, range)``; sensor ``i`` faces ``2 pi i / sensors`` at
+    ``radius`` m from the base frame's origin, in frame ``sonar_NN_link``.
+    """
+    import math
+
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import get_types_from_msg
+
+    store = _stores(True)
+    if "tf2_msgs/msg/TFMessage" not in store.types:  # not in rosbags' noetic store
+        store.register(
+            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+        )
+    t = store.types
+    first = True
+    count = 0
+    with Writer(Path(path)) as writer:
+        tf_conn = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=store, latching=1)
+        conns = [
+            writer.add_connection(f"/sonar/{i:02d}", "sensor_msgs/msg/Range", typestore=store)
+            for i in range(sensors)
+        ]
+        for time_ns, i, value in readings:
+            sec, nanosec = divmod(int(time_ns), 1_000_000_000)
+            stamp = t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+            if first:
+                transforms = []
+                for k in range(sensors):
+                    yaw = 2 * math.pi * k / sensors
+                    transforms.append(
+                        t["geometry_msgs/msg/TransformStamped"](
+                            header=t["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=base_frame),
+                            child_frame_id=f"sonar_{k:02d}_link",
+                            transform=t["geometry_msgs/msg/Transform"](
+                                translation=t["geometry_msgs/msg/Vector3"](
+                                    x=radius * math.cos(yaw), y=radius * math.sin(yaw), z=0.2
+                                ),
+                                rotation=t["geometry_msgs/msg/Quaternion"](
+                                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                                ),
+                            ),
+                        )
+                    )
+                msg = t["tf2_msgs/msg/TFMessage"](transforms=transforms)
+                writer.write(tf_conn, time_ns, store.serialize_ros1(msg, "tf2_msgs/msg/TFMessage"))
+                first = False
+            header = t["std_msgs/msg/Header"](seq=count, stamp=stamp, frame_id=f"sonar_{i:02d}_link")
+            reading = t["sensor_msgs/msg/Range"](
+                header=header,
+                radiation_type=0,
+                field_of_view=fov,
+                min_range=0.02,
+                max_range=max_range,
+                range=value,
+            )
+            writer.write(conns[i], time_ns, store.serialize_ros1(reading, "sensor_msgs/msg/Range"))
+            count += 1
+    return count
