@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from pcavoid.core.records import Mount, Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
 from pcavoid.io.cloud import CLOUD_TYPES, cloud_to_fields
+from pcavoid.io.foxglove import FOXGLOVE_TYPES, json_decoder, protobuf_decoder
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder, make_message_decoder
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
 from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
@@ -101,10 +102,7 @@ class Batcher:
         self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
         for ch in (c for t in topics for c in t.channels):
             try:
-                if ch.msgtype in CLOUD_TYPES:
-                    decoder = _cloud_decoder(ch.msgtype, ch.msgdef, ch.encoding, z_band)
-                else:
-                    decoder = make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+                decoder = decoder_for(ch, z_band)
             except DecodeError as err:
                 where = f"{source}: " if source else ""
                 raise DecodeError(f"{where}topic {ch.topic}: {err}") from err
@@ -284,6 +282,27 @@ class Batcher:
         self.problems.add(
             f"scans on {channel.topic} with unusable geometry (angle_increment 0 or not finite)", n
         )
+
+
+def decoder_for(
+    ch: Channel, z_band: tuple[float, float] = (-math.inf, math.inf)
+) -> Callable[[bytes | memoryview], Fields]:
+    """The scan decoder of a channel: LaserScan (fast path or rosbags), Foxglove, or a cloud."""
+    if ch.msgtype in CLOUD_TYPES:
+        return _cloud_decoder(ch.msgtype, ch.msgdef, ch.encoding, z_band)
+    if ch.msgtype in FOXGLOVE_TYPES:
+        return foxglove_decoder(ch)
+    return make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+
+
+def foxglove_decoder(ch: Channel) -> Callable[[bytes | memoryview], Fields]:
+    if ch.encoding == "json":
+        return json_decoder()
+    if ch.encoding == "protobuf":
+        return protobuf_decoder(ch.schema_data)
+    raise DecodeError(
+        f"message encoding {ch.encoding!r} of foxglove.LaserScan is not supported (json, protobuf)"
+    )
 
 
 def _cloud_decoder(

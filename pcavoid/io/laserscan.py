@@ -21,7 +21,9 @@ import numpy as np
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError
 
-LASERSCAN_TYPES: Final = frozenset({"sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan"})
+LASERSCAN_TYPES: Final = frozenset(
+    {"sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan", "foxglove.LaserScan"}
+)
 ROS1_LASERSCAN_MD5: Final = "90c7ef2dc6895d81024acba2ac42f369"
 
 _LE_STAMP = struct.Struct("<iII")

@@ -8,7 +8,7 @@ from math import isfinite
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.cloud import CLOUD_TYPES
-from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields, make_decoder
+from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields
 from pcavoid.io.sources import Channel, LogReader, TopicInfo
 
 
@@ -123,4 +123,6 @@ def iter_scans(
 
 
 def _decoder(ch: Channel) -> Callable[[bytes | memoryview], Fields]:
-    return make_decoder(ch.msgtype, ch.msgdef, ch.encoding, ch.digest)
+    from pcavoid.io.batching import decoder_for
+
+    return decoder_for(ch)

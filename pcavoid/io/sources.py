@@ -42,6 +42,8 @@ class Channel:
     encoding: str
     msgdef: str = ""
     digest: str = ""
+    schema_encoding: str = ""
+    schema_data: bytes = b""
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,8 @@ def _group(channels: list[Channel], counts: dict[int, int | None]) -> list[Topic
 
 
 def _normalize(msgtype: str) -> str:
+    if "/" not in msgtype:
+        return msgtype  # e.g. foxglove.LaserScan
     parts = msgtype.split("/")
     return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
 
@@ -231,6 +235,8 @@ class McapLog:
                     msgtype=_normalize(schema.name if schema else ""),
                     encoding=rec.message_encoding,
                     msgdef=schema.data.decode("utf-8", "replace") if schema else "",
+                    schema_encoding=schema.encoding if schema else "",
+                    schema_data=schema.data if schema else b"",
                 )
                 counts.setdefault(rec.id, 0)
         if not self._channels and scan.problems:
@@ -247,6 +253,8 @@ class McapLog:
             msgtype=_normalize(name),
             encoding=channel.message_encoding,
             msgdef=msgdef,
+            schema_encoding=schema.encoding if schema is not None else "",
+            schema_data=bytes(schema.data) if schema is not None else b"",
         )
 
     @property
