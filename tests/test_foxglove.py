@@ -21,7 +21,7 @@ N = 181
 def _ranges() -> list[float]:
     r = np.full(N, 1.0)
     r[150:160] = 8.0  # open at about +60..+70 deg
-    return r.tolist()
+    return [float(x) for x in r]
 
 
 def _json_log(path: Path, yaw: float = 0.0) -> None:
