@@ -16,9 +16,9 @@ from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
-from pcavoid.io.scans import laser_only, select_sources
-from pcavoid.io.sonar import SonarFramer, ring_label
-from pcavoid.io.sources import LogReader, open_log
+from pcavoid.io.scans import select_sources
+from pcavoid.io.sonar import SonarFramer, check_mounts, ring_label
+from pcavoid.io.sources import LogReader, TopicInfo, open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.timespec import parse_time
 
@@ -111,13 +111,29 @@ def log_mounts(
     return found
 
 
+def make_framer(
+    kind: str,
+    topics: Sequence[TopicInfo],
+    reader: LogReader,
+    mounts: Mapping[str, Mount],
+    *,
+    batch_size: int = 512,
+    z_band: tuple[float, float] = (-math.inf, math.inf),
+) -> Batcher | SonarFramer:
+    """What turns the raw messages of the chosen topics into batches: scans, or a sonar ring."""
+    if kind == "range":
+        check_mounts(reader, topics, mounts)
+        return SonarFramer(topics, reader.problems, mounts, source=str(reader.path), max_frames=batch_size)
+    return Batcher(topics, reader.problems, batch_size, source=str(reader.path), mounts=mounts, z_band=z_band)
+
+
 def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
     """(messages on the scan topics that would be replayed, log start time in ns), cheaply.
 
     Counts come from the log's index where it has one (``None`` when it does not say).
     """
     with open_log(path) as reader:
-        chosen = laser_only(reader, topics, "report")
+        _kind, chosen = select_sources(reader, topics)
         counts = [t.count for t in chosen]
         total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
         return total, reader.start_ns
@@ -165,15 +181,7 @@ def replay(
         label = [ring_label([t.name for t in chosen])] if kind == "range" else [t.name for t in chosen]
         outcome = ReplayOutcome(Path(path), label)
         all_mounts = log_mounts(reader, base_frame, mounts)
-        framer: Batcher | SonarFramer
-        if kind == "range":
-            framer = SonarFramer(
-                chosen, reader.problems, all_mounts, source=str(reader.path), max_frames=batch_size
-            )
-        else:
-            framer = Batcher(
-                chosen, reader.problems, batch_size, source=str(reader.path), mounts=all_mounts, z_band=z_band
-            )
+        framer = make_framer(kind, chosen, reader, all_mounts, batch_size=batch_size, z_band=z_band)
         batches: Iterable[ScanBatch | ConeBatch] = prefetch(
             framer.run(reader.stream([t.name for t in chosen], lo, hi))
         )

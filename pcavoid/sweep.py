@@ -26,14 +26,14 @@ from pcavoid.core.metrics import (
     histogram_add,
     spike_sectors,
 )
-from pcavoid.core.records import Mount, ScanBatch
+from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.errors import ConfigError, LogError, PcavoidError
-from pcavoid.io.batching import Batcher
-from pcavoid.io.scans import laser_only
+from pcavoid.io.scans import select_sources
+from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
-from pcavoid.replay import log_mounts, resolve_window
+from pcavoid.replay import log_mounts, make_framer, resolve_window
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -112,22 +112,26 @@ class _Measure:
         self.sums = MetricSums.zeros(n)
         self.last_heading = np.full(n, np.nan)
         self.group_of = np.array(evaluator.group_of)
-        self.timing: ScanBatch | None = None
+        self.timing: ScanBatch | ConeBatch | None = None
 
-    def add(self, batch: ScanBatch) -> None:
+    def add(self, batch: ScanBatch | ConeBatch) -> None:
         ev, s = self.ev, self.sums
         res = ev.evaluate(batch, decisions_only=True)
         if self.timing is None:
             self.timing = batch.take(slice(0, self.opt.timing_frames))
         frames = len(batch)
         policy = ev.settings.binning
-        horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
-        spike_value = min(float(batch.range_max), horizon)
-        # beams as points, from the raw scan (all beams, not only the field of view)
-        angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-        v = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
-        obstacle = np.isfinite(v) & (v < np.float32(batch.range_max))
-        v = np.where(obstacle, v, 0.0).astype(np.float32)
+        range_max = float(np.max(batch.range_max))
+        horizon = range_max if policy.horizon is None else policy.horizon
+        spike_value = min(range_max, horizon)
+        if isinstance(batch, ConeBatch):  # each reading as an arc of points across its cone
+            angles, cone_r, obstacle = batch.points()
+            v = np.where(obstacle, cone_r, 0.0).astype(np.float32)
+        else:  # beams as points, from the raw scan (all beams, not only the field of view)
+            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
+            v = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
+            obstacle = np.isfinite(v) & (v < np.float32(batch.range_max))
+            v = np.where(obstacle, v, 0.0).astype(np.float32)
         x, y = v * np.cos(angles).astype(np.float32), v * np.sin(angles).astype(np.float32)
         ok = ~res.blocked
         s.frames += frames
@@ -211,19 +215,17 @@ def sweep_log(
     try:
         evaluator = Evaluator(configs, settings)
         with open_log(path) as reader:
-            (chosen,) = laser_only(reader, [topic] if topic else [], "sweep")
-            result.topic = chosen.name
+            kind, chosen = select_sources(reader, [topic] if topic else [])
+            if kind == "laser" and len(chosen) > 1:
+                raise LogError(f"{path}: a sweep reads one scan topic per log; pass --topic")
+            result.topic = ring_label([t.name for t in chosen])
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
-            for batch in prefetch(
-                Batcher(
-                    [chosen],
-                    reader.problems,
-                    source=str(reader.path),
-                    mounts=log_mounts(reader, base_frame, mounts),
-                    z_band=z_band,
-                ).run(reader.stream([chosen.name], lo, hi))
-            ):
+            framer = make_framer(kind, chosen, reader, log_mounts(reader, base_frame, mounts), z_band=z_band)
+            batches: Iterable[ScanBatch | ConeBatch] = prefetch(
+                framer.run(reader.stream([t.name for t in chosen], lo, hi))
+            )
+            for batch in batches:
                 measure.add(batch)
             measure.time_configs()
             result.sums = measure.sums

@@ -74,3 +74,41 @@ def test_the_sick_cloud_decides_like_its_laserscan_on_most_frames(tmp_path: Path
         1 for a, b in pairs if a["sector"] and b["sector"] and abs(int(a["sector"]) - int(b["sector"])) <= 1
     )
     assert close / len(pairs) > 0.6  # measured: 115 of 178 decisions (64.6 %)
+
+
+def test_a_pointcloud2_log_written_with_rosbags_replays(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    a = math.radians(42)
+    bag = tmp_path / "cloud_bag"
+    with Writer(bag, version=9) as w:
+        conn = w.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        for k in range(3):
+            near = [d for d in np.arange(-90, 90, 1.0) if not 40 <= d < 45]  # a gap in the wall at 40..45 deg
+            pts = [(1.0 * math.cos(b), 1.0 * math.sin(b), 0.3) for b in np.radians(near)]
+            pts += [(6 * math.cos(a), 6 * math.sin(a), 0.3), (2.0, 0.0, 3.0)]  # far and open; above the band
+            msg = _cloud(pts)
+            w.write(
+                conn, 1_700_000_000_000_000_000 + k, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2")
+            )
+    out = tmp_path / "d.csv"
+    args = [
+        "replay",
+        str(bag),
+        "--beta",
+        "0",
+        "--kernel",
+        "greedy",
+        "--z-max",
+        "1",
+        "--horizon",
+        "8",
+        "-o",
+        str(out),
+    ]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code in (0, 3), result.stderr
+    headings = {line.split(",")[10] for line in out.read_text().splitlines()[1:]}
+    assert headings == {"42.500"}  # the sector holding the far point at 42 deg

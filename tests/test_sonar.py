@@ -104,7 +104,7 @@ def test_a_ring_without_mounts_is_refused_naming_the_frame(tmp_path: Path) -> No
     _ring_bag(bag, cycles=3)
     result = CliRunner().invoke(main, ["replay", str(bag), "-o", str(tmp_path / "d.csv")])
     assert result.exit_code == 1
-    assert "no mounting pose for the range sensor frame 'sonar_0'" in result.stderr
+    assert "frames 'sonar_0', 'sonar_1', 'sonar_2', 'sonar_3'" in result.stderr
     assert "--layout" in result.stderr
     assert not (tmp_path / "d.csv").exists()
     result = CliRunner().invoke(
@@ -155,3 +155,18 @@ def test_the_sample_ring_reads_its_mounts_from_tf_static() -> None:
     assert " 100 " in result.stdout  # 100 cycles of 16 sonars
     info = CliRunner().invoke(main, ["info", str(bag)])
     assert "Range ring  100" in info.stdout and "  TF  " in info.stdout
+
+
+def test_report_and_sweep_of_the_sample_ring(tmp_path: Path) -> None:
+    from .conftest import SAMPLES
+
+    bag = SAMPLES / "sonar_ring.bag"
+    view = ["--fov", "360", "--edge", "wrap", "--sector-width", "10"]
+    result = CliRunner().invoke(main, ["report", str(bag), *view, "-o", str(tmp_path / "r")])
+    assert result.exit_code in (0, 3), result.stderr
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert "16 range sensors" in page and list((tmp_path / "r").glob("frame_*_top.png"))
+    result = CliRunner().invoke(main, ["sweep", str(bag), *view, "-o", str(tmp_path / "s")])
+    assert result.exit_code in (0, 3), result.stderr
+    rows = (tmp_path / "s" / "results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 2  # greedy and gaussian: one log and the pooled rows

@@ -301,17 +301,23 @@ class Evaluator:
         ]
         return np.stack([per_group[gi].sector[ki, ai] for gi, ai, ki in self._where])
 
-    def detail(self, batch: ScanBatch, row: int, config_index: int) -> FrameDetail:
+    def detail(self, batch: ScanBatch | ConeBatch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
         cfg = self.configs[config_index]
         gi, _, ki = self._where[config_index]
         group = self._groups[gi]
         policy = self.settings.binning
-        layout = self._layout(batch, group)
-        one = layout.gather(batch.ranges[row : row + 1])
-        cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
-        horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
-        r, known = sector_ranges(cleaned.values, layout, policy, horizon)
+        horizon = _horizon(policy, batch)
+        if isinstance(batch, ConeBatch):
+            values, _, _ = clean_readings(
+                batch.values[row : row + 1], batch.range_min, batch.range_max, policy
+            )
+            r, known = cone_sector_ranges(batch.center, batch.half_width, values, group.grid, policy, horizon)
+        else:
+            layout = self._layout(batch, group)
+            one = layout.gather(batch.ranges[row : row + 1])
+            cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
+            r, known = sector_ranges(cleaned.values, layout, policy, horizon)
         p = clearance(r[0], group.grid.centers, cfg.alpha, cfg.beta)
         q = smooth(p, group.matrices[ki])
         dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)

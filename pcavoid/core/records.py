@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -129,6 +129,31 @@ class ConeBatch:
     @property
     def frame_id(self) -> str:
         return ",".join(self.sensors)
+
+    def take(self, rows: slice | list[int]) -> ConeBatch:
+        """A batch of some of the frames, with copied arrays."""
+        return replace(
+            self,
+            values=np.array(self.values[rows]),
+            time_ns=np.array(self.time_ns[rows]),
+            stamp_ns=np.array(self.stamp_ns[rows]),
+            frame=np.array(self.frame[rows]),
+        )
+
+    def points(self, per_cone: int = 9) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Each reading as an arc of ``per_cone`` points across its cone (robot frame).
+
+        Returns ``angles`` (S * per_cone,), ``ranges`` (F, S * per_cone) with NaN where the
+        sensor did not report, and ``obstacle`` (F, S * per_cone): a valid echo nearer than
+        ``max_range`` (a ``max_range`` reading is no echo).
+        """
+        spread = np.linspace(-1.0, 1.0, per_cone)
+        angles = (self.center[:, None] + self.half_width[:, None] * spread[None, :]).ravel()
+        ranges = np.repeat(self.values, per_cone, axis=1)
+        lo = np.repeat(self.range_min, per_cone)[None, :]
+        hi = np.repeat(self.range_max, per_cone)[None, :]
+        obstacle = np.isfinite(ranges) & (ranges >= lo) & (ranges < hi)
+        return angles, ranges, obstacle
 
 
 def batch_scans(scans: Iterable[Scan], max_frames: int = 512) -> Iterator[ScanBatch]:

@@ -34,6 +34,31 @@ def ring_label(names: Sequence[str]) -> str:
     return f"{prefix}* ({len(names)} topics)"
 
 
+def check_mounts(
+    reader: Any, topics: Sequence[TopicInfo], mounts: Mapping[str, Mount], limit: int = 2000
+) -> None:
+    """Refuse a ring whose sensors lack mounts, naming every such frame among the first readings."""
+    channels = [c for t in topics for c in t.channels]
+    decoders = {c.key: make_message_decoder(c.msgtype, c.msgdef, c.encoding) for c in channels}
+    known = {k.lstrip("/") for k in mounts}
+    missing: list[str] = []
+    for n, raw in enumerate(reader.messages([t.name for t in topics])):
+        if n >= limit:
+            break
+        try:
+            frame_id = str(decoders[raw.channel.key](raw.data).header.frame_id).lstrip("/")
+        except (DecodeError, AttributeError, KeyError):
+            continue
+        if frame_id not in known and frame_id not in missing:
+            missing.append(frame_id)
+    if missing:
+        names = ", ".join(repr(m) for m in missing)
+        raise LogError(
+            f"{reader.path}: no mounting pose for the range sensor frames {names} (no TF chain to the base "
+            "frame); pass --layout FILE with a yaw_deg for each of them"
+        )
+
+
 class SonarFramer:
     """Turns the raw messages of Range topics into :class:`ConeBatch` frames."""
 

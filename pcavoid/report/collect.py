@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult
-from pcavoid.core.records import ScanBatch
+from pcavoid.core.records import ConeBatch, ScanBatch
 
 
 class Timeline:
@@ -65,7 +65,7 @@ class Pick:
 
     reason: str
     score: float
-    batch: ScanBatch  # one frame, arrays copied
+    batch: ScanBatch | ConeBatch  # one frame, arrays copied
 
     @property
     def frame(self) -> int:
@@ -100,7 +100,7 @@ class FramePicker:
 
     def add(self, result: BatchResult) -> None:
         b = result.batch
-        if len(b) == 0 or not isinstance(b, ScanBatch):  # frames of sonar rings are not drawn yet
+        if len(b) == 0:
             return
         if result.sector.shape[0] > 1:
             score = disagreement(result)
@@ -120,7 +120,7 @@ class FramePicker:
             if old is None or dist < old.score:
                 self.picks[key] = Pick(f"closest frame to time {t} ns, asked for", dist, b.take([row]))
 
-    def _best(self, reason: str, score: NDArray[np.float64], b: ScanBatch) -> None:
+    def _best(self, reason: str, score: NDArray[np.float64], b: ScanBatch | ConeBatch) -> None:
         row = int(np.argmax(score))
         value = float(score[row])
         old = self.picks.get(reason)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import Mount
+from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.render import summary_rows
 from pcavoid.replay import ReplayOutcome, replay
@@ -117,8 +117,8 @@ def build_report(
             when = format_time(pick.time_ns)
             parts.append(
                 f"<h3>Frame {pick.frame} at {_e(when)}</h3>"
-                f"<p>Selected: {_e(pick.reason)}. Sensor frame: <code>{_e(pick.batch.frame_id)}</code>, "
-                f"{pick.batch.ranges.shape[1]} beams.</p>"
+                f"<p>Selected: {_e(pick.reason)}. Sensor frame: <code>{_e(pick.batch.frame_id)}</code>"
+                f"{_e(_size(pick.batch))}.</p>"
                 + _img(pq, f"P and Q of frame {pick.frame}")
                 + _img(polar, f"top view of frame {pick.frame}")
             )
@@ -131,6 +131,12 @@ def build_report(
     index.write_text(_page(log, outcome, settings, sections, kernels_fig), encoding="utf-8")
     res.files.append(index)
     return res
+
+
+def _size(batch: ScanBatch | ConeBatch) -> str:
+    if isinstance(batch, ConeBatch):
+        return f", {len(batch.sensors)} range sensors"
+    return f", {batch.ranges.shape[1]} beams"
 
 
 def _e(text: object) -> str:
@@ -226,11 +232,15 @@ def _draw_frame(
     pq = save(fig, out_dir / f"frame_{slug}_{pick.frame}_pq.{fmt}")
 
     policy = settings.binning
-    angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-    cleaned = (
-        clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values[0].astype(np.float64)
-    )
-    horizon = float(batch.range_max) if policy.horizon is None else policy.horizon
+    if isinstance(batch, ConeBatch):  # each reading drawn as an arc across its cone
+        angles, arcs, _ = batch.points(per_cone=15)
+        cleaned = arcs[0].astype(np.float64)
+    else:
+        angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
+        values = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
+        cleaned = values[0].astype(np.float64)
+    range_max = float(np.max(batch.range_max))
+    horizon = range_max if policy.horizon is None else policy.horizon
     shade = next((i for i, cfg in enumerate(configs[: len(shown)]) if cfg.kernel.name != "greedy"), 0)
     headings = [
         (safe(labels[c]), None if int(d.decision.sector) < 0 else float(d.decision.heading))
