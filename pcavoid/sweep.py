@@ -7,6 +7,7 @@ Logs may run in parallel processes; a log that fails is reported and skipped.
 
 from __future__ import annotations
 
+import functools
 import glob
 import math
 import time
@@ -255,49 +256,31 @@ def sweep(
 ) -> list[LogResult]:
     """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
     Evaluator(configs, settings)  # refuse a bad grid before starting anything
+    one = functools.partial(
+        sweep_log,
+        configs=configs,
+        settings=settings,
+        options=options,
+        topic=topic,
+        start=start,
+        end=end,
+        mounts=mounts,
+        base_frame=base_frame,
+        z_band=z_band,
+    )
+    results: list[LogResult] = []
     if jobs <= 1 or len(logs) <= 1:
-        results = []
         for log in logs:
-            r = sweep_log(
-                log,
-                configs,
-                settings,
-                options,
-                topic=topic,
-                start=start,
-                end=end,
-                mounts=mounts,
-                base_frame=base_frame,
-                z_band=z_band,
-            )
+            results.append(one(log))
+            if on_done:
+                on_done(results[-1])
+        return results
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        for r in pool.map(one, logs):
             if on_done:
                 on_done(r)
             results.append(r)
-        return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [
-            pool.submit(
-                sweep_log,
-                log,
-                configs,
-                settings,
-                options,
-                topic=topic,
-                start=start,
-                end=end,
-                mounts=mounts,
-                base_frame=base_frame,
-                z_band=z_band,
-            )
-            for log in logs
-        ]
-        out = []
-        for f in futures:
-            r = f.result()
-            if on_done:
-                on_done(r)
-            out.append(r)
-        return out
+    return results
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:

@@ -29,28 +29,7 @@ class Scene:
 
 def raycast(scene: Scene, x: float, y: float, angles: FloatArray, max_range: float) -> FloatArray:
     """Distance to the first hit along each ray (world-frame angles), ``inf`` when none in range."""
-    dx, dy = np.cos(angles), np.sin(angles)
-    best = np.full(angles.shape, np.inf)
-    if len(scene.segments):
-        s = scene.segments
-        ex, ey = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
-        wx, wy = s[:, 0] - x, s[:, 1] - y
-        den = dx[:, None] * ey[None, :] - dy[:, None] * ex[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (wx[None, :] * ey[None, :] - wy[None, :] * ex[None, :]) / den
-            u = (wx[None, :] * dy[:, None] - wy[None, :] * dx[:, None]) / den
-        hit = (den != 0) & (t > 1e-9) & (u >= 0) & (u <= 1)
-        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
-    if len(scene.circles):
-        c = scene.circles
-        ox, oy = c[:, 0] - x, c[:, 1] - y
-        b = dx[:, None] * ox[None, :] + dy[:, None] * oy[None, :]
-        disc = b**2 - (ox**2 + oy**2 - c[:, 2] ** 2)[None, :]
-        with np.errstate(invalid="ignore"):
-            t = b - np.sqrt(disc)
-        hit = (disc >= 0) & (t > 1e-9)
-        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
-    return np.where(best <= max_range, best, np.inf)
+    return raycast_with_normals(scene, x, y, angles, max_range)[0]
 
 
 def corridor_scene(length: float = 40.0, half_width: float = 1.6) -> Scene:

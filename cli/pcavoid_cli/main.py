@@ -363,52 +363,26 @@ def replay(
         fmt = format_for(output)
         if not output.parent.exists():
             raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
+    common: dict[str, Any] = {
+        "topics": topics,
+        "start": start,
+        "end": end,
+        "strict": strict,
+        "mounts": mounts,
+        "base_frame": base_frame,
+        "z_band": (z_min, z_max),
+    }
     if output is None:
-        outcome = run_replay(
-            log,
-            configs,
-            settings,
-            topics=topics,
-            start=start,
-            end=end,
-            strict=strict,
-            mounts=mounts,
-            base_frame=base_frame,
-            z_band=(z_min, z_max),
-        )
+        outcome = run_replay(log, configs, settings, **common)
         rows = 0
     elif to_stdout:
         writer = DecisionWriter(sys.stdout, "csv", configs)
-        outcome = run_replay(
-            log,
-            configs,
-            settings,
-            topics=topics,
-            start=start,
-            end=end,
-            sinks=[writer.write],
-            strict=strict,
-            mounts=mounts,
-            base_frame=base_frame,
-            z_band=(z_min, z_max),
-        )
+        outcome = run_replay(log, configs, settings, sinks=[writer.write], **common)
         rows = writer.rows
     else:
         with atomic_output(output) as stream:
             writer = DecisionWriter(stream, fmt, configs)
-            outcome = run_replay(
-                log,
-                configs,
-                settings,
-                topics=topics,
-                start=start,
-                end=end,
-                sinks=[writer.write],
-                strict=strict,
-                mounts=mounts,
-                base_frame=base_frame,
-                z_band=(z_min, z_max),
-            )
+            outcome = run_replay(log, configs, settings, sinks=[writer.write], **common)
         rows = writer.rows
     summary = render_summary(outcome, configs, settings)
     click.echo(summary, err=to_stdout)
