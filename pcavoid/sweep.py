@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import Config, Evaluator, Settings
 from pcavoid.core.metrics import (
     CLEARANCE_BINS_M,
@@ -125,8 +126,11 @@ class _Measure:
         range_max = float(np.max(batch.range_max))
         horizon = range_max if policy.horizon is None else policy.horizon
         spike_value = min(range_max, horizon)
-        if isinstance(batch, ConeBatch):  # each reading as an arc of points across its cone
-            angles, cone_r, obstacle = batch.points()
+        if isinstance(batch, ConeBatch):  # each (cleaned) reading as an arc of points across its cone
+            cleaned, _, _ = clean_readings(
+                batch.values, batch.range_min, batch.range_max, policy, batch.reported
+            )
+            angles, cone_r, obstacle = batch.points(cleaned)
             v = np.where(obstacle, cone_r, 0.0).astype(np.float32)
         else:  # beams as points, from the raw scan (all beams, not only the field of view)
             angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)

@@ -159,3 +159,58 @@ def test_jitter_percentile_of_whole_sector_steps_is_exact(tmp_path: Path) -> Non
     assert res.sums is not None
     v = res.sums.values(0)
     assert v["jitter_p95_deg"] == 15.0 and v["jitter_mean_deg"] == pytest.approx(15.0)
+
+
+def test_a_reported_nan_range_is_counted_or_free_and_a_missing_one_is_silent() -> None:
+    from pcavoid.core.cones import clean_readings
+    from pcavoid.core.sectors import BinningPolicy, NoReturn
+
+    values = np.array([[np.nan, np.nan, 1.0]])
+    reported = np.array([[True, False, True]])
+    lo, hi = np.full(3, 0.02), np.full(3, 3.0)
+    v, nan, _ = clean_readings(values, lo, hi, BinningPolicy(), reported)
+    assert nan == 1 and np.isnan(v[0, :2]).all()
+    v, nan, _ = clean_readings(values, lo, hi, BinningPolicy(no_return=frozenset({NoReturn.NAN})), reported)
+    assert nan == 0 and v[0].tolist()[0] == 3.0 and np.isnan(v[0, 1])
+
+
+def test_a_too_close_sonar_reading_is_an_obstacle_for_the_sweep_too() -> None:
+    from pcavoid.core.cones import clean_readings
+    from pcavoid.core.records import ConeBatch
+    from pcavoid.core.sectors import BinningPolicy
+
+    b = ConeBatch(
+        topic="/s",
+        sensors=("a", "b"),
+        center=np.array([0.0, 1.5]),
+        half_width=np.array([0.2, 0.2]),
+        range_min=np.full(2, 0.02),
+        range_max=np.full(2, 3.0),
+        values=np.array([[-np.inf, 3.0]]),
+        time_ns=np.zeros(1, np.int64),
+        stamp_ns=np.zeros(1, np.int64),
+        frame=np.zeros(1, np.int64),
+        reported=np.ones((1, 2), bool),
+    )
+    cleaned, _, _ = clean_readings(b.values, b.range_min, b.range_max, BinningPolicy(), b.reported)
+    _, ranges, obstacle = b.points(cleaned, per_cone=3)
+    assert obstacle[0, :3].all() and (ranges[0, :3] == 0).all()  # -inf: an obstacle at the sensor
+    assert not obstacle[0, 3:].any()  # max_range: no echo
+
+
+def test_invalid_tf_rotations_and_sensors_facing_down_get_no_mount() -> None:
+    from pcavoid.io.tf import _transforms
+
+    class Q:
+        def __init__(self, x: float, y: float, z: float, w: float) -> None:
+            self.x, self.y, self.z, self.w = x, y, z, w
+
+    class T:
+        def __init__(self, q: Q) -> None:
+            self.header = type("H", (), {"frame_id": "base_link"})()
+            self.child_frame_id = "laser"
+            self.transform = type("X", (), {"translation": Q(0, 0, 0, 0), "rotation": q})()
+
+    msg = type("M", (), {"transforms": [T(Q(float("nan"), 0, 0, 1)), T(Q(0, 0, 0, 0)), T(Q(0, 0, 0, 1))]})()
+    out = list(_transforms(msg))
+    assert out[0] is None and out[1] is None and out[2] is not None

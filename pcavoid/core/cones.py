@@ -19,9 +19,15 @@ BoolArray = NDArray[np.bool_]
 
 
 def clean_readings(
-    values: FloatArray, range_min: FloatArray, range_max: FloatArray, policy: BinningPolicy
+    values: FloatArray,
+    range_min: FloatArray,
+    range_max: FloatArray,
+    policy: BinningPolicy,
+    reported: BoolArray | None = None,
 ) -> tuple[FloatArray, int, int]:
-    """REP 117 for Range readings, shape (F, S) with NaN where a sensor did not report.
+    """REP 117 for Range readings, shape (F, S); ``reported`` False where a sensor did not report
+    (its value is NaN then too; a reported NaN is an invalid reading, or no return with
+    ``NoReturn.NAN``).
 
     A reading equal to ``max_range`` (no echo, as sonar drivers write it) or ``+inf`` is free
     space at ``max_range``; ``-inf`` is an obstacle at the sensor; other readings outside
@@ -29,15 +35,20 @@ def clean_readings(
     counting only readings that were reported.
     """
     v = np.array(values, dtype=np.float64, copy=True)
+    seen = np.ones(v.shape, dtype=bool) if reported is None else np.asarray(reported, dtype=bool)
     lo = np.broadcast_to(range_min, v.shape)
     hi = np.broadcast_to(range_max, v.shape)
-    nan = np.isnan(v)
+    nan = np.isnan(v) & seen
     bad = ~((v >= lo) & (v <= hi))
     v[bad] = np.nan
     free = (values == np.inf) | ((NoReturn.ZERO in policy.no_return) & (values == 0))
+    if NoReturn.NAN in policy.no_return:
+        free |= nan
     v[free] = hi[free]
     v[values == -np.inf] = 0.0
-    return v, 0, int(np.count_nonzero(bad & ~nan & ~np.isinf(values) & ~free))
+    dropped_nan = 0 if NoReturn.NAN in policy.no_return else int(np.count_nonzero(nan))
+    out_of_range = int(np.count_nonzero(bad & seen & ~nan & ~np.isinf(values) & ~free))
+    return v, dropped_nan, out_of_range
 
 
 def cone_sector_ranges(

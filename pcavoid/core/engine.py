@@ -219,9 +219,9 @@ class Evaluator:
         readings = 0
         if isinstance(batch, ConeBatch):
             cone_values, dropped_nan, dropped_range = clean_readings(
-                batch.values, batch.range_min, batch.range_max, policy
+                batch.values, batch.range_min, batch.range_max, policy, batch.reported
             )
-            readings = int(np.count_nonzero(~np.isnan(batch.values)))
+            readings = int(np.count_nonzero(batch.reported))
         for gi, group in enumerate(self._groups):
             if isinstance(batch, ConeBatch):
                 r, known = cone_sector_ranges(
@@ -310,7 +310,11 @@ class Evaluator:
         horizon = _horizon(policy, batch)
         if isinstance(batch, ConeBatch):
             values, _, _ = clean_readings(
-                batch.values[row : row + 1], batch.range_min, batch.range_max, policy
+                batch.values[row : row + 1],
+                batch.range_min,
+                batch.range_max,
+                policy,
+                batch.reported[row : row + 1],
             )
             r, known = cone_sector_ranges(batch.center, batch.half_width, values, group.grid, policy, horizon)
         else:

@@ -122,6 +122,7 @@ class ConeBatch:
     time_ns: NDArray[np.int64]
     stamp_ns: NDArray[np.int64]
     frame: NDArray[np.int64]
+    reported: NDArray[np.bool_]  # (F, S): the sensor reported in the frame (its value may be NaN)
 
     def __len__(self) -> int:
         return int(self.values.shape[0])
@@ -135,24 +136,27 @@ class ConeBatch:
         return replace(
             self,
             values=np.array(self.values[rows]),
+            reported=np.array(self.reported[rows]),
             time_ns=np.array(self.time_ns[rows]),
             stamp_ns=np.array(self.stamp_ns[rows]),
             frame=np.array(self.frame[rows]),
         )
 
-    def points(self, per_cone: int = 9) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    def points(
+        self, cleaned: NDArray[np.float64], per_cone: int = 9
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Each reading as an arc of ``per_cone`` points across its cone (robot frame).
 
-        Returns ``angles`` (S * per_cone,), ``ranges`` (F, S * per_cone) with NaN where the
-        sensor did not report, and ``obstacle`` (F, S * per_cone): a valid echo nearer than
-        ``max_range`` (a ``max_range`` reading is no echo).
+        ``cleaned`` are the readings after :func:`pcavoid.core.cones.clean_readings`, (F, S).
+        Returns ``angles`` (S * per_cone,), ``ranges`` (F, S * per_cone) with NaN where there
+        is no valid reading, and ``obstacle``: an echo nearer than ``max_range`` (a ``max_range``
+        reading is no echo; a too-close reading is an obstacle at 0).
         """
         spread = np.linspace(-1.0, 1.0, per_cone)
         angles = (self.center[:, None] + self.half_width[:, None] * spread[None, :]).ravel()
-        ranges = np.repeat(self.values, per_cone, axis=1)
-        lo = np.repeat(self.range_min, per_cone)[None, :]
+        ranges = np.repeat(cleaned, per_cone, axis=1)
         hi = np.repeat(self.range_max, per_cone)[None, :]
-        obstacle = np.isfinite(ranges) & (ranges >= lo) & (ranges < hi)
+        obstacle = np.isfinite(ranges) & (ranges < hi)
         return angles, ranges, obstacle
 
 

@@ -20,7 +20,8 @@ CLOUD_TYPES: Final = frozenset({"sensor_msgs/msg/PointCloud2", "sensor_msgs/Poin
 BINS: Final = 1440  # 0.25 deg
 #: range_max of a projected cloud (clouds state none); pass --horizon to cap decisions.
 CLOUD_RANGE_MAX: Final = 100.0
-#: Points nearer than this are a driver's "no return" written as (0, 0, 0), not an obstacle.
+#: Points nearer than this (in the plane) are a driver's "no return" written as (0, 0, 0).
+#: (Hits on a sensor's own housing, a few centimetres out, are kept as obstacles.)
 CLOUD_RANGE_MIN: Final = 0.01
 _DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 

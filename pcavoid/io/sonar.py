@@ -87,6 +87,7 @@ class SonarFramer:
         self._lo: list[float] = []
         self._hi: list[float] = []
         self._rows: list[np.ndarray] = []
+        self._seen: list[np.ndarray] = []
         self._times: list[int] = []
         self._stamps: list[int] = []
         self._frames = 0
@@ -122,6 +123,7 @@ class SonarFramer:
                 if index in current:
                     yield from self._close(current, last_time, stamp)
                     current = {}
+                    stamp = 0
                 current[index] = value
                 stamp = max(stamp, sensor_stamp)
                 last_time = time_ns
@@ -149,9 +151,12 @@ class SonarFramer:
         if self._rows and len(self._rows[0]) != len(self.sensors):  # a new sensor joined the ring
             yield from self._flush()
         row = np.full(len(self.sensors), np.nan)
+        seen = np.zeros(len(self.sensors), dtype=bool)
         for i, v in current.items():
             row[i] = v
+            seen[i] = True
         self._rows.append(row)
+        self._seen.append(seen)
         self._times.append(time_ns)
         self._stamps.append(stamp)
         if len(self._rows) >= self.max_frames:
@@ -162,6 +167,7 @@ class SonarFramer:
             return
         s = len(self._rows[0])
         values = np.vstack([np.pad(r, (0, s - len(r)), constant_values=np.nan) for r in self._rows])
+        reported = np.vstack([np.pad(r, (0, s - len(r)), constant_values=False) for r in self._seen])
         n = values.shape[0]
         mounts = [self.mounts[name] for name in self.sensors[:s]]
         batch = ConeBatch(
@@ -175,7 +181,8 @@ class SonarFramer:
             time_ns=np.array(self._times, dtype=np.int64),
             stamp_ns=np.array(self._stamps, dtype=np.int64),
             frame=np.arange(self._frames, self._frames + n, dtype=np.int64),
+            reported=reported,
         )
         self._frames += n
-        self._rows, self._times, self._stamps = [], [], []
+        self._rows, self._times, self._stamps, self._seen = [], [], [], []
         yield batch

@@ -108,15 +108,24 @@ def read_transforms(reader: LogReader) -> dict[str, Transform]:
                 reader.problems.note(f"messages on {raw.channel.topic} that do not decode (TF ignored)")
                 continue
             for tr in _transforms(msg):
-                if limit is None or tr.child not in out:  # static: the latest; dynamic: the first
+                if tr is None:
+                    reader.problems.note(
+                        f"transforms on {raw.channel.topic} with an invalid rotation (ignored)"
+                    )
+                elif limit is None or tr.child not in out:  # static: the latest; dynamic: the first
                     out[tr.child] = tr
     return out
 
 
-def _transforms(msg: Any) -> Iterable[Transform]:
+def _transforms(msg: Any) -> Iterable[Transform | None]:
+    """The transforms of a TF message; ``None`` for one whose quaternion is NaN or zero."""
     for tr in getattr(msg, "transforms", []):
         t = tr.transform.translation
         r = tr.transform.rotation
+        q = np.array([float(r.x), float(r.y), float(r.z), float(r.w)])
+        if not np.isfinite(q).all() or not np.isfinite(float(np.linalg.norm(q))) or not q.any():
+            yield None
+            continue
         yield Transform(
             parent=frame(str(tr.header.frame_id)),
             child=frame(str(tr.child_frame_id)),
@@ -131,8 +140,15 @@ def tf_mounts(reader: LogReader, base_frame: str) -> dict[str, Mount]:
     mounts = {}
     for child in transforms:
         chain = compose(transforms, child, base_frame)
-        if chain is not None:
-            mounts[child] = planar_mount(chain[0])
+        if chain is None:
+            continue
+        if math.hypot(float(chain[0][0, 0]), float(chain[0][1, 0])) < 0.5:
+            # the sensor looks up or down: it has no planar mount (a scan from it is not planar)
+            reader.problems.note(
+                f"sensor frame {child!r} does not face sideways in {base_frame!r} (no mount)"
+            )
+            continue
+        mounts[child] = planar_mount(chain[0])
     if transforms:
         mounts.setdefault(frame(base_frame), Mount())
     return mounts

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
 from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
@@ -233,7 +234,10 @@ def _draw_frame(
 
     policy = settings.binning
     if isinstance(batch, ConeBatch):  # each reading drawn as an arc across its cone
-        angles, arcs, _ = batch.points(per_cone=15)
+        readings, _, _ = clean_readings(
+            batch.values, batch.range_min, batch.range_max, policy, batch.reported
+        )
+        angles, arcs, _ = batch.points(readings, per_cone=15)
         cleaned = arcs[0].astype(np.float64)
     else:
         angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
