@@ -32,6 +32,7 @@ from typing import Any
 
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
 from pcavoid.errors import ConfigError
+from pcavoid.io.yamlfile import read_yaml
 
 KEYS = {
     "kernels",
@@ -116,15 +117,8 @@ def _kernels(path: Path, value: Any) -> list[Kernel]:
 
 def load_grid(path: str | Path) -> Grid:
     """Read and check a grid file; raises :class:`ConfigError` naming the file and the key."""
-    import yaml
-
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(f"{p}: {err.strerror}") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from err
+    data = read_yaml(p)
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -320,12 +320,6 @@ def ranking(sums: MetricSums, metric: str) -> list[int]:
     return sorted(range(n), key=key)
 
 
-def check_log_errors(results: Sequence[LogResult]) -> None:
-    """Raise when no log could be swept at all (each error names its log)."""
-    if results and all(r.sums is None for r in results):
-        raise LogError("; ".join(r.error or r.log for r in results))
-
-
 POOLED = "(pooled)"
 ID_COLUMNS = ("log", "topic", "config", "kernel", "alpha", "beta", "sector_width_deg", "rank")
 VALUE_COLUMNS = ("frames", *METRICS)

@@ -88,14 +88,8 @@ class ScanBatch:
 
     def take(self, rows: slice | list[int]) -> ScanBatch:
         """A batch of some of the rows, with copied arrays (safe to keep after the stream moves on)."""
-        return ScanBatch(
-            topic=self.topic,
-            frame_id=self.frame_id,
-            angle_min=self.angle_min,
-            angle_increment=self.angle_increment,
-            range_min=self.range_min,
-            range_max=self.range_max,
-            yaw=self.yaw,
+        return replace(
+            self,
             ranges=np.array(self.ranges[rows], dtype=np.float32),
             time_ns=np.array(self.time_ns[rows]),
             stamp_ns=np.array(self.stamp_ns[rows]),

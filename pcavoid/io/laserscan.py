@@ -18,7 +18,6 @@ from typing import Any, Final, NamedTuple
 
 import numpy as np
 
-from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError
 
 LASERSCAN_TYPES: Final = frozenset(
@@ -199,7 +198,3 @@ def make_slow_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[byt
             raise DecodeError(f"message does not decode as {msgtype}: {err}") from err
 
     return decode
-
-
-def to_scan(fields: Fields, topic: str, time_ns: int) -> Scan:
-    return Scan(topic, time_ns, *fields)

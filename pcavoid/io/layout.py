@@ -19,21 +19,15 @@ from typing import Any
 
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
+from pcavoid.io.yamlfile import read_yaml
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
 
 
 def load_layout(path: str | Path) -> dict[str, Mount]:
     """Mounts by frame id; :class:`ConfigError` naming the file and the key on any bad entry."""
-    import yaml
-
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(f"{p}: {err.strerror}") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from err
+    data = read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping with 'sensors' (and optionally 'base_frame')")
     unknown = sorted(set(map(str, data)) - {"base_frame", "sensors"})

@@ -73,18 +73,6 @@ def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> tuple[st
     return "laser", select_topics(reader, requested)
 
 
-def laser_only(reader: LogReader, requested: Sequence[str], command: str) -> list[TopicInfo]:
-    """:func:`select_topics` for commands that do not take Range rings yet (a clear refusal)."""
-    kind, chosen = select_sources(reader, requested)
-    if kind == "range":
-        names = ", ".join(t.name for t in chosen)
-        raise LogError(
-            f"{reader.path}: {names} holds sensor_msgs/Range readings: `pcavoid replay` reads them; "
-            f"`pcavoid {command}` of range sensors is not supported yet"
-        )
-    return chosen
-
-
 def iter_scans(
     reader: LogReader,
     topics: Sequence[TopicInfo],
