@@ -12,8 +12,8 @@ from pcavoid.core.stats import ScanStats
 from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
-from pcavoid.io.scans import RANGE_TYPES, scan_topics
-from pcavoid.io.sonar import SonarFramer, ring_label
+from pcavoid.io.scans import scan_topics
+from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
 from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
 from pcavoid.render import table
 from pcavoid.replay import log_mounts

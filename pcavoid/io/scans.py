@@ -9,6 +9,7 @@ from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields
+from pcavoid.io.sonar import RANGE_TYPES
 from pcavoid.io.sources import Channel, LogReader, TopicInfo
 
 
@@ -50,9 +51,6 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
             f"{reader.path}: the log has {len(scans)} scan topics; choose one with --topic: {names}"
         )
     return scans
-
-
-RANGE_TYPES = frozenset({"sensor_msgs/msg/Range", "sensor_msgs/Range"})
 
 
 def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> tuple[str, list[TopicInfo]]:
