@@ -1,6 +1,6 @@
 """Sweep grid files (YAML): a documented schema, every key checked, errors that name the key.
 
-Schema (every key optional; see docs/sweep.md):
+Schema (every key optional; see docs/metrics.md, "Grid files"):
 
     kernels:            # list of kernel specs, or mappings whose list values expand
       - greedy

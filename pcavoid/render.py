@@ -78,4 +78,4 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
             blocks.append(f"{head}\n(no frames in the window)")
             continue
         blocks.append(head + "\n" + table(headers, rows, [c != 1 for c in range(len(headers))]))
-    return "\n\n".join(blocks)
+    return "\n\n".join(blocks) + "\n" + outcome.readings_line()

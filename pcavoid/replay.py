@@ -40,27 +40,50 @@ class ReplayOutcome:
     notes: dict[str, int] = field(default_factory=dict)
 
     @property
-    def skipped(self) -> bool:
-        """True when messages or readings were skipped (the CLI then exits 3)."""
-        return bool(self.problems) or self.dropped_nan > 0 or self.dropped_out_of_range > 0
+    def lost(self) -> bool:
+        """True when the log itself lost something: messages, chunks or records that could not be
+        read (the CLI then exits 3). Invalid readings (NaN, out of range) are data, not losses."""
+        return bool(self.problems)
+
+    @property
+    def invalid_readings(self) -> int:
+        """Readings in the field of view dropped as invalid (NaN, or outside the sensor's limits)."""
+        return self.dropped_nan + self.dropped_out_of_range
 
     def warnings(self) -> list[str]:
-        lines = [
+        """One line per kind of loss or oddity in the log (not the invalid readings: see
+        :meth:`readings_line` and :meth:`readings_note`)."""
+        return [
             f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}"
             for kind, n in [*self.problems.items(), *self.notes.items()]
         ]
-        if self.dropped_nan or self.dropped_out_of_range:
-            parts = []
-            if self.dropped_nan:
-                parts.append(f"{self.dropped_nan} NaN (pass --no-return nan if the driver means 'no return')")
-            if self.dropped_out_of_range:
-                parts.append(f"{self.dropped_out_of_range} outside [range_min, range_max]")
-            share = (self.dropped_nan + self.dropped_out_of_range) / max(self.readings, 1)
-            lines.append(
-                f"{self.path}: skipped {self.dropped_nan + self.dropped_out_of_range} of {self.readings} "
-                f"readings in the field of view ({share:.1%}): {'; '.join(parts)}"
-            )
-        return lines
+
+    def _invalid_parts(self) -> str:
+        parts = [f"{self.dropped_nan} NaN"] if self.dropped_nan else []
+        if self.dropped_out_of_range:
+            parts.append(f"{self.dropped_out_of_range} outside [range_min, range_max]")
+        return ", ".join(parts)
+
+    def readings_line(self) -> str:
+        """The readings in the field of view and the invalid ones dropped, for the summary."""
+        if not self.invalid_readings:
+            return f"readings: {self.readings} in the field of view, none invalid"
+        share = self.invalid_readings / max(self.readings, 1)
+        return (
+            f"readings: {self.readings} in the field of view, {self.invalid_readings} invalid "
+            f"({share:.1%}) dropped: {self._invalid_parts()}"
+        )
+
+    def readings_note(self) -> str | None:
+        """At most one line for stderr about the invalid readings (``None`` when there are none)."""
+        if not self.invalid_readings:
+            return None
+        share = self.invalid_readings / max(self.readings, 1)
+        hint = "; pass --no-return nan if the driver means 'no return'" if self.dropped_nan else ""
+        return (
+            f"{self.path}: {self.invalid_readings} of {self.readings} readings ({share:.1%}) were invalid "
+            f"and dropped ({self._invalid_parts()}){hint}"
+        )
 
 
 def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tuple[int | None, int | None]:

@@ -72,6 +72,9 @@ class LogResult:
     error: str | None = None
     problems: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    readings: int = 0  # in the field of view
+    dropped_nan: int = 0  # invalid readings dropped (data, not losses)
+    dropped_out_of_range: int = 0
 
 
 def find_logs(inputs: Iterable[str]) -> list[Path]:
@@ -115,10 +118,14 @@ class _Measure:
         self.last_heading = np.full(n, np.nan)
         self.group_of = np.array(evaluator.group_of)
         self.timing: ScanBatch | ConeBatch | None = None
+        self.readings = self.dropped_nan = self.dropped_out_of_range = 0
 
     def add(self, batch: ScanBatch | ConeBatch) -> None:
         ev, s = self.ev, self.sums
         res = ev.evaluate(batch, decisions_only=True)
+        self.readings += res.readings
+        self.dropped_nan += res.dropped_nan
+        self.dropped_out_of_range += res.dropped_out_of_range
         if self.timing is None:
             self.timing = batch.take(slice(0, self.opt.timing_frames))
         frames = len(batch)
@@ -235,6 +242,8 @@ def sweep_log(
             measure.time_configs()
             result.sums = measure.sums
             result.problems = dict(reader.problems.counts)
+            result.readings, result.dropped_nan = measure.readings, measure.dropped_nan
+            result.dropped_out_of_range = measure.dropped_out_of_range
     except PcavoidError as err:
         result.error = str(err)
     except OSError as err:

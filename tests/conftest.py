@@ -1,9 +1,20 @@
-"""Shared fixtures: paths to the sample logs and to ../shared/real_logs (skipped when absent)."""
+"""Shared fixtures: paths to the sample logs and to ../shared/real_logs (skipped when absent).
+
+The tests exercise the *installed* pcavoid, as a user gets it from ``pip install .``, not the
+source tree that pytest puts on ``sys.path``: a module missing from the package fails the tests
+here instead of failing for every user. (An editable install, ``pip install -e``, serves the
+source tree and works too; CI uses a plain install.)
+"""
 
 from __future__ import annotations
 
+import importlib
 import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import settings
@@ -15,6 +26,44 @@ if os.environ.get("CI"):
     settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _import_installed() -> tuple[Path, Path]:
+    """Import ``pcavoid`` and ``pcavoid_cli`` with the checkout hidden from ``sys.path``.
+
+    Once the top-level packages come from the installation, every submodule does too (Python
+    looks them up in the package's own ``__path__``).
+    """
+    if "pcavoid" in sys.modules:
+        raise RuntimeError("pcavoid was imported before tests/conftest.py could choose the installed copy")
+    saved = sys.path[:]
+    sys.path[:] = [p for p in sys.path if Path(p or os.curdir).resolve() != REPO]
+    try:
+        pcavoid = importlib.import_module("pcavoid")
+        cli = importlib.import_module("pcavoid_cli")
+    except ImportError as err:
+        raise RuntimeError(
+            f"pcavoid is not installed ({err}); the tests run against the installed package: "
+            "python -m pip install '.[test]'"
+        ) from err
+    finally:
+        sys.path[:] = saved
+    return Path(str(pcavoid.__file__)).parent, Path(str(cli.__file__)).parent
+
+
+INSTALLED_PCAVOID, INSTALLED_CLI = _import_installed()
+
+
+def pytest_report_header() -> list[str]:
+    return [f"pcavoid under test: {INSTALLED_PCAVOID} (cli: {INSTALLED_CLI})"]
+
+
+def run_python(code: str, **kwargs: Any) -> subprocess.CompletedProcess[str]:
+    """Run ``code`` in a fresh interpreter outside the checkout (so it imports the installed pcavoid)."""
+    kwargs.setdefault("cwd", tempfile.gettempdir())
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, **kwargs)
+
+
 SAMPLES = REPO / "sample_logs"
 REAL_LOGS = Path(os.environ.get("PCAVOID_REAL_LOGS", REPO.parent / "shared" / "real_logs"))
 

@@ -326,7 +326,7 @@ CORPUS: dict[str, Case] = {
     "angle_increment 0 or NaN": Case(
         bad_angle_increment, 3, "2 scans on /scan with unusable geometry", (28, 28)
     ),
-    "a scan of all NaN": Case(all_nan, 3, "skipped 1800 of 1800 readings", (10, 10)),
+    "a scan of all NaN": Case(all_nan, 0, "1800 of 1800 readings (100.0%) were invalid", (10, 10)),
     "time going backwards": Case(time_backwards, 0, "header stamp goes backwards", (20, 20)),
     "a schema that does not decode": Case(schema_does_not_decode, 1, "do not decode as LaserScan"),
     "a schema that does not parse": Case(schema_does_not_parse, 1, "does not parse"),

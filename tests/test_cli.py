@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from pcavoid_cli.main import main
+from pcavoid_cli.main import EXIT_CODES, main
 
 from pcavoid.io.writers import write_mcap
 from pcavoid.output import COLUMNS
@@ -46,16 +46,36 @@ def rows(path: Path) -> list[dict[str, str]]:
 def test_help_lists_commands_and_exit_codes() -> None:
     code, out, _ = run("--help")
     assert code == 0
-    for word in ("info", "replay", "Exit codes", "3  done, but"):
+    for word in ("info", "replay", "Exit codes"):
         assert word in out
-    for command in ("info", "replay"):
-        code, out, _ = run(command, "--help")
-        assert code == 0 and "Exit codes" in out
+    for command in ("", "info", "replay", "figures", "report", "sweep"):
+        code, out, _ = run(*([command] if command else []), "--help")
+        assert code == 0
+        for number, text in EXIT_CODES:
+            assert f"  {number:<3}  {text}" in out, (command, number)
+
+
+def test_the_readme_and_bad_inputs_doc_give_the_exit_codes_of_help() -> None:
+    repo = Path(__file__).resolve().parents[1]
+    readme = (repo / "README.md").read_text()
+    table = readme[readme.index("### Exit codes") :]
+    table = table[: table.index("\n\n", table.index("| code |"))]
+    found = {
+        int(cells[1]): cells[2]
+        for line in table.splitlines()
+        if line.startswith("| ") and (cells := [c.strip() for c in line.split("|")])[1].isdigit()
+    }
+    assert found == dict(EXIT_CODES)
+    bad_inputs = (repo / "docs" / "bad-inputs.md").read_text()
+    for number, _ in EXIT_CODES[:4]:
+        assert f"**Exit {number}**" in bad_inputs
+    assert "NaN" in bad_inputs[: bad_inputs.index("**Exit 3**")]  # invalid readings: exit 0
 
 
 def test_info_on_the_sample_log() -> None:
     code, out, err = run("info", SAMPLES / "corridor.mcap")
     assert code == 0, err
+    assert not err
     assert "format:  mcap (indexed; cdr)" in out
     line = next(x for x in out.splitlines() if x.startswith("/scan"))
     cells = line.split()
@@ -68,8 +88,11 @@ def test_replay_writes_one_row_per_frame_per_configuration(tmp_path: Path) -> No
     code, stdout, err = run(
         "replay", SAMPLES / "corridor.mcap", "--alpha", "1,2", "--sector-width", "5,10", "-o", out
     )
-    assert code == 3  # the sample lidar drops a few NaN readings, and says so
-    assert "skipped 89 of 48000 readings in the field of view" in err and "NaN" in err
+    assert code == 0, err  # the sample lidar's few NaN readings are data: counted, not a loss
+    assert "readings: 48000 in the field of view, 89 invalid (0.2%) dropped: 89 NaN" in stdout
+    notes = [line for line in err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "89 of 48000 readings" in notes[0] and "--no-return nan" in notes[0]
+    assert "warning" not in err
     table = rows(out)
     assert list(table[0]) == list(COLUMNS)
     assert len(table) == 200 * 2 * 2 * 2
@@ -110,7 +133,7 @@ def test_paper_claim_through_the_cli(tmp_path: Path) -> None:
 def test_golden_decisions_for_every_sample_log(tmp_path: Path, name: str) -> None:
     out = tmp_path / "d.csv"
     code, _, err = run("replay", SAMPLES / name, *GOLDEN_ARGS, "-o", out)
-    assert code == 3, err
+    assert code == 0, err
     if os.environ.get("PCAVOID_UPDATE_GOLDEN") and name == "corridor.mcap":
         GOLDEN.write_text(out.read_text())
     assert out.read_text() == GOLDEN.read_text()

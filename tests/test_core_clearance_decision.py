@@ -11,7 +11,7 @@ from pcavoid.core.clearance import clearance
 from pcavoid.core.decision import decide, tie_rank
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.sectors import SectorGrid
-from pcavoid.core.smoothing import kernel_matrix, smooth
+from pcavoid.core.smoothing import smooth
 from pcavoid.synth import paper_profile
 
 
@@ -62,7 +62,7 @@ def test_paper_claim_greedy_takes_the_isolated_peak_gaussian_the_broad_region() 
     p = clearance(paper_profile(), grid.centers, 1.0, 0.0)
     greedy = decide(p, grid.centers)
     assert int(greedy.sector) == 4
-    q = smooth(p, kernel_matrix(parse_kernel("gaussian"), grid.n))
+    q = smooth(p, parse_kernel("gaussian"))
     gauss = decide(q, grid.centers)
     assert int(gauss.sector) == 24
     assert q[4] < p[4]  # A is lowered to B
@@ -115,6 +115,6 @@ def test_a_sector_centred_at_90_degrees_has_no_alignment_with_beta_above_zero() 
 def test_a_chosen_sector_with_no_clearance_is_blocked_even_without_a_safety_distance() -> None:
     centers = SectorGrid.from_degrees(180, 36).centers
     r = np.array([5.0, 5.0, 0.0, 5.0, 5.0])
-    q = smooth(clearance(r, centers, 1.0, 0.0), kernel_matrix(parse_kernel("box:radius=2"), 5))
+    q = smooth(clearance(r, centers, 1.0, 0.0), parse_kernel("box:radius=2"))
     d = decide(q, centers, ranges=r)
     assert int(d.sector) == 2 and bool(d.blocked)

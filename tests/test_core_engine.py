@@ -1,8 +1,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -20,6 +18,8 @@ from pcavoid.core import (
 )
 from pcavoid.core.records import Scan
 from pcavoid.synth import corridor_run, paper_profile, profile_scan
+
+from .conftest import run_python
 
 
 def _scan(ranges: np.ndarray, angle_min: float, inc: float, t: int = 0, topic: str = "/scan") -> Scan:
@@ -104,7 +104,7 @@ def test_the_core_imports_no_io_plotting_or_cli_library() -> None:
         "bad = sorted({m.split('.')[0] for m in sys.modules} & {'mcap', 'rosbags', 'matplotlib', 'click'})\n"
         "print(','.join(bad))"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = run_python(code)
     assert out.stdout.strip() == ""
 
 

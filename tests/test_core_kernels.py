@@ -111,7 +111,7 @@ def test_greedy_leaves_p_unchanged(r: list[float]) -> None:
     ranges = np.array(r)
     centers = np.linspace(-1.5, 1.5, ranges.size)
     p = clearance(ranges, centers, 1.0, 1.0)
-    q = smooth(p, kernel_matrix(Kernel("greedy"), ranges.size))
+    q = smooth(p, Kernel("greedy"))
     assert np.allclose(q, p, rtol=1e-12, atol=1e-15)
 
 
@@ -119,7 +119,7 @@ def test_greedy_leaves_p_unchanged(r: list[float]) -> None:
 def test_q_sums_to_one_or_is_all_zero(r: list[float], name: str, edge: Edge) -> None:
     ranges = np.array(r)
     p = clearance(ranges, np.zeros(ranges.size), 1.0, 0.0)
-    q = smooth(p, kernel_matrix(Kernel(name), ranges.size, edge, full_circle=True))
+    q = smooth(p, Kernel(name), edge, full_circle=True)
     total = q.sum()
     assert total == pytest.approx(1.0) or (total == 0 and not p.any())
     assert (q >= 0).all()

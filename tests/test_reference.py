@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
@@ -75,7 +76,7 @@ def reference(
     qt = sum(q)
     q = [x / qt for x in q]
     best = max(q)
-    tied = [i for i in range(n) if q[i] >= best * (1 - 1e-9)]
+    tied = [i for i in range(n) if q[i] >= best - 16 * sys.float_info.epsilon]  # Q sums to 1
     return min(tied, key=lambda i: (round(abs(theta[i]), 12), i)), q
 
 

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import html.parser
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +15,13 @@ from pcavoid_cli.main import main
 from pcavoid.core import Evaluator, config_grid, parse_kernel
 from pcavoid.core.clearance import clearance
 from pcavoid.core.sectors import SectorGrid
-from pcavoid.core.smoothing import kernel_matrix, smooth
+from pcavoid.core.smoothing import smooth
 from pcavoid.io.writers import write_mcap
 from pcavoid.report.collect import FramePicker, Timeline
 from pcavoid.report.plots import plot_clearance, plot_kernels, plot_p_and_q
 from pcavoid.synth import corridor_run, paper_profile
 
-from .conftest import SAMPLES
+from .conftest import SAMPLES, run_python
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -31,7 +29,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def _paper_p_q() -> tuple[np.ndarray, np.ndarray]:
     grid = SectorGrid.from_degrees(180, 5)
     p = clearance(paper_profile(), grid.centers, 1.0, 0.0)
-    return p, smooth(p, kernel_matrix(parse_kernel("gaussian"), grid.n))
+    return p, smooth(p, parse_kernel("gaussian"))
 
 
 def test_figure3_draws_p_and_q_and_labels_a_b_d_at_the_papers_sectors() -> None:
@@ -108,7 +106,7 @@ def _report(tmp_path: Path, log: Path, *args: str) -> tuple[int, Path, str]:
 def test_report_folder_is_complete_and_every_link_resolves(tmp_path: Path) -> None:
     args = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2", "--frame", "7"]
     code, out, err = _report(tmp_path, SAMPLES / "corridor.mcap", *args)
-    assert code == 3, err  # the sample's NaN readings, as in replay
+    assert code == 0, err  # the sample's NaN readings are counted, not a loss
     page = (out / "index.html").read_text()
     parser = _Links()
     parser.feed(page)
@@ -122,6 +120,9 @@ def test_report_folder_is_complete_and_every_link_resolves(tmp_path: Path) -> No
     assert "Frame 7 at" in page and "asked for" in page
     assert "configurations disagree most" in page and "most isolated peak in P" in page
     assert "unknown sectors blocked" in page
+    assert "<dt>readings</dt><dd>48000 in the field of view, 89 invalid (0.2%) dropped: 89 NaN</dd>" in page
+    assert "<h2>Notes</h2>" in page and "--no-return nan" in page
+    assert [x for x in err.splitlines() if x.startswith("note:")] and "warning" not in err
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
 
 
@@ -185,7 +186,7 @@ def test_commands_that_draw_nothing_do_not_import_matplotlib() -> None:
             "    pass\n"
             "print('matplotlib' in sys.modules, file=sys.stderr)\n"
         )
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        out = run_python(code)
         assert out.stderr.strip().splitlines()[-1] == "False", args
 
 
@@ -228,3 +229,45 @@ def test_frame_picker_keeps_the_most_disagreeing_frame() -> None:
     sectors = np.concatenate([r.sector for r in results], axis=1)
     differs = np.flatnonzero(sectors[0] != sectors[1])
     assert differs.size and pick.frame in differs.tolist()
+
+
+@pytest.mark.parametrize(
+    ("spec", "says", "never"),
+    [("greedy", "A = D = sector 4", "falls to B"), ("gaussian", "falls to B; D = sector 24", "A = D")],
+)
+def test_figure3_names_b_only_when_it_draws_b(tmp_path: Path, spec: str, says: str, never: str) -> None:
+    import matplotlib
+
+    from pcavoid.report.figures import paper_figures
+
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # text as text, so the test can read it
+        paper_figures(tmp_path, parse_kernel(spec), fmt="svg")
+    text = (tmp_path / "figure3.svg").read_text()
+    assert says in text and never not in text
+    assert (">B<" in text) == (spec != "greedy")  # the label B is drawn exactly when it is named
+
+
+def test_a_long_log_name_is_wrapped_inside_the_top_view(tmp_path: Path) -> None:
+    """A 45-character bag name used to run under the colour bar and off both edges."""
+    name = "warehouse_run_2026_11_03_robot07_front_lidar.mcap"
+    log = tmp_path / name
+    write_mcap(log, list(corridor_run(20)))
+    code, _, err = _report(tmp_path, log, "--kernel", "greedy", "--kernel", "gaussian")
+    assert code == 0, err
+    import matplotlib
+
+    from pcavoid.report.report import TOP_VIEW_TITLE_CHARS, _title
+
+    title = _title(log, "/scan", "frame 111 at 2023-11-14T22:13:31.100000000Z", width=TOP_VIEW_TITLE_CHARS)
+    assert name in title.splitlines() and all(len(x) <= TOP_VIEW_TITLE_CHARS for x in title.splitlines())
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig = Figure(figsize=(7.5, 5.8), dpi=110, layout="constrained")
+        fig.add_subplot()
+        text = fig.suptitle(title + "\nsectors shaded by Q of #1; arrows: chosen heading per configuration")
+        fig.canvas.draw()
+        box = text.get_window_extent()
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width, (box, fig.bbox)
+    long = _title(tmp_path / ("x" * 200 + ".bag"), "/scan", "now", width=60)
+    assert (
+        all(len(x) <= 60 for x in long.splitlines()) and "".join(long.splitlines()[:-1]) == "x" * 200 + ".bag"
+    )

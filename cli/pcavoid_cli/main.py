@@ -1,11 +1,7 @@
 """The ``pcavoid`` command: a thin click layer over the library.
 
-Exit codes (also in ``pcavoid --help`` and the README):
-  0  done
-  1  error (the message names the file and the problem; --debug shows the traceback)
-  2  usage error (bad option or value)
-  3  done, but messages or readings were skipped (a warning says how many)
-  130  interrupted (Ctrl-C); no output file is left behind
+The exit codes are :data:`EXIT_CODES`; ``pcavoid --help`` and the README's table show the same
+text (a test checks).
 """
 
 from __future__ import annotations
@@ -28,16 +24,21 @@ F = TypeVar("F", bound=Callable[..., Any])
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
-EXIT_SKIPPED = 3
+EXIT_LOST = 3
 
-EXIT_CODES_HELP = (
-    "\b\nExit codes:\n"
-    "  0  done\n"
-    "  1  error: one line naming the file and the problem (--debug for a traceback)\n"
-    "  2  usage error: a bad option or value\n"
-    "  3  done, but messages or readings were skipped (a warning says how many)\n"
-    "  130  interrupted (Ctrl-C); no output file is left behind"
+#: Every exit code and what it means, as ``--help`` and the README show them.
+EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (EXIT_OK, "done (NaN and out-of-range readings are data: counted in the summary)"),
+    (EXIT_ERROR, "error: one line naming the file and the problem (`--debug` for the traceback)"),
+    (EXIT_USAGE, "usage error: a bad option or value, an unknown topic, or several topics and no `--topic`"),
+    (
+        EXIT_LOST,
+        "done, but the log lost messages, chunks or records that could not be read (a warning per kind)",
+    ),
+    (130, "interrupted (Ctrl-C); no output file is left behind"),
 )
+
+EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code:<3}  {text}" for code, text in EXIT_CODES)
 
 
 def handle_errors(f: F) -> F:
@@ -320,7 +321,7 @@ def info(log: Path, layout: Path | None, base_frame: str) -> None:
     for line in report.warnings:
         click.echo(f"warning: {line}", err=True)
     if report.lost:
-        sys.exit(EXIT_SKIPPED)
+        sys.exit(EXIT_LOST)
 
 
 @main.command(epilog=EXIT_CODES_HELP)
@@ -388,10 +389,18 @@ def replay(
     click.echo(summary, err=to_stdout)
     if output is not None and not to_stdout:
         click.echo(f"wrote {rows} rows to {output}", err=True)
+    _finish(outcome)
+
+
+def _finish(outcome: Any) -> None:
+    """After a replay: the note on invalid readings, a warning per loss; exit 3 if the log lost data."""
+    note = outcome.readings_note()
+    if note:
+        click.echo(f"note: {note}", err=True)
     for line in outcome.warnings():
         click.echo(f"warning: {line}", err=True)
-    if outcome.skipped:
-        sys.exit(EXIT_SKIPPED)
+    if outcome.lost:
+        sys.exit(EXIT_LOST)
 
 
 def _mounts(layout: Path | None) -> Any:
@@ -533,10 +542,7 @@ def report(
             on_draw=drawing if bar is not None else None,
         )
     click.echo(f"wrote {len(result.files)} files to {output}; open {output / 'index.html'}", err=True)
-    for line in result.outcome.warnings():
-        click.echo(f"warning: {line}", err=True)
-    if result.outcome.skipped:
-        sys.exit(EXIT_SKIPPED)
+    _finish(result.outcome)
 
 
 _GRID_OPTION = {  # grid-file key -> (option name in build_run, converter)
@@ -747,7 +753,7 @@ def sweep(
     for line in problems:
         click.echo(f"warning: {line}", err=True)
     if failed or problems:
-        sys.exit(EXIT_SKIPPED)
+        sys.exit(EXIT_LOST)
 
 
 def _fmt(value: Any) -> str:
@@ -767,6 +773,8 @@ def _write_manifest(folder: Path, results: Sequence[Any], metric: str, n_configs
             "error": r.error,
             "seconds": round(r.seconds, 3),
             "problems": r.problems,
+            "readings": r.readings,
+            "invalid_readings": {"nan": r.dropped_nan, "out_of_range": r.dropped_out_of_range},
         }
         for r in results
     ]

@@ -52,7 +52,8 @@ def clearance(
         raise ValueError(
             f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
         )
-    cos = np.abs(np.cos(np.asarray(centers, dtype=np.float64)))
+    cos = np.cos(np.abs(np.asarray(centers, dtype=np.float64)))  # |theta| first: mirrors get equal cos
+    cos = np.abs(cos)
     cos[cos < 1e-12] = 0.0  # cos(+-90 deg) is 6e-17 in floating point, and 0 in eq. 1
     if a.ndim == 1:
         a = a.reshape((-1,) + (1,) * r.ndim)

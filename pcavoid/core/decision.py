@@ -12,9 +12,13 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
-#: Values of Q within this relative distance of the maximum count as tied (float round-off of
-#: the correlation would otherwise break exact ties arbitrarily).
-TIE_RTOL: Final = 1e-9
+#: Q values this many units of round-off (machine epsilon times the row's sum of Q) below the
+#: maximum tie with it. Mirror-symmetric profiles tie exactly (pcavoid.core.smoothing); this
+#: covers what is equal in exact arithmetic but computed along different paths, such as a
+#: uniform P under ``renormalize``, whose Q differ by an ulp or two. It is about 4e-15 of the
+#: sum: a real difference, even a Gaussian tail weight G(4) = 1.1e-7 times a small change of
+#: clearance (about 1e-10), is never a tie.
+TIE_ULPS: Final = 16
 
 #: ``sector`` of a frame with no clearance anywhere.
 NO_SECTOR: Final = -1
@@ -53,7 +57,11 @@ def decide(
     *,
     with_margin: bool = True,
 ) -> Decisions:
-    """Choose a sector per row of ``q`` (shape (..., n)).
+    """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
+
+    Sectors tie when their Q differs by no more than round-off can make: :data:`TIE_ULPS`
+    machine epsilons of the row's sum (mirror-symmetric profiles give exactly equal Q). The
+    margin of a tie is exactly 0.
 
     Args:
         q: smoothed clearance, shape (..., n); a row of zeros means no clearance (blocked).
@@ -68,14 +76,17 @@ def decide(
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
     q_max = q.max(axis=-1)
-    tied = q >= (q_max * (1.0 - TIE_RTOL))[..., None]
+    # A tie is only what round-off can make (TIE_ULPS); any larger difference is real.
+    tol = TIE_ULPS * np.finfo(np.float64).eps * q.sum(axis=-1)
+    tied = q >= (q_max - tol)[..., None]
     rank = tie_rank(np.asarray(centers, dtype=np.float64))
     sector = np.where(tied, rank, n).argmin(axis=-1).astype(np.intp)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
     elif n > 1:
         top2 = np.partition(q, n - 2, axis=-1)[..., n - 2 :]
-        margin = top2[..., 1] - top2[..., 0]
+        gap = top2[..., 1] - top2[..., 0]
+        margin = np.where(gap <= tol, 0.0, gap)  # a tie has a margin of exactly 0
     else:
         margin = np.full(q_max.shape, np.nan)  # no runner-up
     none = q_max <= 0

@@ -30,7 +30,7 @@ from pcavoid.core.sectors import (
     layout_beams,
     sector_ranges,
 )
-from pcavoid.core.smoothing import Edge, kernel_matrix, smooth
+from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
@@ -146,7 +146,7 @@ class _WidthGroup:
     grid: SectorGrid
     ab: list[tuple[float, float]]
     kernels: list[Kernel]
-    matrices: FloatArray  # (K, n, n)
+    bank: KernelBank | None = None  # the kernels' weights, built once the group is complete
 
 
 class Evaluator:
@@ -164,7 +164,7 @@ class Evaluator:
             group = by_width.get(cfg.sector_width_deg)
             if group is None:
                 grid = self.settings.grid(cfg.sector_width_deg)
-                group = _WidthGroup(cfg.sector_width_deg, grid, [], [], np.empty((0, grid.n, grid.n)))
+                group = _WidthGroup(cfg.sector_width_deg, grid, [], [])
                 by_width[cfg.sector_width_deg] = group
                 self._groups.append(group)
             ab = (cfg.alpha, cfg.beta)
@@ -176,11 +176,8 @@ class Evaluator:
                 (self._groups.index(group), group.ab.index(ab), group.kernels.index(cfg.kernel))
             )
         for group in self._groups:
-            group.matrices = np.stack(
-                [
-                    kernel_matrix(k, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle)
-                    for k in group.kernels
-                ]
+            group.bank = kernel_bank(
+                group.kernels, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle
             )
         self._layouts: dict[tuple[object, ...], BeamLayout] = {}
 
@@ -284,9 +281,14 @@ class Evaluator:
         ref = group.grid.reference
         p = clearance(r, centers, alphas, betas)  # (A, F, n)
         greedy = decide(p, centers, ref, with_margin=with_margin)  # (A, F)
-        q = smooth(p[None], group.matrices[:, None], normalize=with_margin)  # (K, A, F, n)
+        q = self._bank(gi).smooth(p, normalize=with_margin)  # (K, A, F, n)
         dec = decide(q, centers, ref, r, self.settings.safety_distance, with_margin=with_margin)  # (K, A, F)
         return p, greedy, dec
+
+    def _bank(self, gi: int) -> KernelBank:
+        bank = self._groups[gi].bank
+        assert bank is not None  # built in __init__
+        return bank
 
     @property
     def group_of(self) -> list[int]:
@@ -323,6 +325,6 @@ class Evaluator:
             cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
             r, known = sector_ranges(cleaned.values, layout, policy, horizon)
         p = clearance(r[0], group.grid.centers, cfg.alpha, cfg.beta)
-        q = smooth(p, group.matrices[ki])
+        q = self._bank(gi).smooth(p)[ki]
         dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)
         return FrameDetail(cfg, group.grid, r[0], known[0], p, q, dec)

@@ -102,8 +102,12 @@ class SectorGrid:
 
     @property
     def centers(self) -> FloatArray:
-        """Sector centres ``theta_i`` relative to the reference direction, shape (n,), radians."""
-        return -self.fov / 2 + (np.arange(self.n, dtype=np.float64) + 0.5) * self.width
+        """Sector centres ``theta_i`` relative to the reference direction, shape (n,), radians.
+
+        Computed as ``(i + 0.5 - n/2) * width`` so that mirrored sectors have exactly opposite
+        centres (``theta_{n-1-i} == -theta_i``), hence exactly equal ``|cos theta|`` in eq. 1.
+        """
+        return (np.arange(self.n, dtype=np.float64) + (0.5 - self.n / 2)) * self.width
 
     def sector_of(self, angles: FloatArray) -> IntArray:
         """Sector index of each angle (robot frame, radians); -1 outside the field of view."""

@@ -12,7 +12,7 @@ from pcavoid.core.clearance import clearance
 from pcavoid.core.decision import decide
 from pcavoid.core.kernels import KERNELS, Kernel
 from pcavoid.core.sectors import SectorGrid
-from pcavoid.core.smoothing import Edge, kernel_matrix, smooth
+from pcavoid.core.smoothing import Edge, smooth
 from pcavoid.report.plots import plot_clearance, plot_kernels, plot_p_and_q, safe
 from pcavoid.synth import paper_profile
 
@@ -27,6 +27,13 @@ def new_figure(size: tuple[float, float] = FIGSIZE) -> Figure:
 def save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, metadata={"Software": "pcavoid"} if path.suffix == ".png" else None)
     return path
+
+
+def figure3_caption(greedy: int, chosen: int) -> str:
+    """What figure 3 shows: A falling to B only when smoothing moves the choice (B is drawn then)."""
+    if greedy == chosen:
+        return f"A = D = sector {chosen}: Q keeps P's maximum (no B)"
+    return f"A (P, sector {greedy}) falls to B; D = sector {chosen}, argmax Q"
 
 
 def registry_kernels(extra: Sequence[Kernel] = ()) -> list[Kernel]:
@@ -49,7 +56,7 @@ def paper_figures(
     grid = SectorGrid.from_degrees(180, 5)
     r = paper_profile(grid.n) if ranges is None else np.asarray(ranges, dtype=np.float64)
     p = clearance(r, grid.centers, alpha, beta)
-    q = smooth(p, kernel_matrix(kernel, grid.n, edge))
+    q = smooth(p, kernel, edge)
     greedy = int(decide(p, grid.centers).sector)
     chosen = int(decide(q, grid.centers).sector)
     params = f"alpha={alpha:g}, beta={beta:g}, 5 deg sectors over 180 deg"
@@ -77,7 +84,7 @@ def paper_figures(
     plot_p_and_q(ax, p, q, chosen=chosen, greedy=greedy, q_label=f"Q(x), {safe(kernel.label)}")
     ax.set_title(
         f"Figure 3: P (solid) and Q (broken), {safe(kernel.label)}, {params}\n"
-        f"A (P, sector {greedy}) falls to B; D = sector {chosen}, argmax Q",
+        + figure3_caption(greedy, chosen),
         fontsize=10,
     )
     paths.append(save(fig, out_dir / f"figure3.{fmt}"))

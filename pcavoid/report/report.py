@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import html
 import math
+import textwrap
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,9 @@ from pcavoid.report.collect import FramePicker, Pick, Timeline
 from pcavoid.report.figures import new_figure, save
 from pcavoid.report.plots import color, plot_kernels, plot_p_and_q, plot_polar_scan, plot_timeline, safe
 from pcavoid.timespec import format_time
+
+#: Characters of a title line in the top view (7.5 in wide, 9 pt text).
+TOP_VIEW_TITLE_CHARS = 72
 
 #: More configurations than this are summarised in the table but not each drawn in a panel.
 MAX_PANELS = 12
@@ -162,8 +166,15 @@ def _decimation_note(t: Timeline) -> str:
     )
 
 
-def _title(log: Path, topic: str, when: str) -> str:
-    return safe(f"{log.name}  {topic}  {when}")
+def _title(log: Path, topic: str, when: str, width: int = 90) -> str:
+    """``log  topic  when`` on one line if it fits in ``width`` characters; otherwise the log's
+    name on lines of its own (a long name is wrapped, never cut), then topic and time."""
+    one = f"{log.name}  {topic}  {when}"
+    if len(one) <= width:
+        return safe(one)
+    lines = textwrap.wrap(log.name, width, break_long_words=True, break_on_hyphens=False)
+    lines += textwrap.wrap(f"{topic}  {when}", width, break_long_words=True)
+    return safe("\n".join(lines))
 
 
 def _draw_timeline(
@@ -228,7 +239,9 @@ def _draw_frame(
             safe(f"{labels[c]}: sector {int(d.decision.sector)}, {status}"), fontsize=9, color=color(c)
         )
     fig.suptitle(
-        _title(log, batch.topic, f"frame {pick.frame} at {when}") + "\nP (solid) and Q (broken)", fontsize=10
+        _title(log, batch.topic, f"frame {pick.frame} at {when}", width=55 * cols)
+        + "\nP (solid) and Q (broken)",
+        fontsize=10,
     )
     pq = save(fig, out_dir / f"frame_{slug}_{pick.frame}_pq.{fmt}")
 
@@ -253,8 +266,10 @@ def _draw_frame(
     fig = new_figure((7.5, 7.4 if details[shade].grid.is_full_circle else 5.8))
     ax = fig.add_subplot()
     plot_polar_scan(ax, angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
-    ax.set_title(
-        _title(log, batch.topic, f"frame {pick.frame} at {when}")
+    # Centred on the figure, not on the axes (which the colour bar pushes left), and wrapped to
+    # the figure's width: a long log name is never cut off.
+    fig.suptitle(
+        _title(log, batch.topic, f"frame {pick.frame} at {when}", width=TOP_VIEW_TITLE_CHARS)
         + f"\nsectors shaded by Q of #{shade}; arrows: chosen heading per configuration",
         fontsize=9,
     )
@@ -298,14 +313,18 @@ def _page(log: Path, outcome: ReplayOutcome, settings: Settings, sections: list[
         ("log", str(log)),
         ("topics", ", ".join(outcome.topics)),
         ("frames", f"{outcome.frames}"),
+        ("readings", outcome.readings_line().removeprefix("readings: ")),
         ("field of view", f"{settings.fov_deg:g} deg, edge mode {settings.edge.value}"),
         ("sectors", f"reduction {b.reduction.value}, horizon {horizon}, unknown sectors {b.unknown.value}"),
         ("no-return readings", ", ".join(sorted(v.value for v in b.no_return)) or "+inf only (REP 117)"),
         ("safety distance", f"{settings.safety_distance:g} m"),
     ]
     dl = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in meta)
+    note = outcome.readings_note()
     warnings = "".join(f'<li class="warn">{_e(w)}</li>' for w in outcome.warnings())
-    warn_html = f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""
+    warnings += f"<li>{_e(note)}</li>" if note else ""
+    heading = "Warnings" if outcome.warnings() else "Notes"
+    warn_html = f"<h2>{heading}</h2><ul>{warnings}</ul>" if warnings else ""
     return f"""<!DOCTYPE html>
 <html lang="en">
 <head>

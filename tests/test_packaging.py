@@ -1,0 +1,114 @@
+"""What a user installs: the wheel holds every module and data file of the source tree."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import pytest
+
+import pcavoid
+
+from .conftest import INSTALLED_PCAVOID, REPO
+
+#: Source folders and the package name each installs as.
+PACKAGES = {"pcavoid": REPO / "pcavoid", "pcavoid_cli": REPO / "cli" / "pcavoid_cli"}
+
+
+def _source_files(suffixes: tuple[str, ...]) -> set[str]:
+    """Paths inside the wheel that the source tree's files must have, e.g. ``pcavoid/io/tf.py``."""
+    found = set()
+    for name, root in PACKAGES.items():
+        for path in root.rglob("*"):
+            if path.is_file() and path.suffix in suffixes and "__pycache__" not in path.parts:
+                found.add(f"{name}/{path.relative_to(root).as_posix()}")
+    return found
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
+    """``pip wheel . --no-deps`` on a clean copy of the project (no stale ``build/`` folder)."""
+    if not (REPO / "pyproject.toml").exists():
+        pytest.skip("not a source checkout")
+    work = tmp_path_factory.mktemp("wheel")
+    src = work / "src"
+    src.mkdir()
+    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build", "dist")
+    for item in ("pyproject.toml", "README.md"):
+        shutil.copy2(REPO / item, src / item)
+    shutil.copytree(REPO / "pcavoid", src / "pcavoid", ignore=ignore)
+    shutil.copytree(REPO / "cli", src / "cli", ignore=ignore)
+    out = work / "dist"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--quiet", "-w", str(out)],
+        cwd=src,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (built,) = out.glob("pcavoid-*.whl")
+    return zipfile.ZipFile(built)
+
+
+def test_the_wheel_holds_every_module(wheel: zipfile.ZipFile) -> None:
+    names = set(wheel.namelist())
+    modules = _source_files((".py",))
+    assert {"pcavoid/__init__.py", "pcavoid/report/report.py", "pcavoid_cli/main.py"} <= modules
+    missing = sorted(modules - names)
+    assert not missing, f"modules missing from the wheel: {missing}"
+
+
+def test_the_wheel_holds_the_package_data(wheel: zipfile.ZipFile) -> None:
+    data = _source_files((".typed", ".json", ".yaml"))
+    assert "pcavoid/py.typed" in data
+    assert not sorted(data - set(wheel.namelist()))
+
+
+def test_the_wheel_ships_no_tests_or_samples(wheel: zipfile.ZipFile) -> None:
+    tops = {n.split("/")[0] for n in wheel.namelist()}
+    assert tops == {"pcavoid", "pcavoid_cli", f"pcavoid-{pcavoid.__version__}.dist-info"}
+
+
+def test_the_console_script_is_declared(wheel: zipfile.ZipFile) -> None:
+    (entry,) = [n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt")]
+    text = wheel.read(entry).decode()
+    assert "pcavoid = pcavoid_cli.main:main" in text
+
+
+def test_the_installed_package_has_every_module() -> None:
+    """The copy under test (see conftest) is complete: what CI installs is what the source holds."""
+    if INSTALLED_PCAVOID.resolve() == (REPO / "pcavoid").resolve():
+        pytest.skip("pcavoid is installed in editable mode: the tests import the source tree")
+    installed = {
+        f"pcavoid/{p.relative_to(INSTALLED_PCAVOID).as_posix()}"
+        for p in INSTALLED_PCAVOID.rglob("*.py")
+        if "__pycache__" not in p.parts
+    }
+    expected = {m for m in _source_files((".py",)) if m.startswith("pcavoid/")}
+    assert not sorted(expected - installed), "reinstall: python -m pip install '.[test]'"
+
+
+def test_the_readme_layout_names_every_module() -> None:
+    readme = (REPO / "README.md").read_text()
+    layout = readme[readme.index("## Layout") :]
+    for module in sorted(_source_files((".py",))):
+        name = module.rsplit("/", 1)[-1]
+        if name != "__init__.py":
+            assert name in layout, f"README's Layout leaves out {module}"
+
+
+def test_every_doc_the_code_cites_exists() -> None:
+    import re
+
+    cited: set[str] = set()
+    for path in [
+        REPO / "README.md",
+        *PACKAGES["pcavoid"].rglob("*.py"),
+        *PACKAGES["pcavoid_cli"].rglob("*.py"),
+    ]:
+        cited |= set(re.findall(r"docs/[\w-]+\.md", path.read_text(encoding="utf-8")))
+    assert cited, "the code cites its docs"
+    missing = sorted(c for c in cited if not (REPO / c).is_file())
+    assert not missing, missing
