@@ -1,6 +1,6 @@
 """Print the command of a README section (its first fenced block), so CI runs it as written.
 
-    python .ci/readme_command.py "Set up and run"
+python .ci/readme_command.py "Set up and run"
 """
 
 from __future__ import annotations

@@ -103,7 +103,7 @@ def test_a_near_tie_5e_10_apart_goes_to_the_true_argmax() -> None:
 
 
 def test_a_gaussian_tail_difference_is_not_a_tie() -> None:
-    """G(4) = 1.1e-7 times a small clearance difference: Q differ by about 5e-10 (relative)."""
+    """G(4) = 1.1e-7 times a 2.5 cm clearance difference: Q differ by 4.9e-10 (relative)."""
     r = np.ones(36)
     r[14] = r[21] = 5.0  # mirror sectors (35 - 14 = 21): an exact tie so far
     r[25] = 1.025  # sector 21's fourth neighbour, 2.5 cm farther

@@ -1,15 +1,14 @@
 """Equation 2: Q, the correlation of P with a weighing kernel (ALGORITHM.md section 3).
 
-``Q(x_i) = sum_x P(x) G(|x - x_i|)`` is computed by sector distance, not as a matrix product:
+``Q(x_i) = sum_x P(x) G(|x - x_i|)``, i.e. ``Q = P @ M`` with ``M[x, i] = G(|x - i|)``.
 
-    Q_i = G(0) P_i + G(1) (P_{i-1} + P_{i+1}) + G(2) (P_{i-2} + P_{i+2}) + ...
-
-Every sector is summed in the same order, and the two neighbours at one distance are added
-first (floating-point addition is commutative), so a profile that is mirror-symmetric about the
-heading gives *exactly* equal Q in mirrored sectors. A matrix product sums in an order that
-depends on the position, and breaks such ties by round-off (about 1e-17), which then decides
-the heading. With exact ties the decision can use exact comparison: see
-:func:`pcavoid.core.decision.decide`.
+Mirror ties are exact. ``M`` is mirror-symmetric (``M[n-1-x, n-1-i] = M[x, i]`` under every
+edge mode), so the right half of Q is the left half of the mirrored P's Q:
+``Q[n-1-i] = (P[::-1] @ M)[i]``. Both halves are computed as the same matrix product, of the
+same shape, with the same left-half columns of ``M``: a profile that is mirror-symmetric about
+the heading (``P == P[::-1]``) gets bit-for-bit equal Q in mirrored sectors. One full matrix
+product would sum each column in its own order and break such ties by round-off (about 1e-17),
+which then decides the heading. See :func:`pcavoid.core.decision.decide` for the tie rule.
 """
 
 from __future__ import annotations
@@ -42,7 +41,7 @@ def kernel_matrix(
 
     ``M[x, i] = G(|x - i|)`` with distance in sectors (circular under ``wrap``), so that
     ``Q(x_i) = sum_x P(x) G(|x - x_i|)``. For inspection and reference: :func:`smooth` gives
-    the same Q up to round-off, with exact mirror ties.
+    the same Q, with exact mirror ties.
     """
     idx = np.arange(n)
     d = np.abs(idx[:, None] - idx[None, :]).astype(np.float64)
@@ -56,39 +55,25 @@ def kernel_matrix(
     return m
 
 
-def _neighbour_sums(p: FloatArray, d: int, wrap: bool) -> FloatArray:
-    """``P_{i-d} + P_{i+d}`` for every sector ``i`` (a missing neighbour is 0; one, not two, at
-    ``d = n/2`` on a circle)."""
-    n = p.shape[-1]
-    if wrap:
-        left = np.roll(p, d, axis=-1)  # left[i] = p[i - d]
-        return left if 2 * d == n else left + np.roll(p, -d, axis=-1)
-    out = np.zeros_like(p)
-    out[..., d:] += p[..., : n - d]
-    out[..., : n - d] += p[..., d:]
-    return out
-
-
 @dataclass(frozen=True)
 class KernelBank:
-    """K kernels ready to smooth P of ``n`` sectors: weights by sector distance.
+    """K kernels ready to smooth P of ``n`` sectors.
 
     Attributes:
-        weights: ``G_k(d)`` for ``d = 0..D``, shape (K, D + 1); ``D`` is the largest distance
-            any kernel weighs (its radius, at most what the view has).
-        n: sectors.
+        half: the left ``h = ceil(n / 2)`` columns of each kernel's matrix ``M``, shape (K, n, h);
+            the right half of Q comes from the mirrored P (see the module docstring).
         edge: edge mode.
-        divisor: under ``renormalize``, each sector's kernel weight inside the view, shape
-            (K, n); ``None`` otherwise.
     """
 
-    weights: FloatArray
-    n: int
+    half: FloatArray
     edge: Edge
-    divisor: FloatArray | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.half.shape[1])
 
     def __len__(self) -> int:
-        return int(self.weights.shape[0])
+        return int(self.half.shape[0])
 
     def smooth(self, p: FloatArray, *, normalize: bool = True) -> FloatArray:
         """Q of every kernel for P of shape (..., n): shape (K, ..., n).
@@ -97,16 +82,17 @@ class KernelBank:
         not move argmax Q (for callers that need only the decision).
         """
         p = np.asarray(p, dtype=np.float64)
-        if p.shape[-1] != self.n:
-            raise ValueError(f"P has {p.shape[-1]} sectors, the kernels were built for {self.n}")
-        k = len(self)
-        extra = (1,) * p.ndim
-        q = self.weights[:, 0].reshape((k, *extra)) * p[None]
-        wrap = self.edge is Edge.WRAP
-        for d in range(1, self.weights.shape[1]):
-            q += self.weights[:, d].reshape((k, *extra)) * _neighbour_sums(p, d, wrap)[None]
-        if self.divisor is not None:
-            q /= self.divisor.reshape((k, *(1,) * (p.ndim - 1), self.n))
+        n, k = self.n, len(self)
+        if p.shape[-1] != n:
+            raise ValueError(f"P has {p.shape[-1]} sectors, the kernels were built for {n}")
+        lead = p.shape[:-1]
+        rows = np.ascontiguousarray(p.reshape(-1, n))
+        mirrored = np.ascontiguousarray(rows[:, ::-1])
+        # Two products of one shape (K, rows, h): the same code path sums both in the same order.
+        left = np.matmul(rows[None], self.half)
+        right = np.matmul(mirrored[None], self.half)
+        q = np.concatenate([left, right[:, :, : n - self.half.shape[2]][:, :, ::-1]], axis=-1)
+        q = q.reshape((k, *lead, n))
         if not normalize:
             return q
         total = q.sum(axis=-1, keepdims=True)
@@ -122,21 +108,13 @@ class KernelBank:
 def kernel_bank(
     kernels: Sequence[Kernel], n: int, edge: Edge = Edge.TRUNCATE, *, full_circle: bool = False
 ) -> KernelBank:
-    """The kernels' weights for a view of ``n`` sectors (``full_circle``: the view is 360 deg)."""
+    """The kernels' matrices for a view of ``n`` sectors (``full_circle``: the view is 360 deg)."""
     if not kernels:
         raise ConfigError("no kernel to smooth with")
     edge = Edge(edge)
-    if edge is Edge.WRAP and not full_circle:
-        raise ConfigError("edge mode 'wrap' needs a full 360 degree field of view")
-    reach = n // 2 if edge is Edge.WRAP else n - 1  # the farthest neighbour a sector has
-    weights = np.stack([k.weights(reach + 1) for k in kernels])
-    used = np.flatnonzero(weights.any(axis=0))
-    weights = weights[:, : int(used[-1]) + 1] if used.size else weights[:, :1]
-    bank = KernelBank(weights, n, edge)
-    if edge is Edge.RENORMALIZE:
-        divisor = KernelBank(weights, n, Edge.TRUNCATE).smooth(np.ones(n), normalize=False)
-        bank = KernelBank(weights, n, edge, divisor)
-    return bank
+    h = (n + 1) // 2
+    half = np.stack([kernel_matrix(k, n, edge, full_circle=full_circle)[:, :h] for k in kernels])
+    return KernelBank(np.ascontiguousarray(half), edge)
 
 
 def smooth(
