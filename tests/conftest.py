@@ -34,10 +34,12 @@ def _import_installed() -> tuple[Path, Path]:
     Once the top-level packages come from the installation, every submodule does too (Python
     looks them up in the package's own ``__path__``).
     """
-    if "pcavoid" in sys.modules:
-        raise RuntimeError("pcavoid was imported before tests/conftest.py could choose the installed copy")
-    saved = sys.path[:]
-    sys.path[:] = [p for p in sys.path if Path(p or os.curdir).resolve() != REPO]
+    if "pcavoid" in sys.modules:  # a worker process that unpickled a test function first
+        return Path(str(sys.modules["pcavoid"].__file__)).parent, Path(
+            str(importlib.import_module("pcavoid_cli").__file__)
+        ).parent
+    checkout = [p for p in sys.path if Path(p or os.curdir).resolve() == REPO]
+    sys.path[:] = [p for p in sys.path if p not in checkout]
     try:
         pcavoid = importlib.import_module("pcavoid")
         cli = importlib.import_module("pcavoid_cli")
@@ -47,7 +49,9 @@ def _import_installed() -> tuple[Path, Path]:
             "python -m pip install '.[test]'"
         ) from err
     finally:
-        sys.path[:] = saved
+        # The checkout goes to the end, not back to the front: `tests` and `sample_logs` stay
+        # importable, and worker processes (which copy sys.path) import the installed pcavoid too.
+        sys.path.extend(checkout or [str(REPO)])
     return Path(str(pcavoid.__file__)).parent, Path(str(cli.__file__)).parent
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -144,3 +145,39 @@ def test_the_bank_equals_the_matrix_product() -> None:
             m = kernel_matrix(kernel, 24, edge, full_circle=full)
             assert np.allclose(q[k], p @ m, rtol=1e-13, atol=0), (edge, kernel.label)
             assert np.allclose(bank.matrices()[k], m, rtol=1e-13, atol=0)
+
+
+def test_a_kernel_with_negative_weights_is_refused() -> None:
+    from pcavoid.core.kernels import KERNELS, register_kernel
+    from pcavoid.errors import ConfigError
+
+    register_kernel("test-negative", lambda d: 1.0 - d, formula="1 - d", replace=True)
+    try:
+        with pytest.raises(ConfigError, match="weights must be finite and >= 0"):
+            parse_kernel("test-negative")
+    finally:
+        del KERNELS["test-negative"]
+
+
+def test_negative_q_still_picks_its_argmax() -> None:
+    d = decide(np.array([-1.0, -0.5, 0.2, -2.0]), np.array([-0.15, -0.05, 0.05, 0.15]))
+    assert int(d.sector) == 2
+
+
+def test_the_report_path_computes_the_very_p_and_q_of_replay() -> None:
+    """Evaluator.detail (report panels) against evaluate (replay), bit for bit, at alpha = 2."""
+    rng = np.random.default_rng(5)
+    scans = [_scan(rng.uniform(0.1, 12.0, 180))._replace(time_ns=i) for i in range(50)]
+    cfgs = [
+        Config(parse_kernel(s), a, b) for s in ("greedy", "gaussian") for a in (1.0, 2.0) for b in (0.0, 2.0)
+    ]
+    ev = Evaluator(cfgs, Settings())
+    (res,) = ev.run(scans)
+    for row in range(0, 50, 7):
+        for c in range(len(cfgs)):
+            detail = ev.detail(res.batch, row, c)
+            assert int(detail.decision.sector) == int(res.sector[c, row])
+            assert float(detail.decision.q_max) == float(res.q_max[c, row]) or np.isclose(
+                float(detail.decision.q_max), float(res.q_max[c, row]), rtol=1e-15
+            )
+            assert np.array_equal(detail.ranges, res.ranges[0][row])

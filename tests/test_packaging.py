@@ -11,7 +11,7 @@ import pytest
 
 import pcavoid
 
-from .conftest import INSTALLED_PCAVOID, REPO
+from .conftest import INSTALLED_CLI, INSTALLED_PCAVOID, REPO
 
 #: Source folders and the package name each installs as.
 PACKAGES = {"pcavoid": REPO / "pcavoid", "pcavoid_cli": REPO / "cli" / "pcavoid_cli"}
@@ -77,17 +77,22 @@ def test_the_console_script_is_declared(wheel: zipfile.ZipFile) -> None:
     assert "pcavoid = pcavoid_cli.main:main" in text
 
 
-def test_the_installed_package_has_every_module() -> None:
-    """The copy under test (see conftest) is complete: what CI installs is what the source holds."""
+def test_the_installed_package_is_the_source_tree() -> None:
+    """The copy under test (see conftest) is this source tree, file for file: an installation
+    that is missing a module, or is older than the source, fails here instead of passing."""
     if INSTALLED_PCAVOID.resolve() == (REPO / "pcavoid").resolve():
         pytest.skip("pcavoid is installed in editable mode: the tests import the source tree")
-    installed = {
-        f"pcavoid/{p.relative_to(INSTALLED_PCAVOID).as_posix()}"
-        for p in INSTALLED_PCAVOID.rglob("*.py")
-        if "__pycache__" not in p.parts
-    }
-    expected = {m for m in _source_files((".py",)) if m.startswith("pcavoid/")}
-    assert not sorted(expected - installed), "reinstall: python -m pip install '.[test]'"
+    roots = {"pcavoid": INSTALLED_PCAVOID, "pcavoid_cli": INSTALLED_CLI}
+    stale = []
+    for module in sorted(_source_files((".py",))):
+        name, _, rel = module.partition("/")
+        installed = roots[name] / rel
+        source = PACKAGES[name] / rel
+        if not installed.is_file() or installed.read_bytes() != source.read_bytes():
+            stale.append(module)
+    assert not stale, (
+        f"the installed pcavoid differs from the source in {stale}: python -m pip install '.[test]'"
+    )
 
 
 def test_the_readme_layout_names_every_module() -> None:
@@ -112,3 +117,16 @@ def test_every_doc_the_code_cites_exists() -> None:
     assert cited, "the code cites its docs"
     missing = sorted(c for c in cited if not (REPO / c).is_file())
     assert not missing, missing
+
+
+def _pcavoid_file() -> str:
+    return str(pcavoid.__file__)
+
+
+def test_worker_processes_import_the_same_pcavoid() -> None:
+    """A sweep's workers (spawned, as on macOS and from Python 3.14 on Linux) test the same copy."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        assert pool.submit(_pcavoid_file).result(timeout=60) == str(pcavoid.__file__)

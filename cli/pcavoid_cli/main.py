@@ -33,7 +33,7 @@ EXIT_CODES: tuple[tuple[int, str], ...] = (
     (EXIT_USAGE, "usage error: a bad option or value, an unknown topic, or several topics and no `--topic`"),
     (
         EXIT_LOST,
-        "done, but the log lost messages, chunks or records that could not be read (a warning per kind)",
+        "done, but data was lost: unreadable messages, chunks or records, or a log a sweep skipped",
     ),
     (130, "interrupted (Ctrl-C); no output file is left behind"),
 )

@@ -9,7 +9,7 @@ from pcavoid.core.engine import BatchResult, Config, Evaluator, FrameDetail, Set
 from pcavoid.core.kernels import KERNELS, Kernel, parse_kernel, register_kernel
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
-from pcavoid.core.smoothing import Edge, kernel_matrix, smooth
+from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank, kernel_matrix, smooth
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "Evaluator",
     "FrameDetail",
     "Kernel",
+    "KernelBank",
     "NoReturn",
     "Reduction",
     "Scan",
@@ -35,6 +36,7 @@ __all__ = [
     "clearance",
     "config_grid",
     "decide",
+    "kernel_bank",
     "kernel_matrix",
     "parse_kernel",
     "register_kernel",

@@ -12,13 +12,13 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
-#: Q values this many units of round-off (machine epsilon times the row's sum of Q) below the
-#: maximum tie with it. Mirror-symmetric profiles tie exactly (pcavoid.core.smoothing); this
-#: covers what is equal in exact arithmetic but computed along different paths, such as a
-#: uniform P under ``renormalize``, whose Q differ by an ulp or two. It is about 4e-15 of the
-#: sum: a real difference, even a Gaussian tail weight G(4) = 1.1e-7 times a small change of
-#: clearance (about 1e-10), is never a tie.
-TIE_ULPS: Final = 16
+#: Q values within this many units of round-off (machine epsilons of the largest Q) below the
+#: largest tie with it: 64 eps, 1.4e-14 relative. Mirror-symmetric profiles tie exactly
+#: (pcavoid.core.smoothing); this covers what is equal in exact arithmetic but summed along
+#: different paths, such as a uniform P under ``renormalize``, whose Q differ by an ulp or two.
+#: Real differences are far larger: a Gaussian tail weight G(4) = 1.1e-7 times a 2.5 cm change
+#: of clearance moves Q by 4.9e-10 (relative), and must decide.
+TIE_ULPS: Final = 64
 
 #: ``sector`` of a frame with no clearance anywhere.
 NO_SECTOR: Final = -1
@@ -60,7 +60,7 @@ def decide(
     """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
 
     Sectors tie when their Q differs by no more than round-off can make: :data:`TIE_ULPS`
-    machine epsilons of the row's sum (mirror-symmetric profiles give exactly equal Q). The
+    machine epsilons of the largest Q (mirror-symmetric profiles give exactly equal Q). The
     margin of a tie is exactly 0.
 
     Args:
@@ -77,7 +77,7 @@ def decide(
     n = q.shape[-1]
     q_max = q.max(axis=-1)
     # A tie is only what round-off can make (TIE_ULPS); any larger difference is real.
-    tol = TIE_ULPS * np.finfo(np.float64).eps * q.sum(axis=-1)
+    tol = (TIE_ULPS * np.finfo(np.float64).eps) * np.abs(q_max)
     tied = q >= (q_max - tol)[..., None]
     rank = tie_rank(np.asarray(centers, dtype=np.float64))
     sector = np.where(tied, rank, n).argmin(axis=-1).astype(np.intp)

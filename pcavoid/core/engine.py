@@ -324,7 +324,9 @@ class Evaluator:
             one = layout.gather(batch.ranges[row : row + 1])
             cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
             r, known = sector_ranges(cleaned.values, layout, policy, horizon)
-        p = clearance(r[0], group.grid.centers, cfg.alpha, cfg.beta)
+        # alpha and beta as arrays, as in evaluate(): numpy computes x**2 of a scalar exponent
+        # differently (x*x), and the report must show the very P and Q that replay decided on.
+        p = clearance(r[0], group.grid.centers, np.array([cfg.alpha]), np.array([cfg.beta]))[0]
         q = self._bank(gi).smooth(p)[ki]
         dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)
         return FrameDetail(cfg, group.grid, r[0], known[0], p, q, dec)

@@ -155,6 +155,12 @@ class Kernel:
             )
         object.__setattr__(self, "params", tuple(sorted(full.items())))
         object.__setattr__(self, "radius", float(radius))
+        probe = self.weights(int(min(radius, 64)) + 1)
+        if not (np.isfinite(probe).all() and (probe >= 0).all() and probe[0] > 0):
+            raise ConfigError(
+                f"kernel {self.label!r}: weights must be finite and >= 0, with G(0) > 0; "
+                f"got {', '.join(f'{w:g}' for w in probe[:6])}, ..."
+            )
 
     @property
     def radius_value(self) -> float:
