@@ -75,12 +75,14 @@ def decide(
     """
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
-    q_max = q.max(axis=-1)
+    q_max = np.take_along_axis(q, q.argmax(axis=-1)[..., None], axis=-1)[..., 0]  # faster than max
     # A tie is only what round-off can make (TIE_ULPS); any larger difference is real.
     tol = (TIE_ULPS * np.finfo(np.float64).eps) * np.abs(q_max)
     tied = q >= (q_max - tol)[..., None]
-    rank = tie_rank(np.asarray(centers, dtype=np.float64))
-    sector = np.where(tied, rank, n).argmin(axis=-1).astype(np.intp)
+    # Of the tied sectors, the best under the tie rule: the largest of (n - rank), the first max
+    # (uint16: n is at most MAX_SECTORS = 3600).
+    preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(np.uint16)
+    sector = (tied * preference).argmax(axis=-1).astype(np.intp)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
     elif n > 1:
