@@ -38,7 +38,7 @@ def _import_installed() -> tuple[Path, Path]:
         return Path(str(sys.modules["pcavoid"].__file__)).parent, Path(
             str(importlib.import_module("pcavoid_cli").__file__)
         ).parent
-    checkout = [p for p in sys.path if Path(p or os.curdir).resolve() == REPO]
+    checkout = [p for p in sys.path if Path(p or os.curdir).resolve() in (REPO, REPO / "cli")]
     sys.path[:] = [p for p in sys.path if p not in checkout]
     try:
         pcavoid = importlib.import_module("pcavoid")

@@ -181,3 +181,17 @@ def test_the_report_path_computes_the_very_p_and_q_of_replay() -> None:
                 float(detail.decision.q_max), float(res.q_max[c, row]), rtol=1e-15
             )
             assert np.array_equal(detail.ranges, res.ranges[0][row])
+
+
+def test_a_wide_kernel_on_open_space_decides_the_same_alone_and_in_a_batch() -> None:
+    """Uniform P, renormalize, box:radius=300 on 720 sectors: Q sums hundreds of terms, equal in
+    exact arithmetic; the decision must not depend on round-off (batch of 3 against one frame)."""
+    inc = math.radians(0.25)
+    scan = Scan("/s", 0, 0, "laser", -math.pi / 2 + inc / 2, inc, 0.05, 30.0, np.full(720, 30.0, np.float32))
+    ev = Evaluator([Config(parse_kernel("box:radius=300"), 1.0, 0.0, 0.25)], Settings(edge=Edge.RENORMALIZE))
+    (three,) = ev.run([scan._replace(time_ns=i) for i in range(3)])
+    (one,) = ev.run([scan])
+    detail = ev.detail(three.batch, 0, 0)
+    assert (three.sector[0] == 359).all() and int(one.sector[0, 0]) == 359  # the centre: -0.125 deg
+    assert int(detail.decision.sector) == 359
+    assert (three.margin[0] == 0.0).all()

@@ -93,6 +93,13 @@ def test_the_installed_package_is_the_source_tree() -> None:
     assert not stale, (
         f"the installed pcavoid differs from the source in {stale}: python -m pip install '.[test]'"
     )
+    extra = sorted(
+        f"{name}/{p.relative_to(root).as_posix()}"
+        for name, root in roots.items()
+        for p in root.rglob("*.py")
+        if "__pycache__" not in p.parts and not (PACKAGES[name] / p.relative_to(root)).is_file()
+    )
+    assert not extra, f"the installed pcavoid has modules the source no longer has (a stale build/?): {extra}"
 
 
 def test_the_readme_layout_names_every_module() -> None:

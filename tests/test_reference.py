@@ -76,7 +76,7 @@ def reference(
     qt = sum(q)
     q = [x / qt for x in q]
     best = max(q)
-    tied = [i for i in range(n) if q[i] >= best * (1 - 64 * sys.float_info.epsilon)]
+    tied = [i for i in range(n) if q[i] >= best * (1 - max(64, 4 * n) * sys.float_info.epsilon)]
     return min(tied, key=lambda i: (round(abs(theta[i]), 12), i)), q
 
 

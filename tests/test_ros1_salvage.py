@@ -18,7 +18,8 @@ from rosbags.typesys import Stores, get_typestore
 from pcavoid.errors import LogError
 from pcavoid.io.ros1_salvage import MAX_HEADER_LEN, Ros1SalvageReader
 
-REAL_LOGS = Path(__file__).resolve().parents[2] / "shared" / "real_logs"
+from .conftest import REAL_LOGS
+
 HOKUYO = REAL_LOGS / "ros1" / "hokuyo_scan_matcher_demo.bag"
 MAGIC = b"#ROSBAG V2.0\n"
 STRING = "std_msgs/msg/String"

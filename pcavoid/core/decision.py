@@ -12,12 +12,13 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
-#: Q values within this many units of round-off (machine epsilons of the largest Q) below the
-#: largest tie with it: 64 eps, 1.4e-14 relative. Mirror-symmetric profiles tie exactly
-#: (pcavoid.core.smoothing); this covers what is equal in exact arithmetic but summed along
-#: different paths, such as a uniform P under ``renormalize``, whose Q differ by an ulp or two.
-#: Real differences are far larger: a Gaussian tail weight G(4) = 1.1e-7 times a 2.5 cm change
-#: of clearance moves Q by 4.9e-10 (relative), and must decide.
+#: Q values within ``max(TIE_ULPS, 4 n)`` machine epsilons of the largest Q (for ``n``
+#: sectors) below it tie with it: 1.4e-14 relative up to 16 sectors, 3.2e-12 at 3600. Mirror-
+#: symmetric profiles tie exactly (pcavoid.core.smoothing); this covers what is equal in exact
+#: arithmetic but summed along different paths, such as a uniform P under ``renormalize``,
+#: whose Q differ by an ulp per summed term (a wide kernel sums up to ``n`` terms). Real
+#: differences are far larger: a Gaussian tail weight G(4) = 1.1e-7 times a 2.5 cm change of
+#: clearance moves Q by 4.9e-10 (relative), and must decide.
 TIE_ULPS: Final = 64
 
 #: ``sector`` of a frame with no clearance anywhere.
@@ -59,7 +60,7 @@ def decide(
 ) -> Decisions:
     """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
 
-    Sectors tie when their Q differs by no more than round-off can make: :data:`TIE_ULPS`
+    Sectors tie when their Q differs by no more than round-off can make: ``max(TIE_ULPS, 4 n)``
     machine epsilons of the largest Q (mirror-symmetric profiles give exactly equal Q). The
     margin of a tie is exactly 0.
 
@@ -77,11 +78,12 @@ def decide(
     n = q.shape[-1]
     q_max = np.take_along_axis(q, q.argmax(axis=-1)[..., None], axis=-1)[..., 0]  # faster than max
     # A tie is only what round-off can make (TIE_ULPS); any larger difference is real.
-    tol = (TIE_ULPS * np.finfo(np.float64).eps) * np.abs(q_max)
+    tol = (max(TIE_ULPS, 4 * n) * np.finfo(np.float64).eps) * np.abs(q_max)
     tied = q >= (q_max - tol)[..., None]
     # Of the tied sectors, the best under the tie rule: the largest of (n - rank), the first max
-    # (uint16: n is at most MAX_SECTORS = 3600).
-    preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(np.uint16)
+    # (uint16 while it fits: less memory to scan).
+    pref_type = np.uint16 if n < 2**16 else np.intp
+    preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
     sector = (tied * preference).argmax(axis=-1).astype(np.intp)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
