@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
+from pcavoid.io.limits import MAX_CHUNK_BYTES
 
 CHUNK = 0x06
 MESSAGE = 0x05
@@ -76,18 +77,21 @@ def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
     )
 
 
-#: A chunk declaring a larger uncompressed size is treated as damaged, not allocated.
-MAX_CHUNK_BYTES: Final = 1 << 30
+def too_large(size: int) -> str:
+    """Why a chunk of ``size`` bytes is not read (the words of every reader)."""
+    return f"declares an uncompressed size of {size} bytes (more than the {MAX_CHUNK_BYTES >> 20} MiB limit)"
 
 
 def decompress_chunk(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
     """The records of a chunk; :class:`ValueError` (with the reason) when they cannot be had.
 
-    Never produces (or allocates for) more than ``size`` + 1 bytes, whatever the compressed
-    data claims: a damaged or hostile chunk cannot make pcavoid allocate gigabytes.
+    A chunk declaring more than :data:`pcavoid.io.limits.MAX_CHUNK_BYTES` is refused before
+    anything is allocated for it, and the decompressors are told to stop at ``size`` + 1 bytes,
+    whatever the compressed data claims: a damaged or hostile chunk (a "zstd bomb") cannot make
+    pcavoid allocate more than the limit.
     """
     if size > MAX_CHUNK_BYTES:
-        raise ValueError(f"declares an uncompressed size of {size} bytes")
+        raise ValueError(too_large(size))
     limit = size + 1
     try:
         if compression in ("", "none"):
@@ -133,6 +137,11 @@ def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True)
     """
     if index.chunk_start_offset + index.chunk_length > file_size or index.chunk_length < _CHUNK_HEAD.size:
         raise ValueError("it lies past the end of the file (truncated)")
+    if index.uncompressed_size > MAX_CHUNK_BYTES:  # the index says so: do not even read it
+        raise ValueError(too_large(index.uncompressed_size))
+    if index.chunk_length > MAX_CHUNK_BYTES + (1 << 20):
+        limit = MAX_CHUNK_BYTES >> 20
+        raise ValueError(f"it is {index.chunk_length} bytes long (more than the {limit} MiB limit)")
     f.seek(index.chunk_start_offset)
     raw = memoryview(f.read(index.chunk_length))
     opcode, _length, _t0, _t1, size, crc, clen = _CHUNK_HEAD.unpack_from(raw, 0)

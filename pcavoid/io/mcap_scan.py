@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO, Final
 
+from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.mcap_chunks import MESSAGE, decompress_chunk
 
 MAGIC: Final = b"\x89MCAP0\r\n"
@@ -123,6 +124,13 @@ class McapScan:
             if op in (OP_FOOTER, OP_DATA_END):
                 return
             if op not in (OP_SCHEMA, OP_CHANNEL, OP_CHUNK, MESSAGE):
+                f.seek(length, 1)
+                continue
+            if length > MAX_CHUNK_BYTES + (1 << 20):  # not read into memory: stepped over
+                what = "chunks" if op == OP_CHUNK else "records"
+                limit = MAX_CHUNK_BYTES >> 20
+                kind = f"{what} longer than the {limit} MiB limit skipped (their messages are lost)"
+                self.problems[kind] += 1
                 f.seek(length, 1)
                 continue
             body = memoryview(f.read(length))

@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
-from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, in_time_order, uniform_blocks
+from pcavoid.io.limits import MAX_CHUNK_BYTES
+from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, in_time_order, too_large, uniform_blocks
 
 _U32 = struct.Struct("<I")
 OP_MSG_DATA = 2
@@ -75,12 +76,16 @@ def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
         raise ValueError("its header has no compression or size field")
     compression = bytes(header[comp_at[0] : comp_at[0] + comp_at[1]]).decode("ascii", "replace")
     (size,) = _U32.unpack_from(header, size_at[0])
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(too_large(size))
     tail = f.read(4)
     if len(tail) < 4:
         raise ValueError("it is cut off (truncated)")
     (dlen,) = _U32.unpack(tail)
     if pos + 8 + hlen + dlen > file_size:
         raise ValueError("it runs past the end of the file (truncated)")
+    if dlen > MAX_CHUNK_BYTES + (1 << 20):
+        raise ValueError(f"it is {dlen} bytes long (more than the {MAX_CHUNK_BYTES >> 20} MiB limit)")
     data = f.read(dlen)
     return decompress_chunk(compression, data, size)
 

@@ -19,6 +19,10 @@ under one of these kinds, and reading goes on where that is safe:
     or a record inside it runs past its end; the rest of that chunk is skipped.
 ``'unknown compression'``
     a chunk compressed with something else than none, bz2 or lz4; the chunk is skipped.
+``'oversized chunk'``
+    a chunk declaring more than :data:`pcavoid.io.limits.MAX_CHUNK_BYTES` uncompressed (or
+    holding more compressed); it is skipped unread. Decompression never produces more than
+    a chunk's declared ``size`` + 1 bytes, so a chunk that lies about its size is damaged.
 ``'unknown record'``
     a record with an unknown ``op``, or a record that has no business inside a chunk.
 ``'damaged index record'``
@@ -48,6 +52,7 @@ from typing import BinaryIO
 import lz4.frame
 
 from pcavoid.errors import LogError
+from pcavoid.io.limits import MAX_CHUNK_BYTES
 
 __all__ = ["MAX_HEADER_LEN", "Ros1Connection", "Ros1SalvageReader", "SalvageReport"]
 
@@ -73,6 +78,7 @@ TRUNCATED_RECORD = "truncated record"
 DAMAGED_RECORD = "damaged record"
 DAMAGED_CHUNK = "damaged chunk"
 UNKNOWN_COMPRESSION = "unknown compression"
+OVERSIZED_CHUNK = "oversized chunk"
 UNKNOWN_RECORD = "unknown record"
 DAMAGED_INDEX = "damaged index record"
 UNKNOWN_CONNECTION = "unknown connection"
@@ -296,6 +302,12 @@ class Ros1SalvageReader:
                 op = _op(head.fields)
                 if op == OP_CHUNK:
                     report.chunks += 1
+                    declared = _u32(head.fields.get(b"size", b""))
+                    if (declared is not None and declared > MAX_CHUNK_BYTES) or (
+                        head.data_len > MAX_CHUNK_BYTES + (1 << 20)
+                    ):
+                        report.note(OVERSIZED_CHUNK)  # not read: its size is past the limit
+                        continue
                     data = self._read(f, head.data_pos, head.data_len)
                     if data is None:
                         report.note(TRUNCATED_RECORD)

@@ -6,6 +6,7 @@ step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow w
 
 from __future__ import annotations
 
+import heapq
 import logging
 import re
 from collections import Counter
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
+from pcavoid.io.limits import MAX_CHUNK_BYTES
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
@@ -148,17 +150,6 @@ def _normalize(msgtype: str) -> str:
     return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
 
 
-def _mcap_new_window() -> bool:
-    import inspect
-
-    from mcap.reader import McapReader
-
-    return "starting_at" in inspect.signature(McapReader.iter_messages).parameters
-
-
-_MCAP_NEW_WINDOW: Final = _mcap_new_window()
-
-
 #: A chunk that decompressed and passed its checks, but holds a record that runs past its end.
 DAMAGED_INSIDE = "chunks with a damaged record inside (the rest of each such chunk is lost)"
 
@@ -184,6 +175,7 @@ class McapLog:
         self._start: int | None = None
         self._summary: Any = None
         self._reader: Any = None
+        self._bad_chunks: set[int] = set()  # offsets of the damaged chunks met (each counted once)
         why = ""
         try:
             self._reader = make_reader(self._file)
@@ -268,29 +260,100 @@ class McapLog:
     def messages(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
-        if self._summary is None:
+        """Messages in log-time order. Chunks are read as :meth:`stream` reads them (every
+        limit and check applies; a damaged chunk is skipped and counted) and merged by log
+        time, holding only the wanted messages of the chunks that overlap in time."""
+        summary = self._summary
+        if summary is None or not summary.chunk_indexes:  # no index: the records, in file order
             yield from self._scan_messages(topics, start, stop)
             return
+        from pcavoid.io.mcap_chunks import Block, chunk_messages
+
+        names = set(topics)
+        wanted = self._wanted(names)
         channels = self._channels
-        window: dict[str, Any] = {}
-        if start is not None:
-            window["starting_at" if _MCAP_NEW_WINDOW else "start_time"] = start
-        if stop is not None:
-            window["ending_before" if _MCAP_NEW_WINDOW else "end_time"] = stop
+        chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        heap: list[tuple[int, int, int, bytes]] = []
+        delivered: Counter[int] = Counter()
+        damaged = seq = i = 0
+        while i < len(chunks) or heap:
+            # a chunk starting after the earliest waiting message cannot hold an earlier one
+            while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
+                index = chunks[i]
+                i += 1
+                if not self._may_hold(index, wanted, start, stop):
+                    continue
+                data = self._read_index(index)
+                if data is None:
+                    damaged += 1
+                    continue
+                try:
+                    for item in chunk_messages(data, wanted, start, stop, self.problems.counts):
+                        if isinstance(item, Block):
+                            for t, row in zip(item.time_ns.tolist(), item.rows, strict=True):
+                                heapq.heappush(heap, (t, seq, item.channel_id, row.tobytes()))
+                                seq += 1
+                        else:  # copied: the chunk's buffer is not kept alive by its messages
+                            heapq.heappush(heap, (item.time_ns, seq, item.channel_id, bytes(item.data)))
+                            seq += 1
+                except LogError:
+                    self._damaged_inside(index)
+                    damaged += 1
+            if heap:
+                t, _seq, cid, payload = heapq.heappop(heap)
+                delivered[cid] += 1
+                yield RawMessage(channels[cid], t, payload)
+        self._count_lost(names, delivered, damaged, start, stop)
+
+    def _wanted(self, names: set[str]) -> set[int]:
+        return {cid for cid, ch in self._channels.items() if ch.topic in names}
+
+    @staticmethod
+    def _may_hold(index: Any, wanted: set[int], start: int | None, stop: int | None) -> bool:
+        """Whether a chunk (by its index) may hold wanted messages in the window."""
+        if (start is not None and index.message_end_time < start) or (
+            stop is not None and index.message_start_time >= stop
+        ):
+            return False
+        offsets = index.message_index_offsets
+        return not offsets or any(cid in offsets for cid in wanted)
+
+    def _read_index(self, index: Any) -> bytes | memoryview | None:
+        """A chunk's records, or ``None`` when it is damaged (counted once per chunk)."""
+        from pcavoid.io.mcap_chunks import read_chunk
+
         try:
-            for _schema, channel, message in self._reader.iter_messages(topics=list(topics), **window):
-                yield RawMessage(channels[channel.id], message.log_time, message.data)
-        except LogError:
-            raise
-        except Exception as err:
-            raise LogError(f"{self.path}: {_first_line(err)}") from err
+            return read_chunk(self._file, index, self._size, self.check_crc)
+        except ValueError as err:
+            if index.chunk_start_offset not in self._bad_chunks:
+                self._bad_chunks.add(index.chunk_start_offset)
+                self.problems.add(f"damaged chunks skipped ({err})")
+            return None
+
+    def _damaged_inside(self, index: Any) -> None:
+        if index.chunk_start_offset not in self._bad_chunks:
+            self._bad_chunks.add(index.chunk_start_offset)
+            self.problems.add(DAMAGED_INSIDE)
+
+    def _count_lost(
+        self, names: set[str], delivered: Counter[int], damaged: int, start: int | None, stop: int | None
+    ) -> None:
+        """Messages of ``names`` the statistics promise but damaged chunks did not deliver."""
+        if not damaged or start is not None or stop is not None:
+            return
+        for t in self._topics:
+            if t.name in names and t.count is not None:
+                got = sum(delivered[c.key] for c in t.channels)
+                if got < t.count:  # a topic read twice loses the same messages twice: count once
+                    kind = f"messages on {t.name} lost in damaged chunks"
+                    self.problems.counts[kind] = max(self.problems.counts[kind], t.count - got)
 
     def _scan_messages(
         self, topics: Collection[str], start: int | None, stop: int | None
     ) -> Iterator[RawMessage]:
         from pcavoid.io.mcap_scan import MessageRec
 
-        wanted = {cid for cid, ch in self._channels.items() if ch.topic in set(topics)}
+        wanted = self._wanted(set(topics))
         scan = self._scan()
         last: dict[int, int] = {}
         for rec in scan.records():
@@ -311,7 +374,7 @@ class McapLog:
     def stream(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage | RawBlock]:
-        from pcavoid.io.mcap_chunks import Block, chunk_messages, chunks_in_order, read_chunk
+        from pcavoid.io.mcap_chunks import Block, chunk_messages, chunks_in_order
 
         summary = self._summary
         indexed = summary is not None and bool(summary.chunk_indexes)
@@ -319,22 +382,17 @@ class McapLog:
         if chunks is None:  # unindexed, or chunks overlap in time: messages() merges by time
             yield from self.messages(topics, start, stop)
             return
-        wanted = {cid for cid, ch in self._channels.items() if ch.topic in set(topics)}
+        names = set(topics)
+        wanted = self._wanted(names)
         channels = self._channels
         delivered: Counter[int] = Counter()
         damaged = 0
         try:
             for index in chunks:
-                if (start is not None and index.message_end_time < start) or (
-                    stop is not None and index.message_start_time >= stop
-                ):
+                if not self._may_hold(index, wanted, start, stop):
                     continue
-                if index.message_index_offsets and not wanted & set(index.message_index_offsets):
-                    continue
-                try:
-                    data = read_chunk(self._file, index, self._size, self.check_crc)
-                except ValueError as err:
-                    self.problems.add(f"damaged chunks skipped ({err})")
+                data = self._read_index(index)
+                if data is None:
                     damaged += 1
                     continue
                 try:
@@ -346,16 +404,11 @@ class McapLog:
                             delivered[item.channel_id] += 1
                             yield RawMessage(channels[item.channel_id], item.time_ns, item.data)
                 except LogError:
-                    self.problems.add(DAMAGED_INSIDE)
+                    self._damaged_inside(index)
                     damaged += 1
         except LogError as err:
             raise LogError(f"{self.path}: {err}") from err
-        if damaged and start is None and stop is None:
-            expected = {t.name: t.count for t in self._topics if t.name in set(topics)}
-            for name, count in expected.items():
-                got = sum(delivered[c.key] for t in self._topics if t.name == name for c in t.channels)
-                if count is not None and got < count:
-                    self.problems.add(f"messages on {name} lost in damaged chunks", count - got)
+        self._count_lost(names, delivered, damaged, start, stop)
 
     def close(self) -> None:
         self._file.close()
@@ -505,6 +558,11 @@ _SALVAGE_KINDS = {
     "damaged record": ("damaged record(s) (the rest of the file could not be followed)", True),
     "damaged chunk": ("damaged chunk(s) skipped (their messages are lost)", True),
     "unknown compression": ("chunk(s) with an unknown compression skipped", True),
+    "oversized chunk": (
+        f"chunk(s) declaring more than the {MAX_CHUNK_BYTES >> 20} MiB limit uncompressed skipped "
+        "(their messages are lost)",
+        True,
+    ),
     "unknown record": ("record(s) of an unknown kind skipped", False),
     "damaged index record": ("damaged index record(s) ignored (the chunks were read instead)", False),
     "unknown connection": ("message(s) for an unknown connection skipped", True),
