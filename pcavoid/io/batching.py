@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from math import isfinite
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,8 +21,16 @@ from pcavoid.errors import DecodeError
 from pcavoid.io.cloud import CLOUD_TYPES, cloud_to_fields
 from pcavoid.io.foxglove import FOXGLOVE_TYPES, json_decoder, protobuf_decoder
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder, make_message_decoder
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem, payload_limit
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
 from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
+
+#: Beams in one batch at most (frames x beams): what the evaluation allocates per batch stays
+#: tens of MB whatever the beam count (512 frames of up to 8,192 beams; fewer frames of more).
+BATCH_BEAMS = 1 << 22
+
+#: Payload bytes waiting for a batch, over all topics; beyond it every pending batch is flushed.
+PENDING_BYTES = 64 << 20
 
 
 @dataclass(frozen=True)
@@ -77,13 +84,18 @@ class _Pending:
     length: int
     times: list[int] = field(default_factory=list)
     payloads: list[bytes | memoryview] = field(default_factory=list)
+    nbytes: int = 0
 
 
 class Batcher:
     """Turns the raw messages of LaserScan topics into batches of one topic and one geometry.
 
     ``frame`` numbers count the scans of each topic from 0, in log-time order. Messages that do
-    not decode, or whose geometry is unusable, are skipped and counted in ``problems``.
+    not decode, whose geometry is unusable or that hold more than ``max_beams`` beams are
+    skipped and counted in ``problems`` (a message too large for ``max_beams`` is not decoded
+    at all); empty scans (no beams) are kept and noted. Memory is bounded whatever the log
+    says: payloads are copied out of their chunks, at most :data:`PENDING_BYTES` wait, and a
+    batch holds at most :data:`BATCH_BEAMS` beams.
     """
 
     def __init__(
@@ -94,12 +106,15 @@ class Batcher:
         source: str = "",
         mounts: Mapping[str, Mount] | None = None,
         z_band: tuple[float, float] = (-math.inf, math.inf),
+        max_beams: int = DEFAULT_MAX_BEAMS,
     ) -> None:
         self.mounts = {k.lstrip("/"): v for k, v in (mounts or {}).items()}
         self.max_frames = max_frames
+        self.max_beams = max_beams
         self.problems = problems
         self._fast: dict[int, bool] = {}
         self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
+        self._limits: dict[int, int | None] = {}  # largest payload decoded, by channel
         for ch in (c for t in topics for c in t.channels):
             try:
                 decoder = decoder_for(ch, z_band)
@@ -108,7 +123,9 @@ class Batcher:
                 raise DecodeError(f"{where}topic {ch.topic}: {err}") from err
             self._decoders[ch.key] = decoder
             self._fast[ch.key] = decoder in (decode_cdr_fast, decode_ros1_fast)
+            self._limits[ch.key] = _payload_limit(ch, self._fast[ch.key], max_beams)
         self._pending: dict[str, _Pending] = {}
+        self._pending_bytes = 0
         self._frames: dict[str, int] = {}
         self._last_stamp: dict[str, int] = {}
 
@@ -126,16 +143,27 @@ class Batcher:
             key = channel.key
             if key not in fast:
                 continue
+            size = len(data)
+            limit = self._limits[key]
+            if limit is not None and size > limit:
+                self._too_many(channel, 1)
+                continue
             p = pending.get(channel.topic)
-            if p is not None and (p.channel.key != key or len(data) != p.length):
+            if p is not None and (p.channel.key != key or size != p.length):
                 yield from self._flush(p)
                 p = None
             if p is None:
-                p = pending[channel.topic] = _Pending(channel, len(data))
+                p = pending[channel.topic] = _Pending(channel, size)
             p.times.append(time_ns)
-            p.payloads.append(data)
-            if len(p.payloads) >= self.max_frames:
+            # a view would keep its whole chunk (up to MAX_CHUNK_BYTES) alive while it waits
+            p.payloads.append(bytes(data) if isinstance(data, memoryview) else data)
+            p.nbytes += size
+            self._pending_bytes += size
+            if len(p.payloads) >= self.max_frames or p.nbytes >= BATCH_BEAMS * 4:
                 yield from self._flush(p)
+            elif self._pending_bytes > PENDING_BYTES:
+                for q in list(pending.values()):
+                    yield from self._flush(q)
         for p in list(pending.values()):
             yield from self._flush(p)
 
@@ -146,9 +174,15 @@ class Batcher:
         p = self._pending.get(channel.topic)
         if p is not None:  # keep the topic's order: what came before the block goes first
             yield from self._flush(p)
-        for lo in range(0, block.rows.shape[0], self.max_frames):
-            rows = block.rows[lo : lo + self.max_frames]
-            times = block.time_ns[lo : lo + self.max_frames]
+        limit = self._limits[channel.key]
+        length = block.rows.shape[1]
+        if limit is not None and length > limit:
+            self._too_many(channel, block.rows.shape[0])
+            return
+        step = max(1, min(self.max_frames, BATCH_BEAMS * 4 // max(length, 1)))
+        for lo in range(0, block.rows.shape[0], step):
+            rows = block.rows[lo : lo + step]
+            times = block.time_ns[lo : lo + step]
             if self._fast[channel.key]:
                 yield from self._rows(channel, times, rows)
             else:
@@ -156,6 +190,7 @@ class Batcher:
 
     def _flush(self, p: _Pending) -> Iterator[ScanBatch]:
         self._pending.pop(p.channel.topic, None)
+        self._pending_bytes -= p.nbytes
         if not p.payloads:
             return
         if self._fast[p.channel.key]:
@@ -174,8 +209,7 @@ class Batcher:
             except DecodeError:
                 self.problems.add(f"messages on {channel.topic} that do not decode as LaserScan")
                 continue
-            if not _usable(fields.angle_min, fields.angle_increment, fields.range_max):
-                self._unusable(channel, 1)
+            if not self._check(channel, 1, fields):
                 continue
             amin, ainc, yaw = self._mount(channel.topic, fields.frame_id).apply(
                 fields.angle_min, fields.angle_increment
@@ -183,7 +217,8 @@ class Batcher:
             scans.append(
                 Scan(channel.topic, t, *fields)._replace(angle_min=amin, angle_increment=ainc, yaw=yaw)
             )
-        for batch in batch_scans(scans, self.max_frames):
+        widest = max((s.ranges.shape[0] for s in scans), default=1)
+        for batch in batch_scans(scans, max(1, min(self.max_frames, BATCH_BEAMS // max(widest, 1)))):
             yield self._renumber(batch)
 
     def _flush_fast(
@@ -215,8 +250,7 @@ class Batcher:
             yield from self._rows(channel, times[:cut], rows[:cut])
             yield from self._rows(channel, times[cut:], rows[cut:])
             return
-        if not _usable(first.angle_min, first.angle_increment, first.range_max):
-            self._unusable(channel, n)
+        if not self._check(channel, n, first):
             return
         end = "<" if lay.little else ">"
         sec = rows[:, lay.stamp[0] : lay.stamp[0] + 4].view(f"{end}{'u4' if lay.ros1 else 'i4'}")[:, 0]
@@ -238,19 +272,22 @@ class Batcher:
         amin, ainc, yaw = self._mount(channel.topic, first.frame_id).apply(
             first.angle_min, first.angle_increment
         )
-        yield ScanBatch(
-            topic=channel.topic,
-            frame_id=first.frame_id,
-            angle_min=amin,
-            angle_increment=ainc,
-            range_min=first.range_min,
-            range_max=first.range_max,
-            yaw=yaw,
-            ranges=ranges,
-            time_ns=np.asarray(times, dtype=np.int64),
-            stamp_ns=stamps,
-            frame=np.arange(start, start + n, dtype=np.int64),
-        )
+        times = np.asarray(times, dtype=np.int64)
+        step = max(1, min(n, BATCH_BEAMS // max(lay.beams, 1)))
+        for lo in range(0, n, step):
+            yield ScanBatch(
+                topic=channel.topic,
+                frame_id=first.frame_id,
+                angle_min=amin,
+                angle_increment=ainc,
+                range_min=first.range_min,
+                range_max=first.range_max,
+                yaw=yaw,
+                ranges=ranges[lo : lo + step],
+                time_ns=times[lo : lo + step],
+                stamp_ns=stamps[lo : lo + step],
+                frame=np.arange(start + lo, start + min(n, lo + step), dtype=np.int64),
+            )
 
     def _mount(self, topic: str, frame_id: str) -> Mount:
         mount = self.mounts.get(frame_id.lstrip("/"))
@@ -278,9 +315,31 @@ class Batcher:
         frame = np.arange(start, start + len(batch), dtype=np.int64)
         return ScanBatch(**{**batch.__dict__, "frame": frame})
 
-    def _unusable(self, channel: Channel, n: int) -> None:
+    def _check(self, channel: Channel, n: int, fields: Fields) -> bool:
+        """Whether ``n`` scans of this geometry are replayed; counts those that are not."""
+        beams = int(fields.ranges.shape[0])
+        if beams > self.max_beams:
+            self._too_many(channel, n)
+            return False
+        problem = geometry_problem(
+            beams, fields.angle_min, fields.angle_increment, fields.range_min, fields.range_max
+        )
+        if problem is not None:
+            self.problems.add(f"scans on {channel.topic} with unusable geometry ({problem})", n)
+            return False
+        if beams == 0:
+            self.problems.note(
+                f"empty scans on {channel.topic} (no beams: every sector unknown, "
+                "so blocked unless --unknown free)",
+                n,
+            )
+        return True
+
+    def _too_many(self, channel: Channel, n: int) -> None:
         self.problems.add(
-            f"scans on {channel.topic} with unusable geometry (angle_increment 0 or not finite)", n
+            f"scans on {channel.topic} with more than {self.max_beams} beams skipped "
+            "(--max-beams raises the limit)",
+            n,
         )
 
 
@@ -319,7 +378,11 @@ def _cloud_decoder(
     return decode
 
 
-def _usable(angle_min: float, angle_increment: float, range_max: float) -> bool:
-    return (
-        angle_increment != 0.0 and isfinite(angle_increment) and isfinite(angle_min) and isfinite(range_max)
-    )
+def _payload_limit(ch: Channel, fast: bool, max_beams: int) -> int | None:
+    """The largest payload of ``ch`` worth decoding: ``None`` for clouds (points, not beams;
+    the chunk limit bounds them)."""
+    if ch.msgtype in CLOUD_TYPES:
+        return None
+    if ch.msgtype in FOXGLOVE_TYPES:  # float64 ranges and intensities; JSON spells them out
+        return payload_limit(max_beams, 64 if ch.encoding == "json" else 16)
+    return payload_limit(max_beams, 8 if fast else 16)

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from math import isfinite
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields
+from pcavoid.io.limits import geometry_problem
 from pcavoid.io.sonar import RANGE_TYPES
 from pcavoid.io.sources import Channel, LogReader, TopicInfo
 
@@ -79,8 +79,8 @@ def iter_scans(
 ) -> Iterator[Scan]:
     """Decoded scans of ``topics`` in ``[start, stop)`` (log time, ns).
 
-    Messages that do not decode, or whose geometry is unusable (``angle_increment`` zero or not
-    finite, limits not finite), are skipped and counted in ``reader.problems``.
+    Messages that do not decode, or whose geometry is unusable
+    (:func:`pcavoid.io.limits.geometry_problem`), are skipped and counted in ``reader.problems``.
     """
     decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
     problems = reader.problems
@@ -99,11 +99,10 @@ def iter_scans(
         except DecodeError:
             problems.add(f"messages on {raw.channel.topic} that do not decode as LaserScan")
             continue
-        _stamp, _frame, amin, ainc, _rmin, rmax, _ranges = fields
-        if not (ainc != 0.0 and isfinite(ainc) and isfinite(amin) and isfinite(rmax)):
-            problems.add(
-                f"scans on {raw.channel.topic} with unusable geometry (angle_increment 0 or not finite)"
-            )
+        _stamp, _frame, amin, ainc, rmin, rmax, ranges = fields
+        problem = geometry_problem(int(ranges.shape[0]), amin, ainc, rmin, rmax)
+        if problem is not None:
+            problems.add(f"scans on {raw.channel.topic} with unusable geometry ({problem})")
             continue
         yield Scan(raw.channel.topic, raw.time_ns, *fields)
 
