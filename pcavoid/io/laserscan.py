@@ -19,6 +19,7 @@ from typing import Any, Final, NamedTuple
 import numpy as np
 
 from pcavoid.errors import DecodeError
+from pcavoid.io.limits import definition_problem
 
 LASERSCAN_TYPES: Final = frozenset(
     {"sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan", "foxglove.LaserScan"}
@@ -158,9 +159,19 @@ def make_decoder(
     if encoding not in ("cdr", "ros1"):
         raise DecodeError(f"message encoding {encoding!r} is not supported (expected cdr or ros1)")
     ros1 = encoding == "ros1"
+    if not (ros1 and digest):  # the definition is parsed to compare it: bound that work first
+        check_definition(msgtype, msgdef)
     if is_standard(msgdef, encoding, digest):
         return decode_ros1_fast if ros1 else decode_cdr_fast
     return make_slow_decoder(msgtype, msgdef, encoding)
+
+
+def check_definition(msgtype: str, msgdef: str) -> None:
+    """Refuse (:class:`DecodeError`) a definition too large for a real message, before any
+    parser sees it (rosbags' takes seconds for tens of thousands of fields)."""
+    problem = definition_problem(msgdef)
+    if problem is not None:
+        raise DecodeError(f"the message definition of {msgtype} is refused: {problem}")
 
 
 def make_message_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[bytes | memoryview], Any]:
@@ -169,6 +180,7 @@ def make_message_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[
     if encoding not in ("cdr", "ros1"):
         raise DecodeError(f"message encoding {encoding!r} is not supported (expected cdr or ros1)")
     name = normalize_msgtype(msgtype)
+    check_definition(msgtype, msgdef)
     try:
         store = _typestore(msgdef, msgtype, ros1)
     except Exception as err:
