@@ -75,6 +75,41 @@ def compose(
     return rotation, translation
 
 
+Pose = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def compose_all(transforms: Mapping[str, Transform], base: str) -> dict[str, Pose]:
+    """``(R, t)`` in ``base`` of every frame of ``transforms`` linked to it, in one pass.
+
+    Each frame's pose is its parent's composed with its own transform, computed once and
+    remembered, so a chain of ``n`` frames costs ``n`` steps, not ``n^2`` (a log's
+    ``/tf_static`` may hold thousands of frames). Frames in a loop, or whose chain stops before
+    ``base``, are left out (as :func:`compose` returns ``None`` for them).
+    """
+    root = frame(base)
+    known: dict[str, Pose | None] = {root: (np.eye(3), np.zeros(3))}
+    for child in transforms:
+        path: list[str] = []
+        on_path: set[str] = set()
+        node = frame(child)
+        while node not in known:
+            if node in on_path or node not in transforms:
+                pose = None  # a loop, or the chain stops before the base frame
+                break
+            on_path.add(node)
+            path.append(node)
+            node = frame(transforms[node].parent)
+        else:
+            pose = known[node]
+        for name in reversed(path):  # from the frame nearest the base down to ``child``
+            if pose is not None:
+                tr = transforms[name]
+                # p_base = R p_parent + t, and p_parent = R_tr p_name + t_tr
+                pose = (pose[0] @ tr.rotation, pose[0] @ tr.translation + pose[1])
+            known[name] = pose
+    return {name: pose for name, pose in known.items() if pose is not None and name != root}
+
+
 def planar_mount(rotation: NDArray[np.float64]) -> Mount:
     """The yaw of the sensor's x axis in the base xy plane, and whether its z axis points down."""
     x_axis = rotation[:, 0]
@@ -138,17 +173,20 @@ def tf_mounts(reader: LogReader, base_frame: str) -> dict[str, Mount]:
     """Mounts of every frame linked to ``base_frame`` in the log's TF (empty without TF)."""
     transforms = read_transforms(reader)
     mounts = {}
-    for child in transforms:
-        chain = compose(transforms, child, base_frame)
-        if chain is None:
-            continue
-        if math.hypot(float(chain[0][0, 0]), float(chain[0][1, 0])) < 0.5:
+    upright: list[str] = []
+    for child, (rotation, _translation) in compose_all(transforms, base_frame).items():
+        if math.hypot(float(rotation[0, 0]), float(rotation[1, 0])) < 0.5:
             # the sensor looks up or down: it has no planar mount (a scan from it is not planar)
-            reader.problems.note(
-                f"sensor frame {child!r} does not face sideways in {base_frame!r} (no mount)"
-            )
+            upright.append(child)
             continue
-        mounts[child] = planar_mount(chain[0])
+        mounts[child] = planar_mount(rotation)
+    if len(upright) == 1:
+        name = upright[0]
+        reader.problems.note(f"sensor frame {name!r} does not face sideways in {base_frame!r} (no mount)")
+    elif upright:  # one line for all of them, however many a log's TF holds
+        more = f" and {len(upright) - 3} more" if len(upright) > 3 else ""
+        names = ", ".join(repr(n) for n in upright[:3]) + more
+        reader.problems.note(f"sensor frames {names} do not face sideways in {base_frame!r} (no mount)")
     if transforms:
         mounts.setdefault(frame(base_frame), Mount())
     return mounts
