@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,6 +12,7 @@ from pcavoid.core.stats import ScanStats
 from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 from pcavoid.io.scans import scan_topics
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
 from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
@@ -46,7 +47,10 @@ class LogInfo:
 
 
 def describe(
-    path: str | Path, layout: Mapping[str, Mount] | None = None, base_frame: str | None = "base_link"
+    path: str | Path,
+    layout: Mapping[str, Mount] | None = None,
+    base_frame: str | None = "base_link",
+    max_beams: int = DEFAULT_MAX_BEAMS,
 ) -> LogInfo:
     """Read every scan message of the log once and summarise each scan source."""
     with open_log(path) as reader:
@@ -54,10 +58,14 @@ def describe(
         mounts = {**tf, **{k.lstrip("/"): v for k, v in (layout or {}).items()}}
         scan_infos = scan_topics(reader)
         stats = {t.name: ScanStats(t.name) for t in scan_infos}
-        batcher = Batcher(scan_infos, reader.problems, source=str(reader.path), mounts=mounts)
+        batcher = Batcher(
+            scan_infos, reader.problems, source=str(reader.path), mounts=mounts, max_beams=max_beams
+        )
         for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
             stats[batch.topic].add(batch)
-        where = {t: _mount_source(st.frame_ids, tf, layout) for t, st in stats.items()}
+        tf_frames = set(tf)
+        layout_frames = _frame_names(layout)
+        where = {t: _mount_source(st.frame_ids, tf_frames, layout_frames) for t, st in stats.items()}
         sources = [_cloud_source(reader, t, tf, layout) for t in reader.topics if t.msgtype in CLOUD_TYPES]
         rings = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
         if rings:
@@ -77,11 +85,17 @@ def describe(
         )
 
 
-def _mount_source(frames: set[str], tf: Mapping[str, Mount], layout: Mapping[str, Mount] | None) -> str:
+def _frame_names(layout: Mapping[str, Mount] | None) -> set[str] | None:
+    return {k.lstrip("/") for k in layout} if layout else None
+
+
+def _mount_source(frames: set[str], tf: Collection[str], layout: Collection[str] | None) -> str:
+    """Where the mounts of ``frames`` come from; ``tf`` and ``layout`` are the frame names each
+    knows (``set`` or dict keys: built once, not once per topic)."""
     names = {f.lstrip("/") for f in frames}
-    if layout and names and names <= {k.lstrip("/") for k in layout}:
+    if layout and names and all(n in layout for n in names):
         return "layout"
-    if names and names <= set(tf):
+    if names and all(n in tf for n in names):
         return "TF"
     return "as recorded"
 
@@ -114,7 +128,7 @@ def _cloud_source(
         len(times),
         _rate(times),
         detail,
-        _mount_source(frames, tf, layout),
+        _mount_source(frames, tf, _frame_names(layout)),
         problem,
     )
 
@@ -144,7 +158,7 @@ def _ring_source(
         len(times),
         _rate(times),
         f"sensors: {sensors}",
-        _mount_source(set(framer.sensors), tf, layout),
+        _mount_source(set(framer.sensors), tf, _frame_names(layout)),
         problem,
     )
 

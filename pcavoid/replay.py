@@ -16,6 +16,7 @@ from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 from pcavoid.io.scans import select_sources
 from pcavoid.io.sonar import SonarFramer, check_mounts, ring_label
 from pcavoid.io.sources import LogReader, TopicInfo, open_log
@@ -142,12 +143,21 @@ def make_framer(
     *,
     batch_size: int = 512,
     z_band: tuple[float, float] = (-math.inf, math.inf),
+    max_beams: int = DEFAULT_MAX_BEAMS,
 ) -> Batcher | SonarFramer:
     """What turns the raw messages of the chosen topics into batches: scans, or a sonar ring."""
     if kind == "range":
         check_mounts(reader, topics, mounts)
         return SonarFramer(topics, reader.problems, mounts, source=str(reader.path), max_frames=batch_size)
-    return Batcher(topics, reader.problems, batch_size, source=str(reader.path), mounts=mounts, z_band=z_band)
+    return Batcher(
+        topics,
+        reader.problems,
+        batch_size,
+        source=str(reader.path),
+        mounts=mounts,
+        z_band=z_band,
+        max_beams=max_beams,
+    )
 
 
 def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
@@ -176,6 +186,7 @@ def replay(
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
     z_band: tuple[float, float] = (-math.inf, math.inf),
+    max_beams: int = DEFAULT_MAX_BEAMS,
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration.
 
@@ -191,6 +202,8 @@ def replay(
         base_frame: the robot frame that TF chains are composed up to (``None``: ignore TF).
         z_band: heights (m, in the cloud's frame) of the PointCloud2 points read as obstacles.
             Frames with no mount in TF or ``mounts`` are taken as facing ahead.
+        max_beams: scans with more beams are skipped and counted (a loss: see
+            :mod:`pcavoid.io.limits`).
         strict: raise :class:`LogError` when the log is damaged (anything a reader had to skip
             or salvage) instead of replaying what could be read.
 
@@ -204,7 +217,9 @@ def replay(
         label = [ring_label([t.name for t in chosen])] if kind == "range" else [t.name for t in chosen]
         outcome = ReplayOutcome(Path(path), label)
         all_mounts = log_mounts(reader, base_frame, mounts)
-        framer = make_framer(kind, chosen, reader, all_mounts, batch_size=batch_size, z_band=z_band)
+        framer = make_framer(
+            kind, chosen, reader, all_mounts, batch_size=batch_size, z_band=z_band, max_beams=max_beams
+        )
         batches: Iterable[ScanBatch | ConeBatch] = prefetch(
             framer.run(reader.stream([t.name for t in chosen], lo, hi))
         )

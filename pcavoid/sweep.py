@@ -31,6 +31,7 @@ from pcavoid.core.metrics import (
 from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.errors import ConfigError, LogError, PcavoidError
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 from pcavoid.io.scans import select_sources
 from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
@@ -71,6 +72,7 @@ class LogResult:
     sums: MetricSums | None = None
     error: str | None = None
     problems: dict[str, int] = field(default_factory=dict)
+    notes: dict[str, int] = field(default_factory=dict)  # oddities that lose nothing (warnings only)
     seconds: float = 0.0
     readings: int = 0  # in the field of view
     dropped_nan: int = 0  # invalid readings dropped (data, not losses)
@@ -220,6 +222,7 @@ def sweep_log(
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
     z_band: tuple[float, float] = (-math.inf, math.inf),
+    max_beams: int = DEFAULT_MAX_BEAMS,
 ) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
@@ -233,7 +236,8 @@ def sweep_log(
             result.topic = ring_label([t.name for t in chosen])
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
-            framer = make_framer(kind, chosen, reader, log_mounts(reader, base_frame, mounts), z_band=z_band)
+            mounted = log_mounts(reader, base_frame, mounts)
+            framer = make_framer(kind, chosen, reader, mounted, z_band=z_band, max_beams=max_beams)
             batches: Iterable[ScanBatch | ConeBatch] = prefetch(
                 framer.run(reader.stream([t.name for t in chosen], lo, hi))
             )
@@ -242,6 +246,7 @@ def sweep_log(
             measure.time_configs()
             result.sums = measure.sums
             result.problems = dict(reader.problems.counts)
+            result.notes = dict(reader.problems.notes)
             result.readings, result.dropped_nan = measure.readings, measure.dropped_nan
             result.dropped_out_of_range = measure.dropped_out_of_range
     except PcavoidError as err:
@@ -266,6 +271,7 @@ def sweep(
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
     z_band: tuple[float, float] = (-math.inf, math.inf),
+    max_beams: int = DEFAULT_MAX_BEAMS,
 ) -> list[LogResult]:
     """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
     Evaluator(configs, settings)  # refuse a bad grid before starting anything
@@ -280,6 +286,7 @@ def sweep(
         mounts=mounts,
         base_frame=base_frame,
         z_band=z_band,
+        max_beams=max_beams,
     )
     results: list[LogResult] = []
     if jobs <= 1 or len(logs) <= 1:

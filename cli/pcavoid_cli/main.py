@@ -18,6 +18,7 @@ import click
 
 from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -76,6 +77,14 @@ def handle_errors(f: F) -> F:
                 raise
             click.echo("pcavoid: interrupted; no output file was written", err=True)
             ctx.exit(130)
+        except MemoryError as err:  # the readers' limits should make this unreachable: say it in a line
+            if _debug(ctx):
+                raise
+            logs = ctx.params.get("logs") or [ctx.params.get("log") or "pcavoid"]
+            where = ", ".join(str(p) for p in logs)
+            raise click.ClickException(
+                f"{where}: out of memory (the limits of docs/decisions.md did not hold)"
+            ) from err
 
     return wrapper  # type: ignore[return-value]
 
@@ -119,6 +128,15 @@ def _float_list(
         return list(dict.fromkeys(out))
 
     return convert
+
+
+max_beams_option = click.option(
+    "--max-beams",
+    type=click.IntRange(min=1),
+    default=DEFAULT_MAX_BEAMS,
+    show_default=True,
+    help="Scans with more beams are skipped and counted (exit 3); raise it for a dense 3D lidar as a scan.",
+)
 
 
 def replay_options(f: F) -> F:
@@ -238,6 +256,7 @@ def replay_options(f: F) -> F:
             is_flag=True,
             help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
         ),
+        max_beams_option,
     ]
     for decorator in reversed(decorators):
         f = decorator(f)
@@ -306,9 +325,10 @@ def main() -> None:
     help="YAML file of sensor mounts.",
 )
 @click.option("--base-frame", default="base_link", show_default=True, help="Robot frame for the log's TF.")
+@max_beams_option
 @debug_option
 @handle_errors
-def info(log: Path, layout: Path | None, base_frame: str) -> None:
+def info(log: Path, layout: Path | None, base_frame: str, max_beams: int) -> None:
     """Show the scan sources of LOG: counts, rate, beams, angles, ranges, special values, mounts.
 
     LaserScan topics, PointCloud2 topics (projected) and rings of Range sensors; a source that
@@ -316,7 +336,7 @@ def info(log: Path, layout: Path | None, base_frame: str) -> None:
     """
     from pcavoid.info import describe, render_info
 
-    report = describe(log, _mounts(layout), base_frame)
+    report = describe(log, _mounts(layout), base_frame, max_beams)
     click.echo(render_info(report))
     for line in report.warnings:
         click.echo(f"warning: {line}", err=True)
@@ -347,6 +367,7 @@ def replay(
     base_frame: str,
     z_min: float,
     z_max: float,
+    max_beams: int,
     **options: Any,
 ) -> None:
     """Replay LOG under every configuration and summarise each one's decisions.
@@ -372,6 +393,7 @@ def replay(
         "mounts": mounts,
         "base_frame": base_frame,
         "z_band": (z_min, z_max),
+        "max_beams": max_beams,
     }
     if output is None:
         outcome = run_replay(log, configs, settings, **common)
@@ -501,6 +523,7 @@ def report(
     base_frame: str,
     z_min: float,
     z_max: float,
+    max_beams: int,
     **options: Any,
 ) -> None:
     """Replay LOG and write a report folder: open OUTPUT/index.html in a browser.
@@ -538,6 +561,7 @@ def report(
             mounts=_mounts(layout),
             base_frame=base_frame,
             z_band=(z_min, z_max),
+            max_beams=max_beams,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -602,6 +626,7 @@ def sweep(
     base_frame: str,
     z_min: float,
     z_max: float,
+    max_beams: int,
     **options: Any,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
@@ -673,6 +698,7 @@ def sweep(
             mounts=_mounts(layout),
             base_frame=base_frame,
             z_band=(z_min, z_max),
+            max_beams=max_beams,
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]
@@ -750,7 +776,12 @@ def sweep(
         for r in results
         for kind, n in r.problems.items()
     ]
-    for line in problems:
+    notes = [
+        f"{r.log}: {n} {kind}" if n > 1 else f"{r.log}: {kind}"
+        for r in results
+        for kind, n in r.notes.items()
+    ]
+    for line in [*problems, *notes]:  # notes lose nothing: they do not make exit 3
         click.echo(f"warning: {line}", err=True)
     if failed or problems:
         sys.exit(EXIT_LOST)

@@ -54,22 +54,35 @@ def corridor_clearance(
         horizon: the cap, metres (also the value when nothing is in the corridor).
 
     Returns:
-        shape (F, H), metres.
+        shape (F, H), metres (the horizon everywhere for a scan without beams).
+
+    Works on at most ``chunk`` frames and :data:`CLEARANCE_CELLS` (frame, beam, heading) cells
+    at a time, so memory stays flat for scans of any beam count.
     """
     # along = (x, y) . (cos h, sin h); lateral = (x, y) . (-sin h, cos h): two small matmuls
     to_along = np.stack([np.cos(headings), np.sin(headings)]).astype(np.float32)  # (2, H)
     to_lateral = np.stack([-np.sin(headings), np.cos(headings)]).astype(np.float32)
-    frames = x.shape[0]
-    out = np.empty((frames, headings.size), dtype=np.float32)
+    frames, beams = x.shape
     hw, cap = np.float32(half_width), np.float32(horizon)
+    out = np.full((frames, headings.size), cap, dtype=np.float32)
+    per_frame = max(1, beams * headings.size)
+    chunk = max(1, min(chunk, CLEARANCE_CELLS // per_frame))
+    span = max(1, min(beams, CLEARANCE_CELLS // max(1, chunk * headings.size)))
     for lo in range(0, frames, chunk):
-        xy = np.stack([x[lo : lo + chunk], y[lo : lo + chunk]], axis=-1).astype(np.float32)  # (f, B, 2)
-        along = xy @ to_along  # (f, B, H)
-        lateral = np.abs(xy @ to_lateral)
-        inside = (lateral <= hw) & (along >= 0) & obstacle[lo : lo + chunk, :, None]
-        out[lo : lo + chunk] = np.where(inside, along, cap).min(axis=1)
+        for b0 in range(0, beams, span):
+            cols = slice(b0, b0 + span)
+            xy = np.stack([x[lo : lo + chunk, cols], y[lo : lo + chunk, cols]], axis=-1).astype(np.float32)
+            along = xy @ to_along  # (f, b, H)
+            lateral = np.abs(xy @ to_lateral)
+            inside = (lateral <= hw) & (along >= 0) & obstacle[lo : lo + chunk, cols, None]
+            nearest = np.where(inside, along, cap).min(axis=1)
+            out[lo : lo + chunk] = np.minimum(out[lo : lo + chunk], nearest)
     result: FloatArray = np.minimum(out, cap).astype(np.float64)
     return result
+
+
+#: Cells (frames x beams x headings) :func:`corridor_clearance` works on at once (16 MiB each).
+CLEARANCE_CELLS = 1 << 22
 
 
 def spike_sectors(seed: int, frames: NDArray[np.int64], n: int) -> NDArray[np.intp]:

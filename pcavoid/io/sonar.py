@@ -83,6 +83,7 @@ class SonarFramer:
             except DecodeError as err:
                 raise DecodeError(f"{source}: topic {ch.topic}: {err}") from err
         self.sensors: list[str] = []
+        self._index: dict[str, int] = {}  # frame id -> index in sensors (not a list search per reading)
         self._fov: list[float] = []
         self._lo: list[float] = []
         self._hi: list[float] = []
@@ -124,6 +125,15 @@ class SonarFramer:
                     yield from self._close(current, last_time, stamp)
                     current = {}
                     stamp = 0
+                if (fov, lo, hi) != (self._fov[index], self._lo[index], self._hi[index]):
+                    # the frames before keep the cone they were read with; this reading and the
+                    # next ones use their own (a ConeBatch has one cone per sensor)
+                    yield from self._flush()
+                    self._fov[index], self._lo[index], self._hi[index] = fov, lo, hi
+                    self.problems.note(
+                        f"readings on {channel.topic} whose field of view or limits differ from the "
+                        "sensor's earlier ones (each reading's own used)"
+                    )
                 current[index] = value
                 stamp = max(stamp, sensor_stamp)
                 last_time = time_ns
@@ -132,15 +142,17 @@ class SonarFramer:
         yield from self._flush()
 
     def _sensor(self, frame_id: str, fov: float, lo: float, hi: float) -> int | None:
-        if frame_id in self.sensors:
-            return self.sensors.index(frame_id)
         if not (np.isfinite(fov) and fov > 0 and np.isfinite(hi) and hi > 0 and np.isfinite(lo)):
             return None
+        index = self._index.get(frame_id)
+        if index is not None:
+            return index
         if frame_id not in self.mounts:
             raise LogError(
                 f"{self.source}: no mounting pose for the range sensor frame {frame_id!r} (no TF chain to "
                 "the base frame); pass --layout FILE with a yaw_deg for each sensor frame"
             )
+        self._index[frame_id] = len(self.sensors)
         self.sensors.append(frame_id)
         self._fov.append(fov)
         self._lo.append(lo)

@@ -62,6 +62,7 @@ def build_report(
     mounts: Mapping[str, Mount] | None = None,
     base_frame: str | None = "base_link",
     z_band: tuple[float, float] = (-math.inf, math.inf),
+    max_beams: int | None = None,
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
@@ -92,6 +93,7 @@ def build_report(
         mounts=mounts,
         base_frame=base_frame,
         z_band=z_band,
+        **({} if max_beams is None else {"max_beams": max_beams}),
     )
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)
