@@ -1,4 +1,6 @@
-"""Fuzzing the readers and the core: damaged logs must give a PcavoidError or a result, nothing else.
+"""Fuzzing the readers and the core: damaged logs must give a PcavoidError or a result, nothing else,
+within a resource budget (:data:`BUDGET_SECONDS` of wall time, :data:`BUDGET_MB` of peak memory
+growth per example: the resident peak, reset through ``/proc/self/clear_refs`` on Linux).
 
 CI runs a few examples per target (fixed sequence under CI); run longer with, e.g.,
 ``PCAVOID_FUZZ_EXAMPLES=5000 python -m pytest tests/test_fuzz.py``.
@@ -9,8 +11,11 @@ from __future__ import annotations
 import faulthandler
 import math
 import os
+import re
 import tempfile
 import time
+import tracemalloc
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 
@@ -27,6 +32,37 @@ from pcavoid.synth import corridor_run
 
 EXAMPLES = int(os.environ.get("PCAVOID_FUZZ_EXAMPLES", "60"))
 CONFIGS = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
+
+#: What replaying and describing one damaged seed file (a few KB) may cost at most. The readers'
+#: limits (pcavoid/io/limits.py) bound what any file can make them allocate; a damaged length
+#: that slipped past them shows here as memory, a superlinear step as time.
+BUDGET_SECONDS = 20.0
+BUDGET_MB = 256.0
+
+
+def _kib(field: str) -> int:
+    with open("/proc/self/status", encoding="ascii") as f:
+        match = re.search(rf"^{field}:\s+(\d+) kB", f.read(), re.M)
+    assert match is not None
+    return int(match.group(1))
+
+
+def _memory_meter() -> Callable[[], float]:
+    """Start measuring; the returned function gives the peak growth since, in MB."""
+    try:
+        with open("/proc/self/clear_refs", "w", encoding="ascii") as f:
+            f.write("5")  # resets VmHWM, the peak resident size, to the current one
+        base = _kib("VmRSS")
+        return lambda: (_kib("VmHWM") - base) / 1024
+    except OSError:  # not Linux: count Python's and numpy's allocations instead
+        tracemalloc.start()
+
+        def traced() -> float:
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            return peak / 2**20
+
+        return traced
 
 
 @cache
@@ -76,6 +112,7 @@ def _check(data: bytes, suffix: str) -> None:
             p = Path(tmp) / f"fuzz{suffix}"
             p.write_bytes(data)
             t = time.perf_counter()
+            peak_mb = _memory_meter()
             for run in (lambda: replay(p, CONFIGS), lambda: describe(p)):
                 message = ""
                 try:
@@ -83,7 +120,9 @@ def _check(data: bytes, suffix: str) -> None:
                 except PcavoidError as err:
                     message = str(err).strip()
                 assert "\n" not in message, message
-            assert time.perf_counter() - t < 60
+            grew = peak_mb()
+            assert time.perf_counter() - t < BUDGET_SECONDS
+            assert grew < BUDGET_MB, f"{grew:.0f} MB for a {len(data)}-byte file"
     finally:
         faulthandler.cancel_dump_traceback_later()
 
