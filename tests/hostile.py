@@ -118,12 +118,14 @@ def write_raw_mcap(
     *,
     channels: Sequence[ChannelSpec] = (ChannelSpec(1, "/scan"),),
     indexed: bool = True,
+    chunk_indexes: bool = True,
 ) -> Path:
     """An MCAP file whose chunks are exactly ``chunks`` (any sizes, any content).
 
     With ``indexed`` it has a summary (schemas, channels, chunk indexes without message
     indexes, statistics), as the ``mcap`` writer makes it; without, it ends after the data
-    section (readers then go through the records from the start).
+    section (readers then go through the records from the start). Without ``chunk_indexes``
+    the summary lists schemas and channels only (as the ``mcap`` writer's ``IndexType.NONE``).
     """
     from mcap.data_stream import RecordBuilder
     from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics
@@ -167,7 +169,7 @@ def write_raw_mcap(
     DataEnd(data_section_crc=0).write(b)
     summary_start = b.count
     if indexed:
-        for rec in [*schemas, *chans, *indexes]:
+        for rec in [*schemas, *chans, *(indexes if chunk_indexes else [])]:
             rec.write(b)
         total = sum(c.messages for c in chunks)
         Statistics(
@@ -194,11 +196,23 @@ def scan_bomb_chunk(chunk_bytes: int, t: int) -> ChunkSpec:
     return ChunkSpec(zstd_stream(pieces, size), size, t, t, messages=size // len(rec))
 
 
-def scan_bomb_mcap(path: Path, chunk_bytes: int, chunks: int, *, indexed: bool = True) -> Path:
-    """Ten honest scans, then ``chunks`` zstd chunks of ``chunk_bytes`` each (one scan repeated)."""
+def scan_bomb_mcap(
+    path: Path,
+    chunk_bytes: int,
+    chunks: int,
+    *,
+    indexed: bool = True,
+    chunk_indexes: bool = True,
+    overlap: bool = False,
+) -> Path:
+    """Ten honest scans, then ``chunks`` zstd chunks of ``chunk_bytes`` each (one scan repeated);
+    with ``overlap`` the bombs' time ranges overlap the honest chunk's (a merge is needed)."""
     first = scan_chunk(scans(10))
     specs = [scan_bomb_chunk(chunk_bytes, T0 + (k + 1) * 10**10) for k in range(chunks)]
-    return write_raw_mcap(path, [first, *specs], indexed=indexed)
+    if overlap:
+        for spec in specs:
+            spec.start = T0
+    return write_raw_mcap(path, [first, *specs], indexed=indexed, chunk_indexes=chunk_indexes)
 
 
 def cdr_scan_head(
@@ -280,6 +294,71 @@ def ros1_bomb_bag(path: Path, chunk_bytes: int, *, declared: int | None = None) 
     (dlen,) = struct.unpack_from("<I", data, len(b"#ROSBAG V2.0\n") + 4 + hlen)
     header_end = len(b"#ROSBAG V2.0\n") + 8 + hlen + dlen
     path.write_bytes(bytes(data[:header_end]) + chunk + bytes(data[header_end:]))
+    return path
+
+
+def ros1_records(data: bytes, pos: int = len(b"#ROSBAG V2.0\n")) -> list[tuple[int, int, bytes, bytes]]:
+    """``(start, end, header, data)`` of the top-level records of a ROS 1 bag from ``pos`` on."""
+    out = []
+    while pos < len(data):
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        header = data[pos + 4 : pos + 4 + hlen]
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        body = data[pos + 8 + hlen : pos + 8 + hlen + dlen]
+        out.append((pos, pos + 8 + hlen + dlen, header, body))
+        pos += 8 + hlen + dlen
+    return out
+
+
+def ros1_tf_bomb_bag(path: Path, chunk_bytes: int) -> Path:
+    """A healthy, indexed bag (rosbags' writer, one message per lz4 chunk): 20 scans, then a
+    /tf_static message in the last chunk, which is then grown to ``chunk_bytes`` of lz4 (the
+    message first, zeros after); the bag header's index position is moved to match."""
+    import lz4.frame
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(
+        get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+    )
+    t = store.types
+    ser = LaserScanSerializer("ros1")
+    writer = Writer(path)
+    writer.set_compression(Writer.CompressionFormat.LZ4)
+    writer.chunk_threshold = 1  # every message closes its chunk
+    with writer:
+        scan_conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ser.store)
+        tf_conn = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=store, latching=1)
+        for s in scans(20):
+            writer.write(scan_conn, s.time_ns, ser(s))
+        stamp = t["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
+        ts = t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="base_link"),
+            child_frame_id="laser",
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+        msg = t["tf2_msgs/msg/TFMessage"](transforms=[ts])
+        writer.write(tf_conn, T0 + 10**10, store.serialize_ros1(msg, "tf2_msgs/msg/TFMessage"))
+    data = path.read_bytes()
+    records = ros1_records(data)
+    start, end, header, body = next(r for r in reversed(records) if b"op=\x05" in r[2])
+    inner = lz4.frame.decompress(body)
+    pieces = [inner, *([b"\0" * MIB] * ((chunk_bytes - len(inner)) // MIB))]
+    size = sum(len(p) for p in pieces)
+    comp = lz4.frame.LZ4FrameCompressor()
+    bomb = b"".join([comp.begin(size), *(comp.compress(p) for p in pieces), comp.flush()])
+    at = header.find(b"size=") + len(b"size=")
+    header = header[:at] + struct.pack("<I", size) + header[at + 4 :]
+    chunk = struct.pack("<I", len(header)) + header + struct.pack("<I", len(bomb)) + bomb
+    out = bytearray(data[:start] + chunk + data[end:])
+    at = out.find(b"index_pos=") + len(b"index_pos=")  # in the bag header, before the chunks
+    (index_pos,) = struct.unpack_from("<Q", out, at)
+    struct.pack_into("<Q", out, at, index_pos + len(chunk) - (end - start))
+    path.write_bytes(bytes(out))
     return path
 
 

@@ -33,6 +33,7 @@ from .hostile import (
     message_record,
     repeated,
     ros1_bomb_bag,
+    ros1_tf_bomb_bag,
     run_cli,
     scan_bomb_mcap,
     scan_chunk,
@@ -53,6 +54,21 @@ def zstd_bomb(tmp: Path) -> Path:
 
 def zstd_bomb_unindexed(tmp: Path) -> Path:
     return scan_bomb_mcap(tmp / "bomb_unindexed.mcap", (1 << 30) - 4096, 4, indexed=False)
+
+
+def zstd_bomb_overlapping(tmp: Path) -> Path:
+    """Bomb chunks whose time ranges overlap the honest chunk's: read through the time merge."""
+    return scan_bomb_mcap(tmp / "bomb_overlap.mcap", (1 << 30) - 4096, 2, overlap=True)
+
+
+def zstd_bomb_no_chunk_index(tmp: Path) -> Path:
+    """A summary with channels but no chunk indexes (the ``mcap`` writer's ``IndexType.NONE``)."""
+    return scan_bomb_mcap(tmp / "bomb_noindex.mcap", (1 << 30) - 4096, 2, chunk_indexes=False)
+
+
+def ros1_tf_in_a_big_chunk(tmp: Path) -> Path:
+    """A healthy indexed bag whose /tf_static lies in a chunk grown to 1 GiB of lz4."""
+    return ros1_tf_bomb_bag(tmp / "tfbomb.bag", 1 << 30)
 
 
 def chunks_under_the_limit(tmp: Path) -> Path:
@@ -219,6 +235,35 @@ CORPUS: dict[str, Hostile] = {
         3,
         ("4 chunks that do not decompress (declares an uncompressed size", LIMIT),
         frames=10,
+    ),
+    "zstd bomb MCAP, chunks overlapping in time": Hostile(
+        zstd_bomb_overlapping,
+        REPLAY,
+        3,
+        (
+            "2 damaged chunks skipped (declares an uncompressed size of 1073737",
+            LIMIT,
+            "messages on /scan lost",
+        ),
+        frames=10,
+    ),
+    "zstd bomb MCAP, a summary without chunk indexes": Hostile(
+        zstd_bomb_no_chunk_index,
+        REPLAY,
+        3,
+        ("2 chunks that do not decompress (declares an uncompressed size", LIMIT),
+        frames=10,
+    ),
+    "ROS 1 bag, /tf_static in a 1 GiB lz4 chunk": Hostile(
+        ros1_tf_in_a_big_chunk,
+        REPLAY,
+        3,
+        (
+            "damaged chunks skipped (declares an uncompressed size of 10726",
+            LIMIT,
+            "messages lost in damaged chunks",
+        ),
+        frames=20,
     ),
     "chunks just under the limit, one scan each": Hostile(chunks_under_the_limit, REPLAY, 0, (), frames=6),
     "two scans of 2.6e8 beams": Hostile(

@@ -14,11 +14,12 @@ u16 channel_id, u32 sequence, u64 log_time, u64 publish_time, data.
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import struct
 import zlib
 from collections import Counter
-from collections.abc import Callable, Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from typing import IO, Any, Final, NamedTuple, TypeVar
 
 import numpy as np
@@ -65,6 +66,46 @@ def in_time_order(
         if start(b) < end(a):
             return None
     return chunks
+
+
+def merge_chunks(
+    chunks: Sequence[T], start: Callable[[T], int], load: Callable[[T], Iterable[tuple[int, int, bytes]]]
+) -> Iterator[tuple[int, int, bytes]]:
+    """``(log_time, channel, payload)`` of every chunk's messages, merged in log-time order.
+
+    ``load`` reads one chunk (its messages in any order; copies, so that the chunk's buffer can
+    go). A chunk is read only when it may hold the earliest message not yet given: when it
+    starts no later than the earliest waiting one. Memory holds the messages of the chunks that
+    overlap in time, not the log; non-overlapping chunks are held one at a time.
+    """
+    ordered = sorted(chunks, key=start)  # stable: file order among equal start times
+    heap: list[tuple[int, int, int, bytes]] = []
+    seq = i = 0
+    while i < len(ordered) or heap:
+        while i < len(ordered) and (not heap or start(ordered[i]) <= heap[0][0]):
+            for t, cid, data in load(ordered[i]):
+                heapq.heappush(heap, (t, seq, cid, data))
+                seq += 1
+            i += 1
+        if heap:
+            t, _seq, cid, data = heapq.heappop(heap)
+            yield t, cid, data
+
+
+def copied(items: Iterable[Block | Single]) -> tuple[list[tuple[int, int, bytes]], bool]:
+    """The messages of a chunk (from :func:`chunk_messages`) as ``(log_time, channel, payload)``
+    copies, and whether a damaged record cut the chunk short (what came before it is kept)."""
+    out: list[tuple[int, int, bytes]] = []
+    try:
+        for item in items:
+            if isinstance(item, Block):
+                rows = zip(item.time_ns.tolist(), item.rows, strict=True)
+                out.extend((t, item.channel_id, row.tobytes()) for t, row in rows)
+            else:
+                out.append((item.time_ns, item.channel_id, bytes(item.data)))
+    except LogError:
+        return out, True
+    return out, False
 
 
 def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:

@@ -6,7 +6,6 @@ step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow w
 
 from __future__ import annotations
 
-import heapq
 import logging
 import re
 from collections import Counter
@@ -14,7 +13,7 @@ from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final, NamedTuple, Protocol
+from typing import IO, Any, Final, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -267,42 +266,31 @@ class McapLog:
         if summary is None or not summary.chunk_indexes:  # no index: the records, in file order
             yield from self._scan_messages(topics, start, stop)
             return
-        from pcavoid.io.mcap_chunks import Block, chunk_messages
+        from pcavoid.io.mcap_chunks import chunk_messages, copied, merge_chunks
 
         names = set(topics)
         wanted = self._wanted(names)
-        channels = self._channels
-        chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
-        heap: list[tuple[int, int, int, bytes]] = []
         delivered: Counter[int] = Counter()
-        damaged = seq = i = 0
-        while i < len(chunks) or heap:
-            # a chunk starting after the earliest waiting message cannot hold an earlier one
-            while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
-                index = chunks[i]
-                i += 1
-                if not self._may_hold(index, wanted, start, stop):
-                    continue
-                data = self._read_index(index)
-                if data is None:
-                    damaged += 1
-                    continue
-                try:
-                    for item in chunk_messages(data, wanted, start, stop, self.problems.counts):
-                        if isinstance(item, Block):
-                            for t, row in zip(item.time_ns.tolist(), item.rows, strict=True):
-                                heapq.heappush(heap, (t, seq, item.channel_id, row.tobytes()))
-                                seq += 1
-                        else:  # copied: the chunk's buffer is not kept alive by its messages
-                            heapq.heappush(heap, (item.time_ns, seq, item.channel_id, bytes(item.data)))
-                            seq += 1
-                except LogError:
-                    self._damaged_inside(index)
-                    damaged += 1
-            if heap:
-                t, _seq, cid, payload = heapq.heappop(heap)
-                delivered[cid] += 1
-                yield RawMessage(channels[cid], t, payload)
+        damaged = 0
+
+        def load(index: Any) -> list[tuple[int, int, bytes]]:
+            nonlocal damaged
+            if not self._may_hold(index, wanted, start, stop):
+                return []
+            data = self._read_index(index)
+            if data is None:
+                damaged += 1
+                return []
+            found, cut = copied(chunk_messages(data, wanted, start, stop, self.problems.counts))
+            if cut:
+                self._damaged_inside(index)
+                damaged += 1
+            return found
+
+        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)  # file order for ties
+        for t, cid, payload in merge_chunks(chunks, lambda c: c.message_start_time, load):
+            delivered[cid] += 1
+            yield RawMessage(self._channels[cid], t, payload)
         self._count_lost(names, delivered, damaged, start, stop)
 
     def _wanted(self, names: set[str]) -> set[int]:
@@ -435,6 +423,7 @@ class RosbagsLog:
 
         self.path = path
         self.problems = ReadProblems()
+        self._bad_chunks: set[int] = set()  # positions of the damaged chunks met (each counted once)
         self._reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         try:
             self._reader.open()
@@ -472,8 +461,14 @@ class RosbagsLog:
     def messages(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage]:
-        wanted = set(topics)
-        conns = [conn for conn, ch in self._conns.values() if ch.topic in wanted]
+        """Messages in log-time order. A ROS 1 bag's chunks are read by pcavoid (every limit and
+        check of :meth:`stream` applies) and merged by log time; ROS 2 bags go through rosbags."""
+        names = set(topics)
+        infos = self._chunk_infos()
+        if infos is not None:
+            yield from self._merged(names, infos, start, stop)
+            return
+        conns = [conn for conn, ch in self._conns.values() if ch.topic in names]
         if not conns:
             return
         try:
@@ -484,39 +479,85 @@ class RosbagsLog:
         except Exception as err:
             raise LogError(f"{self.path}: {_rosbags_reason(err)}") from err
 
+    def _chunk_infos(self) -> list[Any] | None:
+        """The chunk infos of a (single) ROS 1 bag, as rosbags read them; ``None`` otherwise."""
+        if self._reader.is2 or len(self._reader.readers) != 1:
+            return None
+        infos = getattr(self._reader.readers[0], "chunk_infos", None)
+        return list(infos) if infos else None
+
+    def _wanted(self, names: set[str]) -> set[int]:
+        return {cid for cid, (_conn, ch) in self._conns.items() if ch.topic in names}
+
+    def _read_info(
+        self, f: IO[bytes], info: Any, wanted: set[int], start: int | None, stop: int | None, size: int
+    ) -> bytes | memoryview | None:
+        """A chunk's records, or ``None`` (out of the window, nothing wanted, or damaged: counted)."""
+        from pcavoid.io.ros1_chunks import read_chunk
+
+        if (start is not None and info.end_time < start) or (stop is not None and info.start_time >= stop):
+            return None
+        if not any(cid in wanted for cid in info.connection_counts):
+            return None
+        try:
+            return read_chunk(f, info.pos, size)
+        except ValueError as err:
+            if info.pos not in self._bad_chunks:  # a chunk read twice (TF, then scans) counts once
+                self._bad_chunks.add(info.pos)
+                self.problems.add(f"damaged chunks skipped ({err})")
+            lost = sum(n for cid, n in info.connection_counts.items() if cid in wanted)
+            if lost:
+                self.problems.add("messages lost in damaged chunks", lost)
+            return None
+
+    def _merged(
+        self, names: set[str], infos: list[Any], start: int | None, stop: int | None
+    ) -> Iterator[RawMessage]:
+        from pcavoid.io.mcap_chunks import copied, merge_chunks
+        from pcavoid.io.ros1_chunks import chunk_messages
+
+        wanted = self._wanted(names)
+        if not wanted:
+            return
+        size = self.path.stat().st_size
+        with self.path.open("rb") as f:
+
+            def load(info: Any) -> list[tuple[int, int, bytes]]:
+                data = self._read_info(f, info, wanted, start, stop, size)
+                if data is None:
+                    return []
+                found, cut = copied(chunk_messages(data, wanted, start, stop))
+                if cut:
+                    self.problems.add(DAMAGED_INSIDE)
+                return found
+
+            try:
+                for t, cid, payload in merge_chunks(infos, lambda c: c.start_time, load):
+                    yield RawMessage(self._conns[cid][1], t, payload)
+            except LogError as err:
+                raise LogError(f"{self.path}: {err}") from err
+
     def stream(
         self, topics: Collection[str], start: int | None = None, stop: int | None = None
     ) -> Iterator[RawMessage | RawBlock]:
-        bag = self._reader.readers[0] if len(self._reader.readers) == 1 else None
-        infos = getattr(bag, "chunk_infos", None)
-        if self._reader.is2 or not infos:
+        infos = self._chunk_infos()
+        if infos is None:
             yield from self.messages(topics, start, stop)
             return
         from pcavoid.io.mcap_chunks import Block
-        from pcavoid.io.ros1_chunks import chunk_messages, chunks_in_order, read_chunk
+        from pcavoid.io.ros1_chunks import chunk_messages, chunks_in_order
 
         chunks = chunks_in_order(infos)
-        if chunks is None:  # chunks overlap in time: rosbags merges them for us
+        if chunks is None:  # chunks overlap in time: messages() merges them
             yield from self.messages(topics, start, stop)
             return
-        wanted = {cid for cid, (_conn, ch) in self._conns.items() if ch.topic in set(topics)}
+        wanted = self._wanted(set(topics))
         size = self.path.stat().st_size
         try:
             with self.path.open("rb") as f:
                 for info in chunks:
-                    if (start is not None and info.end_time < start) or (
-                        stop is not None and info.start_time >= stop
-                    ):
-                        continue
-                    if not wanted & set(info.connection_counts):
-                        continue
-                    try:
-                        data = read_chunk(f, info.pos, size)
-                    except ValueError as err:
-                        self.problems.add(f"damaged chunks skipped ({err})")
-                        lost = sum(n for cid, n in info.connection_counts.items() if cid in wanted)
-                        if lost:
-                            self.problems.add("messages lost in damaged chunks", lost)
+                    data = self._read_info(f, info, wanted, start, stop, size)
+                    if data is None:
                         continue
                     try:
                         for item in chunk_messages(data, wanted, start, stop):
