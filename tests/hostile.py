@@ -84,6 +84,7 @@ class ChunkSpec:
     compression: str = "zstd"
     crc: int = 0
     messages: int = 1
+    index: list[tuple[int, int]] | None = None  # (log time, offset) of channel 1's messages
 
 
 @dataclass(frozen=True)
@@ -101,9 +102,10 @@ def scan_schema() -> bytes:
 def plain_chunk(records: Sequence[bytes], start: int, end: int) -> ChunkSpec:
     """An honest zstd chunk of ``records`` (with its CRC), as the ``mcap`` writer makes one."""
     data = b"".join(records)
-    return ChunkSpec(
-        zstd_stream([data], len(data)), len(data), start, end, crc=zlib.crc32(data), messages=len(records)
-    )
+    offsets = np.cumsum([0, *(len(r) for r in records[:-1])]).tolist()
+    index = [(struct.unpack_from("<Q", r, 15)[0], at) for r, at in zip(records, offsets, strict=True)]
+    packed = zstd_stream([data], len(data))
+    return ChunkSpec(packed, len(data), start, end, crc=zlib.crc32(data), messages=len(records), index=index)
 
 
 def scan_chunk(scans_: Sequence[Scan], channel_id: int = 1) -> ChunkSpec:
@@ -122,13 +124,24 @@ def write_raw_mcap(
 ) -> Path:
     """An MCAP file whose chunks are exactly ``chunks`` (any sizes, any content).
 
-    With ``indexed`` it has a summary (schemas, channels, chunk indexes without message
-    indexes, statistics), as the ``mcap`` writer makes it; without, it ends after the data
-    section (readers then go through the records from the start). Without ``chunk_indexes``
-    the summary lists schemas and channels only (as the ``mcap`` writer's ``IndexType.NONE``).
+    With ``indexed`` it has a summary (schemas, channels, chunk indexes, statistics), as the
+    ``mcap`` writer makes it (a chunk's message index lists its ``index``, when it has one);
+    without, it ends after the data section (readers then go through the records from the
+    start). Without ``chunk_indexes`` the summary lists schemas and channels only (as the
+    ``mcap`` writer's ``IndexType.NONE``).
     """
     from mcap.data_stream import RecordBuilder
-    from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics
+    from mcap.records import (
+        Channel,
+        Chunk,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        Header,
+        MessageIndex,
+        Schema,
+        Statistics,
+    )
 
     schemas = [
         Schema(id=c.id, name=c.schema_name, encoding="ros2msg", data=c.schema or scan_schema())
@@ -153,14 +166,19 @@ def write_raw_mcap(
             uncompressed_crc=spec.crc,
             uncompressed_size=spec.size,
         ).write(b)
+        length = b.count - start
+        offsets = {}
+        if spec.index is not None:
+            offsets[1] = b.count
+            MessageIndex(channel_id=1, records=spec.index).write(b)
         indexes.append(
             ChunkIndex(
                 message_start_time=spec.start,
                 message_end_time=spec.end,
                 chunk_start_offset=start,
-                chunk_length=b.count - start,
-                message_index_offsets={},
-                message_index_length=0,
+                chunk_length=length,
+                message_index_offsets=offsets,
+                message_index_length=b.count - start - length,
                 compression=spec.compression,
                 compressed_size=len(spec.data),
                 uncompressed_size=spec.size,
@@ -193,7 +211,8 @@ def scan_bomb_chunk(chunk_bytes: int, t: int) -> ChunkSpec:
     """A zstd chunk of ``chunk_bytes``: one LaserScan message record repeated."""
     rec = message_record(1, t, LaserScanSerializer("cdr")(scans(1)[0]))
     pieces, size = repeated(rec, chunk_bytes)
-    return ChunkSpec(zstd_stream(pieces, size), size, t, t, messages=size // len(rec))
+    # the message index lists the first message only: enough for a reader to open the chunk
+    return ChunkSpec(zstd_stream(pieces, size), size, t, t, messages=size // len(rec), index=[(t, 0)])
 
 
 def scan_bomb_mcap(

@@ -20,7 +20,7 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.io.limits import MAX_CHUNK_BYTES
-from pcavoid.io.writers import LaserScanSerializer, write_mcap
+from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros2_bag
 from pcavoid.synth import profile_scan
 
 from .hostile import (
@@ -69,6 +69,16 @@ def zstd_bomb_no_chunk_index(tmp: Path) -> Path:
 def ros1_tf_in_a_big_chunk(tmp: Path) -> Path:
     """A healthy indexed bag whose /tf_static lies in a chunk grown to 1 GiB of lz4."""
     return ros1_tf_bomb_bag(tmp / "tfbomb.bag", 1 << 30)
+
+
+def ros2_mcap_storage_bomb(tmp: Path) -> Path:
+    """A ROS 2 bag folder (rosbags' writer, MCAP storage) whose storage file is replaced by one
+    holding a zstd chunk of just under 1 GiB: rosbags would decompress it whole."""
+    bag = tmp / "bag"
+    write_ros2_bag(bag, scans(10), storage="mcap")
+    (storage,) = bag.glob("*.mcap")
+    scan_bomb_mcap(storage, (1 << 30) - 4096, 1)
+    return bag
 
 
 def chunks_under_the_limit(tmp: Path) -> Path:
@@ -264,6 +274,12 @@ CORPUS: dict[str, Hostile] = {
             "messages lost in damaged chunks",
         ),
         frames=20,
+    ),
+    "ROS 2 bag, a 1 GiB zstd chunk in its MCAP storage": Hostile(
+        ros2_mcap_storage_bomb,
+        REPLAY,
+        1,
+        ("holds a chunk declaring 1073737", f"uncompressed ({LIMIT}); not read"),
     ),
     "chunks just under the limit, one scan each": Hostile(chunks_under_the_limit, REPLAY, 0, (), frames=6),
     "two scans of 2.6e8 beams": Hostile(

@@ -191,3 +191,22 @@ class McapScan:
             if op in (OP_SCHEMA, OP_CHANNEL, MESSAGE):
                 yield from self._items(view, p + 9, p + 9 + length, op)
             p += 9 + length
+
+
+def largest_chunk(f: IO[bytes], size: int) -> int:
+    """The largest uncompressed size any chunk record of an MCAP file declares (0: none), read
+    from the chunk headers alone (nothing is decompressed); stops where the file is cut."""
+    f.seek(0)
+    if f.read(8) != MAGIC:
+        return 0
+    pos, largest = 8, 0
+    while pos + 9 <= size:
+        f.seek(pos)
+        op, length = _REC.unpack(f.read(9))
+        if op in (OP_FOOTER, OP_DATA_END) or length > size - pos - 9:
+            break
+        if op == OP_CHUNK and length >= _CHUNK.size:
+            _t0, _t1, declared, _crc = _CHUNK.unpack(f.read(_CHUNK.size))
+            largest = max(largest, declared)
+        pos += 9 + length
+    return largest

@@ -430,6 +430,12 @@ class RosbagsLog:
         except Exception as err:
             raise LogError(f"{path}: {_rosbags_reason(err)}") from err
         self.format = f"ros2 bag ({_storage(path)})" if self._reader.is2 else "ros1 bag"
+        if self._reader.is2:
+            try:
+                _check_mcap_storage(path)
+            except LogError:
+                self._reader.close()
+                raise
         self._conns: dict[int, Any] = {}
         channels = []
         counts: dict[int, int | None] = {}
@@ -573,6 +579,21 @@ class RosbagsLog:
 
     def close(self) -> None:
         self._reader.close()
+
+
+def _check_mcap_storage(path: Path) -> None:
+    """Refuse a ROS 2 bag whose MCAP storage holds a chunk above the limit: rosbags would
+    decompress it whole (it cannot be told to skip one)."""
+    from pcavoid.io.mcap_scan import largest_chunk
+
+    for storage in sorted(path.glob("*.mcap")) if path.is_dir() else []:
+        with storage.open("rb") as f:
+            declared = largest_chunk(f, storage.stat().st_size)
+        if declared > MAX_CHUNK_BYTES:
+            raise LogError(
+                f"{path}: its storage file {storage.name} holds a chunk declaring {declared} bytes "
+                f"uncompressed (more than the {MAX_CHUNK_BYTES >> 20} MiB limit); not read"
+            )
 
 
 def _storage(path: Path) -> str:
