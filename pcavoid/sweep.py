@@ -7,6 +7,7 @@ Logs may run in parallel processes; a log that fails is reported and skipped.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import glob
 import math
@@ -36,6 +37,7 @@ from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.replay import log_mounts, make_framer, resolve_window
+from pcavoid.signals import deferred, worker_init
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -288,12 +290,37 @@ def sweep(
             if on_done:
                 on_done(results[-1])
         return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+    try:
         for r in pool.map(one, logs):
             if on_done:
                 on_done(r)
             results.append(r)
+    except BaseException:
+        # Ctrl-C, SIGTERM, an error: stop the workers now, not after the logs they are on.
+        with deferred():
+            _stop_workers(pool)
+        raise
+    pool.shutdown()
     return results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes and wait for them (a second or less)."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5)
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:

@@ -76,8 +76,8 @@ def test_figures_command_writes_three_valid_images(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["figures", "-o", str(tmp_path / "figs"), "--kernel", "gaussian:w=1.5"])
     assert result.exit_code == 0, result.output
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert names == ["figure1.png", "figure2.png", "figure3.png"]
-    for name in names:
+    assert names == ["figure1.png", "figure2.png", "figure3.png", "pcavoid-figures.json"]
+    for name in names[:3]:
         _png_ok(tmp_path / "figs" / name)
     result = CliRunner().invoke(main, ["figures", "-o", str(tmp_path / "svg"), "--format", "svg"])
     assert result.exit_code == 0
@@ -167,11 +167,15 @@ def test_a_failed_report_leaves_nothing_and_a_foreign_folder_is_never_replaced(t
 
 
 def test_a_report_replaces_an_earlier_report(tmp_path: Path) -> None:
-    code, out, _ = _report(tmp_path, SAMPLES / "paper_profile.mcap", "--beta", "0")
+    code, out, _ = _report(tmp_path, SAMPLES / "paper_profile.mcap", "--beta", "0", "--frame", "3")
     assert code == 0
-    (out / "stale.png").write_bytes(b"x")
+    earlier = {p.name for p in out.glob("frame_*_3_*")}
+    assert earlier
+    (out / "stale.png").write_bytes(b"x")  # not pcavoid's: kept (tests/test_hostile_outputs.py)
     code, out, _ = _report(tmp_path, SAMPLES / "paper_profile.mcap", "--beta", "0")
-    assert code == 0 and not (out / "stale.png").exists() and (out / "index.html").exists()
+    assert code == 0 and (out / "index.html").exists()
+    assert not {p.name for p in out.glob("frame_*_3_*")}  # the earlier report's own files went
+    assert (out / "stale.png").read_bytes() == b"x"
 
 
 def test_commands_that_draw_nothing_do_not_import_matplotlib() -> None:

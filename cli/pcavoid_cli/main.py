@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,6 +19,7 @@ import click
 
 from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
+from pcavoid.signals import raise_on_signals, signal_of
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -35,7 +37,9 @@ EXIT_CODES: tuple[tuple[int, str], ...] = (
         EXIT_LOST,
         "done, but data was lost: unreadable messages, chunks or records, or a log a sweep skipped",
     ),
-    (130, "interrupted (Ctrl-C); no output file is left behind"),
+    (129, "hung up (SIGHUP); no partial output is left behind, an earlier output is kept"),
+    (130, "interrupted (Ctrl-C, SIGINT); no partial output is left behind, an earlier output is kept"),
+    (143, "terminated (SIGTERM); no partial output is left behind, an earlier output is kept"),
 )
 
 EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code:<3}  {text}" for code, text in EXIT_CODES)
@@ -52,7 +56,8 @@ def handle_errors(f: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         ctx = click.get_current_context()
         try:
-            return f(*args, **kwargs)
+            with raise_on_signals():  # SIGTERM and SIGHUP clean up as Ctrl-C does
+                return f(*args, **kwargs)
         except (TopicError, ConfigError) as err:
             if _debug(ctx):
                 raise
@@ -71,11 +76,15 @@ def handle_errors(f: F) -> F:
                 raise
             where = err.filename if err.filename is not None else "pcavoid"
             raise click.ClickException(f"{where}: {err.strerror or err}") from err
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             if _debug(ctx):
                 raise
-            click.echo("pcavoid: interrupted; no output file was written", err=True)
-            ctx.exit(130)
+            signum = signal_of(err)
+            click.echo(
+                f"pcavoid: interrupted ({signal.Signals(signum).name}); no partial output was left behind",
+                err=True,
+            )
+            ctx.exit(128 + signum)
 
     return wrapper  # type: ignore[return-value]
 
@@ -455,11 +464,10 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
 
     k = parse_kernel(kernel)
     Config(k, alpha, beta)  # validates alpha and beta
-    from pcavoid.output import atomic_files
+    from pcavoid.output import FIGURES_MARKER, atomic_folder
     from pcavoid.report.figures import paper_figures
 
-    output.mkdir(parents=True, exist_ok=True)
-    with atomic_files(output) as tmp:
+    with atomic_folder(output, FIGURES_MARKER, fmt, any_folder=True) as tmp:
         paths = paper_figures(tmp, k, alpha, beta, fmt=fmt, edge=Edge(edge))
     for p in paths:
         click.echo(str(output / p.name))
@@ -517,7 +525,7 @@ def report(
     configs, settings = build_run(**options)
     total, origin = probe(log, topics)
     when = [parse_time(t, origin) for t in times]
-    with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
+    with atomic_report_dir(output, fmt=fmt) as tmp, _progress(total, "replaying") as bar:
 
         def drawing(what: str) -> None:
             bar.label = f"drawing {what}"
@@ -659,7 +667,7 @@ def sweep(
         elif sys.stderr.isatty():
             click.echo(f"  {r.log}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
-    with atomic_report_dir(output, marker="pcavoid-sweep.json") as tmp:
+    with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
         results = run_sweep(
             paths,
             configs,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,7 +26,22 @@ def new_figure(size: tuple[float, float] = FIGSIZE) -> Figure:
 
 
 def save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, metadata={"Software": "pcavoid"} if path.suffix == ".png" else None)
+    """Write ``fig`` to ``path`` (an error while writing names it).
+
+    Text from a log in characters the font lacks (CJK, emoji) is drawn as boxes, without
+    matplotlib's warning per character on stderr.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"Glyph \d+ .*missing from", category=UserWarning)
+        warnings.filterwarnings(
+            "ignore", message=r"Matplotlib currently does not support", category=UserWarning
+        )
+        try:
+            fig.savefig(path, metadata={"Software": "pcavoid"} if path.suffix == ".png" else None)
+        except OSError as err:
+            if err.filename is not None:
+                raise
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from err  # a full disk
     return path
 
 
