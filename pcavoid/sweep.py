@@ -292,7 +292,9 @@ def sweep(
         return results
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
     try:
-        for r in pool.map(one, logs):
+        with deferred():  # the workers start here: a signal must not reach one before worker_init
+            ordered = pool.map(one, logs)
+        for r in ordered:
             if on_done:
                 on_done(r)
             results.append(r)
