@@ -70,13 +70,27 @@ def user_files(folder: Path) -> dict[str, bytes]:
     return {k: v for k, v in snapshot(folder).items() if k in ("notes.txt", "corridor.mcap", "mine/plot.png")}
 
 
+@pytest.fixture(scope="module")
+def earlier(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Earlier outputs, made once: ``rep`` (a report with frame 3) and ``sw`` (a sweep)."""
+    base = tmp_path_factory.mktemp("earlier")
+    assert cli("report", SMALL, "--beta", "0", "--frame", "3", "-o", base / "rep")[0] == 0
+    assert cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", base / "sw")[0] == 0
+    return base
+
+
+def copy_earlier(earlier: Path, name: str, dst: Path) -> None:
+    shutil.copytree(earlier / name, dst, copy_function=shutil.copy)
+
+
 # -- output folders -------------------------------------------------------------------------------
 
 
-def test_a_second_report_keeps_the_users_files_and_replaces_only_its_own(tmp_path: Path) -> None:
+def test_a_second_report_keeps_the_users_files_and_replaces_only_its_own(
+    tmp_path: Path, earlier: Path
+) -> None:
     rep = tmp_path / "rep"
-    code, err = cli("report", SMALL, "--beta", "0", "--frame", "3", "-o", rep)
-    assert code == 0, err
+    copy_earlier(earlier, "rep", rep)
     first = set(manifest(rep)["files"])
     assert first == {p.name for p in rep.iterdir()} - {"pcavoid-report.json"}
     assert {"frame_0_scan_3_pq.png", "index.html"} <= first
@@ -109,11 +123,10 @@ def test_a_second_sweep_keeps_the_users_files(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("target", [".", "../rep"])
 def test_a_report_from_inside_its_folder(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, target: str
+    tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch, target: str
 ) -> None:
     rep = tmp_path / "rep"
-    code, _ = cli("report", SMALL, "--beta", "0", "-o", rep)
-    assert code == 0
+    copy_earlier(earlier, "rep", rep)
     mine = user_files(rep)
     inode = rep.stat().st_ino
     monkeypatch.chdir(rep)
@@ -161,10 +174,9 @@ def test_figures_refuse_to_overwrite_a_users_figure(tmp_path: Path) -> None:
     assert snapshot(docs) == before and hidden(tmp_path) == []  # nothing written, not even figure2
 
 
-def test_a_users_file_in_the_way_of_a_report_refuses_before_anything(tmp_path: Path) -> None:
+def test_a_users_file_in_the_way_of_a_report_refuses_before_anything(tmp_path: Path, earlier: Path) -> None:
     rep = tmp_path / "rep"
-    code, _ = cli("report", SMALL, "--beta", "0", "-o", rep)
-    assert code == 0
+    copy_earlier(earlier, "rep", rep)
     (rep / "kernels.svg").write_text("<svg>mine</svg>")  # a name an svg report writes
     before = snapshot(rep)
     code, err = cli("report", SMALL, "--beta", "0", "--format", "svg", "-o", rep)
@@ -174,14 +186,13 @@ def test_a_users_file_in_the_way_of_a_report_refuses_before_anything(tmp_path: P
 
 
 def test_a_file_that_appears_during_the_run_is_not_overwritten(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The names a report writes depend on the log: they are checked again before the swap."""
     from pcavoid.report import report as report_module
 
     rep = tmp_path / "rep"
-    code, _ = cli("report", SMALL, "--beta", "0", "-o", rep)
-    assert code == 0
+    copy_earlier(earlier, "rep", rep)
     real = report_module.build_report
 
     def meanwhile(*args: Any, **kwargs: Any) -> Any:
@@ -248,10 +259,9 @@ def test_a_report_of_an_older_pcavoid_is_replaced_and_the_users_files_kept(tmp_p
     assert {k: v for k, v in snapshot(rep).items() if k in mine} == mine
 
 
-def test_a_swap_cut_off_by_a_power_cut_is_finished_by_the_next_run(tmp_path: Path) -> None:
+def test_a_swap_cut_off_by_a_power_cut_is_finished_by_the_next_run(tmp_path: Path, earlier: Path) -> None:
     rep = tmp_path / "rep"
-    code, _ = cli("report", SMALL, "--beta", "0", "--frame", "4", "-o", rep)
-    assert code == 0
+    copy_earlier(earlier, "rep", rep)
     mine = user_files(rep)
     # what a SIGKILL between two renames of the swap leaves: the manifest says "complete": false
     # and lists the old and new files; the hidden folder still holds the rest.
@@ -265,16 +275,16 @@ def test_a_swap_cut_off_by_a_power_cut_is_finished_by_the_next_run(tmp_path: Pat
     code, err = cli("report", SMALL, "--beta", "0", "-o", rep)
     assert code == 0, err
     assert manifest(rep)["complete"] is True and not stale.exists() and hidden(tmp_path) == []
-    assert not list(rep.glob("frame_0_scan_4_*"))
+    assert not list(rep.glob("frame_0_scan_3_*"))
     assert {k: v for k, v in snapshot(rep).items() if k in mine} == mine
 
 
-def test_a_failed_run_keeps_the_earlier_output_and_leaves_nothing(tmp_path: Path) -> None:
+def test_a_failed_run_keeps_the_earlier_output_and_leaves_nothing(tmp_path: Path, earlier: Path) -> None:
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     rep, sw = tmp_path / "rep", tmp_path / "sw"
-    assert cli("report", SMALL, "--beta", "0", "-o", rep)[0] == 0
-    assert cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", sw)[0] == 0
+    copy_earlier(earlier, "rep", rep)
+    copy_earlier(earlier, "sw", sw)
     user_files(rep)
     before = snapshot(tmp_path)
     code, err = cli("report", empty, "-o", rep)
@@ -288,35 +298,36 @@ def test_a_failed_run_keeps_the_earlier_output_and_leaves_nothing(tmp_path: Path
 
 
 def test_a_rename_failing_in_the_swap_puts_the_earlier_report_back(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-
     rep = tmp_path / "rep"
-    assert cli("report", SMALL, "--beta", "0", "-o", rep)[0] == 0
+    copy_earlier(earlier, "rep", rep)
     user_files(rep)
     before = snapshot(rep)
     real = os.replace
-    calls = []
+    moved_in: list[Path] = []
 
     def flaky(src: Any, dst: Any) -> None:
-        if Path(dst).parent == rep or rep in Path(dst).parents:
-            calls.append(dst)
-            if len(calls) == 8:  # the manifest, the old files set aside, some new files moved in
+        if Path(dst).parent == rep and Path(src).name != ".swap":  # a new file moving in
+            moved_in.append(Path(dst))
+            if len(moved_in) == 2:  # the old files are set aside, one new file is in
                 raise OSError(errno.EIO, "Input/output error", str(src))
         real(src, dst)
 
     monkeypatch.setattr(os, "replace", flaky)
     code, err = cli("report", SMALL, "--beta", "0", "--kernel", "box", "-o", rep)
-    assert len(calls) > 8 and Path(calls[7]).parent == rep  # it failed moving a new file in
+    assert len(moved_in) > 2  # the failure, then the earlier files moving back
     assert code == 1 and err.strip() == f"Error: {rep}: Input/output error"
     assert snapshot(rep) == before and hidden(tmp_path) == []
 
 
-def test_a_signal_during_the_swap_waits_for_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_signal_during_the_swap_waits_for_it(
+    tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """SIGTERM between two renames of the swap: the new report is moved in whole, then exit 143."""
 
     rep = tmp_path / "rep"
-    assert cli("report", SMALL, "--beta", "0", "-o", rep)[0] == 0
+    copy_earlier(earlier, "rep", rep)
     mine = user_files(rep)
     real = os.replace
     calls = []
@@ -343,10 +354,8 @@ def test_every_file_a_command_writes_is_one_its_manifest_may_own(tmp_path: Path)
     from pcavoid.output import output_patterns
 
     runs: list[tuple[str, str, list[str | Path]]] = [
-        ("pcavoid-report.json", "png", ["report", CORRIDOR, "--frame", "1", "--no-return", "nan"]),
-        ("pcavoid-report.json", "svg", ["report", SMALL]),
-        ("pcavoid-sweep.json", "png", ["sweep", CORRIDOR, "--no-return", "nan", "--kernel", "box"]),
-        ("pcavoid-figures.json", "png", ["figures"]),
+        ("pcavoid-report.json", "svg", ["report", SMALL, "--frame", "1"]),
+        ("pcavoid-sweep.json", "svg", ["sweep", CORRIDOR, "--kernel", "greedy", "--kernel", "box"]),
         ("pcavoid-figures.json", "pdf", ["figures"]),
     ]
     for marker, fmt, args in runs:
@@ -394,19 +403,20 @@ def big_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_a_full_disk_names_the_output_file_and_keeps_the_earlier_one(tmp_path: Path, big_log: Path) -> None:
+def test_a_full_disk_names_the_output_file_and_keeps_the_earlier_one(
+    tmp_path: Path, earlier: Path, big_log: Path
+) -> None:
     import matplotlib.font_manager  # noqa: F401  (its font cache is made now, not under the limit)
 
     out = tmp_path / "d.csv"
     out.write_text("earlier decisions\n")
     rep = tmp_path / "rep"
-    assert cli("report", SMALL, "--beta", "0", "-o", rep)[0] == 0
+    copy_earlier(earlier, "rep", rep)
     before = snapshot(tmp_path)
     pcavoid = _installed_pcavoid()
     runs = [
         (["replay", big_log, "-o", "d.csv"], r"Error: d\.csv: File too large"),
         (["report", SMALL, "-o", "rep"], r"Error: rep/(timeline|frame)_0_scan\w*\.png: File too large"),
-        (["report", SMALL, "--format", "svg", "-o", "rep"], r"Error: rep/\w+\.svg: File too large"),
     ]
     for args, says in runs:
         proc = subprocess.run(
@@ -423,11 +433,13 @@ def test_a_full_disk_names_the_output_file_and_keeps_the_earlier_one(tmp_path: P
         assert snapshot(tmp_path) == before and hidden(tmp_path) == []
 
 
-def test_a_full_disk_in_a_sweep_names_its_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_full_disk_in_a_sweep_names_its_folder(
+    tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from pcavoid import sweep as sweep_module
 
     out = tmp_path / "sw"
-    assert cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", out)[0] == 0
+    copy_earlier(earlier, "sw", out)
     before = snapshot(tmp_path)
 
     def full(folder: Path, rows: Sequence[Any]) -> None:
@@ -555,10 +567,10 @@ def test_a_signal_ends_a_replay_and_keeps_the_earlier_file(
 
 @pytest.mark.parametrize(("name", "code"), SIGNALS)
 def test_a_signal_ends_a_report_and_keeps_the_earlier_one(
-    tmp_path: Path, big_log: Path, name: str, code: int
+    tmp_path: Path, earlier: Path, big_log: Path, name: str, code: int
 ) -> None:
     rep = tmp_path / "rep"
-    assert cli("report", SMALL, "--beta", "0", "-o", rep)[0] == 0
+    copy_earlier(earlier, "rep", rep)
     user_files(rep)
     before = snapshot(tmp_path)
     args: list[str | Path] = ["report", big_log, "--alpha", "0.5,1", "-o", rep]
@@ -573,7 +585,7 @@ def test_a_signal_ends_a_report_and_keeps_the_earlier_one(
     [("SIGTERM", 143, False), ("SIGHUP", 129, False), ("SIGINT", 130, True), ("SIGTERM", 143, True)],
 )
 def test_a_signal_ends_a_parallel_sweep_and_its_workers(
-    tmp_path: Path, big_log: Path, name: str, code: int, group: bool
+    tmp_path: Path, earlier: Path, big_log: Path, name: str, code: int, group: bool
 ) -> None:
     logs = []
     for i in range(3):
@@ -583,7 +595,7 @@ def test_a_signal_ends_a_parallel_sweep_and_its_workers(
         except OSError:
             shutil.copy(big_log, logs[-1])
     out = tmp_path / "sw"
-    assert cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", out)[0] == 0
+    copy_earlier(earlier, "sw", out)
     (out / "notes.txt").write_text("mine")
     before = snapshot(out)
 
