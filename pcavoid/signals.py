@@ -15,7 +15,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 from types import FrameType
-from typing import Any, Final
+from typing import Any, Final, TypeAlias
 
 #: The signals a run ends on, cleaning up; the exit code is 128 + the signal number.
 SIGNALS: Final = tuple(
@@ -48,7 +48,7 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-_Handler = Callable[[int, FrameType | None], Any] | int | None
+_Handler: TypeAlias = "Callable[[int, FrameType | None], Any] | int | None"
 
 
 @contextlib.contextmanager

@@ -481,7 +481,8 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
     "--output",
     type=click.Path(path_type=Path, file_okay=False),
     required=True,
-    help="Report folder (index.html and figures); replaced only when the report is complete.",
+    help="Report folder (index.html and figures); its earlier report is replaced only when the new one "
+    "is complete, other files there are kept.",
 )
 @click.option(
     "--frame", "frames", type=int, multiple=True, help="Also show this frame (repeatable; per topic, from 0)."
