@@ -5,7 +5,8 @@ Python turns SIGINT into :class:`KeyboardInterrupt`, which unwinds the stack and
 :mod:`pcavoid.output` remove their temporary files there). SIGTERM and SIGHUP kill the process
 at once by default, leaving those files behind. :func:`raise_on_signals` makes all three raise
 :class:`Interrupted` instead; :func:`deferred` holds them back during the few renames that must
-not be cut in half; :func:`worker_init` leaves them to the parent in sweep worker processes.
+not be cut in half; :func:`starting_workers` and :func:`worker_init` leave them to the parent
+in sweep worker processes.
 """
 
 from __future__ import annotations
@@ -108,6 +109,26 @@ def deferred() -> Iterator[None]:
             signal.raise_signal(pending[0])
 
 
+@contextlib.contextmanager
+def starting_workers() -> Iterator[None]:
+    """Around the start of worker processes: signals wait until the workers can take them.
+
+    The signals are blocked (a worker inherits the mask and unblocks it in
+    :func:`worker_init`, so a SIGTERM that arrives while it starts ends it then, and is not
+    lost to a handler copied from the parent) and held back in the parent (:func:`deferred`).
+    """
+    if not _in_main_thread() or not hasattr(signal, "pthread_sigmask"):
+        with deferred():
+            yield
+        return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    try:
+        with deferred():
+            yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
 def worker_init() -> None:
     """For a worker process: the parent alone handles SIGINT and SIGHUP, SIGTERM ends it at once.
 
@@ -116,3 +137,5 @@ def worker_init() -> None:
     """
     for s in SIGNALS:
         signal.signal(s, signal.SIG_DFL if s == signal.SIGTERM else signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)  # blocked by starting_workers

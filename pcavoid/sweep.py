@@ -37,7 +37,7 @@ from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.replay import log_mounts, make_framer, resolve_window
-from pcavoid.signals import deferred, worker_init
+from pcavoid.signals import deferred, starting_workers, worker_init
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -292,7 +292,7 @@ def sweep(
         return results
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
     try:
-        with deferred():  # the workers start here: a signal must not reach one before worker_init
+        with starting_workers():  # the workers start here: signals wait for worker_init
             ordered = pool.map(one, logs)
         for r in ordered:
             if on_done:
@@ -314,15 +314,21 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
         terminate()
         return
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         with contextlib.suppress(Exception):
             proc.terminate()
+    end = time.monotonic() + 2
     for proc in processes:
-        proc.join(timeout=5)
+        proc.join(timeout=max(0.0, end - time.monotonic()))
         if proc.is_alive():
-            proc.kill()
-            proc.join(timeout=5)
+            proc.kill()  # SIGTERM ends a worker at once; this is the last resort
+            proc.join(timeout=2)
+    if manager is not None:
+        # It sees the workers gone and closes its pipes; waiting for it here keeps Python's
+        # exit from writing to a pipe it is closing (a traceback on stderr, in Python 3.11).
+        manager.join(timeout=2)
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:
