@@ -121,6 +121,52 @@ def _float_list(
     return convert
 
 
+def _widths(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    return _float_list("sector width", MIN_SECTOR_WIDTH_DEG)(ctx, param, value)
+
+
+def _fov(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    if not MIN_SECTOR_WIDTH_DEG <= value <= 360:  # NaN too
+        raise click.BadParameter(
+            f"{value:g}: the field of view must be from {MIN_SECTOR_WIDTH_DEG:g} (the narrowest sector) "
+            "to 360 degrees"
+        )
+    return value
+
+
+def _distance(what: str, *, zero: bool) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``); None (not given) passes."""
+
+    def check(_ctx: click.Context, _param: click.Parameter, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+            raise click.BadParameter(
+                f"{value:g}: {what} must be a finite number of metres {'>=' if zero else '>'} 0"
+            )
+        return value
+
+    return check
+
+
+def _height(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    if math.isnan(value):
+        raise click.BadParameter("nan: a height must be a number of metres (or -inf/inf for no limit)")
+    return value
+
+
+def _z_band(z_min: float, z_max: float) -> tuple[float, float]:
+    """The PointCloud2 height band; a reversed one keeps no point and is refused (equal bounds
+    keep the points at exactly that height: the band is closed)."""
+    if z_min > z_max:
+        raise click.UsageError(
+            f"--z-min {z_min:g} is above --z-max {z_max:g}: the height band would keep no point"
+        )
+    return z_min, z_max
+
+
 def replay_options(f: F) -> F:
     """The options shared by every command that replays a log (replay, and later report, sweep)."""
     decorators = [
@@ -152,7 +198,7 @@ def replay_options(f: F) -> F:
             "widths",
             default="5",
             show_default=True,
-            callback=_float_list("sector width"),
+            callback=_widths,
             help="Sector width in degrees (comma list); must divide the field of view.",
         ),
         click.option(
@@ -160,12 +206,14 @@ def replay_options(f: F) -> F:
             type=float,
             default=180.0,
             show_default=True,
-            help="Field of view about the heading, degrees.",
+            callback=_fov,
+            help="Field of view about the heading, degrees (at most 360).",
         ),
         click.option(
             "--horizon",
             type=float,
             default=None,
+            callback=_distance("the horizon", zero=False),
             help="Cap on sector ranges, metres [default: each scan's range_max].",
         ),
         click.option(
@@ -201,6 +249,7 @@ def replay_options(f: F) -> F:
             type=float,
             default=0.0,
             show_default=True,
+            callback=_distance("the safety distance", zero=True),
             help="A chosen sector closer than this (m) is blocked.",
         ),
         click.option(
@@ -228,10 +277,18 @@ def replay_options(f: F) -> F:
             help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
         ),
         click.option(
-            "--z-min", type=float, default=-math.inf, help="PointCloud2: lowest point height kept, m [all]."
+            "--z-min",
+            type=float,
+            default=-math.inf,
+            callback=_height,
+            help="PointCloud2: lowest point height kept, m [all].",
         ),
         click.option(
-            "--z-max", type=float, default=math.inf, help="PointCloud2: highest point height kept, m [all]."
+            "--z-max",
+            type=float,
+            default=math.inf,
+            callback=_height,
+            help="PointCloud2: highest point height kept, m [all].",
         ),
         click.option(
             "--strict",
@@ -358,6 +415,7 @@ def replay(
     from pcavoid.replay import replay as run_replay
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     mounts = _mounts(layout)
     to_stdout = output is not None and str(output) == "-"
     if output is not None and not to_stdout:
@@ -371,7 +429,7 @@ def replay(
         "strict": strict,
         "mounts": mounts,
         "base_frame": base_frame,
-        "z_band": (z_min, z_max),
+        "z_band": z_band,
     }
     if output is None:
         outcome = run_replay(log, configs, settings, **common)
@@ -476,7 +534,11 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
     help="Report folder (index.html and figures); replaced only when the report is complete.",
 )
 @click.option(
-    "--frame", "frames", type=int, multiple=True, help="Also show this frame (repeatable; per topic, from 0)."
+    "--frame",
+    "frames",
+    type=click.IntRange(min=0),
+    multiple=True,
+    help="Also show this frame (repeatable; per topic, from 0).",
 )
 @click.option(
     "--time",
@@ -515,6 +577,7 @@ def report(
     from pcavoid.timespec import parse_time
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     total, origin = probe(log, topics)
     when = [parse_time(t, origin) for t in times]
     with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
@@ -537,7 +600,7 @@ def report(
             strict=strict,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -564,7 +627,11 @@ _GRID_OPTION = {  # grid-file key -> (option name in build_run, converter)
 @replay_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
 @click.option(
-    "--robot-width", type=float, default=None, help="Corridor width for the clearance metrics, m [0.5]."
+    "--robot-width",
+    type=float,
+    default=None,
+    callback=_distance("the robot width", zero=False),
+    help="Corridor width for the clearance metrics, m [0.5].",
 )
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
 @click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
@@ -648,6 +715,7 @@ def sweep(
     if metric not in METRICS:
         raise click.UsageError(f"--rank-by {metric!r} is not a metric; metrics: {', '.join(METRICS)}")
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     paths = find_logs(logs)
     if not paths:
         raise click.UsageError("no logs found in " + ", ".join(logs))
@@ -672,7 +740,7 @@ def sweep(
             on_done=done,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]

@@ -32,6 +32,11 @@ BOUNDARY_TOLERANCE: Final = 1e-5
 #: More sectors than this is a typo, not a configuration (the kernel matrix is n x n).
 MAX_SECTORS: Final = 3600
 
+#: Narrower sectors than this (degrees; 1.7e-4 rad, 17 times :data:`BOUNDARY_TOLERANCE`) are
+#: refused: beams within the tolerance of a boundary would fill a good part of each sector.
+#: A field of view holds at least one sector, so it is at least this wide too.
+MIN_SECTOR_WIDTH_DEG: Final = 0.01
+
 
 class Reduction(str, Enum):
     """How the valid beams of one sector become its range R_i."""
@@ -76,8 +81,11 @@ class SectorGrid:
     def __post_init__(self) -> None:
         if not (0 < self.fov <= 2 * math.pi + 1e-9):
             raise ConfigError(f"field of view must be in (0, 360] degrees, got {math.degrees(self.fov):g}")
-        if self.width <= 0:
-            raise ConfigError(f"sector width must be positive, got {math.degrees(self.width):g} degrees")
+        if not self.width >= math.radians(MIN_SECTOR_WIDTH_DEG):  # NaN too
+            raise ConfigError(
+                f"sector width must be at least {MIN_SECTOR_WIDTH_DEG:g} degrees, "
+                f"got {math.degrees(self.width):g} degrees"
+            )
         ratio = self.fov / self.width
         n = round(ratio)
         if n > MAX_SECTORS:

@@ -13,9 +13,11 @@ which then decides the heading. See :func:`pcavoid.core.decision.decide` for the
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,8 +53,33 @@ def kernel_matrix(
         d = np.minimum(d, n - d)
     m = kernel(d)
     if edge is Edge.RENORMALIZE:
+        m = unit_scaled(m)  # the column sums of huge weights (triangular:l=1e308) must not overflow
         m = m / m.sum(axis=0, keepdims=True)
     return m
+
+
+#: Weights whose largest lies outside ``[2^-SAFE_EXPONENT, 2^SAFE_EXPONENT]`` are rescaled.
+SAFE_EXPONENT: Final = 64
+
+
+def unit_scaled(m: FloatArray) -> FloatArray:
+    """``m`` times the power of two that brings its largest value into ``[1, 2)``, when that
+    value lies outside ``[2^-64, 2^64]``; otherwise ``m`` itself.
+
+    Q is normalised (and argmax Q is unchanged by any positive factor), so the scale of a
+    kernel's weights means nothing; but ``triangular:l=1e308`` has weights near 1e308, whose
+    sums overflow to inf and make every frame blocked. A power of two is exact in binary, and
+    every kernel of the registry, whose largest weight ``G(0)`` is 1 (``l + 1`` for
+    ``triangular``), is left bit for bit as it is.
+    """
+    top = float(np.max(m)) if m.size else 0.0
+    if not (math.isfinite(top) and top > 0):
+        return m
+    exponent = math.frexp(top)[1] - 1  # top = f * 2^exponent, 1 <= f < 2
+    if abs(exponent) <= SAFE_EXPONENT:
+        return m
+    scaled: FloatArray = np.ldexp(m, -exponent)
+    return scaled
 
 
 @dataclass(frozen=True)
@@ -60,7 +87,8 @@ class KernelBank:
     """K kernels ready to smooth P of ``n`` sectors.
 
     Attributes:
-        half: the left ``h = ceil(n / 2)`` columns of each kernel's matrix ``M``, shape (K, n, h);
+        half: the left ``h = ceil(n / 2)`` columns of each kernel's matrix ``M``, shape (K, n, h),
+            rescaled by a power of two when its weights are huge or tiny (:func:`unit_scaled`);
             the right half of Q comes from the mirrored P (see the module docstring).
         edge: edge mode.
     """
@@ -79,7 +107,8 @@ class KernelBank:
         """Q of every kernel for P of shape (..., n): shape (K, ..., n).
 
         ``normalize`` divides each row of Q by its sum (all zero stays zero); skipping it does
-        not move argmax Q (for callers that need only the decision).
+        not move argmax Q (for callers that need only the decision), and gives ``P @ M`` up to
+        the power of two of :func:`unit_scaled`.
         """
         p = np.asarray(p, dtype=np.float64)
         n, k = self.n, len(self)
@@ -113,8 +142,15 @@ def kernel_bank(
         raise ConfigError("no kernel to smooth with")
     edge = Edge(edge)
     h = (n + 1) // 2
-    half = np.stack([kernel_matrix(k, n, edge, full_circle=full_circle)[:, :h] for k in kernels])
-    return KernelBank(np.ascontiguousarray(half), edge)
+    halves = []
+    for k in kernels:
+        m = kernel_matrix(k, n, edge, full_circle=full_circle)
+        if not np.isfinite(m).all():  # Kernel() checks G(0..64); a registered fn may go wrong beyond
+            d = int(np.flatnonzero(~np.isfinite(m[0]))[0]) if not np.isfinite(m[0]).all() else -1
+            where = f" at sector distance {d}" if d >= 0 else ""
+            raise ConfigError(f"kernel {k.label!r}: its weights are not finite{where} ({n} sectors)")
+        halves.append(unit_scaled(m)[:, :h])
+    return KernelBank(np.ascontiguousarray(np.stack(halves)), edge)
 
 
 def smooth(
