@@ -17,6 +17,7 @@ from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
 from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
 from pcavoid.render import table
 from pcavoid.replay import log_mounts
+from pcavoid.text import printable
 from pcavoid.timespec import format_time
 
 
@@ -63,7 +64,9 @@ def describe(
         if rings:
             sources.append(_ring_source(reader, rings, mounts, tf, layout))
         found = [*reader.problems.counts.items(), *reader.problems.notes.items()]
-        warnings = [f"{n} {kind}" if n > 1 else kind for kind, n in found]
+        # ``LOG: ...``, as replay's warnings (ReplayOutcome.warnings) are
+        log = Path(path)
+        warnings = [f"{log}: {n} {kind}" if n > 1 else f"{log}: {kind}" for kind, n in found]
         lost = bool(reader.problems.counts)
         return LogInfo(
             Path(path),
@@ -154,7 +157,8 @@ def _pct(x: float) -> str:
 
 
 def render_info(info: LogInfo) -> str:
-    lines = [f"path:    {info.path}", f"format:  {info.format}"]
+    """The report as text for a terminal; every name from the log is :func:`printable`."""
+    lines = [f"path:    {printable(info.path)}", f"format:  {printable(info.format)}"]
     firsts = [s.first_ns for s in info.scans if s.first_ns is not None]
     lasts = [s.last_ns for s in info.scans if s.last_ns is not None]
     if firsts and lasts:

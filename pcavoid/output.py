@@ -21,6 +21,7 @@ from pcavoid.core.engine import BatchResult, Config
 from pcavoid.core.kernels import format_number
 from pcavoid.core.records import ConeBatch, ScanBatch
 from pcavoid.errors import ConfigError
+from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 COLUMNS: Final = (
     "time_ns",
@@ -147,9 +148,13 @@ def _umask() -> int:
 
 
 def _csv_quote(value: str) -> str:
+    """A text cell: quoted as CSV needs, and with a formula start neutralised
+    (:func:`pcavoid.text.spreadsheet_safe`: a topic named ``=HYPERLINK(...)`` stays text)."""
     buf = io.StringIO()
-    csv.writer(buf, lineterminator="").writerow([value])
-    return buf.getvalue()
+    # the csv module quotes a field holding a character of the line terminator: with "\r\n"
+    # a topic named with a newline or a carriage return is quoted (it cannot forge a row)
+    csv.writer(buf, lineterminator="\r\n").writerow([spreadsheet_safe(value)])
+    return buf.getvalue()[:-2]
 
 
 class DecisionWriter:
@@ -281,7 +286,7 @@ class DecisionWriter:
                     "status": "blocked" if result.blocked[c, f] else "ok",
                 }
                 lines.append(json.dumps(row, ensure_ascii=False) + "\n")
-        self.stream.write("".join(lines))
+        self.stream.write(json_lines_safe("".join(lines)))
         self.rows += len(lines)
 
 

@@ -1,4 +1,8 @@
-"""Plain-text tables for the terminal (no colour codes: output is often piped or logged)."""
+"""Plain-text tables for the terminal (no colour codes: output is often piped or logged).
+
+Every cell and header is :func:`pcavoid.text.printable`: a topic named with an escape sequence
+or a newline prints as one inert line.
+"""
 
 from __future__ import annotations
 
@@ -8,11 +12,14 @@ from collections.abc import Sequence
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import format_number
 from pcavoid.replay import ReplayOutcome
+from pcavoid.text import printable
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
     """A space-aligned table; ``right`` marks columns aligned right (numbers)."""
     right = list(right) if right is not None else [False] * len(headers)
+    headers = [printable(h) for h in headers]
+    rows = [[printable(c) for c in r] for r in rows]
     widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headers)]
 
     def line(cells: Sequence[str]) -> str:
@@ -71,8 +78,8 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
     for topic in outcome.topics:
         headers, rows = summary_rows(outcome, topic, configs)
         head = (
-            f"{outcome.path}  topic {topic}  fov {settings.fov_deg:g} deg  edge {settings.edge.value}  "
-            f"unknown sectors {unknown}"
+            f"{printable(outcome.path)}  topic {printable(topic)}  fov {settings.fov_deg:g} deg  "
+            f"edge {settings.edge.value}  unknown sectors {unknown}"
         )
         if not rows:
             blocks.append(f"{head}\n(no frames in the window)")

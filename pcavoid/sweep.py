@@ -36,6 +36,7 @@ from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.replay import log_mounts, make_framer, resolve_window
+from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -381,7 +382,7 @@ def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]
     with jsonl_path.open("w", encoding="utf-8") as f:
         for row in rows:
             clean = {c: _json_value(row[c]) for c in columns}
-            f.write(json.dumps(clean, ensure_ascii=False) + "\n")
+            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
     return [csv_path, jsonl_path]
 
 
@@ -390,8 +391,12 @@ def _json_value(value: object) -> object:
 
 
 def _cell(value: object) -> object:
+    """A CSV cell: numbers as numbers; text (log, topic, kernel) with a formula start neutralised
+    (:func:`pcavoid.text.spreadsheet_safe`); the JSON Lines file keeps every text as it is."""
     if isinstance(value, float):
         if math.isnan(value):
             return ""
         return f"{value:.6g}"
+    if isinstance(value, str):
+        return spreadsheet_safe(value)
     return "" if value is None else value

@@ -18,6 +18,7 @@ import click
 
 from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
+from pcavoid.text import printable
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -46,6 +47,7 @@ def handle_errors(f: F) -> F:
 
     Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
     exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
+    Messages carry names from the log and the file system: they are printed :func:`printable`.
     """
 
     @functools.wraps(f)
@@ -56,11 +58,11 @@ def handle_errors(f: F) -> F:
         except (TopicError, ConfigError) as err:
             if _debug(ctx):
                 raise
-            raise click.UsageError(str(err), ctx) from err
+            raise click.UsageError(printable(err), ctx) from err
         except PcavoidError as err:
             if _debug(ctx):
                 raise
-            raise click.ClickException(str(err)) from err
+            raise click.ClickException(printable(err)) from err
         except BrokenPipeError:
             # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
             devnull = os.open(os.devnull, os.O_WRONLY)
@@ -70,7 +72,7 @@ def handle_errors(f: F) -> F:
             if _debug(ctx):
                 raise
             where = err.filename if err.filename is not None else "pcavoid"
-            raise click.ClickException(f"{where}: {err.strerror or err}") from err
+            raise click.ClickException(printable(f"{where}: {err.strerror or err}")) from err
         except KeyboardInterrupt:
             if _debug(ctx):
                 raise
@@ -376,7 +378,7 @@ def info(log: Path, layout: Path | None, base_frame: str) -> None:
     report = describe(log, _mounts(layout), base_frame)
     click.echo(render_info(report))
     for line in report.warnings:
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if report.lost:
         sys.exit(EXIT_LOST)
 
@@ -454,11 +456,18 @@ def _finish(outcome: Any) -> None:
     """After a replay: the note on invalid readings, a warning per loss; exit 3 if the log lost data."""
     note = outcome.readings_note()
     if note:
-        click.echo(f"note: {note}", err=True)
+        _say("note", note)
     for line in outcome.warnings():
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if outcome.lost:
         sys.exit(EXIT_LOST)
+
+
+def _say(kind: str, text: str) -> None:
+    """One ``warning:`` or ``note:`` line on stderr. The text names topics, frames and files
+    from the log: :func:`printable` keeps it one inert line (no escape sequence, no newline that
+    could forge a line of its own)."""
+    click.echo(f"{kind}: {printable(text)}", err=True)
 
 
 def _mounts(layout: Path | None) -> Any:
@@ -583,7 +592,7 @@ def report(
     with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
 
         def drawing(what: str) -> None:
-            bar.label = f"drawing {what}"
+            bar.label = printable(f"drawing {what}")
             bar.render_progress()
 
         result = build_report(
@@ -723,9 +732,9 @@ def sweep(
 
     def done(r: Any) -> None:
         if r.error:
-            click.echo(f"warning: {r.error}; skipped", err=True)
+            _say("warning", f"{r.error}; skipped")
         elif sys.stderr.isatty():
-            click.echo(f"  {r.log}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
+            click.echo(f"  {printable(r.log)}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
     with atomic_report_dir(output, marker="pcavoid-sweep.json") as tmp:
         results = run_sweep(
@@ -819,7 +828,7 @@ def sweep(
         for kind, n in r.problems.items()
     ]
     for line in problems:
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if failed or problems:
         sys.exit(EXIT_LOST)
 

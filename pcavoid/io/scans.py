@@ -11,6 +11,7 @@ from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields
 from pcavoid.io.sonar import RANGE_TYPES
 from pcavoid.io.sources import Channel, LogReader, TopicInfo
+from pcavoid.text import listing
 
 
 def scan_topics(reader: LogReader) -> list[TopicInfo]:
@@ -26,7 +27,7 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
     LaserScan; :class:`LogError` when the log has no scan topic at all.
     """
     scans = scan_topics(reader)
-    names = ", ".join(t.name for t in scans) or "none"
+    names = listing([t.name for t in scans]) or "none"  # at most 10: a log may hold thousands
     if requested:
         by_name = {t.name: t for t in reader.topics}
         chosen = []
@@ -44,7 +45,7 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
     if not scans and len(clouds) == 1:
         return clouds  # a PointCloud2 topic, when it is the only candidate
     if not scans:
-        kinds = ", ".join(f"{t.name} ({t.msgtype})" for t in reader.topics[:8]) or "no topics at all"
+        kinds = listing([f"{t.name} ({t.msgtype})" for t in reader.topics], limit=8) or "no topics at all"
         raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds})")
     if len(scans) > 1:
         raise TopicError(
