@@ -20,6 +20,7 @@ import click
 from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
 from pcavoid.signals import raise_on_signals, signal_of
+from pcavoid.text import printable
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -50,6 +51,7 @@ def handle_errors(f: F) -> F:
 
     Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
     exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
+    Messages carry names from the log and the file system: they are printed :func:`printable`.
     """
 
     @functools.wraps(f)
@@ -61,11 +63,11 @@ def handle_errors(f: F) -> F:
         except (TopicError, ConfigError) as err:
             if _debug(ctx):
                 raise
-            raise click.UsageError(str(err), ctx) from err
+            raise click.UsageError(printable(err), ctx) from err
         except PcavoidError as err:
             if _debug(ctx):
                 raise
-            raise click.ClickException(str(err)) from err
+            raise click.ClickException(printable(err)) from err
         except BrokenPipeError:
             # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
             devnull = os.open(os.devnull, os.O_WRONLY)
@@ -75,7 +77,7 @@ def handle_errors(f: F) -> F:
             if _debug(ctx):
                 raise
             where = err.filename if err.filename is not None else "pcavoid"
-            raise click.ClickException(f"{where}: {err.strerror or err}") from err
+            raise click.ClickException(printable(f"{where}: {err.strerror or err}")) from err
         except KeyboardInterrupt as err:
             if _debug(ctx):
                 raise
@@ -130,6 +132,52 @@ def _float_list(
     return convert
 
 
+def _widths(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    return _float_list("sector width", MIN_SECTOR_WIDTH_DEG)(ctx, param, value)
+
+
+def _fov(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    if not MIN_SECTOR_WIDTH_DEG <= value <= 360:  # NaN too
+        raise click.BadParameter(
+            f"{value:g}: the field of view must be from {MIN_SECTOR_WIDTH_DEG:g} (the narrowest sector) "
+            "to 360 degrees"
+        )
+    return value
+
+
+def _distance(what: str, *, zero: bool) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``); None (not given) passes."""
+
+    def check(_ctx: click.Context, _param: click.Parameter, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+            raise click.BadParameter(
+                f"{value:g}: {what} must be a finite number of metres {'>=' if zero else '>'} 0"
+            )
+        return value
+
+    return check
+
+
+def _height(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    if math.isnan(value):
+        raise click.BadParameter("nan: a height must be a number of metres (or -inf/inf for no limit)")
+    return value
+
+
+def _z_band(z_min: float, z_max: float) -> tuple[float, float]:
+    """The PointCloud2 height band; a reversed one keeps no point and is refused (equal bounds
+    keep the points at exactly that height: the band is closed)."""
+    if z_min > z_max:
+        raise click.UsageError(
+            f"--z-min {z_min:g} is above --z-max {z_max:g}: the height band would keep no point"
+        )
+    return z_min, z_max
+
+
 def replay_options(f: F) -> F:
     """The options shared by every command that replays a log (replay, and later report, sweep)."""
     decorators = [
@@ -161,7 +209,7 @@ def replay_options(f: F) -> F:
             "widths",
             default="5",
             show_default=True,
-            callback=_float_list("sector width"),
+            callback=_widths,
             help="Sector width in degrees (comma list); must divide the field of view.",
         ),
         click.option(
@@ -169,12 +217,14 @@ def replay_options(f: F) -> F:
             type=float,
             default=180.0,
             show_default=True,
-            help="Field of view about the heading, degrees.",
+            callback=_fov,
+            help="Field of view about the heading, degrees (at most 360).",
         ),
         click.option(
             "--horizon",
             type=float,
             default=None,
+            callback=_distance("the horizon", zero=False),
             help="Cap on sector ranges, metres [default: each scan's range_max].",
         ),
         click.option(
@@ -210,6 +260,7 @@ def replay_options(f: F) -> F:
             type=float,
             default=0.0,
             show_default=True,
+            callback=_distance("the safety distance", zero=True),
             help="A chosen sector closer than this (m) is blocked.",
         ),
         click.option(
@@ -237,10 +288,18 @@ def replay_options(f: F) -> F:
             help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
         ),
         click.option(
-            "--z-min", type=float, default=-math.inf, help="PointCloud2: lowest point height kept, m [all]."
+            "--z-min",
+            type=float,
+            default=-math.inf,
+            callback=_height,
+            help="PointCloud2: lowest point height kept, m [all].",
         ),
         click.option(
-            "--z-max", type=float, default=math.inf, help="PointCloud2: highest point height kept, m [all]."
+            "--z-max",
+            type=float,
+            default=math.inf,
+            callback=_height,
+            help="PointCloud2: highest point height kept, m [all].",
         ),
         click.option(
             "--strict",
@@ -328,7 +387,7 @@ def info(log: Path, layout: Path | None, base_frame: str) -> None:
     report = describe(log, _mounts(layout), base_frame)
     click.echo(render_info(report))
     for line in report.warnings:
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if report.lost:
         sys.exit(EXIT_LOST)
 
@@ -367,6 +426,7 @@ def replay(
     from pcavoid.replay import replay as run_replay
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     mounts = _mounts(layout)
     to_stdout = output is not None and str(output) == "-"
     if output is not None and not to_stdout:
@@ -380,7 +440,7 @@ def replay(
         "strict": strict,
         "mounts": mounts,
         "base_frame": base_frame,
-        "z_band": (z_min, z_max),
+        "z_band": z_band,
     }
     if output is None:
         outcome = run_replay(log, configs, settings, **common)
@@ -405,11 +465,18 @@ def _finish(outcome: Any) -> None:
     """After a replay: the note on invalid readings, a warning per loss; exit 3 if the log lost data."""
     note = outcome.readings_note()
     if note:
-        click.echo(f"note: {note}", err=True)
+        _say("note", note)
     for line in outcome.warnings():
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if outcome.lost:
         sys.exit(EXIT_LOST)
+
+
+def _say(kind: str, text: str) -> None:
+    """One ``warning:`` or ``note:`` line on stderr. The text names topics, frames and files
+    from the log: :func:`printable` keeps it one inert line (no escape sequence, no newline that
+    could forge a line of its own)."""
+    click.echo(f"{kind}: {printable(text)}", err=True)
 
 
 def _mounts(layout: Path | None) -> Any:
@@ -485,7 +552,11 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
     "is complete, other files there are kept.",
 )
 @click.option(
-    "--frame", "frames", type=int, multiple=True, help="Also show this frame (repeatable; per topic, from 0)."
+    "--frame",
+    "frames",
+    type=click.IntRange(min=0),
+    multiple=True,
+    help="Also show this frame (repeatable; per topic, from 0).",
 )
 @click.option(
     "--time",
@@ -524,12 +595,13 @@ def report(
     from pcavoid.timespec import parse_time
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     total, origin = probe(log, topics)
     when = [parse_time(t, origin) for t in times]
     with atomic_report_dir(output, fmt=fmt) as tmp, _progress(total, "replaying") as bar:
 
         def drawing(what: str) -> None:
-            bar.label = f"drawing {what}"
+            bar.label = printable(f"drawing {what}")
             bar.render_progress()
 
         result = build_report(
@@ -546,7 +618,7 @@ def report(
             strict=strict,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
         )
@@ -573,7 +645,11 @@ _GRID_OPTION = {  # grid-file key -> (option name in build_run, converter)
 @replay_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
 @click.option(
-    "--robot-width", type=float, default=None, help="Corridor width for the clearance metrics, m [0.5]."
+    "--robot-width",
+    type=float,
+    default=None,
+    callback=_distance("the robot width", zero=False),
+    help="Corridor width for the clearance metrics, m [0.5].",
 )
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
 @click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
@@ -657,6 +733,7 @@ def sweep(
     if metric not in METRICS:
         raise click.UsageError(f"--rank-by {metric!r} is not a metric; metrics: {', '.join(METRICS)}")
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     paths = find_logs(logs)
     if not paths:
         raise click.UsageError("no logs found in " + ", ".join(logs))
@@ -664,9 +741,9 @@ def sweep(
 
     def done(r: Any) -> None:
         if r.error:
-            click.echo(f"warning: {r.error}; skipped", err=True)
+            _say("warning", f"{r.error}; skipped")
         elif sys.stderr.isatty():
-            click.echo(f"  {r.log}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
+            click.echo(f"  {printable(r.log)}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
     with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
         results = run_sweep(
@@ -681,7 +758,7 @@ def sweep(
             on_done=done,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
         )
         if strict:
             bad = [r for r in results if r.error or r.problems]
@@ -760,7 +837,7 @@ def sweep(
         for kind, n in r.problems.items()
     ]
     for line in problems:
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if failed or problems:
         sys.exit(EXIT_LOST)
 
