@@ -7,6 +7,7 @@ Logs may run in parallel processes; a log that fails is reported and skipped.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import glob
 import math
@@ -37,6 +38,8 @@ from pcavoid.io.sonar import ring_label
 from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.replay import log_mounts, make_framer, resolve_window
+from pcavoid.signals import deferred, starting_workers, worker_init
+from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -295,12 +298,45 @@ def sweep(
             if on_done:
                 on_done(results[-1])
         return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for r in pool.map(one, logs):
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+    try:
+        with starting_workers():  # the workers start here: signals wait for worker_init
+            ordered = pool.map(one, logs)
+        for r in ordered:
             if on_done:
                 on_done(r)
             results.append(r)
+    except BaseException:
+        # Ctrl-C, SIGTERM, an error: stop the workers now, not after the logs they are on.
+        with deferred():
+            _stop_workers(pool)
+        raise
+    pool.shutdown()
     return results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes and wait for them (a second or less)."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    end = time.monotonic() + 2
+    for proc in processes:
+        proc.join(timeout=max(0.0, end - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()  # SIGTERM ends a worker at once; this is the last resort
+            proc.join(timeout=2)
+    if manager is not None:
+        # It sees the workers gone and closes its pipes; waiting for it here keeps Python's
+        # exit from writing to a pipe it is closing (a traceback on stderr, in Python 3.11).
+        manager.join(timeout=2)
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:
@@ -388,7 +424,7 @@ def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]
     with jsonl_path.open("w", encoding="utf-8") as f:
         for row in rows:
             clean = {c: _json_value(row[c]) for c in columns}
-            f.write(json.dumps(clean, ensure_ascii=False) + "\n")
+            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
     return [csv_path, jsonl_path]
 
 
@@ -397,8 +433,12 @@ def _json_value(value: object) -> object:
 
 
 def _cell(value: object) -> object:
+    """A CSV cell: numbers as numbers; text (log, topic, kernel) with a formula start neutralised
+    (:func:`pcavoid.text.spreadsheet_safe`); the JSON Lines file keeps every text as it is."""
     if isinstance(value, float):
         if math.isnan(value):
             return ""
         return f"{value:.6g}"
+    if isinstance(value, str):
+        return spreadsheet_safe(value)
     return "" if value is None else value

@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,6 +20,8 @@ import click
 from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
+from pcavoid.signals import raise_on_signals, signal_of
+from pcavoid.text import printable
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -36,7 +39,9 @@ EXIT_CODES: tuple[tuple[int, str], ...] = (
         EXIT_LOST,
         "done, but data was lost: unreadable messages, chunks or records, or a log a sweep skipped",
     ),
-    (130, "interrupted (Ctrl-C); no output file is left behind"),
+    (129, "hung up (SIGHUP); no partial output is left behind, an earlier output is kept"),
+    (130, "interrupted (Ctrl-C, SIGINT); no partial output is left behind, an earlier output is kept"),
+    (143, "terminated (SIGTERM); no partial output is left behind, an earlier output is kept"),
 )
 
 EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code:<3}  {text}" for code, text in EXIT_CODES)
@@ -47,21 +52,23 @@ def handle_errors(f: F) -> F:
 
     Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
     exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
+    Messages carry names from the log and the file system: they are printed :func:`printable`.
     """
 
     @functools.wraps(f)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         ctx = click.get_current_context()
         try:
-            return f(*args, **kwargs)
+            with raise_on_signals():  # SIGTERM and SIGHUP clean up as Ctrl-C does
+                return f(*args, **kwargs)
         except (TopicError, ConfigError) as err:
             if _debug(ctx):
                 raise
-            raise click.UsageError(str(err), ctx) from err
+            raise click.UsageError(printable(err), ctx) from err
         except PcavoidError as err:
             if _debug(ctx):
                 raise
-            raise click.ClickException(str(err)) from err
+            raise click.ClickException(printable(err)) from err
         except BrokenPipeError:
             # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
             devnull = os.open(os.devnull, os.O_WRONLY)
@@ -71,19 +78,23 @@ def handle_errors(f: F) -> F:
             if _debug(ctx):
                 raise
             where = err.filename if err.filename is not None else "pcavoid"
-            raise click.ClickException(f"{where}: {err.strerror or err}") from err
-        except KeyboardInterrupt:
+            raise click.ClickException(printable(f"{where}: {err.strerror or err}")) from err
+        except KeyboardInterrupt as err:
             if _debug(ctx):
                 raise
-            click.echo("pcavoid: interrupted; no output file was written", err=True)
-            ctx.exit(130)
+            signum = signal_of(err)
+            click.echo(
+                f"pcavoid: interrupted ({signal.Signals(signum).name}); no partial output was left behind",
+                err=True,
+            )
+            ctx.exit(128 + signum)
         except MemoryError as err:  # the readers' limits should make this unreachable: say it in a line
             if _debug(ctx):
                 raise
             logs = ctx.params.get("logs") or [ctx.params.get("log") or "pcavoid"]
             where = ", ".join(str(p) for p in logs)
             raise click.ClickException(
-                f"{where}: out of memory (the limits of docs/decisions.md did not hold)"
+                printable(f"{where}: out of memory (the limits of docs/decisions.md did not hold)")
             ) from err
 
     return wrapper  # type: ignore[return-value]
@@ -130,6 +141,52 @@ def _float_list(
     return convert
 
 
+def _widths(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    return _float_list("sector width", MIN_SECTOR_WIDTH_DEG)(ctx, param, value)
+
+
+def _fov(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    if not MIN_SECTOR_WIDTH_DEG <= value <= 360:  # NaN too
+        raise click.BadParameter(
+            f"{value:g}: the field of view must be from {MIN_SECTOR_WIDTH_DEG:g} (the narrowest sector) "
+            "to 360 degrees"
+        )
+    return value
+
+
+def _distance(what: str, *, zero: bool) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``); None (not given) passes."""
+
+    def check(_ctx: click.Context, _param: click.Parameter, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+            raise click.BadParameter(
+                f"{value:g}: {what} must be a finite number of metres {'>=' if zero else '>'} 0"
+            )
+        return value
+
+    return check
+
+
+def _height(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    if math.isnan(value):
+        raise click.BadParameter("nan: a height must be a number of metres (or -inf/inf for no limit)")
+    return value
+
+
+def _z_band(z_min: float, z_max: float) -> tuple[float, float]:
+    """The PointCloud2 height band; a reversed one keeps no point and is refused (equal bounds
+    keep the points at exactly that height: the band is closed)."""
+    if z_min > z_max:
+        raise click.UsageError(
+            f"--z-min {z_min:g} is above --z-max {z_max:g}: the height band would keep no point"
+        )
+    return z_min, z_max
+
+
 max_beams_option = click.option(
     "--max-beams",
     type=click.IntRange(min=1),
@@ -170,7 +227,7 @@ def replay_options(f: F) -> F:
             "widths",
             default="5",
             show_default=True,
-            callback=_float_list("sector width"),
+            callback=_widths,
             help="Sector width in degrees (comma list); must divide the field of view.",
         ),
         click.option(
@@ -178,12 +235,14 @@ def replay_options(f: F) -> F:
             type=float,
             default=180.0,
             show_default=True,
-            help="Field of view about the heading, degrees.",
+            callback=_fov,
+            help="Field of view about the heading, degrees (at most 360).",
         ),
         click.option(
             "--horizon",
             type=float,
             default=None,
+            callback=_distance("the horizon", zero=False),
             help="Cap on sector ranges, metres [default: each scan's range_max].",
         ),
         click.option(
@@ -219,6 +278,7 @@ def replay_options(f: F) -> F:
             type=float,
             default=0.0,
             show_default=True,
+            callback=_distance("the safety distance", zero=True),
             help="A chosen sector closer than this (m) is blocked.",
         ),
         click.option(
@@ -246,10 +306,18 @@ def replay_options(f: F) -> F:
             help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
         ),
         click.option(
-            "--z-min", type=float, default=-math.inf, help="PointCloud2: lowest point height kept, m [all]."
+            "--z-min",
+            type=float,
+            default=-math.inf,
+            callback=_height,
+            help="PointCloud2: lowest point height kept, m [all].",
         ),
         click.option(
-            "--z-max", type=float, default=math.inf, help="PointCloud2: highest point height kept, m [all]."
+            "--z-max",
+            type=float,
+            default=math.inf,
+            callback=_height,
+            help="PointCloud2: highest point height kept, m [all].",
         ),
         click.option(
             "--strict",
@@ -339,7 +407,7 @@ def info(log: Path, layout: Path | None, base_frame: str, max_beams: int) -> Non
     report = describe(log, _mounts(layout), base_frame, max_beams)
     click.echo(render_info(report))
     for line in report.warnings:
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if report.lost:
         sys.exit(EXIT_LOST)
 
@@ -379,6 +447,7 @@ def replay(
     from pcavoid.replay import replay as run_replay
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     mounts = _mounts(layout)
     to_stdout = output is not None and str(output) == "-"
     if output is not None and not to_stdout:
@@ -392,7 +461,7 @@ def replay(
         "strict": strict,
         "mounts": mounts,
         "base_frame": base_frame,
-        "z_band": (z_min, z_max),
+        "z_band": z_band,
         "max_beams": max_beams,
     }
     if output is None:
@@ -418,11 +487,18 @@ def _finish(outcome: Any) -> None:
     """After a replay: the note on invalid readings, a warning per loss; exit 3 if the log lost data."""
     note = outcome.readings_note()
     if note:
-        click.echo(f"note: {note}", err=True)
+        _say("note", note)
     for line in outcome.warnings():
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if outcome.lost:
         sys.exit(EXIT_LOST)
+
+
+def _say(kind: str, text: str) -> None:
+    """One ``warning:`` or ``note:`` line on stderr. The text names topics, frames and files
+    from the log: :func:`printable` keeps it one inert line (no escape sequence, no newline that
+    could forge a line of its own)."""
+    click.echo(f"{kind}: {printable(text)}", err=True)
 
 
 def _mounts(layout: Path | None) -> Any:
@@ -477,11 +553,10 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
 
     k = parse_kernel(kernel)
     Config(k, alpha, beta)  # validates alpha and beta
-    from pcavoid.output import atomic_files
+    from pcavoid.output import FIGURES_MARKER, atomic_folder
     from pcavoid.report.figures import paper_figures
 
-    output.mkdir(parents=True, exist_ok=True)
-    with atomic_files(output) as tmp:
+    with atomic_folder(output, FIGURES_MARKER, fmt, any_folder=True) as tmp:
         paths = paper_figures(tmp, k, alpha, beta, fmt=fmt, edge=Edge(edge))
     for p in paths:
         click.echo(str(output / p.name))
@@ -495,10 +570,15 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
     "--output",
     type=click.Path(path_type=Path, file_okay=False),
     required=True,
-    help="Report folder (index.html and figures); replaced only when the report is complete.",
+    help="Report folder (index.html and figures); its earlier report is replaced only when the new one "
+    "is complete, other files there are kept.",
 )
 @click.option(
-    "--frame", "frames", type=int, multiple=True, help="Also show this frame (repeatable; per topic, from 0)."
+    "--frame",
+    "frames",
+    type=click.IntRange(min=0),
+    multiple=True,
+    help="Also show this frame (repeatable; per topic, from 0).",
 )
 @click.option(
     "--time",
@@ -538,12 +618,13 @@ def report(
     from pcavoid.timespec import parse_time
 
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     total, origin = probe(log, topics)
     when = [parse_time(t, origin) for t in times]
-    with atomic_report_dir(output) as tmp, _progress(total, "replaying") as bar:
+    with atomic_report_dir(output, fmt=fmt) as tmp, _progress(total, "replaying") as bar:
 
         def drawing(what: str) -> None:
-            bar.label = f"drawing {what}"
+            bar.label = printable(f"drawing {what}")
             bar.render_progress()
 
         result = build_report(
@@ -560,7 +641,7 @@ def report(
             strict=strict,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
             max_beams=max_beams,
             progress=bar.update if bar is not None else None,
             on_draw=drawing if bar is not None else None,
@@ -588,7 +669,11 @@ _GRID_OPTION = {  # grid-file key -> (option name in build_run, converter)
 @replay_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
 @click.option(
-    "--robot-width", type=float, default=None, help="Corridor width for the clearance metrics, m [0.5]."
+    "--robot-width",
+    type=float,
+    default=None,
+    callback=_distance("the robot width", zero=False),
+    help="Corridor width for the clearance metrics, m [0.5].",
 )
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
 @click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
@@ -673,6 +758,7 @@ def sweep(
     if metric not in METRICS:
         raise click.UsageError(f"--rank-by {metric!r} is not a metric; metrics: {', '.join(METRICS)}")
     configs, settings = build_run(**options)
+    z_band = _z_band(z_min, z_max)
     paths = find_logs(logs)
     if not paths:
         raise click.UsageError("no logs found in " + ", ".join(logs))
@@ -680,11 +766,11 @@ def sweep(
 
     def done(r: Any) -> None:
         if r.error:
-            click.echo(f"warning: {r.error}; skipped", err=True)
+            _say("warning", f"{r.error}; skipped")
         elif sys.stderr.isatty():
-            click.echo(f"  {r.log}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
+            click.echo(f"  {printable(r.log)}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
-    with atomic_report_dir(output, marker="pcavoid-sweep.json") as tmp:
+    with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
         results = run_sweep(
             paths,
             configs,
@@ -697,7 +783,7 @@ def sweep(
             on_done=done,
             mounts=_mounts(layout),
             base_frame=base_frame,
-            z_band=(z_min, z_max),
+            z_band=z_band,
             max_beams=max_beams,
         )
         if strict:
@@ -782,7 +868,7 @@ def sweep(
         for kind, n in r.notes.items()
     ]
     for line in [*problems, *notes]:  # notes lose nothing: they do not make exit 3
-        click.echo(f"warning: {line}", err=True)
+        _say("warning", line)
     if failed or problems:
         sys.exit(EXIT_LOST)
 
