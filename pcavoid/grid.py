@@ -30,9 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
+from pcavoid.core.metrics import METRICS
 from pcavoid.errors import ConfigError
-from pcavoid.io.yamlfile import read_yaml
+from pcavoid.io.yamlfile import brief, read_yaml
 
 KEYS = {
     "kernels",
@@ -56,6 +58,10 @@ CHOICES = {
     "reduction": ("min", "mean", "median"),
     "unknown": ("blocked", "free"),
 }
+#: A kernel spec string longer than this is refused (the longest real one is a few dozen characters).
+MAX_SPEC = 200
+#: Text values (a topic, a metric) longer than this are refused.
+MAX_TEXT = 1000
 
 
 @dataclass
@@ -68,11 +74,15 @@ class Grid:
     scalars: dict[str, Any] = field(default_factory=dict)
 
 
-def _number(path: Path, key: str, value: Any, *, minimum: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ConfigError(f"{path}: {key}: expected a number, got {value!r}")
+def _number(
+    path: Path, key: str, value: Any, *, minimum: float | None = None, infinite: bool = False
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{path}: {key}: expected a number, got {brief(value)}")
+    if math.isnan(value) or (math.isinf(value) and not infinite):
+        raise ConfigError(f"{path}: {key}: expected a finite number, got {brief(value)}")
     if minimum is not None and value < minimum:
-        raise ConfigError(f"{path}: {key}: must be >= {minimum:g}, got {value!r}")
+        raise ConfigError(f"{path}: {key}: must be >= {minimum:g}, got {brief(value)}")
     return float(value)
 
 
@@ -80,13 +90,14 @@ def _numbers(path: Path, key: str, value: Any) -> list[float]:
     items = value if isinstance(value, list) else [value]
     if not items:
         raise ConfigError(f"{path}: {key}: the list is empty")
-    return [
+    numbers = [
         _number(path, f"{key}[{i}]" if isinstance(value, list) else key, v, minimum=0)
         for i, v in enumerate(items)
     ]
+    return list(dict.fromkeys(numbers))  # a value given twice is one configuration, as on the command line
 
 
-def _kernels(path: Path, value: Any) -> list[Kernel]:
+def _kernels(path: Path, value: Any, max_configs: int) -> list[Kernel]:
     if not isinstance(value, list) or not value:
         raise ConfigError(f"{path}: kernels: expected a list of kernel specs")
     out: list[Kernel] = []
@@ -94,29 +105,41 @@ def _kernels(path: Path, value: Any) -> list[Kernel]:
         where = f"{path}: kernels[{i}]"
         try:
             if isinstance(item, str):
+                if len(item) > MAX_SPEC:
+                    raise ConfigError(f"a kernel spec of {len(item):,} characters: {brief(item)}")
                 out.append(parse_kernel(item))
             elif isinstance(item, dict):
-                if "name" not in item or not isinstance(item["name"], str):
+                if "name" not in item or not isinstance(item["name"], str) or len(item["name"]) > MAX_SPEC:
                     raise ConfigError("a kernel mapping needs a 'name'")
-                params = {k: v for k, v in item.items() if k != "name"}
+                params = {str(k): v for k, v in item.items() if k != "name"}
                 names = list(params)
                 values = [v if isinstance(v, list) else [v] for v in params.values()]
+                count = math.prod(len(v) for v in values)
+                if len(out) + count > max_configs:  # count before making any
+                    raise ConfigError(
+                        f"expands to {count:,} kernels, more than the limit of {max_configs:,}"
+                        f" configurations: narrow it, or pass --max-configs {len(out) + count}"
+                    )
                 for combo in itertools.product(*values):
                     for k, v in zip(names, combo, strict=True):
-                        _number(path, f"kernels[{i}].{k}", v)
+                        _number(path, f"kernels[{i}].{k}", v, infinite=True)
                     spec = ",".join(
                         f"{k}={format_number(float(v))}" for k, v in zip(names, combo, strict=True)
                     )
                     out.append(parse_kernel(f"{item['name']}:{spec}" if spec else item["name"]))
             else:
-                raise ConfigError(f"expected a spec string or a mapping, got {item!r}")
+                raise ConfigError(f"expected a spec string or a mapping, got {brief(item)}")
         except ConfigError as err:
             raise ConfigError(f"{where}: {str(err).removeprefix(str(path) + ': ')}") from None
     return list(dict.fromkeys(out))
 
 
-def load_grid(path: str | Path) -> Grid:
-    """Read and check a grid file; raises :class:`ConfigError` naming the file and the key."""
+def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Grid:
+    """Read and check a grid file; raises :class:`ConfigError` naming the file and the key.
+
+    The file is read bounded (:func:`pcavoid.io.yamlfile.read_yaml`); a kernel mapping that
+    expands to more than ``max_configs`` kernels is refused before any is made.
+    """
     p = Path(path)
     data = read_yaml(p)
     if data is None:
@@ -125,10 +148,10 @@ def load_grid(path: str | Path) -> Grid:
         raise ConfigError(f"{p}: expected a mapping of keys (kernels, alpha, beta, ...) at the top")
     unknown = sorted(set(map(str, data)) - KEYS)
     if unknown:
-        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (known keys: {', '.join(sorted(KEYS))})")
+        raise ConfigError(f"{p}: unknown key {brief(unknown[0])} (known keys: {', '.join(sorted(KEYS))})")
     grid = Grid(p)
     if "kernels" in data:
-        grid.kernels = _kernels(p, data["kernels"])
+        grid.kernels = _kernels(p, data["kernels"], max_configs)
     for key in ("alpha", "beta", "sector_width"):
         if key in data:
             grid.lists[key] = _numbers(p, key, data[key])
@@ -137,22 +160,25 @@ def load_grid(path: str | Path) -> Grid:
             grid.scalars[key] = _number(p, key, data[key], minimum=0)
     for key, options in CHOICES.items():
         if key in data:
-            if data[key] not in options:
-                raise ConfigError(f"{p}: {key}: expected one of {', '.join(options)}, got {data[key]!r}")
+            if not isinstance(data[key], str) or data[key] not in options:
+                raise ConfigError(f"{p}: {key}: expected one of {', '.join(options)}, got {brief(data[key])}")
             grid.scalars[key] = data[key]
     if "no_return" in data:
         items = data["no_return"] if isinstance(data["no_return"], list) else [data["no_return"]]
         for v in items:
-            if v not in ("nan", "zero"):
-                raise ConfigError(f"{p}: no_return: expected nan and/or zero, got {v!r}")
-        grid.scalars["no_return"] = tuple(items)
+            if not isinstance(v, str) or v not in ("nan", "zero"):
+                raise ConfigError(f"{p}: no_return: expected nan and/or zero, got {brief(v)}")
+        grid.scalars["no_return"] = tuple(dict.fromkeys(items))
     if "seed" in data:
         if isinstance(data["seed"], bool) or not isinstance(data["seed"], int):
-            raise ConfigError(f"{p}: seed: expected a whole number, got {data['seed']!r}")
+            raise ConfigError(f"{p}: seed: expected a whole number, got {brief(data['seed'])}")
         grid.scalars["seed"] = data["seed"]
     for key in ("rank_by", "topic"):
         if key in data:
-            if not isinstance(data[key], str):
-                raise ConfigError(f"{p}: {key}: expected text, got {data[key]!r}")
+            if not isinstance(data[key], str) or len(data[key]) > MAX_TEXT:
+                raise ConfigError(f"{p}: {key}: expected text, got {brief(data[key])}")
+            if key == "rank_by" and data[key] not in METRICS:
+                known = ", ".join(METRICS)
+                raise ConfigError(f"{p}: rank_by: {brief(data[key])} is not a metric; metrics: {known}")
             grid.scalars[key] = data[key]
     return grid

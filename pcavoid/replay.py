@@ -217,8 +217,9 @@ def replay(
         label = [ring_label([t.name for t in chosen])] if kind == "range" else [t.name for t in chosen]
         outcome = ReplayOutcome(Path(path), label)
         all_mounts = log_mounts(reader, base_frame, mounts)
+        frames = evaluator.batch_frames(batch_size)  # fewer frames per batch for a large grid
         framer = make_framer(
-            kind, chosen, reader, all_mounts, batch_size=batch_size, z_band=z_band, max_beams=max_beams
+            kind, chosen, reader, all_mounts, batch_size=frames, z_band=z_band, max_beams=max_beams
         )
         batches: Iterable[ScanBatch | ConeBatch] = prefetch(
             framer.run(reader.stream([t.name for t in chosen], lo, hi))

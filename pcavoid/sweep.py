@@ -240,7 +240,10 @@ def sweep_log(
             lo, hi = resolve_window(reader, start, end)
             measure = _Measure(evaluator, options)
             mounted = log_mounts(reader, base_frame, mounts)
-            framer = make_framer(kind, chosen, reader, mounted, z_band=z_band, max_beams=max_beams)
+            frames = evaluator.batch_frames()  # fewer frames per batch for a large grid
+            framer = make_framer(
+                kind, chosen, reader, mounted, batch_size=frames, z_band=z_band, max_beams=max_beams
+            )
             batches: Iterable[ScanBatch | ConeBatch] = prefetch(
                 framer.run(reader.stream([t.name for t in chosen], lo, hi))
             )

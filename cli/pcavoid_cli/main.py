@@ -196,6 +196,10 @@ max_beams_option = click.option(
 )
 
 
+#: The default of --max-configs (pcavoid.core.engine.DEFAULT_MAX_CONFIGS; not imported: numpy).
+MAX_CONFIGS = 1000
+
+
 def replay_options(f: F) -> F:
     """The options shared by every command that replays a log (replay, and later report, sweep)."""
     decorators = [
@@ -325,6 +329,14 @@ def replay_options(f: F) -> F:
             help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
         ),
         max_beams_option,
+        click.option(
+            "--max-configs",
+            type=click.IntRange(min=1),
+            default=MAX_CONFIGS,
+            show_default=True,
+            help="Refuse a grid of more configurations than this, before any work (docs/metrics.md: "
+            "what each costs).",
+        ),
     ]
     for decorator in reversed(decorators):
         f = decorator(f)
@@ -343,8 +355,14 @@ def build_run(
     unknown: str,
     no_return: Sequence[str],
     safety_distance: float,
+    max_configs: int = MAX_CONFIGS,
+    source: Path | None = None,
 ) -> tuple[list[Any], Any]:
-    """Configurations and settings from the shared options (library errors become usage errors)."""
+    """Configurations and settings from the shared options (library errors become usage errors).
+
+    A grid of more than ``max_configs`` configurations is refused before anything is made
+    (``source``, the grid file, is named in the message).
+    """
     from pcavoid.core import (
         BinningPolicy,
         Edge,
@@ -352,12 +370,17 @@ def build_run(
         Reduction,
         Settings,
         Unknown,
+        check_grid_size,
         config_grid,
         parse_kernel,
     )
 
     specs = list(kernels) or ["greedy", "gaussian"]
     parsed = list(dict.fromkeys(parse_kernel(s) for s in specs))
+    try:
+        check_grid_size(len(parsed), len(alpha), len(beta), len(widths), max_configs)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}" if source is not None else str(err)) from None
     policy = BinningPolicy(
         horizon=horizon,
         reduction=Reduction(reduction),
@@ -733,7 +756,7 @@ def sweep(
     if grid_file is not None:
         from pcavoid.grid import load_grid
 
-        grid = load_grid(grid_file)
+        grid = load_grid(grid_file, max_configs=options["max_configs"])
         given = {
             n for n in ctx.params if ctx.get_parameter_source(n) is click.core.ParameterSource.COMMANDLINE
         }
@@ -757,7 +780,7 @@ def sweep(
     metric = rank_by or scalars.get("rank_by", DEFAULT_RANK)
     if metric not in METRICS:
         raise click.UsageError(f"--rank-by {metric!r} is not a metric; metrics: {', '.join(METRICS)}")
-    configs, settings = build_run(**options)
+    configs, settings = build_run(**options, source=grid_file)
     z_band = _z_band(z_min, z_max)
     paths = find_logs(logs)
     if not paths:

@@ -5,7 +5,16 @@ Nothing in this package imports an I/O, plotting or CLI library.
 
 from pcavoid.core.clearance import clearance
 from pcavoid.core.decision import Decisions, decide
-from pcavoid.core.engine import BatchResult, Config, Evaluator, FrameDetail, Settings, config_grid
+from pcavoid.core.engine import (
+    DEFAULT_MAX_CONFIGS,
+    BatchResult,
+    Config,
+    Evaluator,
+    FrameDetail,
+    Settings,
+    check_grid_size,
+    config_grid,
+)
 from pcavoid.core.kernels import KERNELS, Kernel, parse_kernel, register_kernel
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
@@ -13,6 +22,7 @@ from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank, kernel_matrix,
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 
 __all__ = [
+    "DEFAULT_MAX_CONFIGS",
     "KERNELS",
     "BatchResult",
     "BinningPolicy",
@@ -33,6 +43,7 @@ __all__ = [
     "SummaryAccumulator",
     "Unknown",
     "batch_scans",
+    "check_grid_size",
     "clearance",
     "config_grid",
     "decide",

@@ -12,6 +12,7 @@ import itertools
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +35,17 @@ from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
+
+#: Configurations a run may have unless the caller raises the limit (``--max-configs``).
+DEFAULT_MAX_CONFIGS: Final = 1000
+#: Working memory a batch aims at: batches get fewer frames when the grid is large.
+BATCH_BYTES: Final = 256 << 20
+#: Working bytes per configuration, frame and sector (P, Q and the decision's temporaries; measured).
+BYTES_PER_CELL: Final = 40
+#: Fewest frames per batch (the sweep times its configurations on the first batch's first 4).
+MIN_BATCH_FRAMES: Final = 4
+#: The kernel matrices of a run (about 4 n^2 bytes per kernel and sector width) are refused beyond this.
+MAX_KERNEL_BYTES: Final = 2 << 30
 
 
 @dataclass(frozen=True)
@@ -91,9 +103,34 @@ def config_grid(
     alphas: Sequence[float] = (1.0,),
     betas: Sequence[float] = (1.0,),
     widths_deg: Sequence[float] = (5.0,),
+    *,
+    max_configs: int | None = None,
 ) -> list[Config]:
-    """Every combination, kernels varying slowest and sector widths fastest."""
+    """Every combination, kernels varying slowest and sector widths fastest.
+
+    With ``max_configs``, a grid of more combinations is refused (:func:`check_grid_size`)
+    before any is made.
+    """
+    if max_configs is not None:
+        check_grid_size(len(kernels), len(alphas), len(betas), len(widths_deg), max_configs)
     return [Config(k, a, b, w) for k, a, b, w in itertools.product(kernels, alphas, betas, widths_deg)]
+
+
+def check_grid_size(kernels: int, alphas: int, betas: int, widths: int, max_configs: int) -> None:
+    """:class:`ConfigError` saying how many configurations the grid makes, when over ``max_configs``."""
+    n = kernels * alphas * betas * widths
+    if n > max_configs:
+        sizes = f"{_count(kernels, 'kernel')} x {alphas} alpha x {betas} beta"
+        sizes += f" x {_count(widths, 'sector width')}"
+        raise ConfigError(
+            f"the grid makes {n:,} configurations ({sizes}), more than the limit of {max_configs:,}:"
+            f" narrow the grid, or pass --max-configs {n} to run them all (docs/metrics.md says what"
+            " each costs)"
+        )
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" if n == 1 else f"{n} {what}s"
 
 
 @dataclass(frozen=True)
@@ -175,11 +212,36 @@ class Evaluator:
             self._where.append(
                 (self._groups.index(group), group.ab.index(ab), group.kernels.index(cfg.kernel))
             )
+        matrices = self.kernel_bytes()
+        if matrices > MAX_KERNEL_BYTES:
+            widest = max(self._groups, key=lambda g: g.grid.n)
+            raise ConfigError(
+                f"the kernel matrices would take {matrices / 2**30:.1f} GiB (about 4 n^2 bytes per"
+                f" kernel and sector width; {len(widest.kernels)} kernels at {widest.grid.n} sectors"
+                f" of {widest.width_deg:g} deg), more than {MAX_KERNEL_BYTES >> 30} GiB:"
+                " use fewer kernels or wider sectors"
+            )
         for group in self._groups:
             group.bank = kernel_bank(
                 group.kernels, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle
             )
         self._layouts: dict[tuple[object, ...], BeamLayout] = {}
+
+    def kernel_bytes(self) -> int:
+        """Memory of the kernel matrices (half of each n x n matrix, float64), before building them."""
+        return sum(len(g.kernels) * g.grid.n * ((g.grid.n + 1) // 2) * 8 for g in self._groups)
+
+    def batch_frames(self, limit: int = 512) -> int:
+        """Frames per batch that keep a batch's working arrays near :data:`BATCH_BYTES`.
+
+        Each frame costs about :data:`BYTES_PER_CELL` bytes per configuration (and per greedy
+        reference) and sector of the largest sector-width group (groups are evaluated one after
+        another); a large grid gets smaller batches, never fewer than :data:`MIN_BATCH_FRAMES`
+        frames. Decisions do not depend on the batching.
+        """
+        cells = max((len(g.kernels) + 1) * len(g.ab) * g.grid.n for g in self._groups)
+        fit = BATCH_BYTES // (BYTES_PER_CELL * max(cells, 1))
+        return max(min(limit, MIN_BATCH_FRAMES), min(limit, fit))
 
     def grids(self) -> list[SectorGrid]:
         return [g.grid for g in self._groups]

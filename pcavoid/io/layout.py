@@ -19,41 +19,61 @@ from typing import Any
 
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
-from pcavoid.io.yamlfile import read_yaml
+from pcavoid.io.yamlfile import brief, clip, line_of, read_yaml
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
 
 
 def load_layout(path: str | Path) -> dict[str, Mount]:
-    """Mounts by frame id; :class:`ConfigError` naming the file and the key on any bad entry."""
+    """Mounts by frame id; :class:`ConfigError` naming the file and the key on any bad entry.
+
+    The file is read bounded (:func:`pcavoid.io.yamlfile.read_yaml`). Frame ids are compared
+    without a leading ``/``, so ``laser`` and ``/laser`` name one frame: a layout naming both is
+    refused, like any key given twice.
+    """
     p = Path(path)
     data = read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping with 'sensors' (and optionally 'base_frame')")
     unknown = sorted(set(map(str, data)) - {"base_frame", "sensors"})
     if unknown:
-        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (known keys: base_frame, sensors)")
+        raise ConfigError(f"{p}: unknown key {brief(unknown[0])} (known keys: base_frame, sensors)")
     sensors = data.get("sensors")
     if not isinstance(sensors, dict) or not sensors:
         raise ConfigError(f"{p}: sensors: expected a mapping of frame ids to mounts")
-    mounts = {}
+    mounts: dict[str, Mount] = {}
+    named: dict[str, Any] = {}
     for frame, entry in sensors.items():
-        where = f"{p}: sensors.{frame}"
+        if isinstance(frame, bool) or not isinstance(frame, (str, int)) or not str(frame).strip("/"):
+            raise ConfigError(f"{p}: sensors: a frame id must be text, got {brief(frame)}")
+        where = f"{p}: sensors.{clip(str(frame))}"
+        key = str(frame).lstrip("/")
+        if key in named:
+            line = line_of(sensors, frame)
+            at = f"line {line}: " if line else ""
+            first = line_of(sensors, named[key])
+            raise ConfigError(
+                f"{p}: {at}sensors: {brief(frame)} names the same frame as {brief(named[key])}"
+                + (f" (line {first})" if first else "")
+            )
+        named[key] = frame
         if not isinstance(entry, dict):
             raise ConfigError(f"{where}: expected a mapping like {{yaw_deg: 90}}")
         bad = sorted(set(map(str, entry)) - SENSOR_KEYS)
         if bad:
             raise ConfigError(
-                f"{where}: unknown key {bad[0]!r} (known keys: {', '.join(sorted(SENSOR_KEYS))})"
+                f"{where}: unknown key {brief(bad[0])} (known keys: {', '.join(sorted(SENSOR_KEYS))})"
             )
         values: dict[str, float] = {}
-        for key in SENSOR_KEYS:
-            v: Any = entry.get(key, 0.0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"{where}.{key}: expected a number, got {v!r}")
-            values[key] = float(v)
+        for name in sorted(SENSOR_KEYS):
+            v: Any = entry.get(name, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"{where}.{name}: expected a number, got {brief(v)}")
+            if not math.isfinite(v):
+                raise ConfigError(f"{where}.{name}: expected a finite number, got {brief(v)}")
+            values[name] = float(v)
         roll = values["roll_deg"] % 360
         if roll not in (0.0, 180.0):
             raise ConfigError(f"{where}.roll_deg: a planar sensor can only be rolled by 0 or 180 degrees")
-        mounts[str(frame).lstrip("/")] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
+        mounts[key] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
     return mounts

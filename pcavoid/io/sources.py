@@ -424,11 +424,21 @@ class RosbagsLog:
         self.path = path
         self.problems = ReadProblems()
         self._bad_chunks: set[int] = set()  # positions of the damaged chunks met (each counted once)
+        if path.is_dir():  # a ROS 2 bag: its metadata.yaml is checked before rosbags reads it
+            from pcavoid.io.ros2meta import check_connections, check_metadata
+
+            check_metadata(path)
         self._reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         try:
             self._reader.open()
         except Exception as err:
             raise LogError(f"{path}: {_rosbags_reason(err)}") from err
+        if path.is_dir():
+            try:
+                check_connections(path, self._reader.connections)
+            except LogError:
+                self._reader.close()
+                raise
         self.format = f"ros2 bag ({_storage(path)})" if self._reader.is2 else "ros1 bag"
         if self._reader.is2:
             try:
