@@ -206,10 +206,10 @@ GRID_CASES: list[tuple[str, str, str]] = [
         "line 7: more than 100,000 values (an alias counts as every value it repeats: an alias bomb?)",
     ),
     (
-        "1,000,000 configurations in 1.4 kB",
-        f"kernels: [greedy]\nalpha: [{VALUES}]\nbeta: [{VALUES}]\n"
-        f"sector_width: [{', '.join(f'{w:g}' for w in [0.5 * k for k in range(1, 201)][:100])}]\n",
-        "the grid makes 1,000,000 configurations (1 kernel x 100 alpha x 100 beta x 100 sector widths),"
+        "1,000,000 configurations in 1.1 kB",
+        "kernels:\n  - {name: gaussian, w: [0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4, 4.5, 5]}\n"
+        f"alpha: [{VALUES}]\nbeta: [{VALUES}]\nsector_width: [1, 2, 3, 4, 5, 6, 9, 10, 12, 15]\n",
+        "the grid makes 1,000,000 configurations (10 kernels x 100 alpha x 100 beta x 10 sector widths),"
         " more than the limit of 1,000: narrow the grid, or pass --max-configs 1000000 to run them all"
         " (docs/metrics.md says what each costs)",
     ),

@@ -45,7 +45,7 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
     named: dict[str, Any] = {}
     for frame, entry in sensors.items():
         if isinstance(frame, bool) or not isinstance(frame, (str, int)) or not str(frame).strip("/"):
-            raise ConfigError(f"{p}: sensors: a frame id must be text, got {brief(frame)}")
+            raise ConfigError(f"{p}: sensors: a frame id must be a non-empty name, got {brief(frame)}")
         where = f"{p}: sensors.{clip(str(frame))}"
         key = str(frame).lstrip("/")
         if key in named:
