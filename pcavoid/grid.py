@@ -109,8 +109,10 @@ def _kernels(path: Path, value: Any, max_configs: int) -> list[Kernel]:
                     raise ConfigError(f"a kernel spec of {len(item):,} characters: {brief(item)}")
                 out.append(parse_kernel(item))
             elif isinstance(item, dict):
-                if "name" not in item or not isinstance(item["name"], str) or len(item["name"]) > MAX_SPEC:
+                if "name" not in item:
                     raise ConfigError("a kernel mapping needs a 'name'")
+                if not isinstance(item["name"], str) or len(item["name"]) > MAX_SPEC:
+                    raise ConfigError(f"name: expected a kernel name (text), got {brief(item['name'])}")
                 params = {str(k): v for k, v in item.items() if k != "name"}
                 names = list(params)
                 values = [v if isinstance(v, list) else [v] for v in params.values()]

@@ -23,6 +23,8 @@ from pcavoid.io.writers import write_mcap
 from pcavoid.synth import profile_scan
 from pcavoid.text import listing, printable, spreadsheet_safe
 
+from .conftest import SAMPLES
+
 T0 = 1_700_000_000_000_000_000
 
 #: What a terminal acts on (written here independently of pcavoid.text.UNSAFE).
@@ -412,3 +414,26 @@ def test_info_warnings_name_the_log_as_replay_warnings_do(tmp_path: Path) -> Non
     assert info.exit_code == replay.exit_code == 0
     assert info.stderr.splitlines() == [expected]
     assert replay.stderr.splitlines() == [expected]
+
+
+def test_a_report_frame_past_the_end_of_the_log_is_noted(tmp_path: Path) -> None:
+    out = tmp_path / "rep"
+    result = CliRunner().invoke(
+        main,
+        ["report", str(SAMPLES / "corridor.mcap"), "--kernel", "greedy", "--frame", "999999", "-o", str(out)],
+    )
+    assert result.exit_code == 0, result.stderr
+    notes = [x for x in result.stderr.splitlines() if x.startswith("note: --frame")]
+    assert notes == ["note: --frame 999999: /scan has 200 frames in the window (0 to 199); not shown"]
+    assert (out / "index.html").is_file()
+
+
+def test_a_grid_kernel_whose_name_is_not_text_says_so(tmp_path: Path) -> None:
+    grid = tmp_path / "g.yaml"
+    grid.write_text("kernels: [{name: [gaussian]}]\n")
+    result = CliRunner().invoke(
+        main, ["sweep", str(SAMPLES / "corridor.mcap"), "--grid", str(grid), "-o", str(tmp_path / "s")]
+    )
+    assert result.exit_code == 2
+    assert "kernels[0]: name: expected a kernel name (text), got ['gaussian']" in result.stderr
+    assert not (tmp_path / "s").exists()

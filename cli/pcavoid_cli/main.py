@@ -670,6 +670,8 @@ def report(
             on_draw=drawing if bar is not None else None,
         )
     click.echo(f"wrote {len(result.files)} files to {output}; open {output / 'index.html'}", err=True)
+    for line in result.notes:
+        _say("note", line)
     _finish(result.outcome)
 
 

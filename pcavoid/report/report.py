@@ -37,6 +37,7 @@ MAX_PANELS = 12
 class ReportResult:
     outcome: ReplayOutcome
     files: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # e.g. a --frame the log does not have
 
 
 @dataclass
@@ -105,6 +106,13 @@ def build_report(
             sections.append(f"<h2>Topic {_e(topic)}</h2><p>No frames in the window.</p>")
             continue
         slug = _slug(topic, len(sections))
+        summaries = outcome.summaries.get(topic) or []
+        count = summaries[0].frames if summaries else 0
+        for f in frames:
+            if f"frame {f} (asked for)" not in st.picker.picks:
+                res.notes.append(
+                    f"--frame {f}: {topic} has {count} frames in the window (0 to {count - 1}); not shown"
+                )
         if on_draw:
             on_draw(f"timeline of {topic}")
         timeline = _draw_timeline(out_dir / f"timeline_{slug}.{fmt}", log, topic, st, labels, settings)
