@@ -52,6 +52,22 @@ def _in_main_thread() -> bool:
 _Handler: TypeAlias = "Callable[[int, FrameType | None], Any] | int | None"
 
 
+def _install(handler: Callable[[int, FrameType | None], Any], previous: dict[int, _Handler]) -> None:
+    """Put ``handler`` on each of :data:`SIGNALS`, recording the old one in ``previous``. A signal
+    that is ignored, or handled outside Python, is left alone (e.g. SIGHUP under ``nohup``)."""
+    for s in SIGNALS:
+        old = signal.getsignal(s)
+        if old is signal.SIG_IGN or old is None:
+            continue
+        previous[s] = old
+        signal.signal(s, handler)
+
+
+def _restore(previous: dict[int, _Handler]) -> None:
+    for s, old in previous.items():
+        signal.signal(s, old)
+
+
 @contextlib.contextmanager
 def raise_on_signals() -> Iterator[None]:
     """Within the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted`.
@@ -65,16 +81,10 @@ def raise_on_signals() -> Iterator[None]:
         return
     previous: dict[int, _Handler] = {}
     try:
-        for s in SIGNALS:
-            old = signal.getsignal(s)
-            if old is signal.SIG_IGN or old is None:  # ignored, or set outside Python: left alone
-                continue
-            previous[s] = old
-            signal.signal(s, _raise)
+        _install(_raise, previous)
         yield
     finally:
-        for s, old in previous.items():
-            signal.signal(s, old)
+        _restore(previous)
 
 
 @contextlib.contextmanager
@@ -95,16 +105,10 @@ def deferred() -> Iterator[None]:
 
     previous: dict[int, _Handler] = {}
     try:
-        for s in SIGNALS:
-            old = signal.getsignal(s)
-            if old is signal.SIG_IGN or old is None:
-                continue
-            previous[s] = old
-            signal.signal(s, hold)
+        _install(hold, previous)
         yield
     finally:
-        for s, old in previous.items():
-            signal.signal(s, old)
+        _restore(previous)
         if pending:
             signal.raise_signal(pending[0])
 

@@ -130,7 +130,7 @@ def test_equal_in_exact_arithmetic_is_a_tie() -> None:
     p = np.full(n, 1 / n)
     q = smooth(p, parse_kernel("inverse-power:radius=inf"), Edge.RENORMALIZE)
     d = decide(q, centers)
-    assert int(d.sector) in (17, 18) and int(d.sector) == 17  # closest to ahead, then lower index
+    assert int(d.sector) == 17  # 17 and 18 are equally close to ahead: the lower index
     assert d.margin == 0.0
 
 

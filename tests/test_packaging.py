@@ -137,3 +137,22 @@ def test_worker_processes_import_the_same_pcavoid() -> None:
 
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
         assert pool.submit(_pcavoid_file).result(timeout=60) == str(pcavoid.__file__)
+
+
+def _readme_command(heading: str) -> str:
+    """The one command in the fenced block under ``## heading`` of the README."""
+    lines = (REPO / "README.md").read_text(encoding="utf-8").splitlines()
+    start = lines.index(f"## {heading}")
+    fences = [i for i in range(start + 1, len(lines)) if lines[i].startswith("```")][:2]
+    body = [x for x in lines[fences[0] + 1 : fences[1]] if x.strip()]
+    assert len(body) == 1, f"README's '{heading}' should hold one command"
+    return body[0]
+
+
+def test_ci_runs_the_readmes_commands_as_written() -> None:
+    """CI installs the project exactly as the README says: a plain install, never editable."""
+    ci = (REPO / ".ci" / "run").read_text(encoding="utf-8")
+    for heading in ("Set up and run", "Run the tests"):
+        command = _readme_command(heading)
+        assert " -e" not in command and "--editable" not in command, command
+        assert any(command in line for line in ci.splitlines()), f".ci/run does not run: {command}"

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from pcavoid.errors import LogError
-from pcavoid.io.yamlfile import YamlError, brief, decode, parse_yaml
+from pcavoid.io.yamlfile import YamlError, brief, decode, parse_yaml, read_bounded
 
 #: A bag with 3,000 topics and 1,000 split files writes about 1 MB.
 MAX_METADATA_BYTES: Final = 4 << 20
@@ -137,13 +137,7 @@ def check_metadata(folder: Path) -> None:
     path = folder / "metadata.yaml"
     if not path.is_file():
         raise LogError(f"{path}: not a file")
-    try:
-        with path.open("rb") as f:
-            data = f.read(MAX_METADATA_BYTES + 1)
-    except OSError as err:
-        raise LogError(f"{path}: {err.strerror or err}") from err
-    if len(data) > MAX_METADATA_BYTES:
-        raise LogError(f"{path}: larger than {MAX_METADATA_BYTES >> 20} MiB, too large for bag metadata")
+    data = read_bounded(path, MAX_METADATA_BYTES, LogError, "bag metadata")
     try:
         if data.startswith((b"\xff\xfe", b"\xfe\xff")):
             raise YamlError("UTF-16 text (rosbag2 writes metadata.yaml in UTF-8)")

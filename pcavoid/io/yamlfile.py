@@ -390,6 +390,16 @@ def read_yaml(
     Raises ``error`` (:class:`ConfigError` unless told) naming the file and the line when it
     cannot be read, is too large, is not text, or is not a usable YAML document.
     """
+    data = read_bounded(path, max_bytes, error, what)
+    try:
+        return parse_yaml(decode(data), max_nodes=max_nodes)
+    except YamlError as err:
+        raise error(f"{path}: {err}") from None
+
+
+def read_bounded(path: Path, max_bytes: int, error: type[PcavoidError], what: str) -> bytes:
+    """At most ``max_bytes`` of the file at ``path`` (never more is read); ``error`` naming it
+    when it cannot be read or is larger."""
     try:
         with path.open("rb") as f:
             data = f.read(max_bytes + 1)
@@ -397,10 +407,7 @@ def read_yaml(
         raise error(f"{path}: {err.strerror or err}") from err
     if len(data) > max_bytes:
         raise error(f"{path}: larger than {_size(max_bytes)}, too large for {what}")
-    try:
-        return parse_yaml(decode(data), max_nodes=max_nodes)
-    except YamlError as err:
-        raise error(f"{path}: {err}") from None
+    return data
 
 
 def _size(n: int) -> str:

@@ -120,6 +120,10 @@ class FramePicker:
             if old is None or dist < old.score:
                 self.picks[key] = Pick(f"closest frame to time {t} ns, asked for", dist, b.take([row]))
 
+    def missing_frames(self) -> list[int]:
+        """The frames asked for (``frames``) that the log did not have."""
+        return [f for f in self.frames if f"frame {f} (asked for)" not in self.picks]
+
     def _best(self, reason: str, score: NDArray[np.float64], b: ScanBatch | ConeBatch) -> None:
         row = int(np.argmax(score))
         value = float(score[row])

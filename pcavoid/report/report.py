@@ -108,11 +108,10 @@ def build_report(
         slug = _slug(topic, len(sections))
         summaries = outcome.summaries.get(topic) or []
         count = summaries[0].frames if summaries else 0
-        for f in frames:
-            if f"frame {f} (asked for)" not in st.picker.picks:
-                res.notes.append(
-                    f"--frame {f}: {topic} has {count} frames in the window (0 to {count - 1}); not shown"
-                )
+        for f in st.picker.missing_frames():
+            res.notes.append(
+                f"--frame {f}: {topic} has {count} frames in the window (0 to {count - 1}); not shown"
+            )
         if on_draw:
             on_draw(f"timeline of {topic}")
         timeline = _draw_timeline(out_dir / f"timeline_{slug}.{fmt}", log, topic, st, labels, settings)
