@@ -26,6 +26,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.io.writers import write_mcap
 from pcavoid.output import DecisionWriter, atomic_output
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec
 from pcavoid.synth import LidarModel, corridor_run
 
 OUT = Path(__file__).resolve().parent / "out"
@@ -53,12 +54,12 @@ def bare_mcap(path: Path) -> int:
 
 
 def pcavoid_replay(path: Path, with_output: bool = True) -> int:
-    configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
+    run = RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")]))
     if not with_output:
-        return replay(path, configs).frames
+        return replay(path, run).frames
     with tempfile.TemporaryDirectory() as tmp, atomic_output(Path(tmp) / "d.csv") as stream:
-        writer = DecisionWriter(stream, "csv", configs)
-        outcome = replay(path, configs, sinks=[writer.write])
+        writer = DecisionWriter(stream, "csv", run.configs)
+        outcome = replay(path, run, sinks=[writer.write])
     return outcome.frames
 
 

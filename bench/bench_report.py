@@ -24,6 +24,7 @@ from bench_replay import make_log
 from pcavoid.core import Settings, config_grid, parse_kernel
 from pcavoid.replay import replay
 from pcavoid.report.report import build_report
+from pcavoid.spec import RunSpec
 
 
 def main() -> int:
@@ -40,11 +41,11 @@ def main() -> int:
         rep_t, rpt_t = [], []
         for _ in range(args.repeats + 1):
             t = time.perf_counter()
-            replay(log, configs, settings)
+            replay(log, RunSpec(configs, settings))
             rep_t.append(time.perf_counter() - t)
             with tempfile.TemporaryDirectory() as tmp:
                 t = time.perf_counter()
-                result = build_report(log, Path(tmp), configs, settings)
+                result = build_report(log, Path(tmp), RunSpec(configs, settings))
                 rpt_t.append(time.perf_counter() - t)
                 n_files = len(result.files)
         rep, rpt = statistics.median(rep_t[1:]), statistics.median(rpt_t[1:])  # first run warms up

@@ -32,10 +32,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_memory import peak_rss_kb
 from bench_replay import OUT, bare_mcap, make_log, pcavoid_replay
 
-from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.core import config_grid, parse_kernel
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import write_ros1_bag
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.spec import RunSpec
+from pcavoid.sweep import SweepPlan, sweep_log
 
 
 def ros1_twin(mcap: Path) -> Path:
@@ -148,8 +149,8 @@ def main() -> int:
     one = config_grid([parse_kernel("gaussian")])
     t = interleaved(
         {
-            "one": lambda: sweep_log(slog, one, Settings(), SweepOptions()),
-            "hundred": lambda: sweep_log(slog, hundred, Settings(), SweepOptions()),
+            "one": lambda: sweep_log(slog, SweepPlan(RunSpec(one))),
+            "hundred": lambda: sweep_log(slog, SweepPlan(RunSpec(hundred))),
         },
         3,
     )

@@ -26,15 +26,17 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
 from pcavoid.core.metrics import METRICS
+from pcavoid.core.sectors import NoReturn, Reduction, Unknown
+from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
 from pcavoid.io.yamlfile import brief, read_yaml
+from pcavoid.spec import GridOptions
 
 KEYS = {
     "kernels",
@@ -62,16 +64,6 @@ CHOICES = {
 MAX_SPEC = 200
 #: Text values (a topic, a metric) longer than this are refused.
 MAX_TEXT = 1000
-
-
-@dataclass
-class Grid:
-    """A grid file's contents, checked. ``None`` means "not in the file"."""
-
-    path: Path
-    kernels: list[Kernel] | None = None
-    lists: dict[str, list[float]] = field(default_factory=dict)  # alpha, beta, sector_width
-    scalars: dict[str, Any] = field(default_factory=dict)
 
 
 def _number(
@@ -136,7 +128,7 @@ def _kernels(path: Path, value: Any, max_configs: int) -> list[Kernel]:
     return list(dict.fromkeys(out))
 
 
-def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Grid:
+def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> GridOptions:
     """Read and check a grid file; raises :class:`ConfigError` naming the file and the key.
 
     The file is read bounded (:func:`pcavoid.io.yamlfile.read_yaml`); a kernel mapping that
@@ -151,36 +143,61 @@ def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Gr
     unknown = sorted(set(map(str, data)) - KEYS)
     if unknown:
         raise ConfigError(f"{p}: unknown key {brief(unknown[0])} (known keys: {', '.join(sorted(KEYS))})")
-    grid = Grid(p)
-    if "kernels" in data:
-        grid.kernels = _kernels(p, data["kernels"], max_configs)
-    for key in ("alpha", "beta", "sector_width"):
-        if key in data:
-            grid.lists[key] = _numbers(p, key, data[key])
-    for key in ("fov", "horizon", "safety_distance", "robot_width"):
-        if key in data and data[key] is not None:
-            grid.scalars[key] = _number(p, key, data[key], minimum=0)
-    for key, options in CHOICES.items():
-        if key in data:
-            if not isinstance(data[key], str) or data[key] not in options:
-                raise ConfigError(f"{p}: {key}: expected one of {', '.join(options)}, got {brief(data[key])}")
-            grid.scalars[key] = data[key]
-    if "no_return" in data:
-        items = data["no_return"] if isinstance(data["no_return"], list) else [data["no_return"]]
-        for v in items:
-            if not isinstance(v, str) or v not in ("nan", "zero"):
-                raise ConfigError(f"{p}: no_return: expected nan and/or zero, got {brief(v)}")
-        grid.scalars["no_return"] = tuple(dict.fromkeys(items))
-    if "seed" in data:
-        if isinstance(data["seed"], bool) or not isinstance(data["seed"], int):
-            raise ConfigError(f"{p}: seed: expected a whole number, got {brief(data['seed'])}")
-        grid.scalars["seed"] = data["seed"]
-    for key in ("rank_by", "topic"):
-        if key in data:
-            if not isinstance(data[key], str) or len(data[key]) > MAX_TEXT:
-                raise ConfigError(f"{p}: {key}: expected text, got {brief(data[key])}")
-            if key == "rank_by" and data[key] not in METRICS:
-                known = ", ".join(METRICS)
-                raise ConfigError(f"{p}: rank_by: {brief(data[key])} is not a metric; metrics: {known}")
-            grid.scalars[key] = data[key]
-    return grid
+    return GridOptions(
+        kernels=tuple(_kernels(p, data["kernels"], max_configs)) if "kernels" in data else None,
+        alpha=_list(p, data, "alpha"),
+        beta=_list(p, data, "beta"),
+        sector_width=_list(p, data, "sector_width"),
+        fov=_scalar(p, data, "fov"),
+        horizon=_scalar(p, data, "horizon"),
+        edge=Edge(_choice(p, data, "edge")) if "edge" in data else None,
+        reduction=Reduction(_choice(p, data, "reduction")) if "reduction" in data else None,
+        unknown=Unknown(_choice(p, data, "unknown")) if "unknown" in data else None,
+        no_return=_no_return(p, data["no_return"]) if "no_return" in data else None,
+        safety_distance=_scalar(p, data, "safety_distance"),
+        robot_width=_scalar(p, data, "robot_width"),
+        seed=_seed(p, data["seed"]) if "seed" in data else None,
+        rank_by=_text(p, data, "rank_by"),
+        topic=_text(p, data, "topic"),
+    )
+
+
+def _list(p: Path, data: dict[Any, Any], key: str) -> tuple[float, ...] | None:
+    return tuple(_numbers(p, key, data[key])) if key in data else None
+
+
+def _scalar(p: Path, data: dict[Any, Any], key: str) -> float | None:
+    """A number >= 0; ``None`` (or null in the file) is "not given"."""
+    return _number(p, key, data[key], minimum=0) if data.get(key) is not None else None
+
+
+def _choice(p: Path, data: dict[Any, Any], key: str) -> str:
+    options = CHOICES[key]
+    if not isinstance(data[key], str) or data[key] not in options:
+        raise ConfigError(f"{p}: {key}: expected one of {', '.join(options)}, got {brief(data[key])}")
+    return str(data[key])
+
+
+def _no_return(p: Path, value: Any) -> frozenset[NoReturn]:
+    items = value if isinstance(value, list) else [value]
+    for v in items:
+        if not isinstance(v, str) or v not in ("nan", "zero"):
+            raise ConfigError(f"{p}: no_return: expected nan and/or zero, got {brief(v)}")
+    return frozenset(NoReturn(v) for v in items)
+
+
+def _seed(p: Path, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{p}: seed: expected a whole number, got {brief(value)}")
+    return value
+
+
+def _text(p: Path, data: dict[Any, Any], key: str) -> str | None:
+    if key not in data:
+        return None
+    value = data[key]
+    if not isinstance(value, str) or len(value) > MAX_TEXT:
+        raise ConfigError(f"{p}: {key}: expected text, got {brief(value)}")
+    if key == "rank_by" and value not in METRICS:
+        raise ConfigError(f"{p}: rank_by: {brief(value)} is not a metric; metrics: {', '.join(METRICS)}")
+    return value

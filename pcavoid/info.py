@@ -6,18 +6,18 @@ import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
-from pcavoid.core.records import Mount
+from pcavoid.core.records import Mount, ScanBatch
 from pcavoid.core.stats import ScanStats
 from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
-from pcavoid.io.limits import DEFAULT_MAX_BEAMS
-from pcavoid.io.scans import scan_topics
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
-from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
+from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo
+from pcavoid.pipeline import open_frames
 from pcavoid.render import table
-from pcavoid.replay import log_mounts
+from pcavoid.spec import DEFAULT_SOURCE, Source
 from pcavoid.text import printable
 from pcavoid.timespec import format_time
 
@@ -47,30 +47,25 @@ class LogInfo:
     sources: list[SourceInfo] = field(default_factory=list)
 
 
-def describe(
-    path: str | Path,
-    layout: Mapping[str, Mount] | None = None,
-    base_frame: str | None = "base_link",
-    max_beams: int = DEFAULT_MAX_BEAMS,
-) -> LogInfo:
-    """Read every scan message of the log once and summarise each scan source."""
-    with open_log(path) as reader:
-        tf = log_mounts(reader, base_frame)
-        mounts = {**tf, **{k.lstrip("/"): v for k, v in (layout or {}).items()}}
-        scan_infos = scan_topics(reader)
-        stats = {t.name: ScanStats(t.name) for t in scan_infos}
-        batcher = Batcher(
-            scan_infos, reader.problems, source=str(reader.path), mounts=mounts, max_beams=max_beams
-        )
-        for batch in batcher.run(reader.stream([t.name for t in scan_infos])):
-            stats[batch.topic].add(batch)
+def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
+    """Read every scan message of the log once and summarise each scan source.
+
+    Of ``source``, the mounts (layout), base frame and beam limit are used: info shows every
+    scan topic of the whole log.
+    """
+    with open_frames(path, source, every_scan_topic=True) as frames:
+        reader, tf = frames.reader, frames.tf
+        layout = source.mounts or None
+        stats = {t.name: ScanStats(t.name) for t in frames.chosen}
+        for batch in frames:
+            stats[batch.topic].add(cast(ScanBatch, batch))  # every_scan_topic: LaserScans only
         tf_frames = set(tf)
         layout_frames = _frame_names(layout)
         where = {t: _mount_source(st.frame_ids, tf_frames, layout_frames) for t, st in stats.items()}
         sources = [_cloud_source(reader, t, tf, layout) for t in reader.topics if t.msgtype in CLOUD_TYPES]
         rings = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
         if rings:
-            sources.append(_ring_source(reader, rings, mounts, tf, layout))
+            sources.append(_ring_source(reader, rings, frames.mounts, tf, layout))
         found = [*reader.problems.counts.items(), *reader.problems.notes.items()]
         # ``LOG: ...``, as replay's warnings (ReplayOutcome.warnings) are
         log = Path(path)

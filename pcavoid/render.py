@@ -8,11 +8,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-from pcavoid.core.engine import Config, Settings
+from pcavoid.core.engine import Config
 from pcavoid.core.kernels import format_number
 from pcavoid.replay import ReplayOutcome
+from pcavoid.spec import RunSpec
 from pcavoid.text import printable
+
+if TYPE_CHECKING:  # the sweep module is loaded by the sweep command only
+    from pcavoid.sweep import SweepOutcome
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
@@ -71,8 +76,9 @@ def summary_rows(
     return SUMMARY_HEADERS, rows
 
 
-def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: Settings) -> str:
+def render_summary(outcome: ReplayOutcome, run: RunSpec) -> str:
     """One block per topic: a row per configuration with frames, blocked, |heading|, switches."""
+    configs, settings = run.configs, run.settings
     unknown = settings.binning.unknown.value
     blocks = []
     for topic in outcome.topics:
@@ -86,3 +92,55 @@ def render_summary(outcome: ReplayOutcome, configs: Sequence[Config], settings: 
             continue
         blocks.append(head + "\n" + table(headers, rows, [c != 1 for c in range(len(headers))]))
     return "\n\n".join(blocks) + "\n" + outcome.readings_line()
+
+
+#: The figures of the printed ranking after the ranking metric: (column header, metric).
+RANKING_COLUMNS = (
+    ("clear", "clearance_mean"),
+    ("clear_p5", "clearance_p5"),
+    ("regret", "regret_mean"),
+    ("jitter", "jitter_mean_deg"),
+    ("switch", "switch_rate"),
+    ("spike", "spike_rate"),
+    ("blocked", "blocked_rate"),
+)
+
+
+def _g3(value: object) -> str:
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.3g}"
+    return str(value)
+
+
+def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
+    """The sweep's ranking for the terminal: a heading line, then its ``top`` configurations."""
+    from pcavoid.core.metrics import METRICS
+    from pcavoid.sweep import POOLED
+
+    metric = outcome.plan.rank_by
+    pooled = sorted((r for r in outcome.rows() if r["log"] == POOLED), key=lambda r: _rank(r["rank"]))
+    shown = pooled[:top]
+    headers = ["rank", "#", "kernel", "alpha", "beta", "width", metric, *(h for h, _ in RANKING_COLUMNS)]
+    body = [
+        [
+            str(r["rank"]),
+            str(r["config"]),
+            str(r["kernel"]),
+            f"{r['alpha']:g}",
+            f"{r['beta']:g}",
+            f"{r['sector_width_deg']:g}",
+            _g3(r[metric]),
+            *(_g3(r[c]) for _, c in RANKING_COLUMNS),
+        ]
+        for r in shown
+    ]
+    heading = (
+        f"ranked by {metric} ({'higher' if METRICS[metric] else 'lower'} is better), "
+        f"{outcome.frames} frames from {len(outcome.swept)} log(s); "
+        f"top {len(shown)} of {len(outcome.plan.run.configs)}"
+    )
+    return heading + "\n" + table(headers, body, [c != 2 for c in range(len(headers))])
+
+
+def _rank(value: object) -> int:
+    return value if isinstance(value, int) else 0

@@ -12,7 +12,7 @@ import functools
 import glob
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from pcavoid.core.cones import clean_readings
-from pcavoid.core.engine import Config, Evaluator, Settings
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import (
     CLEARANCE_BINS_M,
     METRICS,
@@ -29,17 +29,12 @@ from pcavoid.core.metrics import (
     histogram_add,
     spike_sectors,
 )
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
+from pcavoid.core.records import ConeBatch, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.errors import ConfigError, LogError, PcavoidError
-from pcavoid.io.limits import DEFAULT_MAX_BEAMS
-from pcavoid.io.scans import select_sources
-from pcavoid.io.sonar import ring_label
-from pcavoid.io.sources import open_log
-from pcavoid.prefetch import prefetch
-from pcavoid.replay import log_mounts, make_framer, resolve_window
+from pcavoid.pipeline import open_frames
 from pcavoid.signals import deferred, starting_workers, worker_init
-from pcavoid.text import json_lines_safe, spreadsheet_safe
+from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -213,46 +208,73 @@ class _Measure:
         self.sums.compute_frames = len(frames)
 
 
-def sweep_log(
-    path: str | Path,
-    configs: Sequence[Config],
-    settings: Settings,
-    options: SweepOptions,
-    *,
-    topic: str | None = None,
-    start: str | None = None,
-    end: str | None = None,
-    mounts: Mapping[str, Mount] | None = None,
-    base_frame: str | None = "base_link",
-    z_band: tuple[float, float] = (-math.inf, math.inf),
-    max_beams: int = DEFAULT_MAX_BEAMS,
-) -> LogResult:
+@dataclass(frozen=True)
+class SweepPlan:
+    """A sweep: the run's configurations, how each log is read, what is measured and ranked.
+
+    Args:
+        run: the configurations and settings.
+        source: how each log is read (a sweep reads one scan topic, or one ring, per log).
+        options: the metrics' choices (robot width, spike seed).
+        rank_by: the metric to rank by (:data:`pcavoid.core.metrics.METRICS`).
+        jobs: logs swept at once, in separate processes.
+    """
+
+    run: RunSpec
+    source: Source = field(default_factory=Source)
+    options: SweepOptions = field(default_factory=SweepOptions)
+    rank_by: str = DEFAULT_RANK
+    jobs: int = 1
+
+    def __post_init__(self) -> None:
+        if self.rank_by not in METRICS:
+            raise ConfigError(f"--rank-by {self.rank_by!r} is not a metric; metrics: {', '.join(METRICS)}")
+        if len(self.source.topics) > 1:
+            raise ConfigError("a sweep reads one scan topic per log: give --topic once")
+        if self.jobs < 1:
+            raise ConfigError(f"jobs must be at least 1, got {self.jobs}")
+        Evaluator(self.run.configs, self.run.settings)  # refuse a bad grid before starting anything
+
+    @classmethod
+    def from_options(
+        cls,
+        grid: GridOptions,
+        source: Source = DEFAULT_SOURCE,
+        *,
+        jobs: int = 1,
+        max_configs: int = DEFAULT_MAX_CONFIGS,
+        where: Path | None = None,
+    ) -> SweepPlan:
+        """A plan from merged grid options (the command line over a grid file named ``where``)."""
+        if grid.topic is not None and not source.topics:
+            source = source.with_topics([grid.topic])
+        options = SweepOptions(
+            robot_width=0.5 if grid.robot_width is None else grid.robot_width,
+            seed=0 if grid.seed is None else grid.seed,
+        )
+        rank_by = grid.rank_by or DEFAULT_RANK
+        if rank_by not in METRICS:  # before the grid is made: a typo costs nothing
+            raise ConfigError(f"--rank-by {rank_by!r} is not a metric; metrics: {', '.join(METRICS)}")
+        return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
+
+
+def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
     result = LogResult(str(path))
     try:
-        evaluator = Evaluator(configs, settings)
-        with open_log(path) as reader:
-            kind, chosen = select_sources(reader, [topic] if topic else [])
-            if kind == "laser" and len(chosen) > 1:
+        evaluator = Evaluator(plan.run.configs, plan.run.settings)
+        with open_frames(path, plan.source, batch_frames=evaluator.batch_frames()) as frames:
+            if len(frames.streams) > 1:
                 raise LogError(f"{path}: a sweep reads one scan topic per log; pass --topic")
-            result.topic = ring_label([t.name for t in chosen])
-            lo, hi = resolve_window(reader, start, end)
-            measure = _Measure(evaluator, options)
-            mounted = log_mounts(reader, base_frame, mounts)
-            frames = evaluator.batch_frames()  # fewer frames per batch for a large grid
-            framer = make_framer(
-                kind, chosen, reader, mounted, batch_size=frames, z_band=z_band, max_beams=max_beams
-            )
-            batches: Iterable[ScanBatch | ConeBatch] = prefetch(
-                framer.run(reader.stream([t.name for t in chosen], lo, hi))
-            )
-            for batch in batches:
+            result.topic = frames.streams[0] if frames.streams else ""
+            measure = _Measure(evaluator, plan.options)
+            for batch in frames:
                 measure.add(batch)
             measure.time_configs()
             result.sums = measure.sums
-            result.problems = dict(reader.problems.counts)
-            result.notes = dict(reader.problems.notes)
+            result.problems = dict(frames.problems.counts)
+            result.notes = dict(frames.problems.notes)
             result.readings, result.dropped_nan = measure.readings, measure.dropped_nan
             result.dropped_out_of_range = measure.dropped_out_of_range
     except PcavoidError as err:
@@ -264,44 +286,18 @@ def sweep_log(
 
 
 def sweep(
-    logs: Sequence[Path],
-    configs: Sequence[Config],
-    settings: Settings,
-    options: SweepOptions,
-    *,
-    topic: str | None = None,
-    start: str | None = None,
-    end: str | None = None,
-    jobs: int = 1,
-    on_done: Callable[[LogResult], None] | None = None,
-    mounts: Mapping[str, Mount] | None = None,
-    base_frame: str | None = "base_link",
-    z_band: tuple[float, float] = (-math.inf, math.inf),
-    max_beams: int = DEFAULT_MAX_BEAMS,
+    logs: Sequence[Path], plan: SweepPlan, on_done: Callable[[LogResult], None] | None = None
 ) -> list[LogResult]:
-    """Sweep every log, ``jobs`` at a time in separate processes; results in the logs' order."""
-    Evaluator(configs, settings)  # refuse a bad grid before starting anything
-    one = functools.partial(
-        sweep_log,
-        configs=configs,
-        settings=settings,
-        options=options,
-        topic=topic,
-        start=start,
-        end=end,
-        mounts=mounts,
-        base_frame=base_frame,
-        z_band=z_band,
-        max_beams=max_beams,
-    )
+    """Sweep every log, ``plan.jobs`` at a time in separate processes; results in the logs' order."""
+    one = functools.partial(sweep_log, plan=plan)
     results: list[LogResult] = []
-    if jobs <= 1 or len(logs) <= 1:
+    if plan.jobs <= 1 or len(logs) <= 1:
         for log in logs:
             results.append(one(log))
             if on_done:
                 on_done(results[-1])
         return results
-    pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+    pool = ProcessPoolExecutor(max_workers=plan.jobs, initializer=worker_init)
     try:
         with starting_workers():  # the workers start here: signals wait for worker_init
             ordered = pool.map(one, logs)
@@ -316,6 +312,70 @@ def sweep(
         raise
     pool.shutdown()
     return results
+
+
+@dataclass
+class SweepOutcome:
+    """A finished sweep: every log's result, the pooled figures and the ranking (best first)."""
+
+    plan: SweepPlan
+    results: list[LogResult]
+    total: MetricSums
+    order: list[int]
+
+    @property
+    def swept(self) -> list[LogResult]:
+        return [r for r in self.results if r.sums is not None]
+
+    @property
+    def failed(self) -> list[LogResult]:
+        return [r for r in self.results if r.sums is None]
+
+    @property
+    def frames(self) -> int:
+        return int(self.total.frames[0])
+
+    def problems(self) -> list[str]:
+        """One line per kind of loss in a swept log (they make exit 3)."""
+        return [_line(r.log, kind, n) for r in self.results for kind, n in r.problems.items()]
+
+    def notes(self) -> list[str]:
+        """One line per oddity that loses nothing."""
+        return [_line(r.log, kind, n) for r in self.results for kind, n in r.notes.items()]
+
+    @property
+    def lost(self) -> bool:
+        """A log was skipped or lost data (the CLI exits 3)."""
+        return bool(self.failed or any(r.problems for r in self.results))
+
+    def rows(self) -> list[dict[str, object]]:
+        return result_rows(self.results, self.plan.run.configs, self.order)
+
+
+def _line(log: str, kind: str, n: int) -> str:
+    return f"{log}: {n} {kind}" if n > 1 else f"{log}: {kind}"
+
+
+def run_sweep(
+    logs: Sequence[Path], plan: SweepPlan, on_done: Callable[[LogResult], None] | None = None
+) -> SweepOutcome:
+    """Sweep ``logs``, pool the figures and rank the configurations.
+
+    Raises:
+        LogError: no log could be swept; or, with ``plan.source.strict``, a log failed or lost
+            data.
+    """
+    results = sweep(logs, plan, on_done)
+    if plan.source.strict:
+        bad = [r for r in results if r.error or r.problems]
+        if bad:
+            first = bad[0]
+            why = first.error or f"{first.log}: {next(iter(first.problems))}"
+            raise LogError(f"{why} (refused: --strict)")
+    total = pooled(results)
+    if total is None:
+        raise LogError("no log could be swept: " + "; ".join(r.error or r.log for r in results))
+    return SweepOutcome(plan, results, total, ranking(total, plan.rank_by))
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
@@ -409,39 +469,3 @@ def result_rows(
             row["frames"] = int(sums.frames[c])
             rows.append(row)
     return rows
-
-
-def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]:
-    """``results.csv`` and ``results.jsonl`` (NaN: empty in CSV, null in JSON)."""
-    import csv
-    import json
-
-    columns = [*ID_COLUMNS, *VALUE_COLUMNS]
-    csv_path = folder / "results.csv"
-    with csv_path.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_cell(row[c]) for c in columns])
-    jsonl_path = folder / "results.jsonl"
-    with jsonl_path.open("w", encoding="utf-8") as f:
-        for row in rows:
-            clean = {c: _json_value(row[c]) for c in columns}
-            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
-    return [csv_path, jsonl_path]
-
-
-def _json_value(value: object) -> object:
-    return None if isinstance(value, float) and math.isnan(value) else value
-
-
-def _cell(value: object) -> object:
-    """A CSV cell: numbers as numbers; text (log, topic, kernel) with a formula start neutralised
-    (:func:`pcavoid.text.spreadsheet_safe`); the JSON Lines file keeps every text as it is."""
-    if isinstance(value, float):
-        if math.isnan(value):
-            return ""
-        return f"{value:.6g}"
-    if isinstance(value, str):
-        return spreadsheet_safe(value)
-    return "" if value is None else value

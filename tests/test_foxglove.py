@@ -13,6 +13,7 @@ from pcavoid_cli.main import main
 
 from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec
 
 T0 = 1_700_000_000_000_000_000
 N = 181
@@ -65,7 +66,9 @@ def _protobuf_log(path: Path) -> None:
 
 def _headings(path: Path) -> list[float]:
     results: list[BatchResult] = []
-    replay(path, config_grid([parse_kernel("greedy")], betas=[0.0]), Settings(), sinks=[results.append])
+    replay(
+        path, RunSpec(config_grid([parse_kernel("greedy")], betas=[0.0]), Settings()), sinks=[results.append]
+    )
     return [round(math.degrees(float(h)), 1) for r in results for h in r.heading[0]]
 
 

@@ -28,10 +28,11 @@ from pcavoid.errors import PcavoidError
 from pcavoid.info import describe
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec
 from pcavoid.synth import corridor_run
 
 EXAMPLES = int(os.environ.get("PCAVOID_FUZZ_EXAMPLES", "60"))
-CONFIGS = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
+CONFIGS = RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")]))
 
 #: What replaying and describing one damaged seed file (a few KB) may cost at most. The readers'
 #: limits (pcavoid/io/limits.py) bound what any file can make them allocate; a damaged length
@@ -172,7 +173,7 @@ def test_fuzz_core_on_any_scan(
     scan = Scan("/s", 0, 0, "f", amin, inc, rmin, rmax, np.array(ranges, dtype=np.float32))
     # the readers skip scans with an unusable geometry before the core sees them
     assume(bool(np.isfinite(inc) and inc != 0 and np.isfinite(rmax) and np.isfinite(amin)))
-    (res,) = Evaluator(CONFIGS).run([scan])
+    (res,) = Evaluator(CONFIGS.configs).run([scan])
     ok = res.sector >= 0
     assert np.isfinite(res.heading[ok]).all()
     assert np.isnan(res.heading[~ok]).all()

@@ -25,10 +25,11 @@ from pcavoid.errors import PcavoidError
 from pcavoid.info import describe
 from pcavoid.io.writers import write_mcap, write_ros2_bag
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import corridor_run
 
 EXAMPLES = int(os.environ.get("PCAVOID_FUZZ_EXAMPLES", "60"))
-CONFIGS = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
+CONFIGS = RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")]))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
 SECONDS = 20.0  # per example; a refusal takes milliseconds, a replay of the small log well under a second
 
@@ -235,30 +236,11 @@ def _bounded(runs: list[Callable[[], object]]) -> None:
 
 def _grid_run(path: Path) -> None:
     """What `pcavoid sweep --grid` does with a grid, then a replay of the small log under it."""
-    from pcavoid_cli.main import _GRID_OPTION, build_run
-
     from pcavoid.grid import load_grid
+    from pcavoid.sweep import SweepPlan
 
-    grid = load_grid(path)
-    options: dict[str, object] = {
-        "kernels": [k.label for k in grid.kernels] if grid.kernels is not None else [],
-        "alpha": [1.0],
-        "beta": [1.0],
-        "widths": [5.0],
-        "fov": 180.0,
-        "horizon": None,
-        "edge": "truncate",
-        "reduction": "min",
-        "unknown": "blocked",
-        "no_return": (),
-        "safety_distance": 0.0,
-    }
-    for key, value in [*grid.lists.items(), *grid.scalars.items()]:
-        if key in _GRID_OPTION:
-            options[_GRID_OPTION[key]] = value
-    configs, run_settings = build_run(**options, source=path)  # type: ignore[arg-type]
-    topic = grid.scalars.get("topic")
-    replay(small_mcap(), configs, run_settings, topics=[topic] if topic else [])
+    plan = SweepPlan.from_options(load_grid(path), where=path)
+    replay(small_mcap(), plan.run, plan.source)
 
 
 @FUZZ
@@ -280,8 +262,8 @@ def test_fuzz_layout_file(data: bytes) -> None:
         path.write_bytes(data)
         _bounded(
             [
-                lambda: replay(small_mcap(), CONFIGS, mounts=load_layout(path)),
-                lambda: describe(small_mcap(), load_layout(path)),
+                lambda: replay(small_mcap(), CONFIGS, Source(mounts=load_layout(path))),
+                lambda: describe(small_mcap(), Source(mounts=load_layout(path))),
             ]
         )
 

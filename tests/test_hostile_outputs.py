@@ -436,7 +436,7 @@ def test_a_full_disk_names_the_output_file_and_keeps_the_earlier_one(
 def test_a_full_disk_in_a_sweep_names_its_folder(
     tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pcavoid import sweep as sweep_module
+    from pcavoid import sweep_folder as sweep_module
 
     out = tmp_path / "sw"
     copy_earlier(earlier, "sw", out)

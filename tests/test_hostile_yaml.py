@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner, Result
-from pcavoid_cli.main import MAX_CONFIGS, main
+from pcavoid_cli.main import main
+from pcavoid_cli.options import MAX_CONFIGS
 
 from pcavoid.core import DEFAULT_MAX_CONFIGS
 from pcavoid.errors import ConfigError
@@ -258,8 +259,8 @@ def test_grid_numbers_users_write(tmp_path: Path) -> None:
         "gaussian:w=1,radius=4",
         "gaussian:w=1,radius=inf",
     ]
-    assert loaded.lists == {"alpha": [1.0, 2.0, 0.5, 10.0], "beta": [0.001], "sector_width": [5.0]}
-    assert loaded.scalars["horizon"] == 12.0
+    assert (loaded.alpha, loaded.beta, loaded.sector_width) == ((1.0, 2.0, 0.5, 10.0), (0.001,), (5.0,))
+    assert loaded.horizon == 12.0
     out = tmp_path / "sweep"
     result, _ = run(["sweep", str(LOG), "--grid", str(grid), "--end", "+1", "-o", str(out)])
     assert result.exit_code == 0, result.output

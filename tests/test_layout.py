@@ -16,6 +16,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.io.layout import load_layout
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import profile_scan
 
 T0 = 1_700_000_000_000_000_000
@@ -31,9 +32,10 @@ def _heading(path: Path, mounts: dict[str, Mount] | None, fov: float = 180.0, wi
     results: list[BatchResult] = []
     replay(
         path,
-        config_grid([parse_kernel("greedy")], betas=[0.0], widths_deg=[width]),
-        Settings(fov_deg=fov),
-        mounts=mounts,
+        RunSpec(
+            config_grid([parse_kernel("greedy")], betas=[0.0], widths_deg=[width]), Settings(fov_deg=fov)
+        ),
+        Source(mounts=mounts or {}),
         sinks=[results.append],
     )
     return round(math.degrees(float(results[0].heading[0, 0])), 3)

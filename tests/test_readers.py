@@ -310,8 +310,9 @@ def test_a_laserscan_with_a_non_standard_definition_is_decoded_by_rosbags(tmp_pa
     assert all(np.array_equal(a.ranges, b.ranges, equal_nan=True) for a, b in zip(scans, got, strict=True))
     from pcavoid.core import config_grid, parse_kernel
     from pcavoid.replay import replay
+    from pcavoid.spec import RunSpec
 
-    outcome = replay(path, config_grid([parse_kernel("gaussian")]))
+    outcome = replay(path, RunSpec(config_grid([parse_kernel("gaussian")])))
     assert outcome.frames == 12 and not any("decode" in k for k in outcome.problems)
 
 

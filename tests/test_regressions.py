@@ -15,7 +15,8 @@ from pcavoid.io.mcap_chunks import decompress_chunk
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap
 from pcavoid.replay import replay
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.spec import RunSpec
+from pcavoid.sweep import SweepPlan, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 
 from .test_readers import _flatten
@@ -47,7 +48,7 @@ def test_two_channels_of_one_topic_keep_time_order(tmp_path: Path) -> None:
         bulk = _flatten(list(r.stream(["/scan"])))
         lib = _flatten(list(r.messages(["/scan"])))
     assert [t for t, _ in bulk["/scan"]] == times == [t for t, _ in lib["/scan"]]
-    outcome = replay(p, config_grid([parse_kernel("greedy")]))
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
     assert outcome.frames == 12 and not outcome.notes  # no "stamp goes backwards"
 
 
@@ -93,7 +94,7 @@ def test_an_empty_payload_is_a_message_that_does_not_decode(tmp_path: Path) -> N
         w.add_message(cid, log_time=T0, data=b"", publish_time=T0)
         w.add_message(cid, log_time=T0 + 1, data=ser(good), publish_time=T0 + 1)
         w.finish()  # type: ignore[no-untyped-call]
-    outcome = replay(p, config_grid([parse_kernel("greedy")]))
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
     assert outcome.frames == 1
     assert any("do not decode" in k for k in outcome.problems)
 
@@ -116,7 +117,7 @@ def test_a_damaged_record_inside_one_chunk_loses_that_chunk_only(tmp_path: Path)
     records = second + 9 + 32 + clen + 8  # the first record inside the chunk
     struct.pack_into("<Q", data, records + 1, 10**9)  # its length now runs past the chunk
     p.write_bytes(bytes(data))
-    outcome = replay(p, config_grid([parse_kernel("greedy")]), Settings())
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")]), Settings()))
     assert 0 < outcome.frames < 60
     assert any("damaged record inside" in k for k in outcome.problems)
 
@@ -155,7 +156,7 @@ def test_jitter_percentile_of_whole_sector_steps_is_exact(tmp_path: Path) -> Non
         profiles.append(profile_scan(x, time_ns=T0 + k * 100_000_000))
     p = tmp_path / "alt.mcap"
     write_mcap(p, profiles)
-    res = sweep_log(p, config_grid([parse_kernel("greedy")], betas=[0.0]), Settings(), SweepOptions())
+    res = sweep_log(p, SweepPlan(RunSpec(config_grid([parse_kernel("greedy")], betas=[0.0]))))
     assert res.sums is not None
     v = res.sums.values(0)
     assert v["jitter_p95_deg"] == 15.0 and v["jitter_mean_deg"] == pytest.approx(15.0)

@@ -14,6 +14,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec, Source
 
 from .conftest import real_log
 
@@ -87,9 +88,10 @@ def test_a_frame_closes_when_a_sensor_reports_again(tmp_path: Path) -> None:
 
     outcome = replay(
         bag,
-        config_grid([parse_kernel("greedy")], widths_deg=[10.0]),
-        Settings(fov_deg=360, edge=Edge.WRAP),
-        mounts=load_layout(_layout(tmp_path)),
+        RunSpec(
+            config_grid([parse_kernel("greedy")], widths_deg=[10.0]), Settings(fov_deg=360, edge=Edge.WRAP)
+        ),
+        Source(mounts=load_layout(_layout(tmp_path))),
         sinks=[results.append],
     )
     assert outcome.frames == 10

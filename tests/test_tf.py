@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from pcavoid.core.records import Mount
 from pcavoid.io.tf import Transform, compose, planar_mount, quaternion_matrix
 from pcavoid.io.writers import LaserScanSerializer
 from pcavoid.replay import replay
+from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import profile_scan
 
 T0 = 1_700_000_000_000_000_000
@@ -103,10 +105,10 @@ def _log_with_tf(path: Path, yaw: float) -> None:
         w.finish()  # type: ignore[no-untyped-call]
 
 
-def _heading(path: Path, **kwargs: object) -> float:
+def _heading(path: Path, **source: Any) -> float:
     results: list[BatchResult] = []
-    configs = config_grid([parse_kernel("greedy")], betas=[0.0], widths_deg=[5.0])
-    replay(path, configs, Settings(fov_deg=360), sinks=[results.append], **kwargs)  # type: ignore[arg-type]
+    run = RunSpec(config_grid([parse_kernel("greedy")], betas=[0.0], widths_deg=[5.0]), Settings(fov_deg=360))
+    replay(path, run, Source(**source), sinks=[results.append])
     return round(math.degrees(float(results[0].heading[0, 0])), 3)
 
 

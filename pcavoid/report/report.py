@@ -9,7 +9,7 @@ from __future__ import annotations
 import html
 import math
 import textwrap
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,13 +17,14 @@ import numpy as np
 
 from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
+from pcavoid.core.records import ConeBatch, ScanBatch
 from pcavoid.core.sectors import beam_angles, clean_ranges
 from pcavoid.render import summary_rows
 from pcavoid.replay import ReplayOutcome, replay
 from pcavoid.report.collect import FramePicker, Pick, Timeline
 from pcavoid.report.figures import new_figure, save
 from pcavoid.report.plots import color, plot_kernels, plot_p_and_q, plot_polar_scan, plot_timeline, safe
+from pcavoid.spec import DEFAULT_SOURCE, RunSpec, Source
 from pcavoid.timespec import format_time
 
 #: Characters of a title line in the top view (7.5 in wide, 9 pt text).
@@ -50,24 +51,21 @@ class _TopicState:
 def build_report(
     log: Path,
     out_dir: Path,
-    configs: Sequence[Config],
-    settings: Settings,
+    run: RunSpec,
+    source: Source = DEFAULT_SOURCE,
     *,
-    topics: Sequence[str] = (),
-    start: str | None = None,
-    end: str | None = None,
     frames: Sequence[int] = (),
     times: Sequence[int] = (),
     fmt: str = "png",
-    strict: bool = False,
-    mounts: Mapping[str, Mount] | None = None,
-    base_frame: str | None = "base_link",
-    z_band: tuple[float, float] = (-math.inf, math.inf),
-    max_beams: int | None = None,
     progress: Callable[[int], None] | None = None,
     on_draw: Callable[[str], None] | None = None,
 ) -> ReportResult:
-    """Replay ``log`` under ``configs`` and write the report into ``out_dir`` (which must exist)."""
+    """Replay ``log`` under ``run`` and write the report into ``out_dir`` (which must exist).
+
+    Besides the frames it picks, the report shows ``frames`` (per topic, from 0) and the frames
+    closest to ``times`` (log time, ns).
+    """
+    configs, settings = run.configs, run.settings
     states: dict[str, _TopicState] = {}
 
     def collect(result: BatchResult) -> None:
@@ -82,20 +80,7 @@ def build_report(
         if progress is not None:
             progress(len(result.batch))
 
-    outcome = replay(
-        log,
-        configs,
-        settings,
-        topics=topics,
-        start=start,
-        end=end,
-        sinks=[collect],
-        strict=strict,
-        mounts=mounts,
-        base_frame=base_frame,
-        z_band=z_band,
-        **({} if max_beams is None else {"max_beams": max_beams}),
-    )
+    outcome = replay(log, run, source, sinks=[collect])
     res = ReportResult(outcome)
     evaluator = Evaluator(configs, settings)
     labels = [f"#{i} {c.label}" for i, c in enumerate(configs)]

@@ -1,0 +1,338 @@
+"""The option groups the commands share, each defined once and made into one record.
+
+- :func:`grid_options`: ``--kernel``, ``--alpha``, ... as a :class:`pcavoid.spec.GridOptions`
+  (``grid``), holding only what the command line gave, and ``--max-configs``;
+- :func:`source_options`: ``--topic``, ``--start``/``--end``, ``--strict``, the mounts and
+  ``--z-min``/``--z-max`` as a :class:`pcavoid.spec.Source` (``source``);
+  :func:`mount_options` is the mounts and ``--max-beams`` alone (``info``);
+- :data:`format_option`: ``--format`` of the drawing commands.
+
+The library (numpy) is imported when a command runs, not when ``--help`` is shown.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import click
+
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
+
+if TYPE_CHECKING:
+    from pcavoid.spec import GridOptions, Source
+
+F = TypeVar("F", bound=Callable[..., Any])
+Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
+
+#: The default of --max-configs (pcavoid.core.engine.DEFAULT_MAX_CONFIGS; not imported: numpy).
+MAX_CONFIGS = 1000
+
+
+def _float_list(
+    name: str, minimum: float | None = 0.0
+) -> Callable[[click.Context, click.Parameter, str], list[float]]:
+    def convert(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+        out = []
+        for item in str(value).split(","):
+            item = item.strip()
+            try:
+                x = float(item)
+            except ValueError:
+                raise click.BadParameter(
+                    f"{item!r} is not a number (expected a comma list like 0.5,1,2)"
+                ) from None
+            if not math.isfinite(x) or (minimum is not None and x < minimum):
+                raise click.BadParameter(f"{item!r}: {name} must be a finite number >= {minimum:g}")
+            out.append(x)
+        return list(dict.fromkeys(out))
+
+    return convert
+
+
+def _widths(ctx: click.Context, param: click.Parameter, value: str) -> list[float]:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    return _float_list("sector width", MIN_SECTOR_WIDTH_DEG)(ctx, param, value)
+
+
+def _fov(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    from pcavoid.core.sectors import MIN_SECTOR_WIDTH_DEG
+
+    if not MIN_SECTOR_WIDTH_DEG <= value <= 360:  # NaN too
+        raise click.BadParameter(
+            f"{value:g}: the field of view must be from {MIN_SECTOR_WIDTH_DEG:g} (the narrowest sector) "
+            "to 360 degrees"
+        )
+    return value
+
+
+def distance(what: str, *, zero: bool) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``); None (not given) passes."""
+
+    def check(_ctx: click.Context, _param: click.Parameter, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+            raise click.BadParameter(
+                f"{value:g}: {what} must be a finite number of metres {'>=' if zero else '>'} 0"
+            )
+        return value
+
+    return check
+
+
+def _height(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    if math.isnan(value):
+        raise click.BadParameter("nan: a height must be a number of metres (or -inf/inf for no limit)")
+    return value
+
+
+def _option_group(
+    name: str, options: Sequence[Decorator], build: Callable[[dict[str, Any]], Any]
+) -> Callable[[F], F]:
+    """A decorator adding ``options`` to a command and handing it ``build(values)`` as ``name``
+    instead of the options' values (one keyword per option)."""
+
+    def probe() -> None: ...
+
+    for option in options:
+        option(probe)
+    keys = [p.name for p in getattr(probe, "__click_params__", []) if p.name]
+
+    def decorate(f: F) -> F:
+        @functools.wraps(f)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            values = {k: kwargs.pop(k) for k in keys}
+            kwargs[name] = build(values)
+            return f(*args, **kwargs)
+
+        command: Callable[..., Any] = wrapper
+        for option in reversed(options):
+            command = option(command)
+        return command  # type: ignore[return-value]
+
+    return decorate
+
+
+def _given(names: Sequence[str]) -> set[str]:
+    """Which of the current command's parameters the command line (or the environment) set."""
+    ctx = click.get_current_context()
+    sources = (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT)
+    return {n for n in names if ctx.get_parameter_source(n) in sources}
+
+
+def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
+    """The grid options of the command line: those ``given``, ``None`` for the rest (the
+    library's defaults equal the options' defaults: a test checks)."""
+    from pcavoid.core import NoReturn, Reduction, Unknown, parse_kernel
+    from pcavoid.core.smoothing import Edge
+    from pcavoid.spec import GridOptions
+
+    def has(key: str) -> bool:
+        return key in given
+
+    kernels = values["kernels"]
+    return GridOptions(
+        kernels=tuple(parse_kernel(s) for s in kernels) if has("kernels") and kernels else None,
+        alpha=tuple(values["alpha"]) if has("alpha") else None,
+        beta=tuple(values["beta"]) if has("beta") else None,
+        sector_width=tuple(values["widths"]) if has("widths") else None,
+        fov=values["fov"] if has("fov") else None,
+        horizon=values["horizon"],
+        edge=Edge(values["edge"]) if has("edge") else None,
+        reduction=Reduction(values["reduction"]) if has("reduction") else None,
+        unknown=Unknown(values["unknown"]) if has("unknown") else None,
+        no_return=frozenset(NoReturn(v) for v in values["no_return"]) if values["no_return"] else None,
+        safety_distance=values["safety_distance"] if has("safety_distance") else None,
+    )
+
+
+def _choice(name: str, choices: list[str], help: str) -> Decorator:
+    """An option of fixed choices, the first the default."""
+    return click.option(name, type=click.Choice(choices), default=choices[0], show_default=True, help=help)
+
+
+def _numbers(name: str, what: str, help: str) -> Decorator:
+    """A comma list of numbers >= 0, default 1."""
+    return click.option(name, default="1", show_default=True, callback=_float_list(what), help=help)
+
+
+GRID_OPTIONS: list[Decorator] = [
+    click.option(
+        "--kernel",
+        "kernels",
+        multiple=True,
+        metavar="SPEC",
+        help="Kernel NAME or NAME:key=value,... (repeatable; default: greedy and gaussian). "
+        "Names: greedy, gaussian, rational, inverse-power, inverse-shifted, triangular, box; "
+        "every kernel takes radius=N (default 4, 'inf' for none).",
+    ),
+    _numbers("--alpha", "alpha", "Range exponent of eq. 1 (comma list)."),
+    _numbers("--beta", "beta", "Alignment exponent of eq. 1 (comma list)."),
+    click.option(
+        "--sector-width",
+        "widths",
+        default="5",
+        show_default=True,
+        callback=_widths,
+        help="Sector width in degrees (comma list); must divide the field of view.",
+    ),
+    click.option(
+        "--fov",
+        type=float,
+        default=180.0,
+        show_default=True,
+        callback=_fov,
+        help="Field of view about the heading, degrees (at most 360).",
+    ),
+    click.option(
+        "--horizon",
+        type=float,
+        default=None,
+        callback=distance("the horizon", zero=False),
+        help="Cap on sector ranges, metres [default: each scan's range_max].",
+    ),
+    _choice(
+        "--edge",
+        ["truncate", "renormalize", "wrap"],
+        "Kernel at the edges of the view ('wrap' needs --fov 360).",
+    ),
+    _choice("--reduction", ["min", "mean", "median"], "How a sector's beams make its range."),
+    _choice(
+        "--unknown", ["blocked", "free"], "A sector with no valid reading: blocked (R=0) or free (R=horizon)."
+    ),
+    click.option(
+        "--no-return",
+        "no_return",
+        multiple=True,
+        type=click.Choice(["nan", "zero"]),
+        help="Also read NaN or 0 as 'no return' (free up to range_max), for drivers that write them.",
+    ),
+    click.option(
+        "--safety-distance",
+        type=float,
+        default=0.0,
+        show_default=True,
+        callback=distance("the safety distance", zero=True),
+        help="A chosen sector closer than this (m) is blocked.",
+    ),
+]
+
+#: Shown by ``--help`` of every command that reads a grid; not part of the grid itself.
+max_configs_option = click.option(
+    "--max-configs",
+    type=click.IntRange(min=1),
+    default=MAX_CONFIGS,
+    show_default=True,
+    help="Refuse a grid of more configurations than this, before any work (docs/metrics.md: "
+    "what each costs).",
+)
+
+
+def grid_options(f: F) -> F:
+    """``--kernel`` ... ``--safety-distance`` as ``grid`` (a GridOptions), and ``max_configs``."""
+    group = _option_group("grid", GRID_OPTIONS, lambda v: grid_from_values(v, _given(list(v))))
+    return group(max_configs_option(f))
+
+
+MOUNT_OPTIONS: list[Decorator] = [
+    click.option(
+        "--layout",
+        type=click.Path(path_type=Path, dir_okay=False),
+        default=None,
+        help="YAML file of sensor mounts (yaw_deg, roll_deg per frame id): docs/decisions.md.",
+    ),
+    click.option(
+        "--base-frame",
+        default="base_link",
+        show_default=True,
+        help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
+    ),
+    click.option(
+        "--max-beams",
+        type=click.IntRange(min=1),
+        default=DEFAULT_MAX_BEAMS,
+        show_default=True,
+        help="Scans with more beams are skipped and counted (exit 3); raise it for a dense 3D lidar as a "
+        "scan.",
+    ),
+]
+
+WINDOW_OPTIONS: list[Decorator] = [
+    click.option(
+        "--topic",
+        "topics",
+        multiple=True,
+        help="Scan topic to replay (repeatable) [default: the only one].",
+    ),
+    click.option(
+        "--start",
+        default=None,
+        help="Window start: ns, epoch seconds (with a '.'), RFC 3339, or +SECONDS from log start.",
+    ),
+    click.option("--end", default=None, help="Window end (exclusive), in the same forms as --start."),
+    click.option(
+        "--z-min",
+        type=float,
+        default=-math.inf,
+        callback=_height,
+        help="PointCloud2: lowest point height kept, m [all].",
+    ),
+    click.option(
+        "--z-max",
+        type=float,
+        default=math.inf,
+        callback=_height,
+        help="PointCloud2: highest point height kept, m [all].",
+    ),
+    click.option(
+        "--strict",
+        is_flag=True,
+        help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
+    ),
+]
+
+
+def source_from_values(values: dict[str, Any]) -> Source:
+    """The :class:`Source` of the options (a window, topics and height band where they exist)."""
+    from pcavoid.spec import Source
+
+    layout = values["layout"]
+    mounts: dict[str, Any] = {}
+    if layout is not None:
+        from pcavoid.io.layout import load_layout
+
+        mounts = load_layout(layout)
+    return Source(
+        topics=tuple(values.get("topics", ())),
+        start=values.get("start"),
+        end=values.get("end"),
+        strict=bool(values.get("strict", False)),
+        mounts=mounts,
+        base_frame=values["base_frame"],
+        z_band=(values.get("z_min", -math.inf), values.get("z_max", math.inf)),
+        max_beams=values["max_beams"],
+    )
+
+
+def source_options(f: F) -> F:
+    """The options of how a log is read (window, topics, strictness, mounts, heights), as
+    ``source`` (a Source)."""
+    return _option_group("source", [*WINDOW_OPTIONS, *MOUNT_OPTIONS], source_from_values)(f)
+
+
+def mount_options(f: F) -> F:
+    """The mounts (``--layout``, ``--base-frame``) and ``--max-beams``, as ``source``."""
+    return _option_group("source", MOUNT_OPTIONS, source_from_values)(f)
+
+
+format_option = click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["png", "svg", "pdf"]),
+    default="png",
+    show_default=True,
+    help="Image format of the figures.",
+)

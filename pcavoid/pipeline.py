@@ -1,0 +1,163 @@
+"""One way from a log to batches of frames: open, select, window, mounts, framer, prefetch.
+
+Replay, report, sweep and info all read logs through :func:`open_frames`::
+
+    with open_frames(path, source) as frames:
+        for batch in frames:
+            ...
+        frames.problems  # what the readers had to skip, by kind
+
+The batches are :class:`~pcavoid.core.records.ScanBatch` for LaserScan (and projected
+PointCloud2) topics, :class:`~pcavoid.core.records.ConeBatch` for a ring of Range sensors; which
+one is decided here, once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Generator, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from pcavoid.core.records import ConeBatch, Mount, ScanBatch
+from pcavoid.errors import ConfigError, LogError
+from pcavoid.io.batching import Batcher
+from pcavoid.io.scans import scan_topics, select_sources
+from pcavoid.io.sonar import SonarFramer, check_mounts, ring_label
+from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
+from pcavoid.prefetch import prefetch
+from pcavoid.spec import DEFAULT_SOURCE, Source
+from pcavoid.timespec import parse_time
+
+#: Frames per batch unless the run asks for fewer (a large grid does: Evaluator.batch_frames).
+BATCH_FRAMES = 512
+
+
+def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tuple[int | None, int | None]:
+    """``--start``/``--end`` texts as a half-open window ``[start, end)`` of log times (ns)."""
+    need_origin = any(t is not None and t.strip().startswith("+") for t in (start, end))
+    origin = reader.start_ns if need_origin else None
+    lo = parse_time(start, origin) if start is not None else None
+    hi = parse_time(end, origin) if end is not None else None
+    if lo is not None and hi is not None and hi < lo:
+        raise ConfigError(f"the window ends before it starts (--start {start} is after --end {end})")
+    return lo, hi
+
+
+def log_mounts(reader: LogReader, source: Source) -> dict[str, Mount]:
+    """Mounts from the log's TF alone, up to the source's base frame (none without one)."""
+    from pcavoid.io.tf import tf_mounts
+
+    return tf_mounts(reader, source.base_frame) if source.base_frame else {}
+
+
+@dataclass
+class Frames:
+    """An open log's frames, batch by batch, and what reading them found.
+
+    Attributes:
+        reader: the open log.
+        chosen: the topics read.
+        streams: what the frames are labelled by: each LaserScan topic, or one label for a ring.
+        mounts: the sensor mounts in use (TF, then the layout over it).
+        tf: the mounts the log's TF gives.
+        ring: the frames are a ring of Range sensors (cone batches), not scans.
+    """
+
+    reader: LogReader
+    chosen: list[TopicInfo]
+    streams: list[str]
+    mounts: dict[str, Mount]
+    tf: dict[str, Mount]
+    ring: bool
+    _batches: Generator[ScanBatch | ConeBatch, None, None]
+
+    def __iter__(self) -> Iterator[ScanBatch | ConeBatch]:
+        return self._batches
+
+    @property
+    def path(self) -> Path:
+        return self.reader.path
+
+    @property
+    def problems(self) -> ReadProblems:
+        return self.reader.problems
+
+    def empty_reason(self, source: Source) -> str:
+        """Why no frame was read, as the end of ``LOG: no scans to replay...``."""
+        where = " in the window" if source.windowed else ""
+        if self.problems.counts:
+            return f"{where} ({next(iter(self.problems.counts))})"
+        if all(t.count == 0 for t in self.chosen):
+            return f"{where} (topic {', '.join(t.name for t in self.chosen)} has no messages)"
+        return where
+
+
+def refuse_damaged(path: str | Path, problems: Mapping[str, int]) -> None:
+    """``--strict``: raise :class:`LogError` naming the first loss, if the log lost anything."""
+    if problems:
+        kind, n = next(iter(problems.items()))
+        count = f"{n} " if n > 1 else ""
+        raise LogError(f"{path}: {count}{kind} (refused: --strict)")
+
+
+@contextlib.contextmanager
+def open_frames(
+    path: str | Path,
+    source: Source = DEFAULT_SOURCE,
+    *,
+    batch_frames: int = BATCH_FRAMES,
+    every_scan_topic: bool = False,
+) -> Iterator[Frames]:
+    """Open the log at ``path`` and frame the topics ``source`` selects, in its window.
+
+    ``every_scan_topic`` reads every LaserScan topic instead (``pcavoid info``), whatever the
+    source names, and the whole log.
+
+    Raises:
+        LogError: the log cannot be read, or has no (or several, and none chosen) scan topics.
+        ConfigError: the window is not one.
+    """
+    with open_log(path) as reader:
+        if every_scan_topic:
+            ring, chosen = False, scan_topics(reader)
+            lo = hi = None
+        else:
+            kind, chosen = select_sources(reader, source.topics)
+            ring = kind == "range"
+            lo, hi = resolve_window(reader, source.start, source.end)
+        names = [t.name for t in chosen]
+        tf = log_mounts(reader, source)
+        mounts = {**tf, **source.mounts}
+        framer: Batcher | SonarFramer
+        if ring:
+            check_mounts(reader, chosen, mounts)
+            framer = SonarFramer(chosen, reader.problems, mounts, source=str(path), max_frames=batch_frames)
+        else:
+            framer = Batcher(
+                chosen,
+                reader.problems,
+                batch_frames,
+                source=str(path),
+                mounts=mounts,
+                z_band=source.z_band,
+                max_beams=source.max_beams,
+            )
+        stream: Iterator[ScanBatch | ConeBatch] = framer.run(reader.stream(names, lo, hi))
+        batches = prefetch(stream)
+        try:
+            yield Frames(reader, chosen, [ring_label(names)] if ring else names, mounts, tf, ring, batches)
+        finally:
+            batches.close()
+
+
+def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
+    """(messages on the scan topics that would be replayed, log start time in ns), cheaply.
+
+    Counts come from the log's index where it has one (``None`` when it does not say).
+    """
+    with open_log(path) as reader:
+        _kind, chosen = select_sources(reader, topics)
+        counts = [t.count for t in chosen]
+        total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
+        return total, reader.start_ns

@@ -1,0 +1,161 @@
+"""What a run evaluates and reads, as records: a grid of options, a run, a source.
+
+- :class:`GridOptions` is a grid as the user writes it: on the command line, in a grid file
+  (:func:`pcavoid.grid.load_grid`), or in code. Every field may be ``None`` ("not given");
+  :meth:`GridOptions.over` lays one over another (the command line over a file), and
+  :meth:`GridOptions.run` fills in the defaults and checks the whole.
+- :class:`RunSpec` is what the evaluation needs: the configurations and the shared settings.
+- :class:`Source` is how a log is read: which topics, which window, how strictly, with which
+  mounts and which PointCloud2 height band.
+
+No click here: the command line makes these records, and the library takes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings, check_grid_size, config_grid
+from pcavoid.core.kernels import Kernel, parse_kernel
+from pcavoid.core.records import Mount
+from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, Unknown
+from pcavoid.core.smoothing import Edge
+from pcavoid.errors import ConfigError
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS
+
+#: The kernels of a run that names none.
+DEFAULT_KERNELS = ("greedy", "gaussian")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """The configurations of a run (kept as a tuple) and the settings they share."""
+
+    configs: Sequence[Config]
+    settings: Settings = field(default_factory=Settings)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "configs", tuple(self.configs))
+        if not self.configs:
+            raise ConfigError("a run needs at least one configuration")
+
+
+@dataclass(frozen=True)
+class GridOptions:
+    """A parameter grid and the run's settings, each ``None`` where not given.
+
+    The lists (kernels, alpha, beta, sector_width) span the grid: every combination is a
+    configuration. ``robot_width``, ``seed``, ``rank_by`` and ``topic`` are a sweep's.
+    """
+
+    kernels: tuple[Kernel, ...] | None = None
+    alpha: tuple[float, ...] | None = None
+    beta: tuple[float, ...] | None = None
+    sector_width: tuple[float, ...] | None = None
+    fov: float | None = None
+    horizon: float | None = None
+    edge: Edge | None = None
+    reduction: Reduction | None = None
+    unknown: Unknown | None = None
+    no_return: frozenset[NoReturn] | None = None
+    safety_distance: float | None = None
+    robot_width: float | None = None
+    seed: int | None = None
+    rank_by: str | None = None
+    topic: str | None = None
+
+    def over(self, base: GridOptions) -> GridOptions:
+        """These options where given, ``base``'s elsewhere (the command line over a grid file)."""
+        mine = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return dataclasses.replace(base, **{k: v for k, v in mine.items() if v is not None})
+
+    def run(self, max_configs: int = DEFAULT_MAX_CONFIGS, where: Path | None = None) -> RunSpec:
+        """The configurations and settings, with the defaults where nothing was given.
+
+        A grid of more than ``max_configs`` configurations is refused before any is made
+        (``where``, the grid file, is named in the message).
+        """
+        kernels = self.kernels if self.kernels is not None else tuple(map(parse_kernel, DEFAULT_KERNELS))
+        kernels = tuple(dict.fromkeys(kernels))
+        alpha, beta = self.alpha or (1.0,), self.beta or (1.0,)
+        widths = self.sector_width or (5.0,)
+        try:
+            check_grid_size(len(kernels), len(alpha), len(beta), len(widths), max_configs)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}" if where is not None else str(err)) from None
+        policy = BinningPolicy(
+            horizon=self.horizon,
+            reduction=self.reduction or Reduction.MIN,
+            unknown=self.unknown or Unknown.BLOCKED,
+            no_return=self.no_return or frozenset(),
+        )
+        settings = Settings(
+            fov_deg=180.0 if self.fov is None else self.fov,
+            edge=self.edge or Edge.TRUNCATE,
+            binning=policy,
+            safety_distance=self.safety_distance or 0.0,
+        )
+        for w in widths:
+            if settings.edge is Edge.WRAP and not settings.grid(w).is_full_circle:
+                raise ConfigError("--edge wrap needs a full circle: pass --fov 360")
+        return RunSpec(tuple(config_grid(kernels, alpha, beta, widths)), settings)
+
+
+def _frame(name: str) -> str:
+    return name.lstrip("/")
+
+
+@dataclass(frozen=True)
+class Source:
+    """How to read a log: what the ``--topic``, ``--start``/``--end``, ``--strict``,
+    ``--layout``, ``--base-frame``, ``--z-min``/``--z-max`` and ``--max-beams`` options say.
+
+    Args:
+        topics: scan topics to read; by default the log's only LaserScan topic (or its ring of
+            Range sensors).
+        start, end: the window ``[start, end)``, in any form :func:`pcavoid.timespec.parse_time`
+            reads.
+        strict: refuse a damaged log (anything a reader had to skip or salvage).
+        mounts: how sensor frames sit on the robot (e.g. from
+            :func:`pcavoid.io.layout.load_layout`); they override the log's TF.
+        base_frame: the robot frame that TF chains are composed up to (``None``: ignore TF).
+        z_band: heights (m, in the cloud's frame) of the PointCloud2 points read as obstacles
+            (closed: equal bounds keep the points at exactly that height).
+        max_beams: scans with more beams are skipped and counted (a loss: see
+            :mod:`pcavoid.io.limits`).
+    """
+
+    topics: tuple[str, ...] = ()
+    start: str | None = None
+    end: str | None = None
+    strict: bool = False
+    mounts: Mapping[str, Mount] = field(default_factory=dict)
+    base_frame: str | None = "base_link"
+    z_band: tuple[float, float] = (-math.inf, math.inf)
+    max_beams: int = DEFAULT_MAX_BEAMS
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "topics", tuple(self.topics))
+        object.__setattr__(self, "mounts", {_frame(k): v for k, v in self.mounts.items()})
+        lo, hi = self.z_band
+        if math.isnan(lo) or math.isnan(hi):
+            raise ConfigError("a height must be a number of metres (or -inf/inf for no limit)")
+        if lo > hi:
+            raise ConfigError(f"--z-min {lo:g} is above --z-max {hi:g}: the height band would keep no point")
+        if self.max_beams < 1:
+            raise ConfigError(f"max_beams must be at least 1, got {self.max_beams}")
+
+    @property
+    def windowed(self) -> bool:
+        return self.start is not None or self.end is not None
+
+    def with_topics(self, topics: Sequence[str]) -> Source:
+        return dataclasses.replace(self, topics=tuple(topics))
+
+
+#: The default source: the log's only scan topic (or ring), all of it, with its TF.
+DEFAULT_SOURCE = Source()

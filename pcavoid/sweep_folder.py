@@ -1,0 +1,89 @@
+"""The sweep folder: ``results.csv``, ``results.jsonl``, the plots and ``sweep-logs.json``.
+
+:func:`write_sweep` writes a finished :class:`~pcavoid.sweep.SweepOutcome` into a folder (the
+command gives it the temporary folder of :func:`pcavoid.output.atomic_report_dir`, so a sweep
+that stops half-way leaves nothing behind).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from pcavoid.core.metrics import METRICS
+from pcavoid.sweep import ID_COLUMNS, VALUE_COLUMNS, SweepOutcome
+from pcavoid.text import json_lines_safe, spreadsheet_safe
+
+#: The file of the sweep folder that lists each log: how it went, what it lost.
+LOGS_FILE = "sweep-logs.json"
+
+
+def write_sweep(folder: Path, outcome: SweepOutcome, fmt: str = "png") -> list[Path]:
+    """Write the results tables, the plots (in ``fmt``) and the log list into ``folder``."""
+    from pcavoid.report.sweep_plots import draw_sweep_plots
+
+    written = write_results(folder, outcome.rows())
+    configs = outcome.plan.run.configs
+    per_config = [outcome.total.values(i) for i in range(len(configs))]
+    metric = outcome.plan.rank_by
+    draw_sweep_plots(folder, configs, per_config, metric, METRICS[metric], fmt)
+    written.append(write_log_list(folder, outcome))
+    return written
+
+
+def write_log_list(folder: Path, outcome: SweepOutcome) -> Path:
+    """``sweep-logs.json``: per log, whether it was swept, its error, time, losses and readings."""
+    logs = [
+        {
+            "log": r.log,
+            "topic": r.topic,
+            "ok": r.sums is not None,
+            "error": r.error,
+            "seconds": round(r.seconds, 3),
+            "problems": r.problems,
+            "readings": r.readings,
+            "invalid_readings": {"nan": r.dropped_nan, "out_of_range": r.dropped_out_of_range},
+        }
+        for r in outcome.results
+    ]
+    data = {"rank_by": outcome.plan.rank_by, "configurations": len(outcome.plan.run.configs), "logs": logs}
+    path = folder / LOGS_FILE
+    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    return path
+
+
+def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]:
+    """``results.csv`` and ``results.jsonl`` (NaN: empty in CSV, null in JSON)."""
+    import csv
+
+    columns = [*ID_COLUMNS, *VALUE_COLUMNS]
+    csv_path = folder / "results.csv"
+    with csv_path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow([_cell(row[c]) for c in columns])
+    jsonl_path = folder / "results.jsonl"
+    with jsonl_path.open("w", encoding="utf-8") as f:
+        for row in rows:
+            clean = {c: _json_value(row[c]) for c in columns}
+            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
+    return [csv_path, jsonl_path]
+
+
+def _json_value(value: object) -> object:
+    return None if isinstance(value, float) and math.isnan(value) else value
+
+
+def _cell(value: object) -> object:
+    """A CSV cell: numbers as numbers; text (log, topic, kernel) with a formula start neutralised
+    (:func:`pcavoid.text.spreadsheet_safe`); the JSON Lines file keeps every text as it is."""
+    if isinstance(value, float):
+        if math.isnan(value):
+            return ""
+        return f"{value:.6g}"
+    if isinstance(value, str):
+        return spreadsheet_safe(value)
+    return "" if value is None else value
