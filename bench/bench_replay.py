@@ -23,8 +23,9 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from pcavoid.core import config_grid, parse_kernel
+from pcavoid.decision_table import DecisionWriter
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import DecisionWriter, atomic_output
+from pcavoid.output import atomic_output
 from pcavoid.replay import replay
 from pcavoid.spec import RunSpec
 from pcavoid.synth import LidarModel, corridor_run

@@ -405,7 +405,7 @@ def test_a_copy_that_stops_half_way_through_a_ros2_bag_folder(tmp_path: Path) ->
 
 
 def test_an_interrupted_replay_leaves_no_output(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from pcavoid import output
+    from pcavoid import decision_table
 
     log = mcap_chunks(tmp_path / "ok.mcap")
     calls = []
@@ -415,7 +415,7 @@ def test_an_interrupted_replay_leaves_no_output(tmp_path: Path, monkeypatch: pyt
         if len(calls) == 2:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(output.DecisionWriter, "write", interrupt)
+    monkeypatch.setattr(decision_table.DecisionWriter, "write", interrupt)
     out = tmp_path / "out.csv"
     result = CliRunner().invoke(main, ["replay", str(log), "-o", str(out)])
     assert result.exit_code == 130

@@ -12,8 +12,8 @@ import pytest
 from click.testing import CliRunner
 from pcavoid_cli.main import EXIT_CODES, main
 
+from pcavoid.decision_table import COLUMNS
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import COLUMNS
 from pcavoid.synth import corridor_run, paper_profile, profile_scan
 
 from .conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log

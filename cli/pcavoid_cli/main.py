@@ -221,7 +221,8 @@ def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, outpu
 
     Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
     """
-    from pcavoid.output import DecisionWriter, atomic_output, format_for
+    from pcavoid.decision_table import DecisionWriter, format_for
+    from pcavoid.output import atomic_output
     from pcavoid.render import render_summary
     from pcavoid.replay import replay as run_replay
 
