@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import pytest
 
 import pcavoid
 
-from .conftest import INSTALLED_CLI, INSTALLED_PCAVOID, REPO
+from .conftest import INSTALLED_CLI, INSTALLED_PCAVOID, REPO, run_python
 
 #: Source folders and the package name each installs as.
 PACKAGES = {"pcavoid": REPO / "pcavoid", "pcavoid_cli": REPO / "cli" / "pcavoid_cli"}
@@ -156,3 +158,14 @@ def test_ci_runs_the_readmes_commands_as_written() -> None:
         command = _readme_command(heading)
         assert " -e" not in command and "--editable" not in command, command
         assert any(command in line for line in ci.splitlines()), f".ci/run does not run: {command}"
+
+
+def test_the_readmes_python_examples_run(tmp_path: Path) -> None:
+    """Every ```python block of the README runs as written, with the installed pcavoid, from a
+    folder holding the sample logs (not the checkout, which would shadow the installation)."""
+    blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(encoding="utf-8"), re.S)
+    assert blocks
+    (tmp_path / "sample_logs").symlink_to(REPO / "sample_logs")
+    for code in blocks:
+        done = run_python(code, cwd=tmp_path)
+        assert done.stdout.strip(), code
