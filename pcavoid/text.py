@@ -68,3 +68,11 @@ def listing(names: list[str], limit: int = 10, width: int = 200) -> str:
     shown = [n if len(n) <= width else n[: width - 3] + "..." for n in names[:limit]]
     more = len(names) - len(shown)
     return ", ".join(shown) + (f" and {more} more" if more > 0 else "")
+
+
+def one_line(err: BaseException, lines: int = 1) -> str:
+    """The first ``lines`` non-blank lines of an exception's text, stripped and joined by a
+    space: a library's (often multi-line) error as part of one line; its type name when the
+    text is blank."""
+    found = [x.strip() for x in str(err).splitlines() if x.strip()]
+    return " ".join(found[:lines]) if found else type(err).__name__

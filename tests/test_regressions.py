@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import Settings, config_grid, parse_kernel
-from pcavoid.io.mcap_chunks import decompress_chunk
+from pcavoid.io.decompress import decompress
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap
 from pcavoid.replay import replay
@@ -135,8 +135,8 @@ def test_decompression_never_exceeds_the_declared_size() -> None:
         ("bz2", bz2.compress(payload)),
     ):
         with pytest.raises(ValueError, match="bytes"):
-            decompress_chunk(kind, packed, 4096)
-        assert len(decompress_chunk(kind, packed, len(payload))) == len(payload)
+            decompress(kind, packed, 4096)
+        assert len(decompress(kind, packed, len(payload))) == len(payload)
 
 
 def test_relative_times_work_without_mcap_statistics(tmp_path: Path) -> None:

@@ -23,6 +23,7 @@ from pcavoid.io.foxglove import FOXGLOVE_TYPES, json_decoder, protobuf_decoder
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make_decoder, make_message_decoder
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem, payload_limit
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
+from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
 
 #: Beams in one batch at most (frames x beams): what the evaluation allocates per batch stays
@@ -108,7 +109,7 @@ class Batcher:
         z_band: tuple[float, float] = (-math.inf, math.inf),
         max_beams: int = DEFAULT_MAX_BEAMS,
     ) -> None:
-        self.mounts = {k.lstrip("/"): v for k, v in (mounts or {}).items()}
+        self.mounts = {normalize_frame_id(k): v for k, v in (mounts or {}).items()}
         self.max_frames = max_frames
         self.max_beams = max_beams
         self.problems = problems
@@ -290,7 +291,7 @@ class Batcher:
             )
 
     def _mount(self, topic: str, frame_id: str) -> Mount:
-        mount = self.mounts.get(frame_id.lstrip("/"))
+        mount = self.mounts.get(normalize_frame_id(frame_id))
         if mount is None:
             if self.mounts:
                 unknown = f"scans on {topic} in frame {frame_id!r}, with no mount in TF or the layout"

@@ -20,6 +20,8 @@ import numpy as np
 
 from pcavoid.errors import DecodeError
 from pcavoid.io.limits import definition_problem
+from pcavoid.io.names import normalize_msgtype
+from pcavoid.text import one_line
 
 LASERSCAN_TYPES: Final = frozenset(
     {"sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan", "foxglove.LaserScan"}
@@ -33,14 +35,6 @@ _BE_BODY = struct.Struct(">7fI")
 _ROS1_HEAD = struct.Struct("<IIII")
 _LE_F4 = np.dtype("<f4")
 _BE_F4 = np.dtype(">f4")
-
-
-def normalize_msgtype(msgtype: str) -> str:
-    """``sensor_msgs/LaserScan`` -> ``sensor_msgs/msg/LaserScan`` (ROS 2 spelling)."""
-    parts = msgtype.split("/")
-    if len(parts) == 2:
-        return f"{parts[0]}/msg/{parts[1]}"
-    return msgtype
 
 
 class Fields(NamedTuple):
@@ -184,9 +178,7 @@ def make_message_decoder(msgtype: str, msgdef: str, encoding: str) -> Callable[[
     try:
         store = _typestore(msgdef, msgtype, ros1)
     except Exception as err:
-        lines = [x.strip() for x in str(err).strip().splitlines() if x.strip()]
-        first = " ".join(lines[:2]) if lines else type(err).__name__
-        raise DecodeError(f"the message definition of {msgtype} does not parse ({first})") from err
+        raise DecodeError(f"the message definition of {msgtype} does not parse ({one_line(err, 2)})") from err
 
     def decode(data: bytes | memoryview) -> Any:
         try:

@@ -19,6 +19,7 @@ from typing import Any
 
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
+from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.yamlfile import brief, clip, line_of, read_yaml
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
@@ -47,7 +48,7 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
         if isinstance(frame, bool) or not isinstance(frame, (str, int)) or not str(frame).strip("/"):
             raise ConfigError(f"{p}: sensors: a frame id must be a non-empty name, got {brief(frame)}")
         where = f"{p}: sensors.{clip(str(frame))}"
-        key = str(frame).lstrip("/")
+        key = normalize_frame_id(str(frame))
         if key in named:
             line = line_of(sensors, frame)
             at = f"line {line}: " if line else ""

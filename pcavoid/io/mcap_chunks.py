@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
+from pcavoid.io.decompress import decompress, too_large
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 
 CHUNK = 0x06
@@ -118,58 +119,6 @@ def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
     )
 
 
-def too_large(size: int) -> str:
-    """Why a chunk of ``size`` bytes is not read (the words of every reader)."""
-    return f"declares an uncompressed size of {size} bytes (more than the {MAX_CHUNK_BYTES >> 20} MiB limit)"
-
-
-def decompress_chunk(compression: str, data: bytes | memoryview, size: int) -> bytes | memoryview:
-    """The records of a chunk; :class:`ValueError` (with the reason) when they cannot be had.
-
-    A chunk declaring more than :data:`pcavoid.io.limits.MAX_CHUNK_BYTES` is refused before
-    anything is allocated for it, and the decompressors are told to stop at ``size`` + 1 bytes,
-    whatever the compressed data claims: a damaged or hostile chunk (a "zstd bomb") cannot make
-    pcavoid allocate more than the limit.
-    """
-    if size > MAX_CHUNK_BYTES:
-        raise ValueError(too_large(size))
-    limit = size + 1
-    try:
-        if compression in ("", "none"):
-            out: bytes | memoryview = data
-        elif compression == "zstd":
-            import zstandard
-
-            declared = zstandard.frame_content_size(bytes(data[:18]))
-            if declared not in (-1, size):  # -1: the frame does not say
-                raise ValueError(f"its zstd frame holds {declared} bytes, not the declared {size}")
-            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=max(size, 1))
-        elif compression == "lz4":
-            import lz4.frame
-
-            out = lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=limit)
-        elif compression == "bz2":
-            import bz2
-
-            out = bz2.BZ2Decompressor().decompress(bytes(data), max_length=limit)
-        else:
-            raise ValueError(f"compression {compression!r} is not supported")
-    except ValueError:
-        raise
-    except Exception as err:  # zstd/lz4/bz2 errors on damaged data
-        raise ValueError(f"{compression} data is damaged ({_one_line(err)})") from err
-    if len(out) != size:
-        raise ValueError(
-            f"decompresses to {len(out)}{'+' if len(out) == limit else ''} bytes, not the declared {size}"
-        )
-    return out
-
-
-def _one_line(err: BaseException) -> str:
-    lines = [x.strip() for x in str(err).splitlines() if x.strip()]
-    return lines[0] if lines else type(err).__name__
-
-
 def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True) -> bytes | memoryview:
     """The decompressed records of the chunk at ``index`` (an mcap ``ChunkIndex``).
 
@@ -197,7 +146,7 @@ def read_chunk(f: IO[bytes], index: Any, file_size: int, check_crc: bool = True)
     pos += 8
     if pos + rec_len > len(raw):
         raise ValueError("it declares more record bytes than it holds")
-    data = decompress_chunk(compression, raw[pos : pos + rec_len], size)
+    data = decompress(compression, raw[pos : pos + rec_len], size)
     if check_crc and crc != 0 and zlib.crc32(data) != crc:
         raise ValueError("it fails its CRC check")
     return data

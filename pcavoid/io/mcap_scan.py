@@ -16,8 +16,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO, Final
 
+from pcavoid.io.decompress import decompress
 from pcavoid.io.limits import MAX_CHUNK_BYTES
-from pcavoid.io.mcap_chunks import MESSAGE, decompress_chunk
+from pcavoid.io.mcap_chunks import MESSAGE
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_CHUNK, OP_DATA_END = 0x01, 0x02, 0x03, 0x04, 0x06, 0x0F
@@ -171,7 +172,7 @@ class McapScan:
             pos += 8
             if pos + n > len(body):
                 raise _ShortError
-            data = decompress_chunk(compression, body[pos : pos + n], size)
+            data = decompress(compression, body[pos : pos + n], size)
         except _ShortError:
             self.problems["chunks whose header is damaged (their messages are lost)"] += 1
             return

@@ -17,8 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
+from pcavoid.io.decompress import decompress, too_large
 from pcavoid.io.limits import MAX_CHUNK_BYTES
-from pcavoid.io.mcap_chunks import Block, Single, decompress_chunk, in_time_order, too_large, uniform_blocks
+from pcavoid.io.mcap_chunks import Block, Single, in_time_order, uniform_blocks
 
 _U32 = struct.Struct("<I")
 OP_MSG_DATA = 2
@@ -87,7 +88,7 @@ def read_chunk(f: IO[bytes], pos: int, file_size: int) -> bytes | memoryview:
     if dlen > MAX_CHUNK_BYTES + (1 << 20):
         raise ValueError(f"it is {dlen} bytes long (more than the {MAX_CHUNK_BYTES >> 20} MiB limit)")
     data = f.read(dlen)
-    return decompress_chunk(compression, data, size)
+    return decompress(compression, data, size)
 
 
 def _record(data: bytes | memoryview, pos: int) -> tuple[int, int, int, dict[bytes, tuple[int, int]]]:

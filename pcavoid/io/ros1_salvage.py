@@ -40,23 +40,21 @@ or that is not a ROS 1 bag of format 2.0.
 
 from __future__ import annotations
 
-import bz2
 import os
 import re
 import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
-
-import lz4.frame
+from typing import BinaryIO, Final
 
 from pcavoid.errors import LogError
+from pcavoid.io.decompress import DecompressError, decompress
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 
 __all__ = ["MAX_HEADER_LEN", "Ros1Connection", "Ros1SalvageReader", "SalvageReport"]
 
-MAGIC = b"#ROSBAG V2.0\n"
+MAGIC: Final = b"#ROSBAG V2.0\n"
 
 OP_MSGDATA = 0x02
 OP_BAGHEADER = 0x03
@@ -70,9 +68,8 @@ _KNOWN_OPS = frozenset({OP_MSGDATA, OP_BAGHEADER, OP_IDXDATA, OP_CHUNK, OP_CHUNK
 #: one means the reader is not at a record boundary any more.
 MAX_HEADER_LEN = 1 << 20
 
-#: Decompression proceeds in steps of this many bytes, so that an absurd declared ``size``
-#: never allocates memory up front.
-_DECOMPRESS_STEP = 1 << 24
+#: The compressions of the ROS 1 bag format (rosbag writes these three).
+ROS1_COMPRESSIONS = frozenset({"none", "bz2", "lz4"})
 
 TRUNCATED_RECORD = "truncated record"
 DAMAGED_RECORD = "damaged record"
@@ -150,32 +147,6 @@ def _parse_fields(raw: bytes) -> dict[bytes, bytes] | None:
 def _op(fields: dict[bytes, bytes]) -> int | None:
     raw = fields.get(b"op", b"")
     return raw[0] if len(raw) == 1 else None
-
-
-def _decompress(compression: bytes, data: bytes, size: int) -> bytes | bytearray | None:
-    """Uncompressed chunk data, None when it does not decompress to exactly ``size`` bytes.
-
-    Raises KeyError for an unknown compression.
-    """
-    if compression == b"none":
-        return data if len(data) == size else None
-    dec: bz2.BZ2Decompressor | lz4.frame.LZ4FrameDecompressor
-    if compression == b"bz2":
-        dec = bz2.BZ2Decompressor()
-    elif compression == b"lz4":
-        dec = lz4.frame.LZ4FrameDecompressor()
-    else:
-        raise KeyError(compression)
-    out = bytearray()
-    try:
-        out += dec.decompress(data, max_length=min(_DECOMPRESS_STEP, size + 1))
-        while not dec.eof and not dec.needs_input and len(out) <= size:
-            out += dec.decompress(b"", max_length=min(_DECOMPRESS_STEP, size + 1 - len(out)))
-    except (OSError, EOFError, RuntimeError, ValueError):
-        return None
-    if not dec.eof or len(out) != size:
-        return None
-    return out
 
 
 @dataclass
@@ -339,12 +310,13 @@ class Ros1SalvageReader:
         if size is None:
             report.note(DAMAGED_CHUNK)
             return
-        try:
-            raw = _decompress(fields.get(b"compression", b"none"), data, size)
-        except KeyError:
+        compression = _text(fields.get(b"compression", b"none"))
+        if compression not in ROS1_COMPRESSIONS:
             report.note(UNKNOWN_COMPRESSION)
             return
-        if raw is None:
+        try:
+            raw = decompress(compression, data, size)
+        except DecompressError:
             report.note(DAMAGED_CHUNK)
             return
         buf = memoryview(raw)

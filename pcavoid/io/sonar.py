@@ -18,6 +18,7 @@ import numpy as np
 from pcavoid.core.records import ConeBatch, Mount
 from pcavoid.errors import DecodeError, LogError
 from pcavoid.io.laserscan import make_message_decoder
+from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.sources import RawBlock, RawMessage, ReadProblems, TopicInfo
 
 RANGE_TYPES: Final = frozenset({"sensor_msgs/msg/Range", "sensor_msgs/Range"})
@@ -40,13 +41,13 @@ def check_mounts(
     """Refuse a ring whose sensors lack mounts, naming every such frame among the first readings."""
     channels = [c for t in topics for c in t.channels]
     decoders = {c.key: make_message_decoder(c.msgtype, c.msgdef, c.encoding) for c in channels}
-    known = {k.lstrip("/") for k in mounts}
+    known = {normalize_frame_id(k) for k in mounts}
     missing: list[str] = []
     for n, raw in enumerate(reader.messages([t.name for t in topics])):
         if n >= limit:
             break
         try:
-            frame_id = str(decoders[raw.channel.key](raw.data).header.frame_id).lstrip("/")
+            frame_id = normalize_frame_id(str(decoders[raw.channel.key](raw.data).header.frame_id))
         except (DecodeError, AttributeError, KeyError):
             continue
         if frame_id not in known and frame_id not in missing:
@@ -72,7 +73,7 @@ class SonarFramer:
         max_frames: int = 512,
     ) -> None:
         self.problems = problems
-        self.mounts = {k.lstrip("/"): v for k, v in mounts.items()}
+        self.mounts = {normalize_frame_id(k): v for k, v in mounts.items()}
         self.source = source
         self.max_frames = max_frames
         self.label = ring_label([t.name for t in topics])
@@ -110,7 +111,7 @@ class SonarFramer:
                     continue
                 try:
                     msg = decode(data)
-                    frame_id = str(msg.header.frame_id).lstrip("/")
+                    frame_id = normalize_frame_id(str(msg.header.frame_id))
                     value = float(msg.range)
                     sensor_stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
                     fov, lo, hi = float(msg.field_of_view), float(msg.min_range), float(msg.max_range)

@@ -6,7 +6,6 @@ step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow w
 
 from __future__ import annotations
 
-import logging
 import re
 from collections import Counter
 from collections.abc import Callable, Collection, Iterator
@@ -20,12 +19,11 @@ from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
 from pcavoid.io.limits import MAX_CHUNK_BYTES
+from pcavoid.io.mcap_scan import MAGIC as MCAP_MAGIC
+from pcavoid.io.names import normalize_msgtype
+from pcavoid.io.ros1_salvage import MAGIC as ROS1_MAGIC
+from pcavoid.text import one_line
 
-log = logging.getLogger(__name__)
-log.addHandler(logging.NullHandler())
-
-MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
-ROS1_MAGIC: Final = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC: Final = b"SQLite format 3\x00"
 
 
@@ -142,13 +140,6 @@ def _group(channels: list[Channel], counts: dict[int, int | None]) -> list[Topic
     return out
 
 
-def _normalize(msgtype: str) -> str:
-    if "/" not in msgtype:
-        return msgtype  # e.g. foxglove.LaserScan
-    parts = msgtype.split("/")
-    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
-
-
 #: A chunk that decompressed and passed its checks, but holds a record that runs past its end.
 DAMAGED_INSIDE = "chunks with a damaged record inside (the rest of each such chunk is lost)"
 
@@ -223,7 +214,7 @@ class McapLog:
                 self._channels[rec.id] = Channel(
                     key=rec.id,
                     topic=rec.topic,
-                    msgtype=_normalize(schema.name if schema else ""),
+                    msgtype=normalize_msgtype(schema.name if schema else ""),
                     encoding=rec.message_encoding,
                     msgdef=schema.data.decode("utf-8", "replace") if schema else "",
                     schema_encoding=schema.encoding if schema else "",
@@ -241,7 +232,7 @@ class McapLog:
         return Channel(
             key=channel.id,
             topic=channel.topic,
-            msgtype=_normalize(name),
+            msgtype=normalize_msgtype(name),
             encoding=channel.message_encoding,
             msgdef=msgdef,
             schema_encoding=schema.encoding if schema is not None else "",
@@ -403,15 +394,10 @@ class McapLog:
 
 
 def _summary_reason(err: BaseException) -> str:
-    text = _first_line(err)
+    text = one_line(err)
     if "exceeds limit" in text or "EndOfFile" in type(err).__name__ or "truncat" in text.lower():
         return "the file is truncated or its summary is damaged"
     return f"its summary cannot be read: {text}"
-
-
-def _first_line(err: BaseException) -> str:
-    text = str(err).strip().splitlines()
-    return text[0] if text else type(err).__name__
 
 
 class RosbagsLog:
@@ -617,11 +603,9 @@ def _storage(path: Path) -> str:
 
 
 def _rosbags_reason(err: BaseException) -> str:
-    lines = [x.strip() for x in str(err).strip().splitlines() if x.strip()]
-    text = " ".join(lines[:2])
-    if isinstance(err, AssertionError) or not text:
+    if isinstance(err, AssertionError) or not str(err).strip():
         return f"rosbags cannot read it ({type(err).__name__} in its reader: the bag's index looks damaged)"
-    return text
+    return one_line(err, 2)
 
 
 #: What the sequential ROS 1 reader's damage kinds mean for a user, and whether data was lost.
@@ -658,7 +642,7 @@ class Ros1SalvageLog:
         self._reader = Ros1SalvageReader(path)
         self.problems.add(f"bag index unusable ({reason}); read the chunks sequentially instead")
         channels = [
-            Channel(c.conn_id, c.topic, _normalize(c.msgtype), "ros1", c.msgdef, c.md5sum)
+            Channel(c.conn_id, c.topic, normalize_msgtype(c.msgtype), "ros1", c.msgdef, c.md5sum)
             for c in self._reader.connections
         ]
         self._by_id = {c.key: c for c in channels}

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from pcavoid.core.records import Mount
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import make_message_decoder
+from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.sources import LogReader
 
 TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
@@ -35,10 +36,6 @@ class Transform:
     child: str
     rotation: NDArray[np.float64]  # (3, 3)
     translation: NDArray[np.float64]  # (3,)
-
-
-def frame(name: str) -> str:
-    return name.lstrip("/")
 
 
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> NDArray[np.float64]:
@@ -62,16 +59,16 @@ def compose(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """``(R, t)`` of ``child`` in ``base`` by walking parents up from ``child``; ``None`` if not linked."""
     rotation, translation = np.eye(3), np.zeros(3)
-    node = frame(child)
+    node = normalize_frame_id(child)
     seen = set()
-    while node != frame(base):
+    while node != normalize_frame_id(base):
         if node in seen or node not in transforms:
             return None  # a loop, or the chain stops before the base frame
         seen.add(node)
         tr = transforms[node]
         # p_parent = R_tr p_node + t_tr, and p_node = rotation p_child + translation
         rotation, translation = tr.rotation @ rotation, tr.rotation @ translation + tr.translation
-        node = frame(tr.parent)
+        node = normalize_frame_id(tr.parent)
     return rotation, translation
 
 
@@ -86,19 +83,19 @@ def compose_all(transforms: Mapping[str, Transform], base: str) -> dict[str, Pos
     ``/tf_static`` may hold thousands of frames). Frames in a loop, or whose chain stops before
     ``base``, are left out (as :func:`compose` returns ``None`` for them).
     """
-    root = frame(base)
+    root = normalize_frame_id(base)
     known: dict[str, Pose | None] = {root: (np.eye(3), np.zeros(3))}
     for child in transforms:
         path: list[str] = []
         on_path: set[str] = set()
-        node = frame(child)
+        node = normalize_frame_id(child)
         while node not in known:
             if node in on_path or node not in transforms:
                 pose = None  # a loop, or the chain stops before the base frame
                 break
             on_path.add(node)
             path.append(node)
-            node = frame(transforms[node].parent)
+            node = normalize_frame_id(transforms[node].parent)
         else:
             pose = known[node]
         for name in reversed(path):  # from the frame nearest the base down to ``child``
@@ -162,8 +159,8 @@ def _transforms(msg: Any) -> Iterable[Transform | None]:
             yield None
             continue
         yield Transform(
-            parent=frame(str(tr.header.frame_id)),
-            child=frame(str(tr.child_frame_id)),
+            parent=normalize_frame_id(str(tr.header.frame_id)),
+            child=normalize_frame_id(str(tr.child_frame_id)),
             rotation=quaternion_matrix(float(r.x), float(r.y), float(r.z), float(r.w)),
             translation=np.array([float(t.x), float(t.y), float(t.z)]),
         )
@@ -188,5 +185,5 @@ def tf_mounts(reader: LogReader, base_frame: str) -> dict[str, Mount]:
         names = ", ".join(repr(n) for n in upright[:3]) + more
         reader.problems.note(f"sensor frames {names} do not face sideways in {base_frame!r} (no mount)")
     if transforms:
-        mounts.setdefault(frame(base_frame), Mount())
+        mounts.setdefault(normalize_frame_id(base_frame), Mount())
     return mounts

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from pcavoid.errors import ConfigError, PcavoidError
+from pcavoid.text import one_line
 
 MAX_BYTES: Final = 1 << 20
 MAX_NODES: Final = 100_000
@@ -360,8 +361,7 @@ def parse_yaml(text: str, *, max_nodes: int = MAX_NODES) -> Any:
         what = ", ".join(parts) or "a syntax error"
         raise YamlError(f"not valid YAML: {clip(what, 160)}", _line_of_mark(mark)) from None
     except yaml.YAMLError as err:
-        first = str(err).strip().splitlines()
-        raise YamlError(f"not valid YAML: {clip(first[0] if first else type(err).__name__, 160)}") from None
+        raise YamlError(f"not valid YAML: {clip(one_line(err), 160)}") from None
     except RecursionError:  # the depth is bounded; this is a safety net for a tiny stack
         raise YamlError(f"nested more than {MAX_DEPTH} levels deep") from None
     finally:
