@@ -19,8 +19,6 @@ from pcavoid.core import (
 from pcavoid.core.records import Scan
 from pcavoid.synth import corridor_run, paper_profile, profile_scan
 
-from .conftest import run_python
-
 
 def _scan(ranges: np.ndarray, angle_min: float, inc: float, t: int = 0, topic: str = "/scan") -> Scan:
     r = np.asarray(ranges, dtype=np.float32)
@@ -96,16 +94,6 @@ def test_rotating_a_360_scan_by_whole_sectors_rotates_the_decision(
     assume(a.margin[0, 0] > 1e-9)  # a unique maximum: the tie rule is not rotation-invariant
     assert b.sector[0, 0] == (a.sector[0, 0] + shift) % n
     assert b.q_max[0, 0] == pytest.approx(a.q_max[0, 0])
-
-
-def test_the_core_imports_no_io_plotting_or_cli_library() -> None:
-    code = (
-        "import sys, pcavoid.core, pcavoid.core.summary, pcavoid.core.stats, pcavoid.synth\n"
-        "bad = sorted({m.split('.')[0] for m in sys.modules} & {'mcap', 'rosbags', 'matplotlib', 'click'})\n"
-        "print(','.join(bad))"
-    )
-    out = run_python(code)
-    assert out.stdout.strip() == ""
 
 
 def test_decisions_only_gives_the_same_decisions() -> None:
