@@ -13,8 +13,8 @@ from pcavoid.core.stats import ScanStats
 from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
+from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
-from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo
 from pcavoid.pipeline import open_frames
 from pcavoid.render import table
 from pcavoid.spec import DEFAULT_SOURCE, Source

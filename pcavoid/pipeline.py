@@ -22,9 +22,10 @@ from pathlib import Path
 from pcavoid.core.records import ConeBatch, Mount, ScanBatch
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
+from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.scans import scan_topics, select_sources
 from pcavoid.io.sonar import SonarFramer, check_mounts, ring_label
-from pcavoid.io.sources import LogReader, ReadProblems, TopicInfo, open_log
+from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.spec import DEFAULT_SOURCE, Source
 from pcavoid.timespec import parse_time

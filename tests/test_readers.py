@@ -199,7 +199,7 @@ def test_a_log_without_scans_says_what_it_has(tmp_path: Path) -> None:
 
 
 def _flatten(items: list) -> dict[str, list[tuple[int, bytes]]]:  # type: ignore[type-arg]
-    from pcavoid.io.sources import RawBlock
+    from pcavoid.io.reader import RawBlock
 
     out: dict[str, list[tuple[int, bytes]]] = {}
     for item in items:

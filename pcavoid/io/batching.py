@@ -24,7 +24,7 @@ from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast, make
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem, payload_limit
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
 from pcavoid.io.names import normalize_frame_id
-from pcavoid.io.sources import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
+from pcavoid.io.reader import Channel, RawBlock, RawMessage, ReadProblems, TopicInfo
 
 #: Beams in one batch at most (frames x beams): what the evaluation allocates per batch stays
 #: tens of MB whatever the beam count (512 frames of up to 8,192 beams; fewer frames of more).

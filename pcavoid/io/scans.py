@@ -9,8 +9,8 @@ from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.laserscan import LASERSCAN_TYPES, Fields
 from pcavoid.io.limits import geometry_problem
+from pcavoid.io.reader import Channel, LogReader, TopicInfo
 from pcavoid.io.sonar import RANGE_TYPES
-from pcavoid.io.sources import Channel, LogReader, TopicInfo
 from pcavoid.text import listing
 
 

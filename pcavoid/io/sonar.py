@@ -19,7 +19,7 @@ from pcavoid.core.records import ConeBatch, Mount
 from pcavoid.errors import DecodeError, LogError
 from pcavoid.io.laserscan import make_message_decoder
 from pcavoid.io.names import normalize_frame_id
-from pcavoid.io.sources import RawBlock, RawMessage, ReadProblems, TopicInfo
+from pcavoid.io.reader import RawBlock, RawMessage, ReadProblems, TopicInfo
 
 RANGE_TYPES: Final = frozenset({"sensor_msgs/msg/Range", "sensor_msgs/Range"})
 

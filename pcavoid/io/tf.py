@@ -21,7 +21,7 @@ from pcavoid.core.records import Mount
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import make_message_decoder
 from pcavoid.io.names import normalize_frame_id
-from pcavoid.io.sources import LogReader
+from pcavoid.io.reader import LogReader
 
 TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
 #: Dynamic /tf is read only this far (the first transform of each frame is taken as its mount).
