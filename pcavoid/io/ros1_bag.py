@@ -1,17 +1,143 @@
-"""ROS 1 bags: a bag whose index rosbags refuses is read record by record
+"""ROS 1 bags: a healthy bag's chunks read in bulk (:class:`Ros1BagLog`, through
+:mod:`pcavoid.io.ros1_chunks`); a bag whose index rosbags refuses read record by record
 (:class:`Ros1SalvageLog`, through :mod:`pcavoid.io.ros1_salvage`); :func:`open_ros1` tries
-rosbags first."""
+the first, then the second."""
 
 from __future__ import annotations
 
 from collections.abc import Collection, Iterator
 from pathlib import Path
+from typing import IO, Any
 
 from pcavoid.errors import LogError
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.names import normalize_msgtype
-from pcavoid.io.reader import Channel, LogReader, RawBlock, RawMessage, ReadProblems, TopicInfo, group_topics
+from pcavoid.io.reader import (
+    DAMAGED_INSIDE,
+    Channel,
+    LogReader,
+    RawBlock,
+    RawMessage,
+    ReadProblems,
+    TopicInfo,
+    group_topics,
+)
 from pcavoid.io.rosbags_log import RosbagsLog
+
+
+class Ros1BagLog(RosbagsLog):
+    """A ROS 1 ``.bag`` file: rosbags reads its index, pcavoid its chunks."""
+
+    format = "ros1 bag"
+
+    def __init__(self, path: Path) -> None:
+        self._bad_chunks: set[int] = set()  # positions of the damaged chunks met (each counted once)
+        super().__init__(path)
+
+    def messages(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage]:
+        """Messages in log-time order. A ROS 1 bag's chunks are read by pcavoid (every limit and
+        check of :meth:`stream` applies) and merged by log time."""
+        names = set(topics)
+        infos = self._chunk_infos()
+        if infos is not None:
+            yield from self._merged(names, infos, start, stop)
+            return
+        yield from super().messages(topics, start, stop)
+
+    def _chunk_infos(self) -> list[Any] | None:
+        """The chunk infos of the bag, as rosbags read them; ``None`` when it has none."""
+        if len(self._reader.readers) != 1:
+            return None
+        infos = getattr(self._reader.readers[0], "chunk_infos", None)
+        return list(infos) if infos else None
+
+    def _wanted(self, names: set[str]) -> set[int]:
+        return {cid for cid, (_conn, ch) in self._conns.items() if ch.topic in names}
+
+    def _read_info(
+        self, f: IO[bytes], info: Any, wanted: set[int], start: int | None, stop: int | None, size: int
+    ) -> bytes | memoryview | None:
+        """A chunk's records, or ``None`` (out of the window, nothing wanted, or damaged: counted)."""
+        from pcavoid.io.ros1_chunks import read_chunk
+
+        if (start is not None and info.end_time < start) or (stop is not None and info.start_time >= stop):
+            return None
+        if not any(cid in wanted for cid in info.connection_counts):
+            return None
+        try:
+            return read_chunk(f, info.pos, size)
+        except ValueError as err:
+            if info.pos not in self._bad_chunks:  # a chunk read twice (TF, then scans) counts once
+                self._bad_chunks.add(info.pos)
+                self.problems.add(f"damaged chunks skipped ({err})")
+            lost = sum(n for cid, n in info.connection_counts.items() if cid in wanted)
+            if lost:
+                self.problems.add("messages lost in damaged chunks", lost)
+            return None
+
+    def _merged(
+        self, names: set[str], infos: list[Any], start: int | None, stop: int | None
+    ) -> Iterator[RawMessage]:
+        from pcavoid.io.mcap_chunks import copied, merge_chunks
+        from pcavoid.io.ros1_chunks import chunk_messages
+
+        wanted = self._wanted(names)
+        if not wanted:
+            return
+        size = self.path.stat().st_size
+        with self.path.open("rb") as f:
+
+            def load(info: Any) -> list[tuple[int, int, bytes]]:
+                data = self._read_info(f, info, wanted, start, stop, size)
+                if data is None:
+                    return []
+                found, cut = copied(chunk_messages(data, wanted, start, stop))
+                if cut:
+                    self.problems.add(DAMAGED_INSIDE)
+                return found
+
+            try:
+                for t, cid, payload in merge_chunks(infos, lambda c: c.start_time, load):
+                    yield RawMessage(self._conns[cid][1], t, payload)
+            except LogError as err:
+                raise LogError(f"{self.path}: {err}") from err
+
+    def stream(
+        self, topics: Collection[str], start: int | None = None, stop: int | None = None
+    ) -> Iterator[RawMessage | RawBlock]:
+        infos = self._chunk_infos()
+        if infos is None:
+            yield from self.messages(topics, start, stop)
+            return
+        from pcavoid.io.mcap_chunks import Block
+        from pcavoid.io.ros1_chunks import chunk_messages, chunks_in_order
+
+        chunks = chunks_in_order(infos)
+        if chunks is None:  # chunks overlap in time: messages() merges them
+            yield from self.messages(topics, start, stop)
+            return
+        wanted = self._wanted(set(topics))
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("rb") as f:
+                for info in chunks:
+                    data = self._read_info(f, info, wanted, start, stop, size)
+                    if data is None:
+                        continue
+                    try:
+                        for item in chunk_messages(data, wanted, start, stop):
+                            ch = self._conns[item.channel_id][1]
+                            if isinstance(item, Block):
+                                yield RawBlock(ch, item.time_ns, item.rows)
+                            else:
+                                yield RawMessage(ch, item.time_ns, item.data)
+                    except LogError:
+                        self.problems.add(DAMAGED_INSIDE)
+        except LogError as err:
+            raise LogError(f"{self.path}: {err}") from err
+
 
 #: What the sequential ROS 1 reader's damage kinds mean for a user, and whether data was lost.
 _SALVAGE_KINDS = {
@@ -87,7 +213,7 @@ class Ros1SalvageLog:
 
 def open_ros1(path: Path) -> LogReader:
     try:
-        return RosbagsLog(path)
+        return Ros1BagLog(path)
     except LogError as err:
         try:
             return Ros1SalvageLog(path, str(err).removeprefix(f"{path}: "))

@@ -14,7 +14,8 @@ from pcavoid.io.mcap_scan import MAGIC as MCAP_MAGIC
 from pcavoid.io.reader import LogReader
 from pcavoid.io.ros1_bag import open_ros1
 from pcavoid.io.ros1_salvage import MAGIC as ROS1_MAGIC
-from pcavoid.io.rosbags_log import RosbagsLog, rosbags_reason
+from pcavoid.io.ros2_bag import Ros2BagLog
+from pcavoid.io.rosbags_log import rosbags_reason
 
 SQLITE_MAGIC: Final = b"SQLite format 3\x00"
 
@@ -52,8 +53,8 @@ def _sniff(path: Path) -> str:
 OPENERS: dict[str, Callable[[Path], LogReader]] = {
     "mcap": McapLog,
     "ros1": open_ros1,
-    "ros2": RosbagsLog,
-    "ros2-file": lambda p: RosbagsLog(p.parent),
+    "ros2": Ros2BagLog,
+    "ros2-file": lambda p: Ros2BagLog(p.parent),
 }
 
 
