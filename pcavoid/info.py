@@ -13,6 +13,7 @@ from pcavoid.core.stats import ScanStats
 from pcavoid.errors import LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
+from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
 from pcavoid.pipeline import open_frames
@@ -84,13 +85,13 @@ def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
 
 
 def _frame_names(layout: Mapping[str, Mount] | None) -> set[str] | None:
-    return {k.lstrip("/") for k in layout} if layout else None
+    return {normalize_frame_id(k) for k in layout} if layout else None
 
 
 def _mount_source(frames: set[str], tf: Collection[str], layout: Collection[str] | None) -> str:
     """Where the mounts of ``frames`` come from; ``tf`` and ``layout`` are the frame names each
     knows (``set`` or dict keys: built once, not once per topic)."""
-    names = {f.lstrip("/") for f in frames}
+    names = {normalize_frame_id(f) for f in frames}
     if layout and names and all(n in layout for n in names):
         return "layout"
     if names and all(n in tf for n in names):

@@ -26,6 +26,7 @@ from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, Unknown
 from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
+from pcavoid.io.names import normalize_frame_id
 
 #: The kernels of a run that names none.
 DEFAULT_KERNELS = ("greedy", "gaussian")
@@ -105,10 +106,6 @@ class GridOptions:
         return RunSpec(tuple(config_grid(kernels, alpha, beta, widths)), settings)
 
 
-def _frame(name: str) -> str:
-    return name.lstrip("/")
-
-
 @dataclass(frozen=True)
 class Source:
     """How to read a log: what the ``--topic``, ``--start``/``--end``, ``--strict``,
@@ -140,7 +137,7 @@ class Source:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "topics", tuple(self.topics))
-        object.__setattr__(self, "mounts", {_frame(k): v for k, v in self.mounts.items()})
+        object.__setattr__(self, "mounts", {normalize_frame_id(k): v for k, v in self.mounts.items()})
         lo, hi = self.z_band
         if math.isnan(lo) or math.isnan(hi):
             raise ConfigError("a height must be a number of metres (or -inf/inf for no limit)")
