@@ -109,6 +109,6 @@ def iter_scans(
 
 
 def _decoder(ch: Channel) -> Callable[[bytes | memoryview], Fields]:
-    from pcavoid.io.batching import decoder_for
+    from pcavoid.io.decoders import decoder_for
 
     return decoder_for(ch)
