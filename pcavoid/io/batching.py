@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from pcavoid.core.records import Mount, Scan, ScanBatch, batch_scans
 from pcavoid.errors import DecodeError
-from pcavoid.io.decoders import _payload_limit, decoder_for
+from pcavoid.io.decoders import scan_decoding
 from pcavoid.io.laserscan import Fields, decode_cdr_fast, decode_ros1_fast
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem
 from pcavoid.io.mcap_chunks import BAD_TIME, MAX_TIME_NS
@@ -116,14 +116,15 @@ class Batcher:
         self._decoders: dict[int, Callable[[bytes | memoryview], Fields]] = {}
         self._limits: dict[int, int | None] = {}  # largest payload decoded, by channel
         for ch in (c for t in topics for c in t.channels):
+            decoding = scan_decoding(ch.msgtype)
             try:
-                decoder = decoder_for(ch, z_band)
+                decoder = decoding.decoder(ch, z_band)
             except DecodeError as err:
                 where = f"{source}: " if source else ""
                 raise DecodeError(f"{where}topic {ch.topic}: {err}") from err
             self._decoders[ch.key] = decoder
             self._fast[ch.key] = decoder in (decode_cdr_fast, decode_ros1_fast)
-            self._limits[ch.key] = _payload_limit(ch, self._fast[ch.key], max_beams)
+            self._limits[ch.key] = decoding.payload_limit(ch, self._fast[ch.key], max_beams)
         self._pending: dict[str, _Pending] = {}
         self._pending_bytes = 0
         self._frames: dict[str, int] = {}

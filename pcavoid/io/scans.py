@@ -109,6 +109,6 @@ def iter_scans(
 
 
 def _decoder(ch: Channel) -> Callable[[bytes | memoryview], Fields]:
-    from pcavoid.io.decoders import decoder_for
+    from pcavoid.io.decoders import scan_decoding
 
-    return decoder_for(ch)
+    return scan_decoding(ch.msgtype).decoder(ch)
