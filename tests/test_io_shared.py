@@ -12,7 +12,7 @@ import lz4.frame
 import pytest
 import zstandard
 
-from pcavoid.io import mcap_chunks, mcap_scan, ros1_chunks, ros1_salvage
+from pcavoid.io import mcap_chunks, mcap_scan, ros1_chunks, ros1_records
 from pcavoid.io.decompress import DecompressError, decompress, too_large
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.names import normalize_frame_id, normalize_msgtype
@@ -69,7 +69,7 @@ def test_the_limit_is_the_callers_and_is_checked_before_the_data() -> None:
 
 
 def test_every_reader_decompresses_with_the_one_decompressor() -> None:
-    for module in (mcap_chunks, ros1_chunks, mcap_scan, ros1_salvage):
+    for module in (mcap_chunks, ros1_chunks, mcap_scan, ros1_records):
         assert module.decompress is decompress, module.__name__
     importing = re.compile(r"^\s*(?:import|from)\s+(?:zstandard|lz4|bz2)\b", re.M)
     decompressors = sorted(

@@ -42,124 +42,43 @@ from __future__ import annotations
 
 import os
 import re
-import struct
 from collections.abc import Collection, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Final
 
 from pcavoid.errors import LogError
-from pcavoid.io.decompress import DecompressError, decompress
 from pcavoid.io.limits import MAX_CHUNK_BYTES
+from pcavoid.io.ros1_records import (
+    DAMAGED_INDEX,
+    DAMAGED_RECORD,
+    KNOWN_OPS,
+    MAX_HEADER_LEN,
+    OP_BAGHEADER,
+    OP_CHUNK,
+    OP_CHUNKINFO,
+    OP_CONNECTION,
+    OP_IDXDATA,
+    OP_MSGDATA,
+    OVERSIZED_CHUNK,
+    TRUNCATED_RECORD,
+    UNKNOWN_CONNECTION,
+    UNKNOWN_RECORD,
+    RecordHead,
+    Ros1Connection,
+    SalvageReport,
+    as_text,
+    chunk_messages,
+    op_of,
+    parse_fields,
+    record_message,
+    u32_field,
+)
 
 __all__ = ["MAX_HEADER_LEN", "Ros1Connection", "Ros1SalvageReader", "SalvageReport"]
 
 MAGIC: Final = b"#ROSBAG V2.0\n"
 
-OP_MSGDATA = 0x02
-OP_BAGHEADER = 0x03
-OP_IDXDATA = 0x04
-OP_CHUNK = 0x05
-OP_CHUNKINFO = 0x06
-OP_CONNECTION = 0x07
-_KNOWN_OPS = frozenset({OP_MSGDATA, OP_BAGHEADER, OP_IDXDATA, OP_CHUNK, OP_CHUNKINFO, OP_CONNECTION})
-
-#: Largest record header believed. Real headers hold a few short fields (< 1 KiB); a longer
-#: one means the reader is not at a record boundary any more.
-MAX_HEADER_LEN = 1 << 20
-
-#: The compressions of the ROS 1 bag format (rosbag writes these three).
-ROS1_COMPRESSIONS = frozenset({"none", "bz2", "lz4"})
-
-TRUNCATED_RECORD = "truncated record"
-DAMAGED_RECORD = "damaged record"
-DAMAGED_CHUNK = "damaged chunk"
-UNKNOWN_COMPRESSION = "unknown compression"
-OVERSIZED_CHUNK = "oversized chunk"
-UNKNOWN_RECORD = "unknown record"
-DAMAGED_INDEX = "damaged index record"
-UNKNOWN_CONNECTION = "unknown connection"
-CONFLICTING_CONNECTION = "conflicting connection"
-
-_U32 = struct.Struct("<I")
-_TIME = struct.Struct("<II")
 _OTHER_MAGIC = re.compile(rb"#ROS(?:BAG|RECORD) V(\d+\.\d+)")
-
-
-@dataclass(frozen=True)
-class Ros1Connection:
-    """One connection record of a ROS 1 bag."""
-
-    conn_id: int
-    topic: str
-    msgtype: str  # as in the bag, e.g. 'sensor_msgs/LaserScan'
-    md5sum: str
-    msgdef: str  # message_definition text ('' if absent)
-
-
-@dataclass
-class SalvageReport:
-    """What one sequential pass over a bag found.
-
-    ``messages`` counts the message records recovered (of every topic, before any topic or
-    time filter, only those whose connection is known), ``chunks`` the chunk records met
-    (intact or not), ``damaged`` the problems met, by kind (see the module docstring).
-    """
-
-    messages: int = 0
-    chunks: int = 0
-    damaged: dict[str, int] = field(default_factory=dict)
-
-    def note(self, kind: str, count: int = 1) -> None:
-        """Count ``count`` problems of ``kind``."""
-        self.damaged[kind] = self.damaged.get(kind, 0) + count
-
-
-def _u32(raw: bytes) -> int | None:
-    """A little-endian uint32 field value, None when it is not 4 bytes long."""
-    return int.from_bytes(raw, "little") if len(raw) == 4 else None
-
-
-def _text(raw: bytes) -> str:
-    return raw.decode("utf-8", errors="replace")
-
-
-def _parse_fields(raw: bytes) -> dict[bytes, bytes] | None:
-    """Parse a record header (or connection header); None when it is malformed."""
-    fields: dict[bytes, bytes] = {}
-    pos, end = 0, len(raw)
-    while pos < end:
-        if end - pos < 4:
-            return None
-        flen = int.from_bytes(raw[pos : pos + 4], "little")
-        pos += 4
-        if flen > end - pos:
-            return None
-        item = raw[pos : pos + flen]
-        pos += flen
-        eq = item.find(b"=")
-        if eq <= 0:
-            return None
-        fields[item[:eq]] = item[eq + 1 :]
-    return fields
-
-
-def _op(fields: dict[bytes, bytes]) -> int | None:
-    raw = fields.get(b"op", b"")
-    return raw[0] if len(raw) == 1 else None
-
-
-@dataclass
-class _Head:
-    """A top-level record header read from the file."""
-
-    fields: dict[bytes, bytes] | None  # None: malformed header
-    data_pos: int
-    data_len: int
-
-    @property
-    def end(self) -> int:
-        return self.data_pos + self.data_len
 
 
 class Ros1SalvageReader:
@@ -270,10 +189,10 @@ class Ros1SalvageReader:
                 if head.fields is None:
                     report.note(DAMAGED_RECORD)
                     continue
-                op = _op(head.fields)
+                op = op_of(head.fields)
                 if op == OP_CHUNK:
                     report.chunks += 1
-                    declared = _u32(head.fields.get(b"size", b""))
+                    declared = u32_field(head.fields.get(b"size", b""))
                     if (declared is not None and declared > MAX_CHUNK_BYTES) or (
                         head.data_len > MAX_CHUNK_BYTES + (1 << 20)
                     ):
@@ -283,7 +202,7 @@ class Ros1SalvageReader:
                     if data is None:
                         report.note(TRUNCATED_RECORD)
                         return
-                    yield from self._chunk(head.fields, data, report, conns)
+                    yield from chunk_messages(head.fields, data, report, conns)
                 elif op in (OP_MSGDATA, OP_CONNECTION):
                     # Top-level connections form the index section; top-level messages are
                     # left by an unchunked writer or an interrupted recording.
@@ -291,7 +210,7 @@ class Ros1SalvageReader:
                     if data is None:
                         report.note(TRUNCATED_RECORD)
                         return
-                    msg = self._record(op, head.fields, data, report, conns)
+                    msg = record_message(op, head.fields, data, report, conns)
                     if msg is not None:
                         yield msg
                 elif op in (OP_IDXDATA, OP_CHUNKINFO):
@@ -299,100 +218,7 @@ class Ros1SalvageReader:
                 elif op != OP_BAGHEADER:
                     report.note(DAMAGED_RECORD if op is None else UNKNOWN_RECORD)
 
-    def _chunk(
-        self,
-        fields: dict[bytes, bytes],
-        data: bytes,
-        report: SalvageReport,
-        conns: dict[int, Ros1Connection],
-    ) -> Iterator[tuple[int, int, memoryview | bytes]]:
-        size = _u32(fields.get(b"size", b""))
-        if size is None:
-            report.note(DAMAGED_CHUNK)
-            return
-        compression = _text(fields.get(b"compression", b"none"))
-        if compression not in ROS1_COMPRESSIONS:
-            report.note(UNKNOWN_COMPRESSION)
-            return
-        try:
-            raw = decompress(compression, data, size)
-        except DecompressError:
-            report.note(DAMAGED_CHUNK)
-            return
-        buf = memoryview(raw)
-        pos, end = 0, len(buf)
-        while pos < end:
-            if end - pos < 4:
-                report.note(DAMAGED_CHUNK)
-                return
-            hlen = int(_U32.unpack_from(buf, pos)[0])
-            pos += 4
-            if hlen > end - pos - 4:
-                report.note(DAMAGED_CHUNK)
-                return
-            header = bytes(buf[pos : pos + hlen])
-            pos += hlen
-            dlen = int(_U32.unpack_from(buf, pos)[0])
-            pos += 4
-            if dlen > end - pos:
-                report.note(DAMAGED_CHUNK)
-                return
-            rec_data = buf[pos : pos + dlen]
-            pos += dlen
-            rec_fields = _parse_fields(header)
-            if rec_fields is None:
-                report.note(DAMAGED_RECORD)
-                continue
-            op = _op(rec_fields)
-            if op in (OP_MSGDATA, OP_CONNECTION):
-                msg = self._record(op, rec_fields, rec_data, report, conns)
-                if msg is not None:
-                    yield msg
-            else:
-                report.note(DAMAGED_RECORD if op is None else UNKNOWN_RECORD)
-
-    @staticmethod
-    def _record(
-        op: int,
-        fields: dict[bytes, bytes],
-        data: memoryview | bytes,
-        report: SalvageReport,
-        conns: dict[int, Ros1Connection],
-    ) -> tuple[int, int, memoryview | bytes] | None:
-        """Handle a message or connection record; the message, if it is one."""
-        cid = _u32(fields.get(b"conn", b""))
-        if cid is None:
-            report.note(DAMAGED_RECORD)
-            return None
-        if op == OP_MSGDATA:
-            raw_time = fields.get(b"time", b"")
-            if len(raw_time) != 8:
-                report.note(DAMAGED_RECORD)
-                return None
-            secs, nsecs = _TIME.unpack(raw_time)
-            return cid, int(secs) * 1_000_000_000 + int(nsecs), data
-        conn_fields = _parse_fields(bytes(data))
-        if conn_fields is None:
-            report.note(DAMAGED_RECORD)
-            return None
-        topic = fields.get(b"topic", conn_fields.get(b"topic"))
-        msgtype = conn_fields.get(b"type")
-        if not topic or not msgtype:
-            report.note(DAMAGED_RECORD)
-            return None
-        conn = Ros1Connection(
-            conn_id=cid,
-            topic=_text(topic),
-            msgtype=_text(msgtype),
-            md5sum=_text(conn_fields.get(b"md5sum", b"")),
-            msgdef=_text(conn_fields.get(b"message_definition", b"")),
-        )
-        known = conns.setdefault(cid, conn)
-        if known != conn:
-            report.note(CONFLICTING_CONNECTION)
-        return None
-
-    def _index_end(self, f: BinaryIO, head: _Head, op: int, size: int, report: SalvageReport) -> int:
+    def _index_end(self, f: BinaryIO, head: RecordHead, op: int, size: int, report: SalvageReport) -> int:
         """Where the record after an index-data or chunk-info record starts.
 
         Some writers declare a ``data_len`` that disagrees with the ``count`` entries they
@@ -400,8 +226,8 @@ class Ros1SalvageReader:
         but the written one does, step over what was written.
         """
         assert head.fields is not None
-        ver = _u32(head.fields.get(b"ver", b""))
-        count = _u32(head.fields.get(b"count", b""))
+        ver = u32_field(head.fields.get(b"ver", b""))
+        count = u32_field(head.fields.get(b"count", b""))
         if ver != 1 or count is None:
             return head.end
         written = count * (12 if op == OP_IDXDATA else 8)
@@ -419,9 +245,9 @@ class Ros1SalvageReader:
         if pos == size:
             return True
         head, _kind = self._read_head(f, pos, size)
-        return head is not None and head.fields is not None and _op(head.fields) in _KNOWN_OPS
+        return head is not None and head.fields is not None and op_of(head.fields) in KNOWN_OPS
 
-    def _read_head(self, f: BinaryIO, pos: int, size: int) -> tuple[_Head | None, str]:
+    def _read_head(self, f: BinaryIO, pos: int, size: int) -> tuple[RecordHead | None, str]:
         """The record header at ``pos``; None and the damage kind when reading must stop."""
         raw = self._read(f, pos, 4) if size - pos >= 4 else None
         if raw is None:
@@ -438,7 +264,7 @@ class Ros1SalvageReader:
         dlen = int.from_bytes(raw[hlen:], "little")
         if dlen > size - data_pos:
             return None, TRUNCATED_RECORD
-        return _Head(_parse_fields(raw[:hlen]), data_pos, dlen), ""
+        return RecordHead(parse_fields(raw[:hlen]), data_pos, dlen), ""
 
     def _read(self, f: BinaryIO, pos: int, n: int) -> bytes | None:
         """``n`` bytes at ``pos``; None when the file ends before."""
@@ -472,9 +298,9 @@ class Ros1SalvageReader:
         if not start:
             msg = f"{self.path} is empty, not a ROS 1 bag."
         elif match := _OTHER_MAGIC.match(start):
-            line = _text(match.group(0))
+            line = as_text(match.group(0))
             msg = (
-                f"{self.path} is a ROS 1 bag of format version {_text(match.group(1))} "
+                f"{self.path} is a ROS 1 bag of format version {as_text(match.group(1))} "
                 f"(magic '{line}'); only format 2.0 ('#ROSBAG V2.0') can be read."
             )
         elif start.startswith(b"\x89MCAP"):
