@@ -35,7 +35,8 @@ from pcavoid.core.metrics import METRICS
 from pcavoid.core.sectors import NoReturn, Reduction, Unknown
 from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
-from pcavoid.io.yamlfile import brief, read_yaml
+from pcavoid.io.yamlfile import read_yaml
+from pcavoid.io.yamlparse import brief
 from pcavoid.spec import GridOptions
 
 KEYS = {

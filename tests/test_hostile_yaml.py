@@ -27,7 +27,7 @@ from pcavoid_cli.options import MAX_CONFIGS
 from pcavoid.core import DEFAULT_MAX_CONFIGS
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
-from pcavoid.io.yamlfile import brief, parse_yaml
+from pcavoid.io.yamlparse import brief, parse_yaml
 
 from .conftest import SAMPLES
 

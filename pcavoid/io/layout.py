@@ -20,7 +20,8 @@ from typing import Any
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.names import normalize_frame_id
-from pcavoid.io.yamlfile import brief, clip, line_of, read_yaml
+from pcavoid.io.yamlfile import read_yaml
+from pcavoid.io.yamlparse import brief, clip, line_of
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
 

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, Final
 
 from pcavoid.errors import LogError
-from pcavoid.io.yamlfile import YamlError, brief, decode, parse_yaml, read_bounded
+from pcavoid.io.yamlfile import decode, read_bounded
+from pcavoid.io.yamlparse import YamlError, brief, parse_yaml
 
 #: A bag with 3,000 topics and 1,000 split files writes about 1 MB.
 MAX_METADATA_BYTES: Final = 4 << 20
