@@ -1,5 +1,5 @@
-"""One of each: the chunk decompressor every reader uses, the name spellings, a library error as
-one line."""
+"""One of each: the chunk decompressor every reader uses, the magic bytes of the formats, the
+name spellings, a library error as one line."""
 
 from __future__ import annotations
 
@@ -78,6 +78,18 @@ def test_every_reader_decompresses_with_the_one_decompressor() -> None:
         if importing.search(p.read_text(encoding="utf-8"))
     )
     assert decompressors == ["pcavoid/io/decompress.py"]
+
+
+def test_the_magic_bytes_are_written_once() -> None:
+    """The magics of MCAP, ROS 1 bags and SQLite are spelled in io/magic.py alone (the sniffing
+    of open_log and the readers' own checks import them)."""
+    magic = re.compile(r"""b["'](?:\\x89MCAP|#ROSBAG V|#ROSRECORD V|SQLite format 3)""")
+    spelling = sorted(
+        str(p.relative_to(REPO))
+        for p in (REPO / "pcavoid").rglob("*.py")
+        if magic.search(p.read_text(encoding="utf-8"))
+    )
+    assert spelling == ["pcavoid/io/magic.py"]
 
 
 def _record(fields: dict[bytes, bytes], data: bytes) -> bytes:

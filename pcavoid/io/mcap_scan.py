@@ -14,13 +14,13 @@ import zlib
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import IO, Final
+from typing import IO
 
 from pcavoid.io.decompress import decompress
 from pcavoid.io.limits import MAX_CHUNK_BYTES
+from pcavoid.io.magic import MCAP_MAGIC
 from pcavoid.io.mcap_chunks import MESSAGE
 
-MAGIC: Final = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_CHUNK, OP_DATA_END = 0x01, 0x02, 0x03, 0x04, 0x06, 0x0F
 _REC = struct.Struct("<BQ")
 _CHUNK = struct.Struct("<QQQI")
@@ -102,7 +102,7 @@ class McapScan:
         """Schemas, channels and messages in file order (messages of a chunk in record order)."""
         f = self.f
         f.seek(0)
-        if f.read(8) != MAGIC:
+        if f.read(8) != MCAP_MAGIC:
             self.problems["the file does not start with the MCAP magic"] += 1
             return
         pos = 8
@@ -198,7 +198,7 @@ def largest_chunk(f: IO[bytes], size: int) -> int:
     """The largest uncompressed size any chunk record of an MCAP file declares (0: none), read
     from the chunk headers alone (nothing is decompressed); stops where the file is cut."""
     f.seek(0)
-    if f.read(8) != MAGIC:
+    if f.read(8) != MCAP_MAGIC:
         return 0
     pos, largest = 8, 0
     while pos + 9 <= size:

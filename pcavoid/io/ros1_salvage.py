@@ -44,10 +44,11 @@ import os
 import re
 from collections.abc import Collection, Iterator
 from pathlib import Path
-from typing import BinaryIO, Final
+from typing import BinaryIO
 
 from pcavoid.errors import LogError
 from pcavoid.io.limits import MAX_CHUNK_BYTES
+from pcavoid.io.magic import MCAP_ANY_VERSION, ROS1_ANY_VERSION, ROS1_MAGIC, SQLITE_MAGIC
 from pcavoid.io.ros1_records import (
     DAMAGED_INDEX,
     DAMAGED_RECORD,
@@ -76,9 +77,8 @@ from pcavoid.io.ros1_records import (
 
 __all__ = ["MAX_HEADER_LEN", "Ros1Connection", "Ros1SalvageReader", "SalvageReport"]
 
-MAGIC: Final = b"#ROSBAG V2.0\n"
-
-_OTHER_MAGIC = re.compile(rb"#ROS(?:BAG|RECORD) V(\d+\.\d+)")
+#: The magic line of another version of the format, and its version.
+_OTHER_MAGIC = re.compile(b"(?:%s)" % b"|".join(map(re.escape, ROS1_ANY_VERSION)) + rb"(\d+\.\d+)")
 
 
 class Ros1SalvageReader:
@@ -179,7 +179,7 @@ class Ros1SalvageReader:
             except OSError as exc:
                 raise self._read_error(exc) from None
             self._check_magic(f)
-            pos = len(MAGIC)
+            pos = len(ROS1_MAGIC)
             while pos < size:
                 head, kind = self._read_head(f, pos, size)
                 if head is None:
@@ -287,8 +287,8 @@ class Ros1SalvageReader:
         return LogError(f"Cannot read {self.path}: {reason}.")
 
     def _check_magic(self, f: BinaryIO) -> None:
-        head = self._read(f, 0, len(MAGIC))
-        if head == MAGIC:
+        head = self._read(f, 0, len(ROS1_MAGIC))
+        if head == ROS1_MAGIC:
             return
         try:
             f.seek(0)
@@ -303,9 +303,9 @@ class Ros1SalvageReader:
                 f"{self.path} is a ROS 1 bag of format version {as_text(match.group(1))} "
                 f"(magic '{line}'); only format 2.0 ('#ROSBAG V2.0') can be read."
             )
-        elif start.startswith(b"\x89MCAP"):
+        elif start.startswith(MCAP_ANY_VERSION):
             msg = f"{self.path} is an MCAP file, not a ROS 1 bag."
-        elif start.startswith(b"SQLite format 3\x00"):
+        elif start.startswith(SQLITE_MAGIC):
             msg = f"{self.path} is an SQLite database (a ROS 2 bag?), not a ROS 1 bag."
         else:
             msg = f"{self.path} is not a ROS 1 bag: it does not start with '#ROSBAG V2.0'."

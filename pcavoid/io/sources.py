@@ -6,18 +6,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
-from typing import Final
 
 from pcavoid.errors import LogError
+from pcavoid.io.magic import MCAP_MAGIC, ROS1_ANY_VERSION, ROS1_MAGIC, SQLITE_MAGIC
 from pcavoid.io.mcap_log import McapLog
-from pcavoid.io.mcap_scan import MAGIC as MCAP_MAGIC
 from pcavoid.io.reader import LogReader
 from pcavoid.io.ros1_bag import open_ros1
-from pcavoid.io.ros1_salvage import MAGIC as ROS1_MAGIC
 from pcavoid.io.ros2_bag import Ros2BagLog
 from pcavoid.io.rosbags_log import rosbags_reason
-
-SQLITE_MAGIC: Final = b"SQLite format 3\x00"
 
 
 def _sniff(path: Path) -> str:
@@ -37,7 +33,7 @@ def _sniff(path: Path) -> str:
         raise LogError(f"{path}: starts like an MCAP file but its magic is wrong ({head[:8].hex(' ')})")
     if head.startswith(ROS1_MAGIC):
         return "ros1"
-    if head.startswith((b"#ROSRECORD V", b"#ROSBAG V")):
+    if head.startswith(ROS1_ANY_VERSION):
         version = head.split(b"V", 1)[1].split(b"\n", 1)[0].decode("ascii", "replace")
         raise LogError(f"{path}: ROS 1 bag format version {version} is not supported (only 2.0 is)")
     if head.startswith(SQLITE_MAGIC):
