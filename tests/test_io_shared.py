@@ -132,6 +132,8 @@ def test_one_line_of_an_error() -> None:
     assert one_line(ValueError("only"), 2) == "only"
     assert one_line(KeyError()) == "KeyError"
     assert one_line(OSError(" \n ")) == "OSError"
+    assert one_line(ValueError("x" * 50), limit=50) == "x" * 50
+    assert one_line(ValueError("x" * 51 + "\nmore"), 2, limit=50) == "x" * 47 + "..."
 
 
 def test_names_are_spelled_one_way() -> None:

@@ -215,3 +215,24 @@ def test_invalid_tf_rotations_and_sensors_facing_down_get_no_mount() -> None:
     msg = type("M", (), {"transforms": [T(Q(float("nan"), 0, 0, 1)), T(Q(0, 0, 0, 0)), T(Q(0, 0, 0, 1))]})()
     out = list(_transforms(msg))
     assert out[0] is None and out[1] is None and out[2] is not None
+
+
+def test_a_rosbags_hash_mismatch_with_a_long_hash_is_one_short_line(tmp_path: Path) -> None:
+    """rosbags quotes the bag's type_description_hash in its "hash mismatch" error: a hash of
+    5,000 digits in metadata.yaml made a 5,224-character message (the YAML fuzz test allows 600)."""
+    from pcavoid.errors import LogError
+    from pcavoid.io.rosbags_log import REASON_LIMIT
+    from pcavoid.io.writers import write_ros2_bag
+
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, list(corridor_run(4, seed=1)))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text(encoding="utf-8")
+    assert "type_description_hash: \n" in text
+    meta.write_text(text.replace("type_description_hash: \n", f"type_description_hash: {'9' * 5000}\n"))
+    with pytest.raises(LogError) as caught:
+        open_log(bag)
+    message = str(caught.value)
+    assert message.startswith(f"{bag}: Message type 'sensor_msgs/msg/LaserScan' hash mismatch RIHS01_")
+    assert message.endswith("99...") and "\n" not in message
+    assert len(message) == len(f"{bag}: ") + REASON_LIMIT

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from pcavoid.errors import LogError
 from pcavoid.io.reader import (
@@ -16,6 +16,10 @@ from pcavoid.io.reader import (
     group_topics,
 )
 from pcavoid.text import one_line
+
+#: The most of a rosbags error a message quotes. Its "hash mismatch" quotes the type and both
+#: hashes (about 230 characters for real ones), the second as the bag's metadata gives it.
+REASON_LIMIT: Final = 300
 
 
 class RosbagsLog:
@@ -101,6 +105,7 @@ class RosbagsLog:
 
 
 def rosbags_reason(err: BaseException) -> str:
+    """Why rosbags cannot read a log, as part of one line of at most :data:`REASON_LIMIT` characters."""
     if isinstance(err, AssertionError) or not str(err).strip():
         return f"rosbags cannot read it ({type(err).__name__} in its reader: the bag's index looks damaged)"
-    return one_line(err, 2)
+    return one_line(err, 2, limit=REASON_LIMIT)
