@@ -1,5 +1,5 @@
-"""One of each: the chunk decompressor every reader uses, the name spellings, a library error as
-one line."""
+"""One of each: the chunk decompressor every reader uses, the magic bytes of the formats, the
+name spellings, a library error as one line."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import lz4.frame
 import pytest
 import zstandard
 
-from pcavoid.io import mcap_chunks, mcap_scan, ros1_chunks, ros1_salvage
+from pcavoid.io import mcap_chunks, mcap_scan, ros1_chunks, ros1_records
 from pcavoid.io.decompress import DecompressError, decompress, too_large
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.names import normalize_frame_id, normalize_msgtype
@@ -69,7 +69,7 @@ def test_the_limit_is_the_callers_and_is_checked_before_the_data() -> None:
 
 
 def test_every_reader_decompresses_with_the_one_decompressor() -> None:
-    for module in (mcap_chunks, ros1_chunks, mcap_scan, ros1_salvage):
+    for module in (mcap_chunks, ros1_chunks, mcap_scan, ros1_records):
         assert module.decompress is decompress, module.__name__
     importing = re.compile(r"^\s*(?:import|from)\s+(?:zstandard|lz4|bz2)\b", re.M)
     decompressors = sorted(
@@ -78,6 +78,18 @@ def test_every_reader_decompresses_with_the_one_decompressor() -> None:
         if importing.search(p.read_text(encoding="utf-8"))
     )
     assert decompressors == ["pcavoid/io/decompress.py"]
+
+
+def test_the_magic_bytes_are_written_once() -> None:
+    """The magics of MCAP, ROS 1 bags and SQLite are spelled in io/magic.py alone (the sniffing
+    of open_log and the readers' own checks import them)."""
+    magic = re.compile(r"""b["'](?:\\x89MCAP|#ROSBAG V|#ROSRECORD V|SQLite format 3)""")
+    spelling = sorted(
+        str(p.relative_to(REPO))
+        for p in (REPO / "pcavoid").rglob("*.py")
+        if magic.search(p.read_text(encoding="utf-8"))
+    )
+    assert spelling == ["pcavoid/io/magic.py"]
 
 
 def _record(fields: dict[bytes, bytes], data: bytes) -> bytes:
@@ -120,6 +132,8 @@ def test_one_line_of_an_error() -> None:
     assert one_line(ValueError("only"), 2) == "only"
     assert one_line(KeyError()) == "KeyError"
     assert one_line(OSError(" \n ")) == "OSError"
+    assert one_line(ValueError("x" * 50), limit=50) == "x" * 50
+    assert one_line(ValueError("x" * 51 + "\nmore"), 2, limit=50) == "x" * 47 + "..."
 
 
 def test_names_are_spelled_one_way() -> None:
