@@ -3,11 +3,52 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, replace
-from typing import NamedTuple
+from dataclasses import dataclass, fields, replace
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+A = TypeVar("A", bound="np.ndarray[Any, Any]")
+
+
+def read_only(array: A) -> A:
+    """``array`` with ``flags.writeable`` False, and whose memory nothing else can write either.
+
+    An array that owns its memory is frozen in place (whoever made it gets it frozen too). A
+    view of read-only memory (``np.frombuffer`` of ``bytes``, a view of a frozen array) is kept
+    as it is. A view of memory that is writable elsewhere (a slice of a writable array, a
+    ``bytearray``) is copied first: freezing the view would not stop its owner from writing,
+    and freezing the owner would take it away from whoever holds it.
+    """
+    if array.base is not None and _writable_elsewhere(array):
+        array = array.copy()
+    if array.flags.writeable:
+        array.setflags(write=False)
+    return array
+
+
+def _writable_elsewhere(array: np.ndarray[Any, Any]) -> bool:
+    """Whether the memory under a view can be written through its base (an array or a buffer)."""
+    base: object = array.base
+    while isinstance(base, np.ndarray):
+        if base.flags.writeable:
+            return True
+        base = base.base
+    if base is None:
+        return False
+    try:
+        return not memoryview(base).readonly  # type: ignore[arg-type]
+    except TypeError:  # not a buffer: nothing says it is read-only
+        return True
+
+
+def _freeze(record: object) -> None:
+    """Every array field of a frozen dataclass made :func:`read_only` (in ``__post_init__``)."""
+    for f in fields(record):  # type: ignore[arg-type]
+        value = getattr(record, f.name)
+        if isinstance(value, np.ndarray):
+            object.__setattr__(record, f.name, read_only(value))
 
 
 class Mount(NamedTuple):
@@ -68,7 +109,7 @@ class ScanBatch:
     """Consecutive scans of one topic with one geometry, stacked for vectorised evaluation.
 
     ``ranges`` has shape (F, B); ``time_ns``, ``stamp_ns`` and ``frame`` shape (F,) int64
-    (``frame`` counts the topic's scans from 0).
+    (``frame`` counts the topic's scans from 0). Every array is read-only (:func:`read_only`).
     """
 
     topic: str
@@ -82,6 +123,9 @@ class ScanBatch:
     time_ns: NDArray[np.int64]
     stamp_ns: NDArray[np.int64]
     frame: NDArray[np.int64]
+
+    def __post_init__(self) -> None:
+        _freeze(self)
 
     def __len__(self) -> int:
         return int(self.ranges.shape[0])
@@ -103,7 +147,8 @@ class ConeBatch:
 
     ``values`` has shape (F, S) for S sensors, metres, NaN where a sensor did not report in
     the frame; ``center`` and ``half_width`` (S,) are each sensor's axis in the robot frame and
-    half its field of view, radians; ``range_min``/``range_max`` (S,) its limits.
+    half its field of view, radians; ``range_min``/``range_max`` (S,) its limits. Every array
+    is read-only (:func:`read_only`).
     """
 
     topic: str
@@ -117,6 +162,9 @@ class ConeBatch:
     stamp_ns: NDArray[np.int64]
     frame: NDArray[np.int64]
     reported: NDArray[np.bool_]  # (F, S): the sensor reported in the frame (its value may be NaN)
+
+    def __post_init__(self) -> None:
+        _freeze(self)
 
     def __len__(self) -> int:
         return int(self.values.shape[0])

@@ -267,6 +267,7 @@ class Batcher:
         self._check_stamps(channel.topic, stamps)
         if not ranges.flags.aligned:  # ROS 1 has no alignment: one copy beats slow unaligned loops
             ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+            ranges.setflags(write=False)  # ours alone: the batches below keep views, not copies
         start = self._frames.get(channel.topic, 0)
         self._frames[channel.topic] = start + n
         amin, ainc, yaw = self._mount(channel.topic, first.frame_id).apply(
