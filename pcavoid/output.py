@@ -22,7 +22,7 @@ import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config
 from pcavoid.core.kernels import format_number
-from pcavoid.core.records import ConeBatch, ScanBatch
+from pcavoid.core.records import Batch
 from pcavoid.errors import ConfigError
 from pcavoid.signals import deferred
 from pcavoid.text import json_lines_safe, spreadsheet_safe
@@ -521,7 +521,7 @@ class DecisionWriter:
 
 
 def _fmt_row_slow(
-    b: ScanBatch | ConeBatch,
+    b: Batch,
     f: int,
     pre: list[str],
     sector: list[list[int]],

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
+from pcavoid.core.records import Batch, Mount
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
@@ -99,7 +99,7 @@ def resolve_window(reader: LogReader, start: str | None, end: str | None) -> tup
 
 
 def replay_batches(
-    batches: Iterable[ScanBatch | ConeBatch],
+    batches: Iterable[Batch],
     evaluator: Evaluator,
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),
@@ -221,9 +221,7 @@ def replay(
         framer = make_framer(
             kind, chosen, reader, all_mounts, batch_size=frames, z_band=z_band, max_beams=max_beams
         )
-        batches: Iterable[ScanBatch | ConeBatch] = prefetch(
-            framer.run(reader.stream([t.name for t in chosen], lo, hi))
-        )
+        batches: Iterable[Batch] = prefetch(framer.run(reader.stream([t.name for t in chosen], lo, hi)))
         for _ in replay_batches(batches, evaluator, outcome, sinks):
             pass
         outcome.problems.update(reader.problems.counts)

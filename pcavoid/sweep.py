@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import Config, Evaluator, Settings
 from pcavoid.core.metrics import (
     CLEARANCE_BINS_M,
@@ -29,8 +28,7 @@ from pcavoid.core.metrics import (
     histogram_add,
     spike_sectors,
 )
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
-from pcavoid.core.sectors import beam_angles, clean_ranges
+from pcavoid.core.records import Batch, Mount
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 from pcavoid.io.scans import select_sources
@@ -122,10 +120,10 @@ class _Measure:
         self.sums = MetricSums.zeros(n)
         self.last_heading = np.full(n, np.nan)
         self.group_of = np.array(evaluator.group_of)
-        self.timing: ScanBatch | ConeBatch | None = None
+        self.timing: Batch | None = None
         self.readings = self.dropped_nan = self.dropped_out_of_range = 0
 
-    def add(self, batch: ScanBatch | ConeBatch) -> None:
+    def add(self, batch: Batch) -> None:
         ev, s = self.ev, self.sums
         res = ev.evaluate(batch, decisions_only=True)
         self.readings += res.readings
@@ -134,21 +132,12 @@ class _Measure:
         if self.timing is None:
             self.timing = batch.take(slice(0, self.opt.timing_frames))
         frames = len(batch)
-        policy = ev.settings.binning
-        range_max = float(np.max(batch.range_max))
-        horizon = range_max if policy.horizon is None else policy.horizon
-        spike_value = min(range_max, horizon)
-        if isinstance(batch, ConeBatch):  # each (cleaned) reading as an arc of points across its cone
-            cleaned, _, _ = clean_readings(
-                batch.values, batch.range_min, batch.range_max, policy, batch.reported
-            )
-            angles, cone_r, obstacle = batch.points(cleaned)
-            v = np.where(obstacle, cone_r, 0.0).astype(np.float32)
-        else:  # beams as points, from the raw scan (all beams, not only the field of view)
-            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-            v = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
-            obstacle = np.isfinite(v) & (v < np.float32(batch.range_max))
-            v = np.where(obstacle, v, 0.0).astype(np.float32)
+        horizon = batch.horizon(ev.settings.binning)
+        spike_value = min(batch.max_range, horizon)
+        # every reading as points (a cone: an arc across it), from the raw readings (all of
+        # them, not only the field of view)
+        angles, ranges, obstacle = batch.points(ev.settings.binning)
+        v = np.where(obstacle, ranges, 0.0).astype(np.float32)
         x, y = v * np.cos(angles).astype(np.float32), v * np.sin(angles).astype(np.float32)
         ok = ~res.blocked
         s.frames += frames
@@ -244,9 +233,7 @@ def sweep_log(
             framer = make_framer(
                 kind, chosen, reader, mounted, batch_size=frames, z_band=z_band, max_beams=max_beams
             )
-            batches: Iterable[ScanBatch | ConeBatch] = prefetch(
-                framer.run(reader.stream([t.name for t in chosen], lo, hi))
-            )
+            batches: Iterable[Batch] = prefetch(framer.run(reader.stream([t.name for t in chosen], lo, hi)))
             for batch in batches:
                 measure.add(batch)
             measure.time_configs()

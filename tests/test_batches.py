@@ -10,7 +10,7 @@ import pytest
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.core.engine import BatchResult
-from pcavoid.core.records import ConeBatch, ScanBatch, batch_scans, read_only
+from pcavoid.core.records import Batch, ConeBatch, ScanBatch, batch_scans, read_only
 from pcavoid.replay import replay
 from pcavoid.synth import corridor_run
 
@@ -26,7 +26,8 @@ def _arrays(batch: ScanBatch | ConeBatch) -> dict[str, np.ndarray]:
     return {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
 
 
-def assert_read_only(batch: ScanBatch | ConeBatch) -> None:
+def assert_read_only(batch: Batch) -> None:
+    assert isinstance(batch, ScanBatch | ConeBatch)
     arrays = _arrays(batch)
     expected = {"ranges", "time_ns", "stamp_ns", "frame"}
     if isinstance(batch, ConeBatch):
@@ -43,8 +44,8 @@ def assert_read_only(batch: ScanBatch | ConeBatch) -> None:
             a.view().setflags(write=True)
 
 
-def _batches(log: Path) -> list[ScanBatch | ConeBatch]:
-    seen: list[ScanBatch | ConeBatch] = []
+def _batches(log: Path) -> list[Batch]:
+    seen: list[Batch] = []
 
     def keep(result: BatchResult) -> None:
         seen.append(result.batch)

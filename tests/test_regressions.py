@@ -175,7 +175,6 @@ def test_a_reported_nan_range_is_counted_or_free_and_a_missing_one_is_silent() -
 
 
 def test_a_too_close_sonar_reading_is_an_obstacle_for_the_sweep_too() -> None:
-    from pcavoid.core.cones import clean_readings
     from pcavoid.core.records import ConeBatch
     from pcavoid.core.sectors import BinningPolicy
 
@@ -192,8 +191,7 @@ def test_a_too_close_sonar_reading_is_an_obstacle_for_the_sweep_too() -> None:
         frame=np.zeros(1, np.int64),
         reported=np.ones((1, 2), bool),
     )
-    cleaned, _, _ = clean_readings(b.values, b.range_min, b.range_max, BinningPolicy(), b.reported)
-    _, ranges, obstacle = b.points(cleaned, per_cone=3)
+    _, ranges, obstacle = b.points(BinningPolicy(), per_cone=3)
     assert obstacle[0, :3].all() and (ranges[0, :3] == 0).all()  # -inf: an obstacle at the sensor
     assert not obstacle[0, 3:].any()  # max_range: no echo
 

@@ -14,6 +14,7 @@ from pcavoid_cli.main import main
 
 from pcavoid.core import Evaluator, config_grid, parse_kernel
 from pcavoid.core.clearance import clearance
+from pcavoid.core.records import ScanBatch
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import smooth
 from pcavoid.io.writers import write_mcap
@@ -207,6 +208,7 @@ def test_timeline_stays_bounded_and_keeps_blocked_marks() -> None:
         for res in ev.run(batch_scans, 50):
             from dataclasses import replace
 
+            assert isinstance(res.batch, ScanBatch)
             moved = replace(
                 res,
                 batch=replace(

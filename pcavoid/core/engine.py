@@ -18,19 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.clearance import clearance, peak_isolation
-from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.decision import Decisions, decide
 from pcavoid.core.kernels import Kernel
-from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
-from pcavoid.core.sectors import (
-    BeamLayout,
-    BinningPolicy,
-    SectorGrid,
-    beam_angles,
-    clean_ranges,
-    layout_beams,
-    sector_ranges,
-)
+from pcavoid.core.records import Batch, Scan, batch_scans
+from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
 
@@ -141,7 +132,7 @@ class BatchResult:
     width, for comparisons; ``r_chosen`` the chosen sector's range (NaN where none).
     """
 
-    batch: ScanBatch | ConeBatch
+    batch: Batch
     sector: NDArray[np.intp]
     heading: FloatArray
     q_max: FloatArray
@@ -168,13 +159,6 @@ class FrameDetail:
     p: FloatArray
     q: FloatArray
     decision: Decisions
-
-
-def _horizon(policy: BinningPolicy, batch: ScanBatch | ConeBatch) -> float:
-    """The look-ahead cap: the policy's, or the scan's range_max (a ring's largest max_range)."""
-    if policy.horizon is not None:
-        return policy.horizon
-    return float(np.max(batch.range_max))
 
 
 @dataclass
@@ -225,7 +209,6 @@ class Evaluator:
             group.bank = kernel_bank(
                 group.kernels, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle
             )
-        self._layouts: dict[tuple[object, ...], BeamLayout] = {}
 
     def kernel_bytes(self) -> int:
         """Memory of the kernel matrices (half of each n x n matrix, float64), before building them."""
@@ -246,56 +229,24 @@ class Evaluator:
     def grids(self) -> list[SectorGrid]:
         return [g.grid for g in self._groups]
 
-    def _layout(self, batch: ScanBatch, group: _WidthGroup) -> BeamLayout:
-        key = (batch.ranges.shape[1], batch.angle_min, batch.angle_increment, batch.yaw, group.width_deg)
-        layout = self._layouts.get(key)
-        if layout is None:
-            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-            layout = layout_beams(angles, group.grid)
-            if len(self._layouts) > 256:  # geometry churn: keep the cache bounded
-                self._layouts.clear()
-            self._layouts[key] = layout
-        return layout
-
     def run(self, scans: Iterable[Scan], batch_size: int = 512) -> Iterator[BatchResult]:
         """Evaluate a stream of scans batch by batch (memory is bounded by ``batch_size``)."""
         for batch in batch_scans(scans, batch_size):
             yield self.evaluate(batch)
 
-    def evaluate(self, batch: ScanBatch | ConeBatch, *, decisions_only: bool = False) -> BatchResult:
+    def evaluate(self, batch: Batch, *, decisions_only: bool = False) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
         With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
         """
-        policy = self.settings.binning
-        horizon = _horizon(policy, batch)
         frames = len(batch)
         per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
-        dropped_nan = dropped_range = 0
-        ranges: list[FloatArray] = []
-        readings = 0
-        if isinstance(batch, ConeBatch):
-            cone_values, dropped_nan, dropped_range = clean_readings(
-                batch.values, batch.range_min, batch.range_max, policy, batch.reported
-            )
-            readings = int(np.count_nonzero(batch.reported))
+        binned = batch.sector_ranges(self.grids(), self.settings.binning)
         for gi, group in enumerate(self._groups):
-            if isinstance(batch, ConeBatch):
-                r, known = cone_sector_ranges(
-                    batch.center, batch.half_width, cone_values, group.grid, policy, horizon
-                )
-            else:
-                layout = self._layout(batch, group)
-                # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
-                cleaned = clean_ranges(layout.gather(batch.ranges), batch.range_min, batch.range_max, policy)
-                if gi == 0:  # every group has the same field of view, hence the same beams
-                    dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
-                    readings = int(layout.order.size * frames)
-                r, known = sector_ranges(cleaned.values, layout, policy, horizon)
-            unknown[gi] = (~known).sum(axis=1)
-            ranges.append(r)
+            r = binned.ranges[gi]
+            unknown[gi] = (~binned.known[gi]).sum(axis=1)
             p, greedy, dec = self._decide(gi, r, with_margin=not decisions_only)
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
@@ -325,11 +276,11 @@ class Evaluator:
             r_chosen=np.stack(r_ch),
             greedy_sector=np.stack(greedy_s),
             isolation=np.stack(isolation),
-            ranges=ranges,
+            ranges=binned.ranges,
             unknown_sectors=unknown,
-            readings=readings,
-            dropped_nan=dropped_nan,
-            dropped_out_of_range=dropped_range,
+            readings=binned.readings,
+            dropped_nan=binned.dropped_nan,
+            dropped_out_of_range=binned.dropped_out_of_range,
         )
 
     def _decide(
@@ -365,27 +316,13 @@ class Evaluator:
         ]
         return np.stack([per_group[gi].sector[ki, ai] for gi, ai, ki in self._where])
 
-    def detail(self, batch: ScanBatch | ConeBatch, row: int, config_index: int) -> FrameDetail:
+    def detail(self, batch: Batch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
         cfg = self.configs[config_index]
         gi, _, ki = self._where[config_index]
         group = self._groups[gi]
-        policy = self.settings.binning
-        horizon = _horizon(policy, batch)
-        if isinstance(batch, ConeBatch):
-            values, _, _ = clean_readings(
-                batch.values[row : row + 1],
-                batch.range_min,
-                batch.range_max,
-                policy,
-                batch.reported[row : row + 1],
-            )
-            r, known = cone_sector_ranges(batch.center, batch.half_width, values, group.grid, policy, horizon)
-        else:
-            layout = self._layout(batch, group)
-            one = layout.gather(batch.ranges[row : row + 1])
-            cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
-            r, known = sector_ranges(cleaned.values, layout, policy, horizon)
+        binned = batch.take([row]).sector_ranges([group.grid], self.settings.binning)
+        r, known = binned.ranges[0], binned.known[0]
         # alpha and beta as arrays, as in evaluate(): numpy computes x**2 of a scalar exponent
         # differently (x*x), and the report must show the very P and Q that replay decided on.
         p = clearance(r[0], group.grid.centers, np.array([cfg.alpha]), np.array([cfg.beta]))[0]

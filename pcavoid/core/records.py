@@ -1,15 +1,35 @@
-"""Frozen records that cross layers: scans from the readers, batches for the core."""
+"""Frozen records that cross layers: scans from the readers, batches for the core.
+
+A batch is frames of one sensor (a laser scanner: :class:`ScanBatch`; a ring of range sensors:
+:class:`ConeBatch`). Both answer the questions of :class:`Batch`, so that nothing outside this
+module needs to know which kind it holds.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+import functools
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, fields, replace
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from pcavoid.core.cones import clean_readings, cone_sector_ranges
+from pcavoid.core.sectors import (
+    BeamLayout,
+    BinningPolicy,
+    SectorGrid,
+    beam_angles,
+    clean_ranges,
+    layout_beams,
+    sector_ranges,
+)
+
 A = TypeVar("A", bound="np.ndarray[Any, Any]")
+B = TypeVar("B", bound="Batch")
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 
 def read_only(array: A) -> A:
@@ -49,6 +69,85 @@ def _freeze(record: object) -> None:
         value = getattr(record, f.name)
         if isinstance(value, np.ndarray):
             object.__setattr__(record, f.name, read_only(value))
+
+
+class Binned(NamedTuple):
+    """A batch's sector ranges in some grids, and what cleaning its readings found.
+
+    ``ranges[g]`` and ``known[g]`` have shape (F, n) for grid ``g`` (R in metres after the
+    unknown-sector rule; ``known``: a valid reading touched the sector). The counts are over the
+    batch: ``readings`` in the field of view (of a ring: every reading), and those dropped.
+    """
+
+    ranges: list[FloatArray]
+    known: list[BoolArray]
+    readings: int
+    dropped_nan: int  # NaN readings dropped (not read as "no return")
+    dropped_out_of_range: int  # finite readings outside [range_min, range_max]
+
+
+class Points(NamedTuple):
+    """A batch's readings as points in the robot frame (every reading, not only the field of view).
+
+    ``angles`` (P,) radians; ``ranges`` (F, P) metres after cleaning (NaN: no valid reading; a
+    sensor's ``range_max``: no echo); ``obstacle`` (F, P): an echo nearer than ``range_max``
+    (a too-close reading is an obstacle at 0).
+    """
+
+    angles: FloatArray
+    ranges: NDArray[np.floating]
+    obstacle: BoolArray
+
+
+class Batch(Protocol):
+    """What the core asks of a batch of frames, whatever the sensor.
+
+    Every array is read-only, shape (F,) for F frames: ``time_ns`` (log time), ``stamp_ns``
+    (header stamp), ``frame`` (the topic's frame count from 0).
+    """
+
+    @property
+    def topic(self) -> str: ...
+
+    @property
+    def frame_id(self) -> str: ...
+
+    @property
+    def time_ns(self) -> NDArray[np.int64]: ...
+
+    @property
+    def stamp_ns(self) -> NDArray[np.int64]: ...
+
+    @property
+    def frame(self) -> NDArray[np.int64]: ...
+
+    @property
+    def size_label(self) -> str:
+        """What one frame holds, for people: ``"720 beams"``, ``"16 range sensors"``."""
+        ...
+
+    @property
+    def max_range(self) -> float:
+        """The largest ``range_max`` of the batch's sensors, metres."""
+        ...
+
+    def __len__(self) -> int: ...
+
+    def take(self: B, rows: slice | list[int]) -> B:
+        """A batch of some of the frames, with copied arrays (safe to keep after the stream moves on)."""
+        ...
+
+    def horizon(self, policy: BinningPolicy) -> float:
+        """The look-ahead cap: the policy's, or else :attr:`max_range`."""
+        ...
+
+    def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
+        """R of every frame in each grid, capped at :meth:`horizon` (ALGORITHM.md section 1)."""
+        ...
+
+    def points(self, policy: BinningPolicy, per_cone: int = 9) -> Points:
+        """The cleaned readings as points; a cone becomes an arc of ``per_cone`` points."""
+        ...
 
 
 class Mount(NamedTuple):
@@ -140,6 +239,54 @@ class ScanBatch:
             frame=np.array(self.frame[rows]),
         )
 
+    @property
+    def size_label(self) -> str:
+        return f"{self.ranges.shape[1]} beams"
+
+    @property
+    def max_range(self) -> float:
+        return float(self.range_max)
+
+    def horizon(self, policy: BinningPolicy) -> float:
+        return self.max_range if policy.horizon is None else policy.horizon
+
+    def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
+        """R per grid from the beams inside the field of view; the counts are those of the first
+        grid's field of view (the grids of a run share one). Grids whose field of view holds the
+        same beams in the same order share one cleaning."""
+        horizon = self.horizon(policy)
+        geometry = (self.ranges.shape[1], self.angle_min, self.angle_increment, self.yaw)
+        layouts = [_beam_layout(*geometry, grid) for grid in grids]
+        ranges, known, cleaned = [], [], []
+        for i, layout in enumerate(layouts):
+            if i == 0 or not np.array_equal(layout.order, layouts[i - 1].order):
+                beams = layout.gather(self.ranges)
+                cleaned.append(clean_ranges(beams, self.range_min, self.range_max, policy))
+            r, k = sector_ranges(cleaned[-1].values, layout, policy, horizon)
+            ranges.append(r)
+            known.append(k)
+        if not layouts:
+            return Binned([], [], 0, 0, 0)
+        first = cleaned[0]
+        return Binned(
+            ranges, known, layouts[0].order.size * len(self), first.dropped_nan, first.dropped_out_of_range
+        )
+
+    def points(self, policy: BinningPolicy, per_cone: int = 9) -> Points:
+        """Every beam (the field of view or not) as a point; ``per_cone`` does not apply."""
+        angles = beam_angles(self.angle_min, self.angle_increment, self.ranges.shape[1], self.yaw)
+        values = clean_ranges(self.ranges, self.range_min, self.range_max, policy).values
+        obstacle = np.isfinite(values) & (values < np.float32(self.range_max))
+        return Points(angles, values, obstacle)
+
+
+@functools.lru_cache(maxsize=256)
+def _beam_layout(
+    n_beams: int, angle_min: float, angle_increment: float, yaw: float, grid: SectorGrid
+) -> BeamLayout:
+    """Where the beams of one scan geometry fall in ``grid`` (computed once per geometry)."""
+    return layout_beams(beam_angles(angle_min, angle_increment, n_beams, yaw), grid)
+
 
 @dataclass(frozen=True)
 class ConeBatch:
@@ -184,22 +331,41 @@ class ConeBatch:
             frame=np.array(self.frame[rows]),
         )
 
-    def points(
-        self, cleaned: NDArray[np.float64], per_cone: int = 9
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-        """Each reading as an arc of ``per_cone`` points across its cone (robot frame).
+    @property
+    def size_label(self) -> str:
+        return f"{len(self.sensors)} range sensors"
 
-        ``cleaned`` are the readings after :func:`pcavoid.core.cones.clean_readings`, (F, S).
-        Returns ``angles`` (S * per_cone,), ``ranges`` (F, S * per_cone) with NaN where there
-        is no valid reading, and ``obstacle``: an echo nearer than ``max_range`` (a ``max_range``
-        reading is no echo; a too-close reading is an obstacle at 0).
-        """
+    @property
+    def max_range(self) -> float:
+        return float(np.max(self.range_max))
+
+    def horizon(self, policy: BinningPolicy) -> float:
+        return self.max_range if policy.horizon is None else policy.horizon
+
+    def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
+        """R per grid: each valid reading sets every sector its cone overlaps."""
+        horizon = self.horizon(policy)
+        values, dropped_nan, dropped_range = self._cleaned(policy)
+        binned = Binned([], [], int(np.count_nonzero(self.reported)), dropped_nan, dropped_range)
+        for grid in grids:
+            r, known = cone_sector_ranges(self.center, self.half_width, values, grid, policy, horizon)
+            binned.ranges.append(r)
+            binned.known.append(known)
+        return binned
+
+    def points(self, policy: BinningPolicy, per_cone: int = 9) -> Points:
+        """Each reading as an arc of ``per_cone`` points across its cone (a ``max_range``
+        reading is no echo; NaN where a sensor has no valid reading)."""
+        cleaned = self._cleaned(policy)[0]
         spread = np.linspace(-1.0, 1.0, per_cone)
         angles = (self.center[:, None] + self.half_width[:, None] * spread[None, :]).ravel()
         ranges = np.repeat(cleaned, per_cone, axis=1)
         hi = np.repeat(self.range_max, per_cone)[None, :]
         obstacle = np.isfinite(ranges) & (ranges < hi)
-        return angles, ranges, obstacle
+        return Points(angles, ranges, obstacle)
+
+    def _cleaned(self, policy: BinningPolicy) -> tuple[FloatArray, int, int]:
+        return clean_readings(self.values, self.range_min, self.range_max, policy, self.reported)
 
 
 def batch_scans(scans: Iterable[Scan], max_frames: int = 512) -> Iterator[ScanBatch]:

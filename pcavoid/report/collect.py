@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult
-from pcavoid.core.records import ConeBatch, ScanBatch
+from pcavoid.core.records import Batch
 
 
 class Timeline:
@@ -65,7 +65,7 @@ class Pick:
 
     reason: str
     score: float
-    batch: ScanBatch | ConeBatch  # one frame, arrays copied
+    batch: Batch  # one frame, arrays copied
 
     @property
     def frame(self) -> int:
@@ -124,7 +124,7 @@ class FramePicker:
         """The frames asked for (``frames``) that the log did not have."""
         return [f for f in self.frames if f"frame {f} (asked for)" not in self.picks]
 
-    def _best(self, reason: str, score: NDArray[np.float64], b: ScanBatch | ConeBatch) -> None:
+    def _best(self, reason: str, score: NDArray[np.float64], b: Batch) -> None:
         row = int(np.argmax(score))
         value = float(score[row])
         old = self.picks.get(reason)

@@ -15,10 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
-from pcavoid.core.sectors import beam_angles, clean_ranges
+from pcavoid.core.records import Mount
 from pcavoid.render import summary_rows
 from pcavoid.replay import ReplayOutcome, replay
 from pcavoid.report.collect import FramePicker, Pick, Timeline
@@ -132,7 +130,7 @@ def build_report(
             parts.append(
                 f"<h3>Frame {pick.frame} at {_e(when)}</h3>"
                 f"<p>Selected: {_e(pick.reason)}. Sensor frame: <code>{_e(pick.batch.frame_id)}</code>"
-                f"{_e(_size(pick.batch))}.</p>"
+                f", {_e(pick.batch.size_label)}.</p>"
                 + _img(pq, f"P and Q of frame {pick.frame}")
                 + _img(polar, f"top view of frame {pick.frame}")
             )
@@ -145,12 +143,6 @@ def build_report(
     index.write_text(_page(log, outcome, settings, sections, kernels_fig), encoding="utf-8")
     res.files.append(index)
     return res
-
-
-def _size(batch: ScanBatch | ConeBatch) -> str:
-    if isinstance(batch, ConeBatch):
-        return f", {len(batch.sensors)} range sensors"
-    return f", {batch.ranges.shape[1]} beams"
 
 
 def _e(text: object) -> str:
@@ -254,19 +246,9 @@ def _draw_frame(
     )
     pq = save(fig, out_dir / f"frame_{slug}_{pick.frame}_pq.{fmt}")
 
-    policy = settings.binning
-    if isinstance(batch, ConeBatch):  # each reading drawn as an arc across its cone
-        readings, _, _ = clean_readings(
-            batch.values, batch.range_min, batch.range_max, policy, batch.reported
-        )
-        angles, arcs, _ = batch.points(readings, per_cone=15)
-        cleaned = arcs[0].astype(np.float64)
-    else:
-        angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-        values = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
-        cleaned = values[0].astype(np.float64)
-    range_max = float(np.max(batch.range_max))
-    horizon = range_max if policy.horizon is None else policy.horizon
+    points = batch.points(settings.binning, per_cone=15)  # a cone: an arc across it
+    cleaned = points.ranges[0].astype(np.float64)
+    horizon = batch.horizon(settings.binning)
     shade = next((i for i, cfg in enumerate(configs[: len(shown)]) if cfg.kernel.name != "greedy"), 0)
     headings = [
         (safe(labels[c]), None if int(d.decision.sector) < 0 else float(d.decision.heading))
@@ -274,7 +256,7 @@ def _draw_frame(
     ]
     fig = new_figure((7.5, 7.4 if details[shade].grid.is_full_circle else 5.8))
     ax = fig.add_subplot()
-    plot_polar_scan(ax, angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
+    plot_polar_scan(ax, points.angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
     # Centred on the figure, not on the axes (which the colour bar pushes left), and wrapped to
     # the figure's width: a long log name is never cut off.
     fig.suptitle(
