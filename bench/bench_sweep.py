@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_replay import make_log
 
 from pcavoid.core import Settings, config_grid, parse_kernel
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.core.metrics import MetricOptions
+from pcavoid.sweep import sweep_log
 
 KERNELS = ("greedy", "gaussian", "gaussian:w=2", "rational", "triangular")
 
@@ -40,7 +41,7 @@ def main() -> int:
     for _ in range(args.repeats):
         for name, configs in cases.items():
             t = time.perf_counter()
-            result = sweep_log(log, configs, Settings(), SweepOptions())
+            result = sweep_log(log, configs, Settings(), MetricOptions())
             times[name].append(time.perf_counter() - t)
             assert result.error is None and result.sums is not None
             assert int(result.sums.frames[0]) == args.frames

@@ -33,9 +33,10 @@ from bench_memory import peak_rss_kb
 from bench_replay import OUT, bare_mcap, make_log, pcavoid_replay
 
 from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.core.metrics import MetricOptions
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import write_ros1_bag
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.sweep import sweep_log
 
 
 def ros1_twin(mcap: Path) -> Path:
@@ -148,8 +149,8 @@ def main() -> int:
     one = config_grid([parse_kernel("gaussian")])
     t = interleaved(
         {
-            "one": lambda: sweep_log(slog, one, Settings(), SweepOptions()),
-            "hundred": lambda: sweep_log(slog, hundred, Settings(), SweepOptions()),
+            "one": lambda: sweep_log(slog, one, Settings(), MetricOptions()),
+            "hundred": lambda: sweep_log(slog, hundred, Settings(), MetricOptions()),
         },
         3,
     )

@@ -17,17 +17,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from pcavoid.core.engine import Config, Evaluator, Settings
-from pcavoid.core.metrics import (
-    CLEARANCE_BINS_M,
-    METRICS,
-    MetricSums,
-    corridor_clearance,
-    histogram_add,
-    spike_sectors,
-)
+from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums
 from pcavoid.core.records import Batch, Mount
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
@@ -43,25 +34,6 @@ from pcavoid.text import json_lines_safe, spreadsheet_safe
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
 #: lower mean regret, then the lower mean jitter.
 DEFAULT_RANK = "clearance_p5"
-
-
-@dataclass(frozen=True)
-class SweepOptions:
-    """Choices of a sweep beyond the configurations and settings.
-
-    Args:
-        robot_width: corridor width for the clearance metrics, metres.
-        seed: seed of the spike injection (same seed, same spikes).
-        timing_frames: frames timed one at a time per configuration for ``compute_us``.
-    """
-
-    robot_width: float = 0.5
-    seed: int = 0
-    timing_frames: int = 4
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.robot_width) and self.robot_width > 0):
-            raise ConfigError(f"robot_width must be a positive number of metres, got {self.robot_width}")
 
 
 @dataclass
@@ -110,103 +82,11 @@ def find_logs(inputs: Iterable[str]) -> list[Path]:
     return found
 
 
-class _Measure:
-    """Accumulates :class:`MetricSums` for one log, batch by batch."""
-
-    def __init__(self, evaluator: Evaluator, options: SweepOptions) -> None:
-        self.ev = evaluator
-        self.opt = options
-        n = len(evaluator.configs)
-        self.sums = MetricSums.zeros(n)
-        self.last_heading = np.full(n, np.nan)
-        self.group_of = np.array(evaluator.group_of)
-        self.timing: Batch | None = None
-        self.readings = self.dropped_nan = self.dropped_out_of_range = 0
-
-    def add(self, batch: Batch) -> None:
-        ev, s = self.ev, self.sums
-        res = ev.evaluate(batch, decisions_only=True)
-        self.readings += res.readings
-        self.dropped_nan += res.dropped_nan
-        self.dropped_out_of_range += res.dropped_out_of_range
-        if self.timing is None:
-            self.timing = batch.take(slice(0, self.opt.timing_frames))
-        frames = len(batch)
-        horizon = batch.horizon(ev.settings.binning)
-        spike_value = min(batch.max_range, horizon)
-        # every reading as points (a cone: an arc across it), from the raw readings (all of
-        # them, not only the field of view)
-        angles, ranges, obstacle = batch.points(ev.settings.binning)
-        v = np.where(obstacle, ranges, 0.0).astype(np.float32)
-        x, y = v * np.cos(angles).astype(np.float32), v * np.sin(angles).astype(np.float32)
-        ok = ~res.blocked
-        s.frames += frames
-        s.blocked += res.blocked.sum(axis=1)
-        s.with_heading += ok.sum(axis=1)
-        chosen_clear = np.zeros(res.sector.shape)
-        regret = np.zeros(res.sector.shape)
-        spiked_ranges = []
-        spike_at = []
-        eligible_g = []
-        for gi, grid in enumerate(ev.grids()):
-            clear = corridor_clearance(
-                x, y, obstacle, grid.centers + grid.reference, self.opt.robot_width / 2, horizon
-            )
-            best = clear.max(axis=1)
-            for c in np.flatnonzero(self.group_of == gi):
-                sec = np.maximum(res.sector[c], 0)
-                chosen_clear[c] = clear[np.arange(frames), sec]
-                regret[c] = best - chosen_clear[c]
-            r = res.ranges[gi]
-            at = spike_sectors(self.opt.seed + 7919 * gi, batch.frame, grid.n)
-            before = r[np.arange(frames), at]
-            eligible_g.append(before < spike_value)
-            r2 = r.copy()
-            r2[np.arange(frames), at] = spike_value
-            spiked_ranges.append(r2)
-            spike_at.append(at)
-        s.clearance_sum += np.where(ok, chosen_clear, 0.0).sum(axis=1)
-        s.regret_sum += np.where(ok, regret, 0.0).sum(axis=1)
-        histogram_add(s.clearance_hist, chosen_clear, ok, CLEARANCE_BINS_M)
-        # jitter: consecutive frames that both have a heading (across batches too)
-        heading = np.where(ok, np.degrees(res.heading), np.nan)
-        seq = np.concatenate([self.last_heading[:, None], heading], axis=1)
-        delta = np.abs(np.diff(seq, axis=1))
-        if ev.settings.fov_deg >= 360:
-            delta = np.minimum(delta, 360 - delta)
-        pair = ~np.isnan(delta)
-        s.pairs += pair.sum(axis=1)
-        s.switches += (pair & (delta > 1e-9)).sum(axis=1)
-        s.jitter_sum += np.where(pair, delta, 0.0).sum(axis=1)
-        histogram_add(s.jitter_hist, delta, pair, 0.5)
-        self.last_heading = heading[:, -1].copy()
-        # spike susceptibility
-        spiked = ev.sectors_from_ranges(spiked_ranges)
-        at_c = np.stack([spike_at[g] for g in self.group_of])
-        eligible = np.stack([eligible_g[g] for g in self.group_of]) & ok & (res.sector != at_c)
-        s.spike_eligible += eligible.sum(axis=1)
-        s.spike_jumps += (eligible & (spiked == at_c)).sum(axis=1)
-
-    def time_configs(self) -> None:
-        """Time each configuration alone on a few frames: what one frame costs it here."""
-        if self.timing is None or len(self.timing) == 0:
-            return
-        frames = [self.timing.take([i]) for i in range(len(self.timing))]
-        for c, cfg in enumerate(self.ev.configs):
-            one = Evaluator([cfg], self.ev.settings)
-            one.evaluate(frames[0])  # warm the layout cache
-            t = time.perf_counter()
-            for f in frames:
-                one.evaluate(f)
-            self.sums.compute_s[c] = time.perf_counter() - t
-        self.sums.compute_frames = len(frames)
-
-
 def sweep_log(
     path: str | Path,
     configs: Sequence[Config],
     settings: Settings,
-    options: SweepOptions,
+    options: MetricOptions,
     *,
     topic: str | None = None,
     start: str | None = None,
@@ -227,7 +107,7 @@ def sweep_log(
                 raise LogError(f"{path}: a sweep reads one scan topic per log; pass --topic")
             result.topic = ring_label([t.name for t in chosen])
             lo, hi = resolve_window(reader, start, end)
-            measure = _Measure(evaluator, options)
+            measure = MetricAccumulator(evaluator, options)
             mounted = log_mounts(reader, base_frame, mounts)
             frames = evaluator.batch_frames()  # fewer frames per batch for a large grid
             framer = make_framer(
@@ -254,7 +134,7 @@ def sweep(
     logs: Sequence[Path],
     configs: Sequence[Config],
     settings: Settings,
-    options: SweepOptions,
+    options: MetricOptions,
     *,
     topic: str | None = None,
     start: str | None = None,
@@ -338,28 +218,6 @@ def pooled(results: Sequence[LogResult]) -> MetricSums | None:
     for more in sums[1:]:
         total = total + more
     return total
-
-
-#: After the ranking metric, ties are broken by these, in order (each in its better direction).
-TIE_BREAKS = ("spike_rate", "regret_mean", "jitter_mean_deg")
-
-
-def ranking(sums: MetricSums, metric: str) -> list[int]:
-    """Configuration indices, best first, by ``metric``; then by :data:`TIE_BREAKS`; NaN last."""
-    if metric not in METRICS:
-        raise ConfigError(f"cannot rank by {metric!r}; metrics: {', '.join(METRICS)}")
-    n = sums.frames.shape[0]
-    values = [sums.values(i) for i in range(n)]
-    chain = [metric, *(m for m in TIE_BREAKS if m != metric)]
-
-    def key(i: int) -> tuple[tuple[bool, float], ...]:
-        parts = []
-        for m in chain:
-            v = values[i][m]
-            parts.append((math.isnan(v), 0.0 if math.isnan(v) else (-v if METRICS[m] else v)))
-        return tuple(parts)
-
-    return sorted(range(n), key=key)
 
 
 POOLED = "(pooled)"

@@ -11,11 +11,12 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.core.metrics import MetricOptions
 from pcavoid.io.mcap_chunks import decompress_chunk
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap
 from pcavoid.replay import replay
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.sweep import sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 
 from .test_readers import _flatten
@@ -155,7 +156,7 @@ def test_jitter_percentile_of_whole_sector_steps_is_exact(tmp_path: Path) -> Non
         profiles.append(profile_scan(x, time_ns=T0 + k * 100_000_000))
     p = tmp_path / "alt.mcap"
     write_mcap(p, profiles)
-    res = sweep_log(p, config_grid([parse_kernel("greedy")], betas=[0.0]), Settings(), SweepOptions())
+    res = sweep_log(p, config_grid([parse_kernel("greedy")], betas=[0.0]), Settings(), MetricOptions())
     assert res.sums is not None
     v = res.sums.values(0)
     assert v["jitter_p95_deg"] == 15.0 and v["jitter_mean_deg"] == pytest.approx(15.0)

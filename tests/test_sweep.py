@@ -13,11 +13,11 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import Settings, config_grid, parse_kernel
-from pcavoid.core.metrics import corridor_clearance, spike_sectors
+from pcavoid.core.metrics import MetricOptions, corridor_clearance, ranking, spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.sweep import SweepOptions, find_logs, pooled, ranking, sweep, sweep_log
+from pcavoid.sweep import find_logs, pooled, sweep, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 
 from .conftest import SAMPLES
@@ -63,7 +63,7 @@ def test_gaussian_is_less_spike_susceptible_than_greedy(tmp_path: Path) -> None:
         profiles[k, start : start + 5] = 8.0
     log = _profile_log(tmp_path / "room.mcap", profiles, range_max=10.0)
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], betas=[0.0, 1.0])
-    result = sweep_log(log, configs, Settings(), SweepOptions(seed=1))
+    result = sweep_log(log, configs, Settings(), MetricOptions(seed=1))
     assert result.error is None and result.sums is not None
     assert result.sums.values(0)["spike_rate"] == 1.0  # beta 0: a lone 10 m reading always wins argmax P
     for greedy_i, gauss_i in ((0, 2), (1, 3)):
@@ -88,7 +88,7 @@ def test_single_open_direction_gives_every_kernel_zero_regret(tmp_path: Path) ->
         )
     ]
     configs = config_grid(kernels)
-    result = sweep_log(log, configs, Settings(), SweepOptions(robot_width=0.5))
+    result = sweep_log(log, configs, Settings(), MetricOptions(robot_width=0.5))
     assert result.sums is not None
     for i in range(len(configs)):
         v = result.sums.values(i)
@@ -184,8 +184,8 @@ def test_parallel_jobs_give_the_same_results(tmp_path: Path) -> None:
         write_mcap(p, corridor_run(30, seed=i))
         logs.append(p)
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], [1.0, 2.0])
-    one = sweep(logs, configs, Settings(), SweepOptions())
-    two = sweep(logs, configs, Settings(), SweepOptions(), jobs=2)
+    one = sweep(logs, configs, Settings(), MetricOptions())
+    two = sweep(logs, configs, Settings(), MetricOptions(), jobs=2)
     for a, b in zip(one, two, strict=True):
         assert a.log == b.log and a.sums is not None and b.sums is not None
         for i in range(len(configs)):
@@ -212,7 +212,7 @@ def test_logs_from_files_globs_and_folders(tmp_path: Path) -> None:
 def test_ranking_puts_the_best_first_and_nan_last(tmp_path: Path) -> None:
     log = _profile_log(tmp_path / "p.mcap", np.tile(np.linspace(1, 6, 36), (5, 1)))
     configs = config_grid([parse_kernel("greedy"), parse_kernel("box:radius=8")], betas=[0.0])
-    results = sweep([log], configs, Settings(), SweepOptions())
+    results = sweep([log], configs, Settings(), MetricOptions())
     total = pooled(results)
     assert total is not None
     order = ranking(total, "clearance_mean")

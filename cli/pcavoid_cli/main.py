@@ -746,10 +746,10 @@ def sweep(
     and/or --grid FILE; options given on the command line override the file. Writes
     results.csv, results.jsonl, heat maps and a trade-off plot into OUTPUT.
     """
-    from pcavoid.core.metrics import METRICS
+    from pcavoid.core.metrics import METRICS, MetricOptions, ranking
     from pcavoid.output import atomic_report_dir
     from pcavoid.render import table
-    from pcavoid.sweep import DEFAULT_RANK, SweepOptions, find_logs, ranking, result_rows, write_results
+    from pcavoid.sweep import DEFAULT_RANK, find_logs, result_rows, write_results
     from pcavoid.sweep import pooled as pool
     from pcavoid.sweep import sweep as run_sweep
 
@@ -775,7 +775,7 @@ def sweep(
             topics = (scalars["topic"],)
     if len(topics) > 1:
         raise click.UsageError("a sweep reads one scan topic per log: give --topic once")
-    sweep_opts = SweepOptions(
+    sweep_opts = MetricOptions(
         robot_width=robot_width if robot_width is not None else scalars.get("robot_width", 0.5),
         seed=seed if seed is not None else scalars.get("seed", 0),
     )

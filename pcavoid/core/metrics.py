@@ -17,16 +17,25 @@ Definitions (also in docs/metrics.md):
   frame (chosen by a seeded hash of the frame number); the share of frames whose decision moves
   to it, among the frames where the injection changes that sector and it was not chosen anyway.
 - **blocked rate**: the share of frames with status ``blocked``.
+
+:class:`MetricAccumulator` computes them for every configuration of an
+:class:`~pcavoid.core.engine.Evaluator`, batch by batch; :func:`ranking` orders the
+configurations by one of them.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
+
+from pcavoid.core.engine import BatchResult, Evaluator
+from pcavoid.core.records import Batch
+from pcavoid.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -201,3 +210,153 @@ def histogram_add(
     idx = np.clip(np.floor(np.nan_to_num(values) / bin_width + 1e-9).astype(np.int64), 0, n_bins - 1)
     rows = np.broadcast_to(np.arange(hist.shape[0])[:, None], idx.shape)
     np.add.at(hist, (rows[mask], idx[mask]), 1)
+
+
+#: After the ranking metric, ties are broken by these, in order (each in its better direction).
+TIE_BREAKS = ("spike_rate", "regret_mean", "jitter_mean_deg")
+
+
+def ranking(sums: MetricSums, metric: str) -> list[int]:
+    """Configuration indices, best first, by ``metric``; then by :data:`TIE_BREAKS`; NaN last."""
+    if metric not in METRICS:
+        raise ConfigError(f"cannot rank by {metric!r}; metrics: {', '.join(METRICS)}")
+    n = sums.frames.shape[0]
+    values = [sums.values(i) for i in range(n)]
+    chain = [metric, *(m for m in TIE_BREAKS if m != metric)]
+
+    def key(i: int) -> tuple[tuple[bool, float], ...]:
+        parts = []
+        for m in chain:
+            v = values[i][m]
+            parts.append((math.isnan(v), 0.0 if math.isnan(v) else (-v if METRICS[m] else v)))
+        return tuple(parts)
+
+    return sorted(range(n), key=key)
+
+
+@dataclass(frozen=True)
+class MetricOptions:
+    """Choices of the measurement beyond the configurations and settings.
+
+    Args:
+        robot_width: corridor width for the clearance metrics, metres.
+        seed: seed of the spike injection (same seed, same spikes).
+        timing_frames: frames timed one at a time per configuration for ``compute_us``.
+    """
+
+    robot_width: float = 0.5
+    seed: int = 0
+    timing_frames: int = 4
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.robot_width) and self.robot_width > 0):
+            raise ConfigError(f"robot_width must be a positive number of metres, got {self.robot_width}")
+
+
+class MetricAccumulator:
+    """Accumulates :class:`MetricSums` of every configuration of ``evaluator``, batch by batch.
+
+    Feed it the batches of one topic in stream order (:meth:`add`): jitter pairs frames across
+    batch boundaries. Figures do not depend on the batching. Also counts the readings the
+    evaluation cleaned (``readings``, ``dropped_nan``, ``dropped_out_of_range``).
+    """
+
+    def __init__(self, evaluator: Evaluator, options: MetricOptions | None = None) -> None:
+        self.ev = evaluator
+        self.opt = options or MetricOptions()
+        n = len(evaluator.configs)
+        self.sums = MetricSums.zeros(n)
+        self.last_heading = np.full(n, np.nan)  # degrees; NaN: the previous frame had none
+        self.group_of = np.array(evaluator.group_of)
+        self.timing: Batch | None = None
+        self.readings = self.dropped_nan = self.dropped_out_of_range = 0
+
+    def add(self, batch: Batch) -> None:
+        """Evaluate every configuration on ``batch`` and add its frames to the figures."""
+        res = self.ev.evaluate(batch, decisions_only=True)
+        self.readings += res.readings
+        self.dropped_nan += res.dropped_nan
+        self.dropped_out_of_range += res.dropped_out_of_range
+        if self.timing is None:
+            self.timing = batch.take(slice(0, self.opt.timing_frames))
+        s = self.sums
+        ok = ~res.blocked
+        s.frames += len(batch)
+        s.blocked += res.blocked.sum(axis=1)
+        s.with_heading += ok.sum(axis=1)
+        self._add_clearance(res, ok)
+        self._add_jitter(res, ok)
+        self._add_spikes(res, ok)
+
+    def _add_clearance(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
+        """Corridor clearance along each chosen heading, and its regret, from the raw readings."""
+        batch, s = res.batch, self.sums
+        frames = len(batch)
+        horizon = batch.horizon(self.ev.settings.binning)
+        # every reading as a point (a cone: an arc across it), the field of view or not
+        angles, ranges, obstacle = batch.points(self.ev.settings.binning)
+        v = np.where(obstacle, ranges, 0.0).astype(np.float32)
+        x, y = v * np.cos(angles).astype(np.float32), v * np.sin(angles).astype(np.float32)
+        chosen = np.zeros(res.sector.shape)
+        regret = np.zeros(res.sector.shape)
+        for gi, grid in enumerate(self.ev.grids()):
+            clear = corridor_clearance(
+                x, y, obstacle, grid.centers + grid.reference, self.opt.robot_width / 2, horizon
+            )
+            best = clear.max(axis=1)
+            for c in np.flatnonzero(self.group_of == gi):
+                chosen[c] = clear[np.arange(frames), np.maximum(res.sector[c], 0)]
+                regret[c] = best - chosen[c]
+        s.clearance_sum += np.where(ok, chosen, 0.0).sum(axis=1)
+        s.regret_sum += np.where(ok, regret, 0.0).sum(axis=1)
+        histogram_add(s.clearance_hist, chosen, ok, CLEARANCE_BINS_M)
+
+    def _add_jitter(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
+        """Heading changes between consecutive frames that both have a heading (across batches)."""
+        s = self.sums
+        heading = np.where(ok, np.degrees(res.heading), np.nan)
+        seq = np.concatenate([self.last_heading[:, None], heading], axis=1)
+        delta = np.abs(np.diff(seq, axis=1))
+        if self.ev.settings.fov_deg >= 360:
+            delta = np.minimum(delta, 360 - delta)
+        pair = ~np.isnan(delta)
+        s.pairs += pair.sum(axis=1)
+        s.switches += (pair & (delta > 1e-9)).sum(axis=1)
+        s.jitter_sum += np.where(pair, delta, 0.0).sum(axis=1)
+        histogram_add(s.jitter_hist, delta, pair, 0.5)
+        self.last_heading = heading[:, -1].copy()
+
+    def _add_spikes(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
+        """One spurious max-range reading per frame and width, in a hashed sector: does the
+        decision jump to it?"""
+        batch, s = res.batch, self.sums
+        rows = np.arange(len(batch))
+        spike_value = min(batch.max_range, batch.horizon(self.ev.settings.binning))
+        spiked_ranges, spike_at, eligible_g = [], [], []
+        for gi, grid in enumerate(self.ev.grids()):
+            r = res.ranges[gi]
+            at = spike_sectors(self.opt.seed + 7919 * gi, batch.frame, grid.n)
+            eligible_g.append(r[rows, at] < spike_value)
+            r2 = r.copy()
+            r2[rows, at] = spike_value
+            spiked_ranges.append(r2)
+            spike_at.append(at)
+        spiked = self.ev.sectors_from_ranges(spiked_ranges)
+        at_c = np.stack([spike_at[g] for g in self.group_of])
+        eligible = np.stack([eligible_g[g] for g in self.group_of]) & ok & (res.sector != at_c)
+        s.spike_eligible += eligible.sum(axis=1)
+        s.spike_jumps += (eligible & (spiked == at_c)).sum(axis=1)
+
+    def time_configs(self) -> None:
+        """Time each configuration alone on a few frames: what one frame costs it here."""
+        if self.timing is None or len(self.timing) == 0:
+            return
+        frames = [self.timing.take([i]) for i in range(len(self.timing))]
+        for c, cfg in enumerate(self.ev.configs):
+            one = Evaluator([cfg], self.ev.settings)
+            one.evaluate(frames[0])  # warm the layout cache
+            t = time.perf_counter()
+            for f in frames:
+                one.evaluate(f)
+            self.sums.compute_s[c] = time.perf_counter() - t
+        self.sums.compute_frames = len(frames)
