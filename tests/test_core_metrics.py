@@ -1,0 +1,238 @@
+"""The decision-quality metrics (core/metrics.py) on hand-made frames with known answers."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.core.engine import Config, Evaluator
+from pcavoid.core.metrics import (
+    TIE_BREAKS,
+    MetricAccumulator,
+    MetricOptions,
+    MetricSums,
+    ranking,
+    spike_sectors,
+)
+from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
+from pcavoid.errors import ConfigError
+from pcavoid.synth import profile_scan
+
+T0 = 1_700_000_000_000_000_000
+GREEDY = parse_kernel("greedy")
+
+
+def _scan(ranges: np.ndarray, k: int = 0, range_max: float = 30.0) -> Scan:
+    """One scan of ``ranges`` over [-90, +90] deg (beam b at -90 + b * 180 / (B - 1) deg)."""
+    inc = math.pi / (ranges.size - 1)
+    r = np.asarray(ranges, dtype=np.float32)
+    return Scan("/scan", T0 + k * 100_000_000, T0 + k, "laser", -math.pi / 2, inc, 0.05, range_max, r)
+
+
+def _beam_angles(n: int) -> np.ndarray:
+    return -math.pi / 2 + np.arange(n) * (math.pi / (n - 1))
+
+
+def _measure(
+    batches: Sequence[ScanBatch | ConeBatch],
+    configs: Sequence[Config],
+    settings: Settings | None = None,
+    options: MetricOptions | None = None,
+) -> MetricSums:
+    acc = MetricAccumulator(Evaluator(configs, settings), options)
+    for b in batches:
+        acc.add(b)
+    return acc.sums
+
+
+def _one_batch(scans: Sequence[Scan]) -> ScanBatch:
+    (batch,) = batch_scans(scans, max_frames=len(scans))
+    return batch
+
+
+def _walls(front: float = 8.0, side: float = 1.0, beams: int = 721) -> np.ndarray:
+    """Ranges of a dead end: walls at y = +-``side`` and x = ``front`` (every beam hits)."""
+    a = _beam_angles(beams)
+    with np.errstate(divide="ignore"):
+        to_side = np.where(np.abs(np.sin(a)) > 1e-12, side / np.abs(np.sin(a)), np.inf)
+        to_front = np.where(np.cos(a) > 1e-12, front / np.cos(a), np.inf)
+    return np.minimum(to_side, to_front)
+
+
+def test_a_wall_ahead_gives_its_distance_as_the_corridor_clearance() -> None:
+    # 9 sectors of 20 deg: the middle one looks straight down the dead end and is the roomiest
+    configs = [Config(GREEDY, 1.0, 1.0, 20.0)]
+    sums = _measure([_one_batch([_scan(_walls(front=8.0))])], configs)
+    v = sums.values(0)
+    assert v["frames"] == 1 and v["blocked_rate"] == 0.0
+    assert v["clearance_mean"] == pytest.approx(8.0, abs=1e-5)  # the wall, 8 m ahead
+    assert v["clearance_p5"] in (7.99, 8.0)  # rounded down to a 1 cm bin (float32 beams)
+    assert v["regret_mean"] == pytest.approx(0.0, abs=1e-5)  # no other corridor is longer
+    # a robot wider than the dead end: the walls beside it are in its corridor, at 0 m
+    narrow_end = _one_batch([_scan(_walls(front=5.0, side=0.3))])
+    wide = _measure([narrow_end], configs, options=MetricOptions(robot_width=0.7)).values(0)
+    assert wide["clearance_mean"] == pytest.approx(0.0, abs=1e-6)
+    assert _measure([narrow_end], configs).values(0)["clearance_mean"] == pytest.approx(5.0, abs=1e-5)
+
+
+def test_regret_is_zero_for_the_best_corridor_and_the_known_difference_otherwise() -> None:
+    # open space (no returns), and one point 0.5 m out at 15 deg left: sector 4 (-10..+10 deg)
+    # still reads 30 m, so greedy goes straight ahead, into a corridor the point is in
+    ranges = np.full(721, np.inf)
+    post = 4 * 15 + 360  # beam at +15 deg (0.25 deg per beam)
+    ranges[post] = 0.5
+    batch = _one_batch([_scan(ranges)])
+    ahead = Config(GREEDY, 1.0, 1.0, 20.0)
+    sums = _measure([batch], [ahead], options=MetricOptions(robot_width=0.5))
+    v = sums.values(0)
+    inside = 0.5 * math.cos(math.radians(15.0))  # along the heading; 0.129 m to the side, < 0.25
+    assert v["clearance_mean"] == pytest.approx(inside, abs=1e-6)
+    assert v["regret_mean"] == pytest.approx(30.0 - inside, abs=1e-5)  # -20 deg: free to 30 m
+    # with a narrower robot the point is outside the corridor: the corridor is free, no regret
+    narrow = _measure([batch], [ahead], options=MetricOptions(robot_width=0.2)).values(0)
+    assert narrow["clearance_mean"] == 30.0 and narrow["regret_mean"] == 0.0
+
+
+def _profiles(chosen: Sequence[int], n: int = 36) -> list[Scan]:
+    """Frames whose greedy (beta 0) decision is sector ``chosen[k]``: 2 m there, 1 m elsewhere."""
+    scans = []
+    for k, c in enumerate(chosen):
+        r = np.ones(n)
+        r[c] = 2.0
+        scans.append(profile_scan(r, time_ns=T0 + k * 100_000_000))
+    return scans
+
+
+def _split(scans: Sequence[Scan], sizes: Sequence[int]) -> list[ScanBatch]:
+    out, at = [], 0
+    big = _one_batch(scans)
+    for size in sizes:
+        out.append(big.take(slice(at, at + size)))
+        at += size
+    assert at == len(scans)
+    return out
+
+
+def _same_sums(a: MetricSums, b: MetricSums) -> None:
+    for f in dataclasses.fields(MetricSums):
+        if f.name in ("compute_s", "compute_frames"):
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if np.asarray(x).dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=f.name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+
+
+def test_jitter_and_switches_are_counted_across_batch_boundaries() -> None:
+    chosen = [18, 18, 20, 20, 20, 17, 18, 18]  # 5 deg sectors: heading changes 0,10,0,0,15,5,0
+    scans = _profiles(chosen)
+    configs = [Config(GREEDY, 1.0, 0.0, 5.0)]
+    whole = _measure([_one_batch(scans)], configs)
+    v = whole.values(0)
+    assert int(whole.pairs[0]) == 7 and int(whole.switches[0]) == 3
+    assert v["jitter_mean_deg"] == pytest.approx(30.0 / 7)
+    assert v["switch_rate"] == pytest.approx(3 / 7)
+    assert v["jitter_p95_deg"] == 15.0
+    for sizes in ([1] * 8, [3, 5], [2, 1, 4, 1]):
+        _same_sums(_measure(_split(scans, sizes), configs), whole)
+
+
+def test_spike_injection_hits_the_hashed_sector_whatever_the_batching() -> None:
+    rng = np.random.default_rng(3)
+    chosen = rng.integers(0, 36, 60).tolist()
+    scans = _profiles(chosen)
+    configs = config_grid([GREEDY, parse_kernel("gaussian")], betas=[0.0])
+    options = MetricOptions(seed=11)
+    whole = _measure([_one_batch(scans)], configs, options=options)
+    at = spike_sectors(11, np.arange(60, dtype=np.int64), 36)  # width group 0, frames 0..59
+    moved = int(np.count_nonzero(at != np.array(chosen)))  # 1 m or 2 m: all below range_max
+    assert int(whole.spike_eligible[0]) == moved
+    assert int(whole.spike_jumps[0]) == moved  # greedy, beta 0: a lone 12 m reading always wins
+    assert whole.values(0)["spike_rate"] == 1.0
+    assert int(whole.spike_eligible[1]) == moved  # the Gaussian sees the same spikes...
+    for sizes in ([7] * 8 + [4], [1, 59], [30, 30]):
+        split = _measure(_split(scans, sizes), configs, options=options)
+        _same_sums(split, whole)
+
+
+def test_pooling_two_accumulators_equals_one_over_both_but_the_pair_between() -> None:
+    first, second = _profiles([18, 18, 20]), _profiles([17, 17, 22, 22])
+    second = [s._replace(time_ns=s.time_ns + 10**9, stamp_ns=s.stamp_ns + 10**9) for s in second]
+    configs = config_grid([GREEDY, parse_kernel("gaussian")], betas=[0.0], widths_deg=[5.0, 10.0])
+    a = _measure([_one_batch(first)], configs)
+    both = _measure(_split(first + second, [3, 4]), configs)
+    # frame numbers restart in the second accumulator: number them as a log of its own
+    b = _measure([_one_batch(second)], configs)
+    pooled = a + b
+    for name in ("frames", "blocked", "with_heading", "clearance_hist"):  # (spikes hash frame numbers)
+        np.testing.assert_array_equal(getattr(pooled, name), getattr(both, name), err_msg=name)
+    np.testing.assert_allclose(pooled.clearance_sum, both.clearance_sum, rtol=1e-12)
+    np.testing.assert_allclose(pooled.regret_sum, both.regret_sum, rtol=1e-12)
+    # one stream pairs frame 2 (sector 20) with frame 3 (sector 17): 15 deg at 5 deg sectors
+    np.testing.assert_array_equal(both.pairs - pooled.pairs, 1)
+    assert both.jitter_sum[0] - pooled.jitter_sum[0] == pytest.approx(15.0)
+    assert int(pooled.frames[0]) == 7 and int(pooled.pairs[0]) == 5
+
+
+def _sums(**columns: list[float]) -> MetricSums:
+    n = len(next(iter(columns.values())))
+    s = MetricSums.zeros(n)
+    s.frames[:] = 10
+    s.with_heading[:] = 10
+    s.pairs[:] = 10
+    for name, values in columns.items():
+        getattr(s, name)[:] = values
+    return s
+
+
+def test_ranking_orders_by_the_metric_then_the_tie_breaks_with_nan_last() -> None:
+    assert TIE_BREAKS == ("spike_rate", "regret_mean", "jitter_mean_deg")
+    s = _sums(
+        clearance_sum=[20.0, 30.0, 30.0, 0.0, 30.0],  # means 2, 3, 3, NaN, 3
+        with_heading=[10, 10, 10, 0, 10],
+        spike_eligible=[10, 10, 10, 10, 10],
+        spike_jumps=[0, 5, 2, 0, 2],  # 1 and 2 and 4 tie on clearance: spikes decide 2/4 vs 1
+        regret_sum=[0.0, 0.0, 4.0, 0.0, 1.0],  # then the regret: 4 before 2
+    )
+    assert ranking(s, "clearance_mean") == [4, 2, 1, 0, 3]
+    assert ranking(s, "spike_rate") == [0, 3, 4, 2, 1]  # lower is better; 3's regret is NaN: after 0
+    with pytest.raises(ConfigError, match="cannot rank by 'speed'"):
+        ranking(s, "speed")
+
+
+def _ring(front: float, others: float) -> ConeBatch:
+    """Four 30 deg sonar cones (ahead, left, behind, right), one frame."""
+    center = np.radians([0.0, 90.0, 180.0, -90.0])
+    return ConeBatch(
+        topic="/sonar",
+        sensors=("s0", "s1", "s2", "s3"),
+        center=center,
+        half_width=np.full(4, math.radians(15.0)),
+        range_min=np.full(4, 0.02),
+        range_max=np.full(4, 3.0),
+        values=np.array([[front, others, others, others]]),
+        time_ns=np.array([T0], dtype=np.int64),
+        stamp_ns=np.array([T0], dtype=np.int64),
+        frame=np.zeros(1, dtype=np.int64),
+        reported=np.ones((1, 4), dtype=bool),
+    )
+
+
+def test_a_sonar_cone_counts_as_the_arc_across_it() -> None:
+    # 20 deg sectors: the front cone (2 m) overlaps the middle three, the side cones (0.3 m) the
+    # outer ones; the middle sector (heading 0) is the roomiest
+    sums = _measure([_ring(2.0, 0.3)], [Config(GREEDY, 1.0, 1.0, 20.0)])
+    arc = np.radians(np.linspace(-15.0, 15.0, 9))  # the cone as 9 points 2 m out
+    inside = np.abs(2.0 * np.sin(arc)) <= 0.25
+    expected = float((2.0 * np.cos(arc))[inside].min())  # 2 cos(3.75 deg)
+    assert expected == pytest.approx(1.99572, abs=1e-5)
+    v = sums.values(0)
+    assert v["clearance_mean"] == pytest.approx(expected, abs=1e-6)
+    # a max_range reading is no echo: nothing in the corridor, up to the horizon (3 m)
+    assert _measure([_ring(3.0, 0.3)], [Config(GREEDY, 1.0, 1.0, 20.0)]).values(0)["clearance_mean"] == 3.0
