@@ -236,3 +236,79 @@ def test_a_sonar_cone_counts_as_the_arc_across_it() -> None:
     assert v["clearance_mean"] == pytest.approx(expected, abs=1e-6)
     # a max_range reading is no echo: nothing in the corridor, up to the horizon (3 m)
     assert _measure([_ring(3.0, 0.3)], [Config(GREEDY, 1.0, 1.0, 20.0)]).values(0)["clearance_mean"] == 3.0
+
+
+def _brute_force(
+    x: np.ndarray, y: np.ndarray, obstacle: np.ndarray, headings: np.ndarray, hw: float, horizon: float
+) -> np.ndarray:
+    """The definition, every point against every heading, in one 2-D matrix product (at least
+    two headings: see Corridors._nearest)."""
+    assert headings.size >= 2
+    to_along = np.stack([np.cos(headings), np.sin(headings)]).astype(np.float32)
+    to_lateral = np.stack([-np.sin(headings), np.cos(headings)]).astype(np.float32)
+    xy = np.stack([x, y], axis=-1).astype(np.float32).reshape(-1, 2)
+    shape = (*x.shape, headings.size)
+    along = (xy @ to_along).reshape(shape)
+    lateral = np.abs(xy @ to_lateral).reshape(shape)
+    cap = np.float32(horizon)
+    inside = (lateral <= np.float32(hw)) & (along >= 0) & obstacle[..., None]
+    out: np.ndarray = np.minimum(np.where(inside, along, cap).min(axis=1), cap).astype(np.float64)
+    return out
+
+
+def _rays(rng: np.random.Generator, frames: int, beams: int, span_deg: float) -> tuple[np.ndarray, ...]:
+    start = rng.uniform(-math.pi, math.pi)
+    bearings = start + np.linspace(0.0, math.radians(span_deg), beams, endpoint=span_deg < 360)
+    if rng.random() < 0.3:
+        bearings = rng.permutation(bearings)  # any column order (a ring of cones)
+    d = rng.choice([0.05, 0.3, 1.0, 4.0, 20.0], (frames, beams)) * rng.uniform(0.5, 1.5, (frames, beams))
+    d[rng.random(d.shape) < 0.05] = 0.0  # too close: an obstacle at the sensor
+    d[rng.random(d.shape) < 0.02] = -0.4  # behind the sensor (a negative reading)
+    obstacle = rng.random(d.shape) < 0.85
+    return bearings, d.astype(np.float32), obstacle
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_the_corridor_search_is_the_brute_force_bit_for_bit(seed: int) -> None:
+    from pcavoid.core.metrics import Corridors, corridor_clearance
+
+    rng = np.random.default_rng(seed)
+    bearings, d, obstacle = _rays(rng, 40, int(rng.integers(2, 400)), float(rng.choice([90, 270, 360])))
+    hw = float(rng.choice([0.05, 0.25, 0.65, 2.0]))
+    horizon = float(rng.choice([3.0, 12.0, 30.0]))
+    corridors = Corridors.of_rays(bearings, d, obstacle, hw, horizon)
+    c, s = np.cos(bearings).astype(np.float32), np.sin(bearings).astype(np.float32)
+    x, y = d * c, d * s
+    for width in (2.0, 5.0, 7.5, 45.0):
+        for reference in (0.0, float(rng.uniform(-4, 4))):
+            headings = np.radians((np.arange(int(360 // width)) + 0.5) * width - 180.0) + reference
+            expected = _brute_force(x, y, obstacle, headings, hw, horizon)
+            assert np.array_equal(corridors.clearance(headings), expected), (width, reference)
+    irregular = np.sort(rng.uniform(-7.0, 7.0, 9)).astype(np.float64)
+    expected = _brute_force(x, y, obstacle, irregular, hw, horizon)
+    assert np.array_equal(corridors.clearance(irregular), expected)
+    assert np.array_equal(corridor_clearance(x, y, obstacle, irregular, hw, horizon), expected)
+
+
+@pytest.mark.parametrize("far_m", [0.2, 0.6, 1.01, 3.0])
+def test_the_corridor_search_keeps_points_on_the_corridor_edges(far_m: float) -> None:
+    from pcavoid.core.metrics import Corridors
+
+    # points half a width to the side of each heading (just inside and just outside), at the
+    # far distance, just below it and well beyond it; around the whole circle
+    hw, headings = 0.25, np.radians(np.arange(-178.5, 180.0, 3.0))
+    r = np.array([0.7 * far_m, far_m, 1.0001 * far_m, 4 * far_m, 29.0])
+    edge = np.arcsin(np.minimum(1.0, hw / r))
+    offsets = np.concatenate([edge * (1 - 1e-4), -edge * (1 - 1e-4), edge * (1 + 1e-4), -edge])
+    bearings = (headings[::7, None] + offsets[None, :]).ravel()
+    d = np.tile(np.concatenate([r, r, r, r]), headings[::7].size)[None, :].astype(np.float32)
+    d = np.repeat(d, 3, axis=0)
+    obstacle = np.ones(d.shape, dtype=bool)
+    obstacle[2, ::2] = False  # no return: not an obstacle
+    corridors = Corridors.of_rays(bearings, d, obstacle, hw, 30.0, far_m=far_m)
+    x, y = d * np.cos(bearings).astype(np.float32), d * np.sin(bearings).astype(np.float32)
+    for h in (headings, headings + math.radians(1.0), headings[::5] - math.radians(0.3)):
+        h = h.astype(np.float64)
+        expected = _brute_force(x, y, obstacle, h, hw, 30.0)
+        assert np.array_equal(corridors.clearance(h), expected)
+    assert (_brute_force(x, y, obstacle, headings[::7], hw, 30.0) < 30.0).all()  # edge points count
