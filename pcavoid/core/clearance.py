@@ -26,6 +26,14 @@ def peak_isolation(p: FloatArray, *, circular: bool = False) -> FloatArray:
     return rise
 
 
+def abs_cos(centers: FloatArray) -> FloatArray:
+    """``|cos theta_i|`` as eq. 1 has it, shape (n,): mirrored sectors get equal values, and
+    ``cos(+-90 deg)`` (6e-17 in floating point) is 0."""
+    cos = np.abs(np.cos(np.abs(np.asarray(centers, dtype=np.float64))))  # |theta| first: mirrors
+    cos[cos < 1e-12] = 0.0
+    return cos
+
+
 def clearance(
     ranges: FloatArray,
     centers: FloatArray,
@@ -52,19 +60,24 @@ def clearance(
         raise ValueError(
             f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
         )
-    cos = np.cos(np.abs(np.asarray(centers, dtype=np.float64)))  # |theta| first: mirrors get equal cos
-    cos = np.abs(cos)
-    cos[cos < 1e-12] = 0.0  # cos(+-90 deg) is 6e-17 in floating point, and 0 in eq. 1
-    if a.ndim == 1:
-        a = a.reshape((-1,) + (1,) * r.ndim)
-        b = b.reshape((-1,) + (1,) * r.ndim)
+    cos = abs_cos(centers)
     # P does not change when R is scaled, so scale by the largest R first: R^alpha cannot
     # overflow for any alpha, and a frame is blocked only when no sector has clearance.
     scale = r.max(axis=-1, keepdims=True) if r.size else r
     rel = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
+    if a.ndim == 1:
+        a = a.reshape((-1,) + (1,) * r.ndim)
+        b = b.reshape((-1,) + (1,) * r.ndim)
+    # (One power per pair, though a grid repeats exponents: numpy's power takes faster paths
+    # for some exponents, such as sqrt for 0.5, depending on the shapes of the call, and the
+    # last bit of P, hence a decision at a tie, would depend on the grid.)
     with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
         weight = np.power(rel, a) * np.power(cos, b)
-    weight = np.where(rel > 0, weight, 0.0)
+    if not (rel > 0).all():  # (when every sector has clearance there is nothing to clear)
+        weight = np.where(rel > 0, weight, 0.0)
     total = weight.sum(axis=-1, keepdims=True)
-    p: FloatArray = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+    if (total > 0).all():
+        p: FloatArray = np.divide(weight, total, out=weight)
+    else:
+        p = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
     return p
