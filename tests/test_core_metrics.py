@@ -312,3 +312,63 @@ def test_the_corridor_search_keeps_points_on_the_corridor_edges(far_m: float) ->
         expected = _brute_force(x, y, obstacle, h, hw, 30.0)
         assert np.array_equal(corridors.clearance(h), expected)
     assert (_brute_force(x, y, obstacle, headings[::7], hw, 30.0) < 30.0).all()  # edge points count
+
+
+def _spikes_in_full(ev: Evaluator, batch: ScanBatch, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eligible and jumped (C, F) the plain way: evaluate the spiked R of every frame."""
+    res = ev.evaluate(batch, decisions_only=True)
+    rows = np.arange(len(batch))
+    value = min(batch.max_range, batch.horizon(ev.settings.binning))
+    spiked, at, raised = [], [], []
+    for gi, grid in enumerate(ev.grids()):
+        a = spike_sectors(seed + 7919 * gi, batch.frame, grid.n)
+        r = res.ranges[gi].copy()
+        raised.append(r[rows, a] < value)
+        r[rows, a] = value
+        spiked.append(r)
+        at.append(a)
+    at_c = np.stack([at[g] for g in ev.group_of])
+    eligible = np.stack([raised[g] for g in ev.group_of]) & ~res.blocked & (res.sector != at_c)
+    return eligible, ev.sectors_from_ranges(spiked) == at_c
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_spike_shortcut_decides_as_the_full_evaluation(seed: int) -> None:
+    from pcavoid.core.metrics import SpikeInjection
+
+    rng = np.random.default_rng(seed)
+    frames, n = 40, 36
+    profiles = rng.uniform(0.5, 11.0, (frames, n))
+    profiles[rng.random(profiles.shape) < 0.3] = 12.0  # free sectors: plateaus at range_max
+    profiles[:, : int(rng.integers(0, 8))] = 0.0  # a blocked edge
+    profiles[rng.integers(0, frames)] = 12.0  # all free
+    profiles[rng.integers(0, frames)] = 0.0  # all blocked
+    mirror = rng.integers(0, frames, 5)
+    profiles[mirror] = (profiles[mirror] + profiles[mirror, ::-1]) / 2  # symmetric: exact ties
+    batch = _one_batch([profile_scan(p, time_ns=T0 + k) for k, p in enumerate(profiles)])
+    kernels = [parse_kernel(k) for k in ("greedy", "gaussian", "rational", "box:radius=2", "triangular")]
+    ev = Evaluator(config_grid(kernels, [0.0, 0.5, 1, 3], [0.0, 1, 2], [5.0, 10.0, 20.0]))
+    spikes = SpikeInjection(ev, batch, seed)
+    ev.evaluate(batch, decisions_only=True, observe=spikes.observe)
+    eligible, jumps = spikes.per_config()
+    full_eligible, full_jumps = _spikes_in_full(ev, batch, seed)
+    assert np.array_equal(eligible, full_eligible)
+    assert np.array_equal(eligible & jumps, eligible & full_jumps)
+    assert eligible.sum() > 1000 and (eligible & jumps).sum() > 100
+    assert spikes.full_groups >= 1  # the ties (greedy on plateaus, mirrors) were computed in full
+
+
+def test_the_spike_shortcut_alone_decides_clear_calls() -> None:
+    from pcavoid.core.metrics import SpikeInjection
+
+    rng = np.random.default_rng(9)
+    profiles = rng.uniform(0.5, 11.0, (50, 36))  # no two sectors alike, none at range_max
+    batch = _one_batch([profile_scan(p, time_ns=T0 + k) for k, p in enumerate(profiles)])
+    ev = Evaluator(config_grid([parse_kernel("gaussian"), parse_kernel("rational")], [0.5, 2], [0.0, 1.0]))
+    spikes = SpikeInjection(ev, batch, 3)
+    ev.evaluate(batch, decisions_only=True, observe=spikes.observe)
+    assert spikes.full_groups == 0
+    eligible, jumps = spikes.per_config()
+    full_eligible, full_jumps = _spikes_in_full(ev, batch, 3)
+    assert np.array_equal(eligible & jumps, full_eligible & full_jumps)
+    assert 0 < (eligible & jumps).sum() < eligible.sum()  # some spikes win, some do not

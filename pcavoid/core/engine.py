@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -149,6 +149,26 @@ class BatchResult:
 
 
 @dataclass(frozen=True)
+class GroupWork:
+    """One width group's arrays inside :meth:`Evaluator.evaluate`, shown to its ``observe``
+    callback before they are dropped (read them; do not write them or keep them).
+
+    ``q`` is ``P @ M`` for each kernel's matrix ``M`` (:class:`KernelBank`), not normalised,
+    with ``decisions_only``; normalised to sum 1 otherwise.
+    """
+
+    index: int  # into Evaluator.grids()
+    grid: SectorGrid
+    kernels: KernelBank
+    alphas: FloatArray  # (A,)
+    betas: FloatArray  # (A,)
+    ranges: FloatArray  # R, (F, n)
+    p: FloatArray  # P, (A, F, n)
+    q: FloatArray  # Q, (K, A, F, n)
+    decisions: Decisions  # (K, A, F)
+
+
+@dataclass(frozen=True)
 class FrameDetail:
     """Every intermediate array of one frame under one configuration (for reports and tests)."""
 
@@ -234,11 +254,18 @@ class Evaluator:
         for batch in batch_scans(scans, batch_size):
             yield self.evaluate(batch)
 
-    def evaluate(self, batch: Batch, *, decisions_only: bool = False) -> BatchResult:
+    def evaluate(
+        self,
+        batch: Batch,
+        *,
+        decisions_only: bool = False,
+        observe: Callable[[GroupWork], None] | None = None,
+    ) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
         With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
+        ``observe`` is called with each width group's :class:`GroupWork` (P, Q, decisions).
         """
         frames = len(batch)
         per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
@@ -247,7 +274,12 @@ class Evaluator:
         for gi, group in enumerate(self._groups):
             r = binned.ranges[gi]
             unknown[gi] = (~binned.known[gi]).sum(axis=1)
-            p, greedy, dec = self._decide(gi, r, with_margin=not decisions_only)
+            p = self._clearance(gi, r)
+            greedy = decide(p, group.grid.centers, group.grid.reference, with_margin=not decisions_only)
+            q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only)
+            if observe is not None:
+                alphas, betas = self._exponents(gi)
+                observe(GroupWork(gi, group.grid, self._bank(gi), alphas, betas, r, p, q, dec))
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
             if decisions_only:
@@ -283,20 +315,35 @@ class Evaluator:
             dropped_out_of_range=binned.dropped_out_of_range,
         )
 
-    def _decide(
-        self, gi: int, r: FloatArray, with_margin: bool = True
-    ) -> tuple[FloatArray, Decisions, Decisions]:
-        """P (A, F, n), greedy decisions (A, F) and kernel decisions (K, A, F) of one width group."""
-        group = self._groups[gi]
-        alphas = np.array([a for a, _ in group.ab])
-        betas = np.array([b for _, b in group.ab])
-        centers = group.grid.centers
-        ref = group.grid.reference
-        p = clearance(r, centers, alphas, betas)  # (A, F, n)
-        greedy = decide(p, centers, ref, with_margin=with_margin)  # (A, F)
-        q = self._bank(gi).smooth(p, normalize=with_margin)  # (K, A, F, n)
-        dec = decide(q, centers, ref, r, self.settings.safety_distance, with_margin=with_margin)  # (K, A, F)
-        return p, greedy, dec
+    def _exponents(self, gi: int) -> tuple[FloatArray, FloatArray]:
+        """The alphas and betas (A,) of one width group's (alpha, beta) pairs."""
+        ab = self._groups[gi].ab
+        return np.array([a for a, _ in ab]), np.array([b for _, b in ab])
+
+    def _clearance(self, gi: int, r: FloatArray, pairs: Sequence[int] | None = None) -> FloatArray:
+        """P (A, F, n) of one width group at each of its (alpha, beta) pairs (or at ``pairs``)."""
+        alphas, betas = self._exponents(gi)
+        if pairs is not None:
+            alphas, betas = alphas[list(pairs)], betas[list(pairs)]
+        return clearance(r, self._groups[gi].grid.centers, alphas, betas)
+
+    def _kernel_decisions(
+        self,
+        gi: int,
+        r: FloatArray,
+        p: FloatArray,
+        with_margin: bool,
+        kernels: Sequence[int] | None = None,
+    ) -> tuple[FloatArray, Decisions]:
+        """Q (K, A, F, n) of each kernel of one width group (or of ``kernels``) and the
+        decisions (K, A, F) on it."""
+        grid = self._groups[gi].grid
+        bank = self._bank(gi)
+        if kernels is not None:
+            bank = KernelBank(bank.half[list(kernels)], bank.edge)
+        q = bank.smooth(p, normalize=with_margin)
+        safety = self.settings.safety_distance
+        return q, decide(q, grid.centers, grid.reference, r, safety, with_margin=with_margin)
 
     def _bank(self, gi: int) -> KernelBank:
         bank = self._groups[gi].bank
@@ -308,13 +355,30 @@ class Evaluator:
         """The width group of each configuration (an index into :meth:`grids`)."""
         return [gi for gi, _, _ in self._where]
 
+    @property
+    def slots(self) -> list[tuple[int, int, int]]:
+        """Where each configuration's decisions are: (width group, (alpha, beta) index, kernel
+        index), i.e. ``[k, a]`` of the group's (K, A, F) arrays (:class:`GroupWork`)."""
+        return list(self._where)
+
+    def group_sectors(
+        self,
+        gi: int,
+        ranges: FloatArray,
+        kernels: Sequence[int] | None = None,
+        pairs: Sequence[int] | None = None,
+    ) -> NDArray[np.intp]:
+        """Chosen sectors (K, A, F) of width group ``gi`` for given sector ranges (F, n): of all
+        its kernels and (alpha, beta) pairs, or of those indices (the same decisions)."""
+        r = np.asarray(ranges, dtype=np.float64)
+        p = self._clearance(gi, r, pairs)
+        return self._kernel_decisions(gi, r, p, False, kernels)[1].sector
+
     def sectors_from_ranges(self, ranges: Sequence[FloatArray]) -> NDArray[np.intp]:
         """Chosen sectors (C, F) of every configuration for given sector ranges, one (F, n) array
         per width group, e.g. :attr:`BatchResult.ranges` with some values changed."""
-        per_group = [
-            self._decide(gi, np.asarray(r, dtype=np.float64), False)[2] for gi, r in enumerate(ranges)
-        ]
-        return np.stack([per_group[gi].sector[ki, ai] for gi, ai, ki in self._where])
+        per_group = [self.group_sectors(gi, r) for gi, r in enumerate(ranges)]
+        return np.stack([per_group[gi][ki, ai] for gi, ai, ki in self._where])
 
     def detail(self, batch: Batch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
