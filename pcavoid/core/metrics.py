@@ -215,10 +215,15 @@ class Corridors:
         return result
 
     def _nearest(
-        self, xy: NDArray[np.float32], to_along: NDArray[np.float32], to_lateral: NDArray[np.float32]
+        self,
+        xy: NDArray[np.float32],
+        to_along: NDArray[np.float32],
+        to_lateral: NDArray[np.float32],
+        ahead: bool = True,
     ) -> NDArray[np.float32]:
         """``along`` of each point (..., 2) and heading (..., H) where it is inside the corridor,
-        else the cap.
+        else the cap. ``ahead=False`` skips the test ``along >= 0``, for points that cannot be
+        beside or behind a heading whose corridor they are in.
 
         A 2-D matrix product of all the points with at least two headings: BLAS (OpenBLAS's
         sgemm) computes each element the same way whatever the shape, but a product with one
@@ -231,8 +236,11 @@ class Corridors:
         flat = xy.reshape(-1, 2)
         shape = (*xy.shape[:-1], n)
         along = (flat @ to_along)[:, :n].reshape(shape)
-        lateral = np.abs(flat @ to_lateral)[:, :n].reshape(shape)
-        return np.where((lateral <= self.hw) & (along >= 0), along, self.cap)
+        lateral = flat @ to_lateral
+        inside = np.abs(lateral, out=lateral)[:, :n].reshape(shape) <= self.hw
+        if ahead:
+            inside &= along >= 0
+        return np.where(inside, along, self.cap)
 
     def _near_into(
         self, out: NDArray[np.float32], to_along: NDArray[np.float32], to_lateral: NDArray[np.float32]
@@ -254,8 +262,14 @@ class Corridors:
         to_lateral: NDArray[np.float32],
     ) -> None:
         """The far points against the headings near their bearing: headings in blocks at most
-        one window wide (in [0, 2 pi)), each against the run of columns within a window of it."""
+        one window wide (in [0, 2 pi)), each against the run of columns within a window of it.
+
+        A column of the run lies within two windows of each heading of the block. A far point
+        in a heading's corridor lies within a window of it, or more than pi minus a window off:
+        while three windows are less than pi, a far point of the run in a corridor is ahead.
+        """
         window = self._window(self.far_m)
+        ahead = 3 * window >= math.pi
         h_wrapped = np.mod(headings, 2 * math.pi)
         h_order = np.argsort(h_wrapped, kind="stable")
         h_sorted = h_wrapped[h_order]
@@ -269,7 +283,7 @@ class Corridors:
             a, lat = to_along[:, block], to_lateral[:, block]
             step = max(1, CLEARANCE_CELLS // max(1, self.frames * block.size))
             for k0 in range(lo, hi, step):
-                values = self._nearest(self.far_ring[k0 : min(hi, k0 + step)], a, lat)  # (k, F, b)
+                values = self._nearest(self.far_ring[k0 : min(hi, k0 + step)], a, lat, ahead)  # (k, F, b)
                 out[:, block] = np.minimum(out[:, block], values.min(axis=0))
 
 
