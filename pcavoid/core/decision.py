@@ -76,7 +76,8 @@ def decide(
     """
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
-    q_max = np.take_along_axis(q, q.argmax(axis=-1)[..., None], axis=-1)[..., 0]  # faster than max
+    first = q.argmax(axis=-1)
+    q_max = np.take_along_axis(q, first[..., None], axis=-1)[..., 0]  # faster than max
     # A tie is only what round-off can make (TIE_ULPS); any larger difference is real.
     tol = (max(TIE_ULPS, 4 * n) * np.finfo(np.float64).eps) * np.abs(q_max)
     tied = q >= (q_max - tol)[..., None]
@@ -84,7 +85,10 @@ def decide(
     # (uint16 while it fits: less memory to scan).
     pref_type = np.uint16 if n < 2**16 else np.intp
     preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
-    sector = (tied * preference).argmax(axis=-1).astype(np.intp)
+    sector = np.asarray(first).astype(np.intp)  # a row's only tied sector is its first max
+    ties = np.count_nonzero(tied, axis=-1) > 1
+    if ties.any():
+        sector[ties] = (tied[ties] * preference).argmax(axis=-1)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
     elif n > 1:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.clearance import clearance, peak_isolation
-from pcavoid.core.decision import Decisions, decide
+from pcavoid.core.decision import NO_SECTOR, Decisions, decide
 from pcavoid.core.kernels import Kernel
 from pcavoid.core.records import Batch, Scan, batch_scans
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
@@ -259,23 +259,29 @@ class Evaluator:
         batch: Batch,
         *,
         decisions_only: bool = False,
+        greedy: bool = True,
         observe: Callable[[GroupWork], None] | None = None,
     ) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
         With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
+        Without ``greedy`` the greedy reference is not computed (``greedy_sector`` is -1).
         ``observe`` is called with each width group's :class:`GroupWork` (P, Q, decisions).
         """
         frames = len(batch)
-        per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
+        per_group: list[tuple[NDArray[np.intp], Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         binned = batch.sector_ranges(self.grids(), self.settings.binning)
         for gi, group in enumerate(self._groups):
             r = binned.ranges[gi]
             unknown[gi] = (~binned.known[gi]).sum(axis=1)
             p = self._clearance(gi, r)
-            greedy = decide(p, group.grid.centers, group.grid.reference, with_margin=not decisions_only)
+            if greedy:  # argmax P, at the configurations' alpha and beta: (A, F)
+                grid = group.grid
+                greedy_sector = decide(p, grid.centers, grid.reference, with_margin=not decisions_only).sector
+            else:
+                greedy_sector = np.full(p.shape[:-1], NO_SECTOR)
             q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only)
             if observe is not None:
                 alphas, betas = self._exponents(gi)
@@ -286,10 +292,10 @@ class Evaluator:
                 iso = np.full(p.shape[:-1], np.nan)
             else:
                 iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
-            per_group.append((greedy, dec, r_chosen, iso))
+            per_group.append((greedy_sector, dec, r_chosen, iso))
         sector, heading, q_max, margin, blocked, r_ch, greedy_s, isolation = [], [], [], [], [], [], [], []
         for gi, ai, ki in self._where:
-            greedy, dec, r_chosen, iso = per_group[gi]
+            greedy_sector, dec, r_chosen, iso = per_group[gi]
             isolation.append(iso[ai])
             sector.append(dec.sector[ki, ai])
             heading.append(dec.heading[ki, ai])
@@ -297,7 +303,7 @@ class Evaluator:
             margin.append(dec.margin[ki, ai])
             blocked.append(dec.blocked[ki, ai])
             r_ch.append(r_chosen[ki, ai])
-            greedy_s.append(greedy.sector[ai])
+            greedy_s.append(greedy_sector[ai])
         return BatchResult(
             batch=batch,
             sector=np.stack(sector),

@@ -492,7 +492,7 @@ class MetricAccumulator:
     def add(self, batch: Batch) -> None:
         """Evaluate every configuration on ``batch`` and add its frames to the figures."""
         spikes = SpikeInjection(self.ev, batch, self.opt.seed)
-        res = self.ev.evaluate(batch, decisions_only=True, observe=spikes.observe)
+        res = self.ev.evaluate(batch, decisions_only=True, greedy=False, observe=spikes.observe)
         self.readings += res.readings
         self.dropped_nan += res.dropped_nan
         self.dropped_out_of_range += res.dropped_out_of_range
