@@ -284,6 +284,8 @@ def test_the_corridor_search_is_the_brute_force_bit_for_bit(seed: int) -> None:
             headings = np.radians((np.arange(int(360 // width)) + 0.5) * width - 180.0) + reference
             expected = _brute_force(x, y, obstacle, headings, hw, horizon)
             assert np.array_equal(corridors.clearance(headings), expected), (width, reference)
+            rows = np.asarray(rng.random(d.shape[0]) < 0.4, dtype=bool)
+            assert np.array_equal(corridors.clearance(headings, rows), expected[rows])
     irregular = np.sort(rng.uniform(-7.0, 7.0, 9)).astype(np.float64)
     expected = _brute_force(x, y, obstacle, irregular, hw, horizon)
     assert np.array_equal(corridors.clearance(irregular), expected)
@@ -372,3 +374,20 @@ def test_the_spike_shortcut_alone_decides_clear_calls() -> None:
     full_eligible, full_jumps = _spikes_in_full(ev, batch, 3)
     assert np.array_equal(eligible & jumps, full_eligible & full_jumps)
     assert 0 < (eligible & jumps).sum() < eligible.sum()  # some spikes win, some do not
+
+
+def test_the_best_corridor_is_found_from_the_chosen_ones_first() -> None:
+    from pcavoid.core.metrics import Corridors, _chosen_and_best
+
+    rng = np.random.default_rng(4)
+    bearings, d, obstacle = _rays(rng, 60, 300, 360)
+    d[::3] = np.float32(50.0)  # every third frame: nothing in reach, every corridor free
+    corridors = Corridors.of_rays(bearings, d, obstacle, 0.25, 12.0)
+    headings = np.radians(np.arange(-88.0, 90.0, 4.0))
+    full = corridors.clearance(headings)
+    sectors = rng.integers(0, headings.size, (5, 60))
+    sectors[:, 1::3] = 7  # some frames agree on a sector
+    chosen, best = _chosen_and_best(corridors, headings, sectors)
+    assert np.array_equal(chosen, full[np.arange(60), sectors])
+    assert np.array_equal(best, full.max(axis=1))
+    assert (best[::3] == 12.0).all() and (best < 12.0).any()

@@ -202,15 +202,23 @@ class Corridors:
         """Half-angle about a heading that holds the bearing of every far point its corridor can hold."""
         return math.asin(min(1.0, self.slack_hw / far_m)) + SEARCH_SLACK_RAD
 
-    def clearance(self, headings: FloatArray) -> FloatArray:
-        """Free distance along each heading (radians, shape (H,)), per frame: shape (F, H), metres."""
+    def clearance(self, headings: FloatArray, rows: NDArray[np.bool_] | None = None) -> FloatArray:
+        """Free distance along each heading (radians, shape (H,)), per frame: shape (F, H),
+        metres; with ``rows`` (F,), of those frames only (the same values)."""
         headings = np.asarray(headings, dtype=np.float64)
         to_along = np.stack([np.cos(headings), np.sin(headings)]).astype(np.float32)  # (2, H)
         to_lateral = np.stack([-np.sin(headings), np.cos(headings)]).astype(np.float32)
-        out = np.full((self.frames, headings.size), self.cap, dtype=np.float32)
-        self._near_into(out, to_along, to_lateral)
+        frames: NDArray[np.intp] | None = None
+        near_frame, near_xy = self.near_frame, self.near_xy
+        if rows is not None:
+            frames = np.flatnonzero(rows)
+            keep = rows[near_frame]
+            near_frame, near_xy = (np.cumsum(rows) - 1)[near_frame[keep]], near_xy[keep]
+        shape = (self.frames if frames is None else frames.size, headings.size)
+        out = np.full(shape, self.cap, dtype=np.float32)
+        self._near_into(out, near_frame, near_xy, to_along, to_lateral)
         if math.isfinite(self.far_m):
-            self._far_into(out, headings, to_along, to_lateral)
+            self._far_into(out, frames, headings, to_along, to_lateral)
         result: FloatArray = np.minimum(out, self.cap).astype(np.float64)
         return result
 
@@ -243,13 +251,18 @@ class Corridors:
         return np.where(inside, along, self.cap)
 
     def _near_into(
-        self, out: NDArray[np.float32], to_along: NDArray[np.float32], to_lateral: NDArray[np.float32]
+        self,
+        out: NDArray[np.float32],
+        near_frame: NDArray[np.intp],
+        near_xy: NDArray[np.float32],
+        to_along: NDArray[np.float32],
+        to_lateral: NDArray[np.float32],
     ) -> None:
-        """The near points against every heading, per frame (the points are in frame order)."""
+        """The near points against every heading: row ``near_frame[i]`` of ``out`` (in order)."""
         step = max(1, CLEARANCE_CELLS // max(1, out.shape[1]))
-        for lo in range(0, self.near_frame.size, step):
-            frames = self.near_frame[lo : lo + step]
-            values = self._nearest(self.near_xy[lo : lo + step], to_along, to_lateral)
+        for lo in range(0, near_frame.size, step):
+            frames = near_frame[lo : lo + step]
+            values = self._nearest(near_xy[lo : lo + step], to_along, to_lateral)
             starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
             rows = frames[starts]
             out[rows] = np.minimum(out[rows], np.minimum.reduceat(values, starts, axis=0))
@@ -257,12 +270,14 @@ class Corridors:
     def _far_into(
         self,
         out: NDArray[np.float32],
+        frames: NDArray[np.intp] | None,
         headings: FloatArray,
         to_along: NDArray[np.float32],
         to_lateral: NDArray[np.float32],
     ) -> None:
-        """The far points against the headings near their bearing: headings in blocks at most
-        one window wide (in [0, 2 pi)), each against the run of columns within a window of it.
+        """The far points (of ``frames``, or all) against the headings near their bearing:
+        headings in blocks at most one window wide (in [0, 2 pi)), each against the run of
+        columns within a window of it.
 
         A column of the run lies within two windows of each heading of the block. A far point
         in a heading's corridor lies within a window of it, or more than pi minus a window off:
@@ -281,10 +296,31 @@ class Corridors:
             hi = int(np.searchsorted(self.ring_b, h_sorted[last - 1] + window, "right"))
             first = last
             a, lat = to_along[:, block], to_lateral[:, block]
-            step = max(1, CLEARANCE_CELLS // max(1, self.frames * block.size))
+            step = max(1, CLEARANCE_CELLS // max(1, out.shape[0] * block.size))
             for k0 in range(lo, hi, step):
-                values = self._nearest(self.far_ring[k0 : min(hi, k0 + step)], a, lat, ahead)  # (k, F, b)
+                ring = self.far_ring[k0 : min(hi, k0 + step)]  # (k, F, 2)
+                values = self._nearest(ring if frames is None else ring[:, frames], a, lat, ahead)
                 out[:, block] = np.minimum(out[:, block], values.min(axis=0))
+
+
+def _chosen_and_best(
+    corridors: Corridors, headings: FloatArray, sectors: NDArray[np.intp]
+) -> tuple[FloatArray, FloatArray]:
+    """The clearance of each chosen sector (c, F) and the best of all sectors (F,) per frame.
+
+    The chosen sectors' headings come first; a frame where one of them is free up to the
+    horizon has its best (nothing is longer), and the other headings are measured only for the
+    frames left: the very values of measuring every heading for every frame.
+    """
+    used, index = np.unique(sectors, return_inverse=True)
+    clear = corridors.clearance(headings[used])  # (F, U)
+    best = clear.max(axis=1)
+    rows = best < float(corridors.cap)
+    others = np.setdiff1d(np.arange(headings.size), used)
+    if rows.any() and others.size:
+        best[rows] = np.maximum(best[rows], corridors.clearance(headings[others], rows).max(axis=1))
+    chosen: FloatArray = clear[np.arange(sectors.shape[1]), index.reshape(sectors.shape)]
+    return chosen, best
 
 
 def corridor_clearance(
@@ -512,7 +548,6 @@ class MetricAccumulator:
     def _add_clearance(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
         """Corridor clearance along each chosen heading, and its regret, from the raw readings."""
         batch, s = res.batch, self.sums
-        frames = len(batch)
         horizon = batch.horizon(self.ev.settings.binning)
         # every reading as a point (a cone: an arc across it), the field of view or not
         angles, ranges, obstacle = batch.points(self.ev.settings.binning)
@@ -521,11 +556,11 @@ class MetricAccumulator:
         chosen = np.zeros(res.sector.shape)
         regret = np.zeros(res.sector.shape)
         for gi, grid in enumerate(self.ev.grids()):
-            clear = corridors.clearance(grid.centers + grid.reference)
-            best = clear.max(axis=1)
-            for c in np.flatnonzero(self.group_of == gi):
-                chosen[c] = clear[np.arange(frames), np.maximum(res.sector[c], 0)]
-                regret[c] = best - chosen[c]
+            configs = np.flatnonzero(self.group_of == gi)
+            sectors = np.maximum(res.sector[configs], 0)  # (c, F); no heading: sector 0, not counted
+            clear, best = _chosen_and_best(corridors, grid.centers + grid.reference, sectors)
+            chosen[configs] = clear
+            regret[configs] = best - clear
         s.clearance_sum += np.where(ok, chosen, 0.0).sum(axis=1)
         s.regret_sum += np.where(ok, regret, 0.0).sum(axis=1)
         histogram_add(s.clearance_hist, chosen, ok, CLEARANCE_BINS_M)
