@@ -154,7 +154,7 @@ class GroupWork:
     callback before they are dropped (read them; do not write them or keep them).
 
     ``q`` is ``P @ M`` for each kernel's matrix ``M`` (:class:`KernelBank`), not normalised,
-    with ``decisions_only``; normalised to sum 1 otherwise.
+    with ``decisions_only``; normalised to sum 1 otherwise (``normalized``).
     """
 
     index: int  # into Evaluator.grids()
@@ -166,6 +166,7 @@ class GroupWork:
     p: FloatArray  # P, (A, F, n)
     q: FloatArray  # Q, (K, A, F, n)
     decisions: Decisions  # (K, A, F)
+    normalized: bool
 
 
 @dataclass(frozen=True)
@@ -285,7 +286,8 @@ class Evaluator:
             q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only)
             if observe is not None:
                 alphas, betas = self._exponents(gi)
-                observe(GroupWork(gi, group.grid, self._bank(gi), alphas, betas, r, p, q, dec))
+                normalized = not decisions_only
+                observe(GroupWork(gi, group.grid, self._bank(gi), alphas, betas, r, p, q, dec, normalized))
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
             if decisions_only:

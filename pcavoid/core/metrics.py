@@ -312,6 +312,8 @@ def _chosen_and_best(
     horizon has its best (nothing is longer), and the other headings are measured only for the
     frames left: the very values of measuring every heading for every frame.
     """
+    if sectors.size == 0:  # no frames
+        return np.zeros(sectors.shape), np.zeros(sectors.shape[1])
     used, index = np.unique(sectors, return_inverse=True)
     clear = corridors.clearance(headings[used])  # (F, U)
     best = clear.max(axis=1)
@@ -527,6 +529,8 @@ class MetricAccumulator:
 
     def add(self, batch: Batch) -> None:
         """Evaluate every configuration on ``batch`` and add its frames to the figures."""
+        if len(batch) == 0:
+            return
         spikes = SpikeInjection(self.ev, batch, self.opt.seed)
         res = self.ev.evaluate(batch, decisions_only=True, greedy=False, observe=spikes.observe)
         self.readings += res.readings
@@ -659,7 +663,7 @@ class SpikeInjection:
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """(jumps, unsure), (K, A, F), from the evaluated Q plus the spike's row of the kernels."""
         q = work.q
-        if work.kernels.half.min() < 0:  # round-off is not relative with negative terms
+        if work.normalized or work.kernels.half.min() < 0:  # (not P @ M; negative terms)
             unsure: NDArray[np.bool_] = np.ones(q.shape[:-1], dtype=bool)
             return ~unsure, unsure
         rows = np.arange(at.size)
