@@ -7,9 +7,9 @@ Replay, report, sweep and info all read logs through :func:`open_frames`::
             ...
         frames.problems  # what the readers had to skip, by kind
 
-The batches are :class:`~pcavoid.core.records.ScanBatch` for LaserScan (and projected
-PointCloud2) topics, :class:`~pcavoid.core.records.ConeBatch` for a ring of Range sensors; which
-one is decided here, once.
+The batches (:class:`~pcavoid.core.records.Batch`) are ``ScanBatch`` for LaserScan (and
+projected PointCloud2) topics, ``ConeBatch`` for a ring of Range sensors; which one is decided
+here, once.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from collections.abc import Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from pcavoid.core.records import ConeBatch, Mount, ScanBatch
+from pcavoid.core.records import Batch, Mount
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
@@ -71,9 +71,9 @@ class Frames:
     mounts: dict[str, Mount]
     tf: dict[str, Mount]
     ring: bool
-    _batches: Generator[ScanBatch | ConeBatch, None, None]
+    _batches: Generator[Batch, None, None]
 
-    def __iter__(self) -> Iterator[ScanBatch | ConeBatch]:
+    def __iter__(self) -> Iterator[Batch]:
         return self._batches
 
     @property
@@ -144,7 +144,7 @@ def open_frames(
                 z_band=source.z_band,
                 max_beams=source.max_beams,
             )
-        stream: Iterator[ScanBatch | ConeBatch] = framer.run(reader.stream(names, lo, hi))
+        stream: Iterator[Batch] = framer.run(reader.stream(names, lo, hi))
         batches = prefetch(stream)
         try:
             yield Frames(reader, chosen, [ring_label(names)] if ring else names, mounts, tf, ring, batches)

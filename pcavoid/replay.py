@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import BatchResult, Evaluator
-from pcavoid.core.records import ConeBatch, ScanBatch
+from pcavoid.core.records import Batch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import LogError
 from pcavoid.pipeline import open_frames, refuse_damaged
@@ -82,7 +82,7 @@ class ReplayOutcome:
 
 
 def replay_batches(
-    batches: Iterable[ScanBatch | ConeBatch],
+    batches: Iterable[Batch],
     evaluator: Evaluator,
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),

@@ -10,27 +10,14 @@ from __future__ import annotations
 import contextlib
 import functools
 import glob
-import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from pcavoid.core.cones import clean_readings
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
-from pcavoid.core.metrics import (
-    CLEARANCE_BINS_M,
-    METRICS,
-    MetricSums,
-    corridor_clearance,
-    histogram_add,
-    spike_sectors,
-)
-from pcavoid.core.records import ConeBatch, ScanBatch
-from pcavoid.core.sectors import beam_angles, clean_ranges
+from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.pipeline import open_frames
 from pcavoid.signals import deferred, starting_workers, worker_init
@@ -40,25 +27,6 @@ from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
 #: lower mean regret, then the lower mean jitter.
 DEFAULT_RANK = "clearance_p5"
-
-
-@dataclass(frozen=True)
-class SweepOptions:
-    """Choices of a sweep beyond the configurations and settings.
-
-    Args:
-        robot_width: corridor width for the clearance metrics, metres.
-        seed: seed of the spike injection (same seed, same spikes).
-        timing_frames: frames timed one at a time per configuration for ``compute_us``.
-    """
-
-    robot_width: float = 0.5
-    seed: int = 0
-    timing_frames: int = 4
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.robot_width) and self.robot_width > 0):
-            raise ConfigError(f"robot_width must be a positive number of metres, got {self.robot_width}")
 
 
 @dataclass
@@ -107,107 +75,6 @@ def find_logs(inputs: Iterable[str]) -> list[Path]:
     return found
 
 
-class _Measure:
-    """Accumulates :class:`MetricSums` for one log, batch by batch."""
-
-    def __init__(self, evaluator: Evaluator, options: SweepOptions) -> None:
-        self.ev = evaluator
-        self.opt = options
-        n = len(evaluator.configs)
-        self.sums = MetricSums.zeros(n)
-        self.last_heading = np.full(n, np.nan)
-        self.group_of = np.array(evaluator.group_of)
-        self.timing: ScanBatch | ConeBatch | None = None
-        self.readings = self.dropped_nan = self.dropped_out_of_range = 0
-
-    def add(self, batch: ScanBatch | ConeBatch) -> None:
-        ev, s = self.ev, self.sums
-        res = ev.evaluate(batch, decisions_only=True)
-        self.readings += res.readings
-        self.dropped_nan += res.dropped_nan
-        self.dropped_out_of_range += res.dropped_out_of_range
-        if self.timing is None:
-            self.timing = batch.take(slice(0, self.opt.timing_frames))
-        frames = len(batch)
-        policy = ev.settings.binning
-        range_max = float(np.max(batch.range_max))
-        horizon = range_max if policy.horizon is None else policy.horizon
-        spike_value = min(range_max, horizon)
-        if isinstance(batch, ConeBatch):  # each (cleaned) reading as an arc of points across its cone
-            cleaned, _, _ = clean_readings(
-                batch.values, batch.range_min, batch.range_max, policy, batch.reported
-            )
-            angles, cone_r, obstacle = batch.points(cleaned)
-            v = np.where(obstacle, cone_r, 0.0).astype(np.float32)
-        else:  # beams as points, from the raw scan (all beams, not only the field of view)
-            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-            v = clean_ranges(batch.ranges, batch.range_min, batch.range_max, policy).values
-            obstacle = np.isfinite(v) & (v < np.float32(batch.range_max))
-            v = np.where(obstacle, v, 0.0).astype(np.float32)
-        x, y = v * np.cos(angles).astype(np.float32), v * np.sin(angles).astype(np.float32)
-        ok = ~res.blocked
-        s.frames += frames
-        s.blocked += res.blocked.sum(axis=1)
-        s.with_heading += ok.sum(axis=1)
-        chosen_clear = np.zeros(res.sector.shape)
-        regret = np.zeros(res.sector.shape)
-        spiked_ranges = []
-        spike_at = []
-        eligible_g = []
-        for gi, grid in enumerate(ev.grids()):
-            clear = corridor_clearance(
-                x, y, obstacle, grid.centers + grid.reference, self.opt.robot_width / 2, horizon
-            )
-            best = clear.max(axis=1)
-            for c in np.flatnonzero(self.group_of == gi):
-                sec = np.maximum(res.sector[c], 0)
-                chosen_clear[c] = clear[np.arange(frames), sec]
-                regret[c] = best - chosen_clear[c]
-            r = res.ranges[gi]
-            at = spike_sectors(self.opt.seed + 7919 * gi, batch.frame, grid.n)
-            before = r[np.arange(frames), at]
-            eligible_g.append(before < spike_value)
-            r2 = r.copy()
-            r2[np.arange(frames), at] = spike_value
-            spiked_ranges.append(r2)
-            spike_at.append(at)
-        s.clearance_sum += np.where(ok, chosen_clear, 0.0).sum(axis=1)
-        s.regret_sum += np.where(ok, regret, 0.0).sum(axis=1)
-        histogram_add(s.clearance_hist, chosen_clear, ok, CLEARANCE_BINS_M)
-        # jitter: consecutive frames that both have a heading (across batches too)
-        heading = np.where(ok, np.degrees(res.heading), np.nan)
-        seq = np.concatenate([self.last_heading[:, None], heading], axis=1)
-        delta = np.abs(np.diff(seq, axis=1))
-        if ev.settings.fov_deg >= 360:
-            delta = np.minimum(delta, 360 - delta)
-        pair = ~np.isnan(delta)
-        s.pairs += pair.sum(axis=1)
-        s.switches += (pair & (delta > 1e-9)).sum(axis=1)
-        s.jitter_sum += np.where(pair, delta, 0.0).sum(axis=1)
-        histogram_add(s.jitter_hist, delta, pair, 0.5)
-        self.last_heading = heading[:, -1].copy()
-        # spike susceptibility
-        spiked = ev.sectors_from_ranges(spiked_ranges)
-        at_c = np.stack([spike_at[g] for g in self.group_of])
-        eligible = np.stack([eligible_g[g] for g in self.group_of]) & ok & (res.sector != at_c)
-        s.spike_eligible += eligible.sum(axis=1)
-        s.spike_jumps += (eligible & (spiked == at_c)).sum(axis=1)
-
-    def time_configs(self) -> None:
-        """Time each configuration alone on a few frames: what one frame costs it here."""
-        if self.timing is None or len(self.timing) == 0:
-            return
-        frames = [self.timing.take([i]) for i in range(len(self.timing))]
-        for c, cfg in enumerate(self.ev.configs):
-            one = Evaluator([cfg], self.ev.settings)
-            one.evaluate(frames[0])  # warm the layout cache
-            t = time.perf_counter()
-            for f in frames:
-                one.evaluate(f)
-            self.sums.compute_s[c] = time.perf_counter() - t
-        self.sums.compute_frames = len(frames)
-
-
 @dataclass(frozen=True)
 class SweepPlan:
     """A sweep: the run's configurations, how each log is read, what is measured and ranked.
@@ -222,7 +89,7 @@ class SweepPlan:
 
     run: RunSpec
     source: Source = field(default_factory=Source)
-    options: SweepOptions = field(default_factory=SweepOptions)
+    options: MetricOptions = field(default_factory=MetricOptions)
     rank_by: str = DEFAULT_RANK
     jobs: int = 1
 
@@ -248,7 +115,7 @@ class SweepPlan:
         """A plan from merged grid options (the command line over a grid file named ``where``)."""
         if grid.topic is not None and not source.topics:
             source = source.with_topics([grid.topic])
-        options = SweepOptions(
+        options = MetricOptions(
             robot_width=0.5 if grid.robot_width is None else grid.robot_width,
             seed=0 if grid.seed is None else grid.seed,
         )
@@ -268,7 +135,7 @@ def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
             if len(frames.streams) > 1:
                 raise LogError(f"{path}: a sweep reads one scan topic per log; pass --topic")
             result.topic = frames.streams[0] if frames.streams else ""
-            measure = _Measure(evaluator, plan.options)
+            measure = MetricAccumulator(evaluator, plan.options)
             for batch in frames:
                 measure.add(batch)
             measure.time_configs()
@@ -411,28 +278,6 @@ def pooled(results: Sequence[LogResult]) -> MetricSums | None:
     for more in sums[1:]:
         total = total + more
     return total
-
-
-#: After the ranking metric, ties are broken by these, in order (each in its better direction).
-TIE_BREAKS = ("spike_rate", "regret_mean", "jitter_mean_deg")
-
-
-def ranking(sums: MetricSums, metric: str) -> list[int]:
-    """Configuration indices, best first, by ``metric``; then by :data:`TIE_BREAKS`; NaN last."""
-    if metric not in METRICS:
-        raise ConfigError(f"cannot rank by {metric!r}; metrics: {', '.join(METRICS)}")
-    n = sums.frames.shape[0]
-    values = [sums.values(i) for i in range(n)]
-    chain = [metric, *(m for m in TIE_BREAKS if m != metric)]
-
-    def key(i: int) -> tuple[tuple[bool, float], ...]:
-        parts = []
-        for m in chain:
-            v = values[i][m]
-            parts.append((math.isnan(v), 0.0 if math.isnan(v) else (-v if METRICS[m] else v)))
-        return tuple(parts)
-
-    return sorted(range(n), key=key)
 
 
 POOLED = "(pooled)"

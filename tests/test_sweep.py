@@ -13,12 +13,12 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.core.metrics import corridor_clearance, spike_sectors
+from pcavoid.core.metrics import MetricOptions, corridor_clearance, ranking, spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.spec import RunSpec
-from pcavoid.sweep import SweepOptions, SweepPlan, find_logs, pooled, ranking, sweep, sweep_log
+from pcavoid.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 
 from .conftest import SAMPLES
@@ -64,7 +64,7 @@ def test_gaussian_is_less_spike_susceptible_than_greedy(tmp_path: Path) -> None:
         profiles[k, start : start + 5] = 8.0
     log = _profile_log(tmp_path / "room.mcap", profiles, range_max=10.0)
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], betas=[0.0, 1.0])
-    result = sweep_log(log, SweepPlan(RunSpec(configs), options=SweepOptions(seed=1)))
+    result = sweep_log(log, SweepPlan(RunSpec(configs), options=MetricOptions(seed=1)))
     assert result.error is None and result.sums is not None
     assert result.sums.values(0)["spike_rate"] == 1.0  # beta 0: a lone 10 m reading always wins argmax P
     for greedy_i, gauss_i in ((0, 2), (1, 3)):
@@ -89,7 +89,7 @@ def test_single_open_direction_gives_every_kernel_zero_regret(tmp_path: Path) ->
         )
     ]
     configs = config_grid(kernels)
-    result = sweep_log(log, SweepPlan(RunSpec(configs), options=SweepOptions(robot_width=0.5)))
+    result = sweep_log(log, SweepPlan(RunSpec(configs), options=MetricOptions(robot_width=0.5)))
     assert result.sums is not None
     for i in range(len(configs)):
         v = result.sums.values(i)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -18,19 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.clearance import clearance, peak_isolation
-from pcavoid.core.cones import clean_readings, cone_sector_ranges
-from pcavoid.core.decision import Decisions, decide
+from pcavoid.core.decision import NO_SECTOR, Decisions, decide
 from pcavoid.core.kernels import Kernel
-from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
-from pcavoid.core.sectors import (
-    BeamLayout,
-    BinningPolicy,
-    SectorGrid,
-    beam_angles,
-    clean_ranges,
-    layout_beams,
-    sector_ranges,
-)
+from pcavoid.core.records import Batch, Scan, batch_scans
+from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
 
@@ -141,7 +132,7 @@ class BatchResult:
     width, for comparisons; ``r_chosen`` the chosen sector's range (NaN where none).
     """
 
-    batch: ScanBatch | ConeBatch
+    batch: Batch
     sector: NDArray[np.intp]
     heading: FloatArray
     q_max: FloatArray
@@ -158,6 +149,27 @@ class BatchResult:
 
 
 @dataclass(frozen=True)
+class GroupWork:
+    """One width group's arrays inside :meth:`Evaluator.evaluate`, shown to its ``observe``
+    callback before they are dropped (read them; do not write them or keep them).
+
+    ``q`` is ``P @ M`` for each kernel's matrix ``M`` (:class:`KernelBank`), not normalised,
+    with ``decisions_only``; normalised to sum 1 otherwise (``normalized``).
+    """
+
+    index: int  # into Evaluator.grids()
+    grid: SectorGrid
+    kernels: KernelBank
+    alphas: FloatArray  # (A,)
+    betas: FloatArray  # (A,)
+    ranges: FloatArray  # R, (F, n)
+    p: FloatArray  # P, (A, F, n)
+    q: FloatArray  # Q, (K, A, F, n)
+    decisions: Decisions  # (K, A, F)
+    normalized: bool
+
+
+@dataclass(frozen=True)
 class FrameDetail:
     """Every intermediate array of one frame under one configuration (for reports and tests)."""
 
@@ -168,13 +180,6 @@ class FrameDetail:
     p: FloatArray
     q: FloatArray
     decision: Decisions
-
-
-def _horizon(policy: BinningPolicy, batch: ScanBatch | ConeBatch) -> float:
-    """The look-ahead cap: the policy's, or the scan's range_max (a ring's largest max_range)."""
-    if policy.horizon is not None:
-        return policy.horizon
-    return float(np.max(batch.range_max))
 
 
 @dataclass
@@ -225,7 +230,6 @@ class Evaluator:
             group.bank = kernel_bank(
                 group.kernels, group.grid.n, self.settings.edge, full_circle=group.grid.is_full_circle
             )
-        self._layouts: dict[tuple[object, ...], BeamLayout] = {}
 
     def kernel_bytes(self) -> int:
         """Memory of the kernel matrices (half of each n x n matrix, float64), before building them."""
@@ -246,67 +250,54 @@ class Evaluator:
     def grids(self) -> list[SectorGrid]:
         return [g.grid for g in self._groups]
 
-    def _layout(self, batch: ScanBatch, group: _WidthGroup) -> BeamLayout:
-        key = (batch.ranges.shape[1], batch.angle_min, batch.angle_increment, batch.yaw, group.width_deg)
-        layout = self._layouts.get(key)
-        if layout is None:
-            angles = beam_angles(batch.angle_min, batch.angle_increment, batch.ranges.shape[1], batch.yaw)
-            layout = layout_beams(angles, group.grid)
-            if len(self._layouts) > 256:  # geometry churn: keep the cache bounded
-                self._layouts.clear()
-            self._layouts[key] = layout
-        return layout
-
     def run(self, scans: Iterable[Scan], batch_size: int = 512) -> Iterator[BatchResult]:
         """Evaluate a stream of scans batch by batch (memory is bounded by ``batch_size``)."""
         for batch in batch_scans(scans, batch_size):
             yield self.evaluate(batch)
 
-    def evaluate(self, batch: ScanBatch | ConeBatch, *, decisions_only: bool = False) -> BatchResult:
+    def evaluate(
+        self,
+        batch: Batch,
+        *,
+        decisions_only: bool = False,
+        greedy: bool = True,
+        observe: Callable[[GroupWork], None] | None = None,
+    ) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
         With ``decisions_only`` the sectors, headings, blocked flags and ranges are computed but
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
+        Without ``greedy`` the greedy reference is not computed (``greedy_sector`` is -1).
+        ``observe`` is called with each width group's :class:`GroupWork` (P, Q, decisions).
         """
-        policy = self.settings.binning
-        horizon = _horizon(policy, batch)
         frames = len(batch)
-        per_group: list[tuple[Decisions, Decisions, FloatArray, FloatArray]] = []
+        per_group: list[tuple[NDArray[np.intp], Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
-        dropped_nan = dropped_range = 0
-        ranges: list[FloatArray] = []
-        readings = 0
-        if isinstance(batch, ConeBatch):
-            cone_values, dropped_nan, dropped_range = clean_readings(
-                batch.values, batch.range_min, batch.range_max, policy, batch.reported
-            )
-            readings = int(np.count_nonzero(batch.reported))
+        binned = batch.sector_ranges(self.grids(), self.settings.binning)
         for gi, group in enumerate(self._groups):
-            if isinstance(batch, ConeBatch):
-                r, known = cone_sector_ranges(
-                    batch.center, batch.half_width, cone_values, group.grid, policy, horizon
-                )
+            r = binned.ranges[gi]
+            unknown[gi] = (~binned.known[gi]).sum(axis=1)
+            p = self._clearance(gi, r)
+            if greedy:  # argmax P, at the configurations' alpha and beta: (A, F)
+                grid = group.grid
+                greedy_sector = decide(p, grid.centers, grid.reference, with_margin=not decisions_only).sector
             else:
-                layout = self._layout(batch, group)
-                # Only the beams inside the field of view, grouped by sector, are cleaned and counted.
-                cleaned = clean_ranges(layout.gather(batch.ranges), batch.range_min, batch.range_max, policy)
-                if gi == 0:  # every group has the same field of view, hence the same beams
-                    dropped_nan, dropped_range = cleaned.dropped_nan, cleaned.dropped_out_of_range
-                    readings = int(layout.order.size * frames)
-                r, known = sector_ranges(cleaned.values, layout, policy, horizon)
-            unknown[gi] = (~known).sum(axis=1)
-            ranges.append(r)
-            p, greedy, dec = self._decide(gi, r, with_margin=not decisions_only)
+                greedy_sector = np.full(p.shape[:-1], NO_SECTOR)
+            q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only)
+            if observe is not None:
+                alphas, betas = self._exponents(gi)
+                normalized = not decisions_only
+                observe(GroupWork(gi, group.grid, self._bank(gi), alphas, betas, r, p, q, dec, normalized))
             padded_r = np.concatenate([r, np.full((frames, 1), np.nan)], axis=1)
             r_chosen = padded_r[np.arange(frames), dec.sector]  # sector -1 -> NaN column
             if decisions_only:
                 iso = np.full(p.shape[:-1], np.nan)
             else:
                 iso = peak_isolation(p, circular=group.grid.is_full_circle)  # (A, F)
-            per_group.append((greedy, dec, r_chosen, iso))
+            per_group.append((greedy_sector, dec, r_chosen, iso))
         sector, heading, q_max, margin, blocked, r_ch, greedy_s, isolation = [], [], [], [], [], [], [], []
         for gi, ai, ki in self._where:
-            greedy, dec, r_chosen, iso = per_group[gi]
+            greedy_sector, dec, r_chosen, iso = per_group[gi]
             isolation.append(iso[ai])
             sector.append(dec.sector[ki, ai])
             heading.append(dec.heading[ki, ai])
@@ -314,7 +305,7 @@ class Evaluator:
             margin.append(dec.margin[ki, ai])
             blocked.append(dec.blocked[ki, ai])
             r_ch.append(r_chosen[ki, ai])
-            greedy_s.append(greedy.sector[ai])
+            greedy_s.append(greedy_sector[ai])
         return BatchResult(
             batch=batch,
             sector=np.stack(sector),
@@ -325,27 +316,42 @@ class Evaluator:
             r_chosen=np.stack(r_ch),
             greedy_sector=np.stack(greedy_s),
             isolation=np.stack(isolation),
-            ranges=ranges,
+            ranges=binned.ranges,
             unknown_sectors=unknown,
-            readings=readings,
-            dropped_nan=dropped_nan,
-            dropped_out_of_range=dropped_range,
+            readings=binned.readings,
+            dropped_nan=binned.dropped_nan,
+            dropped_out_of_range=binned.dropped_out_of_range,
         )
 
-    def _decide(
-        self, gi: int, r: FloatArray, with_margin: bool = True
-    ) -> tuple[FloatArray, Decisions, Decisions]:
-        """P (A, F, n), greedy decisions (A, F) and kernel decisions (K, A, F) of one width group."""
-        group = self._groups[gi]
-        alphas = np.array([a for a, _ in group.ab])
-        betas = np.array([b for _, b in group.ab])
-        centers = group.grid.centers
-        ref = group.grid.reference
-        p = clearance(r, centers, alphas, betas)  # (A, F, n)
-        greedy = decide(p, centers, ref, with_margin=with_margin)  # (A, F)
-        q = self._bank(gi).smooth(p, normalize=with_margin)  # (K, A, F, n)
-        dec = decide(q, centers, ref, r, self.settings.safety_distance, with_margin=with_margin)  # (K, A, F)
-        return p, greedy, dec
+    def _exponents(self, gi: int) -> tuple[FloatArray, FloatArray]:
+        """The alphas and betas (A,) of one width group's (alpha, beta) pairs."""
+        ab = self._groups[gi].ab
+        return np.array([a for a, _ in ab]), np.array([b for _, b in ab])
+
+    def _clearance(self, gi: int, r: FloatArray, pairs: Sequence[int] | None = None) -> FloatArray:
+        """P (A, F, n) of one width group at each of its (alpha, beta) pairs (or at ``pairs``)."""
+        alphas, betas = self._exponents(gi)
+        if pairs is not None:
+            alphas, betas = alphas[list(pairs)], betas[list(pairs)]
+        return clearance(r, self._groups[gi].grid.centers, alphas, betas)
+
+    def _kernel_decisions(
+        self,
+        gi: int,
+        r: FloatArray,
+        p: FloatArray,
+        with_margin: bool,
+        kernels: Sequence[int] | None = None,
+    ) -> tuple[FloatArray, Decisions]:
+        """Q (K, A, F, n) of each kernel of one width group (or of ``kernels``) and the
+        decisions (K, A, F) on it."""
+        grid = self._groups[gi].grid
+        bank = self._bank(gi)
+        if kernels is not None:
+            bank = KernelBank(bank.half[list(kernels)], bank.edge)
+        q = bank.smooth(p, normalize=with_margin)
+        safety = self.settings.safety_distance
+        return q, decide(q, grid.centers, grid.reference, r, safety, with_margin=with_margin)
 
     def _bank(self, gi: int) -> KernelBank:
         bank = self._groups[gi].bank
@@ -357,35 +363,38 @@ class Evaluator:
         """The width group of each configuration (an index into :meth:`grids`)."""
         return [gi for gi, _, _ in self._where]
 
+    @property
+    def slots(self) -> list[tuple[int, int, int]]:
+        """Where each configuration's decisions are: (width group, (alpha, beta) index, kernel
+        index), i.e. ``[k, a]`` of the group's (K, A, F) arrays (:class:`GroupWork`)."""
+        return list(self._where)
+
+    def group_sectors(
+        self,
+        gi: int,
+        ranges: FloatArray,
+        kernels: Sequence[int] | None = None,
+        pairs: Sequence[int] | None = None,
+    ) -> NDArray[np.intp]:
+        """Chosen sectors (K, A, F) of width group ``gi`` for given sector ranges (F, n): of all
+        its kernels and (alpha, beta) pairs, or of those indices (the same decisions)."""
+        r = np.asarray(ranges, dtype=np.float64)
+        p = self._clearance(gi, r, pairs)
+        return self._kernel_decisions(gi, r, p, False, kernels)[1].sector
+
     def sectors_from_ranges(self, ranges: Sequence[FloatArray]) -> NDArray[np.intp]:
         """Chosen sectors (C, F) of every configuration for given sector ranges, one (F, n) array
         per width group, e.g. :attr:`BatchResult.ranges` with some values changed."""
-        per_group = [
-            self._decide(gi, np.asarray(r, dtype=np.float64), False)[2] for gi, r in enumerate(ranges)
-        ]
-        return np.stack([per_group[gi].sector[ki, ai] for gi, ai, ki in self._where])
+        per_group = [self.group_sectors(gi, r) for gi, r in enumerate(ranges)]
+        return np.stack([per_group[gi][ki, ai] for gi, ai, ki in self._where])
 
-    def detail(self, batch: ScanBatch | ConeBatch, row: int, config_index: int) -> FrameDetail:
+    def detail(self, batch: Batch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
         cfg = self.configs[config_index]
         gi, _, ki = self._where[config_index]
         group = self._groups[gi]
-        policy = self.settings.binning
-        horizon = _horizon(policy, batch)
-        if isinstance(batch, ConeBatch):
-            values, _, _ = clean_readings(
-                batch.values[row : row + 1],
-                batch.range_min,
-                batch.range_max,
-                policy,
-                batch.reported[row : row + 1],
-            )
-            r, known = cone_sector_ranges(batch.center, batch.half_width, values, group.grid, policy, horizon)
-        else:
-            layout = self._layout(batch, group)
-            one = layout.gather(batch.ranges[row : row + 1])
-            cleaned = clean_ranges(one, batch.range_min, batch.range_max, policy)
-            r, known = sector_ranges(cleaned.values, layout, policy, horizon)
+        binned = batch.take([row]).sector_ranges([group.grid], self.settings.binning)
+        r, known = binned.ranges[0], binned.known[0]
         # alpha and beta as arrays, as in evaluate(): numpy computes x**2 of a scalar exponent
         # differently (x*x), and the report must show the very P and Q that replay decided on.
         p = clearance(r[0], group.grid.centers, np.array([cfg.alpha]), np.array([cfg.beta]))[0]
