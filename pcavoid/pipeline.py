@@ -124,8 +124,7 @@ def open_frames(
             ring, chosen = False, scan_topics(reader)
             lo = hi = None
         else:
-            kind, chosen = select_sources(reader, source.topics)
-            ring = kind == "range"
+            ring, chosen = select_sources(reader, source.topics)
             lo, hi = resolve_window(reader, source.start, source.end)
         names = [t.name for t in chosen]
         tf = log_mounts(reader, source)
@@ -158,7 +157,7 @@ def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int
     Counts come from the log's index where it has one (``None`` when it does not say).
     """
     with open_log(path) as reader:
-        _kind, chosen = select_sources(reader, topics)
+        chosen = select_sources(reader, topics).topics
         counts = [t.count for t in chosen]
         total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
         return total, reader.start_ns

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+from typing import NamedTuple
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import DecodeError, LogError, TopicError
@@ -54,8 +55,15 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
     return scans
 
 
-def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> tuple[str, list[TopicInfo]]:
-    """``("laser", topics)`` or ``("range", topics)``: what to replay.
+class Selection(NamedTuple):
+    """What to replay: scan topics (LaserScan, PointCloud2), or one ring of Range topics."""
+
+    ring: bool
+    topics: list[TopicInfo]
+
+
+def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> Selection:
+    """The topics to replay: scans, or a ring of Range sensors (``ring``).
 
     Requested topics must all be LaserScans, or all Range topics (one ring of sensors).
     Without a request: the log's only LaserScan topic; with none, all its Range topics as one
@@ -64,12 +72,12 @@ def select_sources(reader: LogReader, requested: Sequence[str] = ()) -> tuple[st
     by_name = {t.name: t for t in reader.topics}
     ranges = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
     if requested and all(name in by_name and by_name[name].msgtype in RANGE_TYPES for name in requested):
-        return "range", [by_name[name] for name in requested]
+        return Selection(True, [by_name[name] for name in requested])
     if requested and any(name in by_name and by_name[name].msgtype in RANGE_TYPES for name in requested):
         raise TopicError(f"{reader.path}: replay LaserScan topics or Range topics, not both at once")
     if not requested and not scan_topics(reader) and ranges:
-        return "range", ranges
-    return "laser", select_topics(reader, requested)
+        return Selection(True, ranges)
+    return Selection(False, select_topics(reader, requested))
 
 
 def iter_scans(
