@@ -19,7 +19,7 @@ from pcavoid.replay import replay
 from pcavoid.spec import GridOptions, RunSpec, Source
 from pcavoid.sweep import SweepPlan
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 
 
 def _cli_values(command: str, *args: str) -> dict[str, object]:

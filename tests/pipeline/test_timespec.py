@@ -1,8 +1,14 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+from click.testing import CliRunner
+from pcavoid_cli.main import main
 
 from pcavoid.errors import ConfigError
+from pcavoid.io.writers import write_mcap
+from pcavoid.synth import corridor_run
 from pcavoid.timespec import format_time, parse_time
 
 T0 = 1_700_000_000_000_000_000
@@ -36,3 +42,11 @@ def test_relative_time_needs_a_start_and_nonsense_is_refused() -> None:
         parse_time("+1", None)
     with pytest.raises(ConfigError, match="cannot read time 'soon'"):
         parse_time("soon", T0)
+
+
+def test_relative_times_work_without_mcap_statistics(tmp_path: Path) -> None:
+    p = tmp_path / "nostats.mcap"
+    write_mcap(p, list(corridor_run(40)), use_statistics=False)
+    result = CliRunner().invoke(main, ["replay", str(p), "--start", "+0.5", "--no-return", "nan"])
+    assert result.exit_code == 0, result.stderr
+    assert " 35 " in result.stdout  # frames 5..39

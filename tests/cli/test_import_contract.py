@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from .conftest import run_python
+from tests.conftest import run_python
 
 #: I/O, plotting and CLI libraries (sqlite3: ROS 2 bags), and pcavoid's own edges.
 IO_LIBRARIES = ("mcap", "rosbags", "yaml", "zstandard", "lz4", "sqlite3", "matplotlib", "click")

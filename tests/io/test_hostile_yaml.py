@@ -28,8 +28,7 @@ from pcavoid.core import DEFAULT_MAX_CONFIGS
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.yamlparse import brief, parse_yaml
-
-from .conftest import SAMPLES
+from tests.conftest import SAMPLES
 
 LOG = SAMPLES / "corridor.mcap"
 SECONDS = 5.0  # every refusal here takes well under a second; the bomb took minutes before

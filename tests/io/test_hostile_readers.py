@@ -9,6 +9,7 @@ the time and the process's peak memory (``wait4``'s ``ru_maxrss``). docs/bad-inp
 from __future__ import annotations
 
 import math
+import struct
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,11 +20,13 @@ import pytest
 from click.testing import CliRunner
 from pcavoid_cli.main import main
 
+from pcavoid.core import Settings, config_grid, parse_kernel
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros2_bag
-from pcavoid.synth import profile_scan
-
-from .hostile import (
+from pcavoid.replay import replay
+from pcavoid.spec import RunSpec
+from pcavoid.synth import corridor_run, profile_scan
+from tests.hostile import (
     MIB,
     PEAK_BUDGET_MB,
     T0,
@@ -363,7 +366,7 @@ def test_the_tf_chain_is_composed_right(tmp_path: Path) -> None:
 
 
 def test_the_hostile_table_in_the_docs_lists_every_entry() -> None:
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "bad-inputs.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "bad-inputs.md").read_text()
     for name in [*CORPUS, *GEOMETRY]:
         assert f"| {name} |" in doc, name
 
@@ -493,5 +496,28 @@ def test_a_range_sensor_whose_field_of_view_changes(tmp_path: Path) -> None:
 
 
 def test_chunk_limit_constant_is_what_the_docs_say() -> None:
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "decisions.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "decisions.md").read_text()
     assert f"{MAX_CHUNK_BYTES >> 20} MiB" in doc
+
+
+def test_a_damaged_record_inside_one_chunk_loses_that_chunk_only(tmp_path: Path) -> None:
+    p = tmp_path / "inner.mcap"
+    write_mcap(p, list(corridor_run(60)), compression="none", chunk_size=20_000, enable_crcs=False)
+    data = bytearray(p.read_bytes())
+    chunks = []
+    pos = 8
+    while pos < len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:
+            chunks.append(pos)
+        if op == 0x0F:
+            break
+        pos += 9 + length
+    second = chunks[1]
+    clen = struct.unpack_from("<I", data, second + 9 + 28)[0]
+    records = second + 9 + 32 + clen + 8  # the first record inside the chunk
+    struct.pack_into("<Q", data, records + 1, 10**9)  # its length now runs past the chunk
+    p.write_bytes(bytes(data))
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")]), Settings()))
+    assert 0 < outcome.frames < 60
+    assert any("damaged record inside" in k for k in outcome.problems)

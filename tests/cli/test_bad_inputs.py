@@ -22,8 +22,7 @@ from pcavoid_cli.main import main
 
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
 from pcavoid.synth import profile_scan
-
-from .conftest import real_log
+from tests.conftest import real_log
 
 T0 = 1_700_000_000_000_000_000
 
@@ -387,7 +386,7 @@ def test_the_html_topic_is_quoted_in_csv_and_escaped_in_reports(tmp_path: Path) 
 
 
 def test_corpus_table_in_the_docs_lists_every_entry() -> None:
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "bad-inputs.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "bad-inputs.md").read_text()
     for name in CORPUS:
         assert f"| {name} |" in doc, name
 

@@ -21,8 +21,7 @@ from pcavoid.io.writers import write_mcap
 from pcavoid.report.collect import FramePicker, Timeline
 from pcavoid.report.plots import plot_clearance, plot_kernels, plot_p_and_q
 from pcavoid.synth import corridor_run, paper_profile
-
-from .conftest import SAMPLES, run_python
+from tests.conftest import SAMPLES, run_python
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -172,7 +171,7 @@ def test_a_report_replaces_an_earlier_report(tmp_path: Path) -> None:
     assert code == 0
     earlier = {p.name for p in out.glob("frame_*_3_*")}
     assert earlier
-    (out / "stale.png").write_bytes(b"x")  # not pcavoid's: kept (tests/test_hostile_outputs.py)
+    (out / "stale.png").write_bytes(b"x")  # not pcavoid's: kept (tests/cli/test_hostile_outputs.py)
     code, out, _ = _report(tmp_path, SAMPLES / "paper_profile.mcap", "--beta", "0")
     assert code == 0 and (out / "index.html").exists()
     assert not {p.name for p in out.glob("frame_*_3_*")}  # the earlier report's own files went

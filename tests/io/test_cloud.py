@@ -12,8 +12,7 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.io.cloud import BINS, cloud_to_fields
-
-from .conftest import real_log
+from tests.conftest import real_log
 
 
 def _cloud(points: list[tuple[float, float, float]]) -> Any:

@@ -12,7 +12,7 @@ from pcavoid.core.records import Batch, ConeBatch, ScanBatch, batch_scans, read_
 from pcavoid.pipeline import open_frames
 from pcavoid.synth import corridor_run
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 LOGS = sorted(
     [p for p in SAMPLES.iterdir() if p.suffix in (".mcap", ".bag")]
     + [p for p in SAMPLES.iterdir() if (p / "metadata.yaml").exists()]

@@ -31,8 +31,7 @@ from pcavoid_cli.main import main
 
 from pcavoid.io.writers import write_mcap
 from pcavoid.synth import corridor_run
-
-from .conftest import SAMPLES
+from tests.conftest import SAMPLES
 
 SMALL = SAMPLES / "paper_profile.mcap"  # 10 frames: a report of it takes a second
 CORRIDOR = SAMPLES / "corridor.mcap"

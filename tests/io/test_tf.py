@@ -119,3 +119,21 @@ def test_tf_static_in_the_log_turns_the_scan(tmp_path: Path) -> None:
     assert _heading(p) == 152.5  # laser turned 90 deg left on the robot
     assert _heading(p, mounts={"laser": Mount(yaw=0.0)}) == 62.5  # the layout overrides TF
     assert _heading(p, base_frame="odom") == 62.5  # no chain to that frame
+
+
+def test_invalid_tf_rotations_and_sensors_facing_down_get_no_mount() -> None:
+    from pcavoid.io.tf import _transforms
+
+    class Q:
+        def __init__(self, x: float, y: float, z: float, w: float) -> None:
+            self.x, self.y, self.z, self.w = x, y, z, w
+
+    class T:
+        def __init__(self, q: Q) -> None:
+            self.header = type("H", (), {"frame_id": "base_link"})()
+            self.child_frame_id = "laser"
+            self.transform = type("X", (), {"translation": Q(0, 0, 0, 0), "rotation": q})()
+
+    msg = type("M", (), {"transforms": [T(Q(float("nan"), 0, 0, 1)), T(Q(0, 0, 0, 0)), T(Q(0, 0, 0, 1))]})()
+    out = list(_transforms(msg))
+    assert out[0] is None and out[1] is None and out[2] is not None

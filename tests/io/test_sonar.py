@@ -10,13 +10,12 @@ import pytest
 from click.testing import CliRunner
 from pcavoid_cli.main import main
 
-from pcavoid.core import config_grid, parse_kernel
+from pcavoid.core import Settings, config_grid, parse_kernel
 from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.replay import replay
 from pcavoid.spec import RunSpec, Source
-
-from .conftest import real_log
+from tests.conftest import real_log
 
 T0 = 1_700_000_000_000_000_000
 
@@ -84,7 +83,7 @@ def test_a_frame_closes_when_a_sensor_reports_again(tmp_path: Path) -> None:
     bag = tmp_path / "ring.bag"
     _ring_bag(bag, cycles=10, skip=(4, 2))
     results: list = []  # type: ignore[type-arg]
-    from pcavoid.core import Edge, Settings
+    from pcavoid.core import Edge
 
     outcome = replay(
         bag,
@@ -147,7 +146,7 @@ def test_info_lists_the_ring_and_says_why_it_cannot_be_used_without_mounts(tmp_p
 
 
 def test_the_sample_ring_reads_its_mounts_from_tf_static() -> None:
-    from .conftest import SAMPLES
+    from tests.conftest import SAMPLES
 
     bag = SAMPLES / "sonar_ring.bag"
     args = ["replay", str(bag), "--fov", "360", "--edge", "wrap", "--sector-width", "10"]
@@ -160,7 +159,7 @@ def test_the_sample_ring_reads_its_mounts_from_tf_static() -> None:
 
 
 def test_report_and_sweep_of_the_sample_ring(tmp_path: Path) -> None:
-    from .conftest import SAMPLES
+    from tests.conftest import SAMPLES
 
     bag = SAMPLES / "sonar_ring.bag"
     view = ["--fov", "360", "--edge", "wrap", "--sector-width", "10"]
@@ -172,3 +171,16 @@ def test_report_and_sweep_of_the_sample_ring(tmp_path: Path) -> None:
     assert result.exit_code in (0, 3), result.stderr
     rows = (tmp_path / "s" / "results.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 2  # greedy and gaussian: one log and the pooled rows
+
+
+def test_a_reported_nan_range_is_counted_or_free_and_a_missing_one_is_silent() -> None:
+    from pcavoid.core.cones import clean_readings
+    from pcavoid.core.sectors import BinningPolicy, NoReturn
+
+    values = np.array([[np.nan, np.nan, 1.0]])
+    reported = np.array([[True, False, True]])
+    lo, hi = np.full(3, 0.02), np.full(3, 3.0)
+    v, nan, _ = clean_readings(values, lo, hi, BinningPolicy(), reported)
+    assert nan == 1 and np.isnan(v[0, :2]).all()
+    v, nan, _ = clean_readings(values, lo, hi, BinningPolicy(no_return=frozenset({NoReturn.NAN})), reported)
+    assert nan == 0 and v[0].tolist()[0] == 3.0 and np.isnan(v[0, 1])

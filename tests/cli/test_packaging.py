@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 
 import pcavoid
-
-from .conftest import INSTALLED_CLI, INSTALLED_PCAVOID, REPO, run_python
+from tests.conftest import INSTALLED_CLI, INSTALLED_PCAVOID, REPO, run_python
 
 #: Source folders and the package name each installs as.
 PACKAGES = {"pcavoid": REPO / "pcavoid", "pcavoid_cli": REPO / "cli" / "pcavoid_cli"}

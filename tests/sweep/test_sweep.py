@@ -20,8 +20,7 @@ from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.spec import RunSpec
 from pcavoid.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
-
-from .conftest import SAMPLES
+from tests.conftest import SAMPLES
 
 T0 = 1_700_000_000_000_000_000
 

@@ -17,8 +17,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from pcavoid.errors import LogError
 from pcavoid.io.ros1_salvage import MAX_HEADER_LEN, Ros1SalvageReader
-
-from .conftest import REAL_LOGS
+from tests.conftest import REAL_LOGS
 
 HOKUYO = REAL_LOGS / "ros1" / "hokuyo_scan_matcher_demo.bag"
 MAGIC = b"#ROSBAG V2.0\n"

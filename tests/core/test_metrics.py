@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +22,9 @@ from pcavoid.core.metrics import (
 )
 from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
 from pcavoid.errors import ConfigError
+from pcavoid.io.writers import write_mcap
+from pcavoid.spec import RunSpec
+from pcavoid.sweep import SweepPlan, sweep_log
 from pcavoid.synth import profile_scan
 
 T0 = 1_700_000_000_000_000_000
@@ -391,3 +395,40 @@ def test_the_best_corridor_is_found_from_the_chosen_ones_first() -> None:
     assert np.array_equal(chosen, full[np.arange(60), sectors])
     assert np.array_equal(best, full.max(axis=1))
     assert (best[::3] == 12.0).all() and (best < 12.0).any()
+
+
+def test_jitter_percentile_of_whole_sector_steps_is_exact(tmp_path: Path) -> None:
+    r = np.full(36, 2.0)
+    profiles = []
+    for k in range(40):
+        x = r.copy()
+        x[10 + 3 * (k % 2)] = 9.0  # the open sector alternates 3 sectors (15 deg) apart
+        profiles.append(profile_scan(x, time_ns=T0 + k * 100_000_000))
+    p = tmp_path / "alt.mcap"
+    write_mcap(p, profiles)
+    res = sweep_log(p, SweepPlan(RunSpec(config_grid([parse_kernel("greedy")], betas=[0.0]))))
+    assert res.sums is not None
+    v = res.sums.values(0)
+    assert v["jitter_p95_deg"] == 15.0 and v["jitter_mean_deg"] == pytest.approx(15.0)
+
+
+def test_a_too_close_sonar_reading_is_an_obstacle_for_the_sweep_too() -> None:
+    from pcavoid.core.records import ConeBatch
+    from pcavoid.core.sectors import BinningPolicy
+
+    b = ConeBatch(
+        topic="/s",
+        sensors=("a", "b"),
+        center=np.array([0.0, 1.5]),
+        half_width=np.array([0.2, 0.2]),
+        range_min=np.full(2, 0.02),
+        range_max=np.full(2, 3.0),
+        values=np.array([[-np.inf, 3.0]]),
+        time_ns=np.zeros(1, np.int64),
+        stamp_ns=np.zeros(1, np.int64),
+        frame=np.zeros(1, np.int64),
+        reported=np.ones((1, 2), bool),
+    )
+    _, ranges, obstacle = b.points(BinningPolicy(), per_cone=3)
+    assert obstacle[0, :3].all() and (ranges[0, :3] == 0).all()  # -inf: an obstacle at the sensor
+    assert not obstacle[0, 3:].any()  # max_range: no echo

@@ -22,8 +22,7 @@ from pcavoid_cli.main import main
 from pcavoid.io.writers import write_mcap
 from pcavoid.synth import profile_scan
 from pcavoid.text import listing, printable, spreadsheet_safe
-
-from .conftest import SAMPLES
+from tests.conftest import SAMPLES
 
 T0 = 1_700_000_000_000_000_000
 

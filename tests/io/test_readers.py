@@ -6,16 +6,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
+from pcavoid_cli.main import main
 
+from pcavoid.core import config_grid, parse_kernel
 from pcavoid.core.records import Scan
 from pcavoid.errors import LogError, TopicError
 from pcavoid.io.laserscan import decode_cdr_fast, is_standard, make_decoder, make_slow_decoder
 from pcavoid.io.scans import iter_scans, select_topics
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
-from pcavoid.synth import corridor_run
-
-from .conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
+from pcavoid.replay import replay
+from pcavoid.spec import RunSpec
+from pcavoid.synth import corridor_run, profile_scan
+from tests.conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
 
 WRITERS = {
     "mcap-cdr": lambda p, s: write_mcap(p / "log.mcap", s),
@@ -353,3 +357,102 @@ def test_bulk_ros1_chunk_reading_equals_rosbags(
             lib = _flatten(list(reader.messages(topics, lo, hi)))
             assert bulk == lib
             assert sum(len(v) for v in bulk.values()) > 0
+
+
+def _two_channel_mcap(path: Path) -> list[int]:
+    from mcap.writer import CompressionType, Writer
+
+    ser = LaserScanSerializer("cdr")
+    scans = list(corridor_run(12))
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/LaserScan", "ros2msg", ser.msgdef.encode())
+        a = w.register_channel("/scan", "cdr", sid, metadata={"publisher": "a"})
+        b = w.register_channel("/scan", "cdr", sid, metadata={"publisher": "b"})
+        for i, s in enumerate(scans):
+            w.add_message(a if i % 2 else b, log_time=s.time_ns, data=ser(s), publish_time=s.time_ns)
+        w.finish()  # type: ignore[no-untyped-call]
+    return [s.time_ns for s in scans]
+
+
+T0 = 1_700_000_000_000_000_000
+
+
+def test_two_channels_of_one_topic_keep_time_order(tmp_path: Path) -> None:
+    p = tmp_path / "two.mcap"
+    times = _two_channel_mcap(p)
+    with open_log(p) as r:
+        bulk = _flatten(list(r.stream(["/scan"])))
+        lib = _flatten(list(r.messages(["/scan"])))
+    assert [t for t, _ in bulk["/scan"]] == times == [t for t, _ in lib["/scan"]]
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
+    assert outcome.frames == 12 and not outcome.notes  # no "stamp goes backwards"
+
+
+def test_two_connections_of_one_topic_in_a_ros1_bag_keep_time_order(tmp_path: Path) -> None:
+    from rosbags.rosbag1 import Writer
+
+    ser = LaserScanSerializer("ros1")
+    p = tmp_path / "two.bag"
+    scans = list(corridor_run(12))
+    with Writer(p) as w:
+        conns = [
+            w.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ser.store, callerid=f"/n{i}")
+            for i in range(2)
+        ]
+        for i, s in enumerate(scans):
+            w.write(conns[i % 2], s.time_ns, ser(s))
+    with open_log(p) as r:
+        bulk = _flatten(list(r.stream(["/scan"])))
+    assert [t for t, _ in bulk["/scan"]] == [s.time_ns for s in scans]
+
+
+def test_an_impossible_log_time_is_counted_not_a_crash(tmp_path: Path) -> None:
+    scans = list(corridor_run(5))
+    scans[2] = scans[2]._replace(time_ns=2**64 - 1)
+    p = tmp_path / "big.mcap"
+    write_mcap(p, scans)
+    result = CliRunner().invoke(main, ["replay", str(p), "--no-return", "nan"])
+    assert result.exit_code == 3, result.output
+    assert "impossible log time" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_an_empty_payload_is_a_message_that_does_not_decode(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    ser = LaserScanSerializer("cdr")
+    p = tmp_path / "empty.mcap"
+    good = profile_scan(np.full(36, 3.0), time_ns=T0 + 1)
+    with p.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/LaserScan", "ros2msg", ser.msgdef.encode())
+        cid = w.register_channel("/scan", "cdr", sid)
+        w.add_message(cid, log_time=T0, data=b"", publish_time=T0)
+        w.add_message(cid, log_time=T0 + 1, data=ser(good), publish_time=T0 + 1)
+        w.finish()  # type: ignore[no-untyped-call]
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
+    assert outcome.frames == 1
+    assert any("do not decode" in k for k in outcome.problems)
+
+
+def test_a_rosbags_hash_mismatch_with_a_long_hash_is_one_short_line(tmp_path: Path) -> None:
+    """rosbags quotes the bag's type_description_hash in its "hash mismatch" error: a hash of
+    5,000 digits in metadata.yaml made a 5,224-character message (the YAML fuzz test allows 600)."""
+    from pcavoid.errors import LogError
+    from pcavoid.io.rosbags_log import REASON_LIMIT
+    from pcavoid.io.writers import write_ros2_bag
+
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, list(corridor_run(4, seed=1)))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text(encoding="utf-8")
+    assert "type_description_hash: \n" in text
+    meta.write_text(text.replace("type_description_hash: \n", f"type_description_hash: {'9' * 5000}\n"))
+    with pytest.raises(LogError) as caught:
+        open_log(bag)
+    message = str(caught.value)
+    assert message.startswith(f"{bag}: Message type 'sensor_msgs/msg/LaserScan' hash mismatch RIHS01_")
+    assert message.endswith("99...") and "\n" not in message
+    assert len(message) == len(f"{bag}: ") + REASON_LIMIT

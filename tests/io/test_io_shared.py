@@ -18,8 +18,7 @@ from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.names import normalize_frame_id, normalize_msgtype
 from pcavoid.io.ros1_salvage import Ros1SalvageReader
 from pcavoid.text import one_line
-
-from .conftest import REPO
+from tests.conftest import REPO
 
 PAYLOAD = bytes(range(256)) * 40  # 10,240 bytes
 PACKED = {
@@ -153,3 +152,20 @@ def test_frame_ids_are_normalized_in_one_place() -> None:
         if p.name != "names.py" and 'lstrip("/")' in p.read_text(encoding="utf-8")
     )
     assert stray == []
+
+
+def test_decompression_never_exceeds_the_declared_size() -> None:
+    import bz2
+
+    import lz4.frame
+    import zstandard
+
+    payload = bytes(10_000_000)
+    for kind, packed in (
+        ("zstd", zstandard.ZstdCompressor().compress(payload)),
+        ("lz4", lz4.frame.compress(payload)),
+        ("bz2", bz2.compress(payload)),
+    ):
+        with pytest.raises(ValueError, match="bytes"):
+            decompress(kind, packed, 4096)
+        assert len(decompress(kind, packed, len(payload))) == len(payload)

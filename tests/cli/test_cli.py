@@ -15,10 +15,9 @@ from pcavoid_cli.main import EXIT_CODES, main
 from pcavoid.decision_table import COLUMNS
 from pcavoid.io.writers import write_mcap
 from pcavoid.synth import corridor_run, paper_profile, profile_scan
+from tests.conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
 
-from .conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
-
-GOLDEN = Path(__file__).parent / "golden" / "corridor_decisions.csv"
+GOLDEN = Path(__file__).parents[1] / "golden" / "corridor_decisions.csv"
 GOLDEN_ARGS = [
     "--kernel",
     "greedy",
@@ -56,7 +55,7 @@ def test_help_lists_commands_and_exit_codes() -> None:
 
 
 def test_the_readme_and_bad_inputs_doc_give_the_exit_codes_of_help() -> None:
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     readme = (repo / "README.md").read_text()
     table = readme[readme.index("### Exit codes") :]
     table = table[: table.index("\n\n", table.index("| code |"))]
@@ -272,7 +271,7 @@ def test_output_files_get_the_usual_mode(tmp_path: Path) -> None:
 
 
 def test_every_command_has_help_and_is_in_the_readme() -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     assert set(main.commands) == {"info", "replay", "figures", "report", "sweep"}
     for name in main.commands:
         code, out, _ = run(name, "--help")
@@ -300,7 +299,7 @@ def test_every_command_has_help_and_is_in_the_readme() -> None:
     ],
 )
 def test_the_readme_shows_what_the_commands_print(args: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     monkeypatch.chdir(repo)
     readme = (repo / "README.md").read_text()
     _, out, _ = run(*args)
@@ -310,7 +309,7 @@ def test_the_readme_shows_what_the_commands_print(args: list[str], monkeypatch: 
 
 
 def test_the_readme_shows_what_sweep_prints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     monkeypatch.chdir(repo)
     readme = (repo / "README.md").read_text()
     kernels = ["greedy", "gaussian", "rational", "triangular", "box:radius=2"]

@@ -1,0 +1,1 @@
+"""The command line as users run it: commands, exit codes, outputs, packaging, the import contract."""

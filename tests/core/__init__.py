@@ -1,0 +1,1 @@
+"""The pure numpy core: sectors, P, kernels, Q, decisions, records, metrics."""

@@ -1,0 +1,1 @@
+"""Fuzzing, and the independent implementation on real logs."""

@@ -1,0 +1,1 @@
+"""The readers: formats, decoders, framing, mounts, hostile files."""

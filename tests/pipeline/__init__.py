@@ -1,0 +1,1 @@
+"""The records of a run and the one pipeline from a log to batches."""

@@ -1,0 +1,1 @@
+"""Sweeps: metrics over logs, grid files, the sweep folder."""
