@@ -9,7 +9,14 @@ import pytest
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import LogError, TopicError
-from pcavoid.io.laserscan import decode_cdr_fast, is_standard, make_decoder, make_slow_decoder
+from pcavoid.io.laserscan import (
+    ROS1_LASERSCAN_MSGDEF,
+    ROS2_LASERSCAN_MSGDEF,
+    decode_cdr_fast,
+    is_standard,
+    make_decoder,
+    make_slow_decoder,
+)
 from pcavoid.io.scans import iter_scans, select_topics
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
@@ -107,6 +114,27 @@ def test_fast_path_only_for_the_standard_definition() -> None:
     custom = ser.msgdef.replace("float32[] intensities", "float32[] intensities\nuint8 extra")
     assert not is_standard(custom, "cdr")
     assert not is_standard("", "ros1", "0" * 32)
+
+
+def test_the_written_out_standard_definitions_are_rosbags_own() -> None:
+    """laserscan.py spells out the standard definitions (loading rosbags' stores takes 0.1 s):
+    they are the text rosbags generates, and they parse to the fields rosbags' types have."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    for store, text, version in (
+        (Stores.ROS2_HUMBLE, ROS2_LASERSCAN_MSGDEF, 2),
+        (Stores.ROS1_NOETIC, ROS1_LASERSCAN_MSGDEF, 1),
+    ):
+        generated, _ = get_typestore(store).generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=version)
+        assert generated == text, store
+        assert "sensor_msgs/msg/LaserScan" in get_types_from_msg(text, "sensor_msgs/msg/LaserScan")
+    assert LaserScanSerializer("cdr").msgdef == ROS2_LASERSCAN_MSGDEF
+    assert LaserScanSerializer("ros1").msgdef == ROS1_LASERSCAN_MSGDEF
+    # a definition that differs only in comments and spacing is still the standard one (parsed)
+    spaced = ROS2_LASERSCAN_MSGDEF.replace("float32 angle_min", "float32  angle_min # rad")
+    commented = "# a LaserScan\n" + spaced
+    assert is_standard(commented, "cdr")
+    assert is_standard(ROS1_LASERSCAN_MSGDEF, "ros1")
 
 
 def _fast_and_slow_agree(path: Path, topic: str) -> int:

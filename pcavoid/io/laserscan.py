@@ -118,17 +118,31 @@ def _typestore(msgdef: str, msgtype: str, ros1: bool) -> Any:
     return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
 
 
+_SEPARATOR = "=" * 80
+_LASERSCAN_BODY = (
+    "std_msgs/Header header\nfloat32 angle_min\nfloat32 angle_max\nfloat32 angle_increment\n"
+    "float32 time_increment\nfloat32 scan_time\nfloat32 range_min\nfloat32 range_max\n"
+    "float32[] ranges\nfloat32[] intensities\n"
+)
+#: The standard LaserScan definition as rosbags generates it (``generate_msgdef``) from its
+#: ROS 2 Humble store, which is what rosbags and pcavoid write: written out here, because
+#: loading that store takes about 0.1 s (a test checks it is rosbags' text, character for character).
+ROS2_LASERSCAN_MSGDEF: Final = (
+    f"{_LASERSCAN_BODY}{_SEPARATOR}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\n"
+    f"string frame_id\n{_SEPARATOR}\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+#: The same from rosbags' ROS 1 Noetic store.
+ROS1_LASERSCAN_MSGDEF: Final = (
+    f"{_LASERSCAN_BODY}{_SEPARATOR}\nMSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"
+)
+
+
 def _standard_fields(ros1: bool) -> object:
     return _parsed_fields(_standard_msgdef(ros1), ros1)
 
 
-@lru_cache(maxsize=2)
 def _standard_msgdef(ros1: bool) -> str:
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    text, _ = store.generate_msgdef("sensor_msgs/msg/LaserScan", ros_version=1 if ros1 else 2)
-    return str(text)
+    return ROS1_LASERSCAN_MSGDEF if ros1 else ROS2_LASERSCAN_MSGDEF
 
 
 @lru_cache(maxsize=64)
@@ -146,6 +160,8 @@ def is_standard(msgdef: str, encoding: str, digest: str = "") -> bool:
         return digest == ROS1_LASERSCAN_MD5
     if not msgdef.strip():
         return True  # no definition in the log: the standard type is all anyone can assume
+    if msgdef == _standard_msgdef(ros1):
+        return True  # the standard text itself (as rosbags and pcavoid write it): nothing to parse
     try:
         return _parsed_fields(msgdef, ros1) == _standard_fields(ros1)
     except Exception:  # an unparsable definition goes to the slow path, which reports it
