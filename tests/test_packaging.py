@@ -74,7 +74,7 @@ def test_the_wheel_ships_no_tests_or_samples(wheel: zipfile.ZipFile) -> None:
 def test_the_console_script_is_declared(wheel: zipfile.ZipFile) -> None:
     (entry,) = [n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt")]
     text = wheel.read(entry).decode()
-    assert "pcavoid = pcavoid_cli.main:main" in text
+    assert "pcavoid = pcavoid_cli.launch:main" in text
 
 
 def test_the_installed_package_is_the_source_tree() -> None:
