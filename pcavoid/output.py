@@ -8,7 +8,6 @@ import errno
 import fnmatch
 import io
 import itertools
-import json
 import math
 import os
 import shutil
@@ -177,6 +176,8 @@ def _read_earlier(path: Path, marker: str) -> _Earlier:
         raise _named(err, path) from err
     if marker not in names:
         return _Earlier(True, names, None, frozenset(), None)
+    import json  # json is imported where it is used: a CSV replay needs none (start-up)
+
     mpath = path / marker
     try:
         manifest = json.loads(mpath.read_text(encoding="utf-8"))
@@ -336,6 +337,8 @@ def _output_error(err: OSError, tmp: Path, path: Path) -> OSError:
 
 
 def _write_json(path: Path, data: dict[str, object]) -> None:
+    import json
+
     with path.open("w", encoding="utf-8") as f:
         f.write(json.dumps(data, indent=1) + "\n")
 
@@ -492,6 +495,8 @@ class DecisionWriter:
         self.rows += len(b) * len(pre)
 
     def _write_jsonl(self, result: BatchResult) -> None:
+        import json
+
         b = result.batch
         lines = []
         heading = np.degrees(result.heading)

@@ -8,7 +8,6 @@ schema states no range limits: ``range_max`` is 100 m (pass ``--horizon``), ``ra
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from typing import Any, Final
@@ -52,6 +51,8 @@ def _fields(
 
 
 def json_decoder() -> Callable[[bytes | memoryview], Fields]:
+    import json  # here: only JSON-encoded foxglove scans need it (start-up)
+
     def decode(data: bytes | memoryview) -> Fields:
         try:
             msg = json.loads(bytes(data))

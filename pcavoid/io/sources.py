@@ -6,7 +6,6 @@ step (:mod:`pcavoid.io.laserscan`). Every reader streams: memory does not grow w
 
 from __future__ import annotations
 
-import logging
 import re
 from collections import Counter
 from collections.abc import Callable, Collection, Iterator
@@ -20,9 +19,6 @@ from numpy.typing import NDArray
 
 from pcavoid.errors import LogError
 from pcavoid.io.limits import MAX_CHUNK_BYTES
-
-log = logging.getLogger(__name__)
-log.addHandler(logging.NullHandler())
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 ROS1_MAGIC: Final = b"#ROSBAG V2.0\n"
