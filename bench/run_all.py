@@ -10,7 +10,21 @@ several times interleaved, and prints medians and ratios:
    deserializes each message;
 3. a sweep of 100 configurations against a sweep of one;
 4. peak RSS of replay on a log ten times longer;
-5. start-up: what ``pcavoid --help`` and ``pcavoid info`` import, and how long they take.
+5. start-up: what ``pcavoid --help`` and ``pcavoid info`` import, and how long they take;
+6. whole processes, as a user runs them (``--whole`` runs only this part): the installed
+   ``pcavoid`` console script, wall clock, start-up included:
+
+   a. start-up: ``pcavoid replay`` on a 10-frame log (``sample_logs/paper_profile.mcap``),
+      beside what ``python -c pass`` and ``python -c "import numpy"`` cost on the machine;
+   b. ``pcavoid replay LOG -o out.csv`` (two kernels) against a ``python -c`` process that opens
+      LOG with the ``mcap`` library and iterates its messages;
+   c. ``pcavoid sweep`` of 100 configurations (gaussian, 5 alphas x 5 betas x 4 widths) against
+      one, on the 20,000-frame log.
+
+   The environment is the caller's without the BLAS/OpenMP thread variables (what a user who
+   set none gets: the console script then picks one thread, see ``pcavoid_cli/launch.py``).
+   The installed package's bytecode is compiled first, as ``pip install`` does (an editable
+   install under ``PYTHONDONTWRITEBYTECODE`` would otherwise compile every module every run).
 
 Not a unit test: run it by hand (it takes a few minutes, most of it making the logs once).
 """
@@ -18,13 +32,16 @@ Not a unit test: run it by hand (it takes a few minutes, most of it making the l
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -104,17 +121,140 @@ def startup() -> list[str]:
     return lines
 
 
+SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
+#: The variables pcavoid_cli.launch looks at (not imported: the harness must not pick a copy).
+THREAD_VARIABLES = (
+    "OPENBLAS_NUM_THREADS",
+    "GOTO_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
+BARE_MCAP = (
+    "import sys\n"
+    "from mcap.reader import make_reader\n"
+    "with open(sys.argv[1], 'rb') as f:\n"
+    "    n = sum(1 for _ in make_reader(f).iter_messages())\n"
+    "print(n)\n"
+)
+SWEEP_100 = ["--alpha", "0.5,1,1.5,2,3", "--beta", "0,0.5,1,2,3", "--sector-width", "2,3,4,5"]
+SWEEP_1 = ["--alpha", "1", "--beta", "1", "--sector-width", "5"]
+
+
+def console_script() -> str:
+    """The installed ``pcavoid`` command of this interpreter's environment."""
+    beside = Path(sys.executable).with_name("pcavoid")
+    found = str(beside) if beside.is_file() else shutil.which("pcavoid")
+    if not found:
+        raise SystemExit("no installed pcavoid console script: python -m pip install .")
+    return found
+
+
+def user_env() -> dict[str, str]:
+    """The caller's environment without thread variables: what a user who set none runs with."""
+    return {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+
+
+def compile_installed() -> None:
+    """Compile the installed pcavoid's bytecode, as ``pip install`` does (a no-op when current)."""
+    code = "import pcavoid, pcavoid_cli; print(pcavoid.__path__[0]); print(pcavoid_cli.__path__[0])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
+    for folder in out.stdout.split():
+        compileall.compile_dir(folder, quiet=1)
+
+
+def wall(cmd: Sequence[str], env: dict[str, str] | None = None) -> float:
+    """Wall time of one process (its output discarded; its errors shown if it fails)."""
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env or user_env())
+    took = time.perf_counter() - t
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr.decode()[-2000:]}")
+    return took
+
+
+def interleaved_processes(cases: dict[str, Callable[[], float]], repeats: int) -> dict[str, float]:
+    """Median wall time of each case, run in turn ``repeats`` times after one warm-up round."""
+    for fn in cases.values():
+        fn()  # warm up: the page cache, bytecode
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            times[name].append(fn())
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repeats: int) -> None:
+    compile_installed()
+    pcavoid = console_script()
+    py = sys.executable
+    tiny = SAMPLE_LOGS / "paper_profile.mcap"
+    one_thread = {**user_env(), "OPENBLAS_NUM_THREADS": "1"}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "d.csv")
+        n = max(11, 4 * repeats + 1)
+        t = interleaved_processes(
+            {
+                "pass": lambda: wall([py, "-c", "pass"]),
+                "numpy": lambda: wall([py, "-c", "import numpy"]),
+                "numpy1": lambda: wall([py, "-c", "import numpy"], one_thread),
+                "help": lambda: wall([pcavoid, "--help"]),
+                "replay": lambda: wall([pcavoid, "replay", str(tiny), "-o", out]),
+            },
+            n,
+        )
+        print(f"\n6. whole processes: {pcavoid}, wall clock, start-up included")
+        print(f"  a. start-up (median of {n})")
+        print(f"     python -c pass                         {t['pass']:7.3f} s")
+        print(f"     python -c 'import numpy'               {t['numpy']:7.3f} s")
+        print(f"     the same, OPENBLAS_NUM_THREADS=1       {t['numpy1']:7.3f} s")
+        print(f"     pcavoid --help                         {t['help']:7.3f} s")
+        print(f"     pcavoid replay {tiny.name} -o d.csv {t['replay']:7.3f} s  (target <= 0.12 s)")
+
+        t = interleaved_processes(
+            {
+                "bare": lambda: wall([py, "-c", BARE_MCAP, str(log)]),
+                "replay": lambda: wall([pcavoid, "replay", str(log), "-o", out]),
+            },
+            repeats,
+        )
+        print(f"  b. {log.name}: {frames} frames x 720 beams (median of {repeats})")
+        print(row("python -c: mcap iter_messages", t["bare"], frames))
+        print(row("pcavoid replay -o d.csv", t["replay"], frames, t["bare"] / t["replay"]) + "  (>= 0.9)")
+
+        def sweep(grid: list[str]) -> float:
+            folder = Path(tmp) / "sweep"  # a new folder each time, as a first sweep makes it
+            try:
+                return wall([pcavoid, "sweep", str(slog), "-o", str(folder), "--kernel", "gaussian", *grid])
+            finally:
+                shutil.rmtree(folder, ignore_errors=True)
+
+        t = interleaved_processes({"one": lambda: sweep(SWEEP_1), "hundred": lambda: sweep(SWEEP_100)}, 3)
+        print(f"  c. pcavoid sweep, {slog.name}: {sweep_frames} frames (median of 3)")
+        print(f"     1 configuration (--alpha 1 --beta 1 --sector-width 5)  {t['one']:7.3f} s")
+        print(
+            f"     100 configurations (5 alphas x 5 betas x 4 widths)     {t['hundred']:7.3f} s"
+            f"  ratio {t['hundred'] / t['one']:.2f}  (<= 2)"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=50_000)
     ap.add_argument("--sweep-frames", type=int, default=20_000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--whole", action="store_true", help="run only part 6, the whole-process timings")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     cpu = platform.processor() or platform.machine()
     print(f"machine: {cpu}, {os.cpu_count()} cores, Python {sys.version.split()[0]}, {platform.system()}")
 
     log = make_log(args.frames, 720)
+    if args.whole:
+        slog = make_log(args.sweep_frames, 720)
+        whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats)
+        return 0
     t = interleaved(
         {
             "bare": lambda: bare_mcap(log),
@@ -166,6 +306,8 @@ def main() -> int:
     print("\n5. start-up")
     for line in startup():
         print(line)
+
+    whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats)
     return 0
 
 
