@@ -164,8 +164,13 @@ def compile_installed() -> None:
         compileall.compile_dir(folder, quiet=1)
 
 
-def wall(cmd: Sequence[str], env: dict[str, str] | None = None) -> float:
-    """Wall time of one process (its output discarded; its errors shown if it fails)."""
+def wall(cmd: Sequence[str], env: dict[str, str] | None = None, fresh: str | None = None) -> float:
+    """Wall time of one process (its output discarded; its errors shown if it fails).
+
+    ``fresh``: a file removed first (untimed), so that each run writes a new output file.
+    """
+    if fresh:
+        Path(fresh).unlink(missing_ok=True)
     t = time.perf_counter()
     proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env or user_env())
     took = time.perf_counter() - t
@@ -200,7 +205,7 @@ def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repea
                 "numpy": lambda: wall([py, "-c", "import numpy"]),
                 "numpy1": lambda: wall([py, "-c", "import numpy"], one_thread),
                 "help": lambda: wall([pcavoid, "--help"]),
-                "replay": lambda: wall([pcavoid, "replay", str(tiny), "-o", out]),
+                "replay": lambda: wall([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
             },
             n,
         )
@@ -215,7 +220,7 @@ def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repea
         t = interleaved_processes(
             {
                 "bare": lambda: wall([py, "-c", BARE_MCAP, str(log)]),
-                "replay": lambda: wall([pcavoid, "replay", str(log), "-o", out]),
+                "replay": lambda: wall([pcavoid, "replay", str(log), "-o", out], fresh=out),
             },
             repeats,
         )

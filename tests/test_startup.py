@@ -71,6 +71,18 @@ def test_help_and_a_replay_import_only_what_they_need(tmp_path: Path) -> None:
     assert (tmp_path / "d.csv").stat().st_size > 0
 
 
+def test_the_console_script_writes_the_golden_decisions_on_one_thread(tmp_path: Path) -> None:
+    """One BLAS thread (the console script's default) gives the same bytes as the in-process
+    tests, which run on numpy's default thread count."""
+    from .test_cli import GOLDEN, GOLDEN_ARGS
+
+    out = tmp_path / "d.csv"
+    seen = _launch(["replay", str(SAMPLES / "corridor.mcap"), *GOLDEN_ARGS, "-o", str(out)], {})
+    assert seen["code"] in (0, None)
+    assert seen["threads"] == dict.fromkeys(THREAD_VARIABLES, "1")
+    assert out.read_bytes() == GOLDEN.read_bytes()
+
+
 def test_the_console_script_passes_a_users_thread_setting_through() -> None:
     seen = _launch(["--help"], {"OPENBLAS_NUM_THREADS": "2"})
     threads = dict.fromkeys(THREAD_VARIABLES, None) | {"OPENBLAS_NUM_THREADS": "2"}
