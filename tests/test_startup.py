@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -81,6 +82,25 @@ def test_the_console_script_writes_the_golden_decisions_on_one_thread(tmp_path: 
     assert seen["code"] in (0, None)
     assert seen["threads"] == dict.fromkeys(THREAD_VARIABLES, "1")
     assert out.read_bytes() == GOLDEN.read_bytes()
+
+
+def test_the_entry_point_keeps_exit_codes_and_output(tmp_path: Path) -> None:
+    """The launcher freezes the collector at exit (docs/decisions.md): output and exit codes are
+    what the command made, whether it succeeded, failed or was misused."""
+    entry = "import sys\nfrom pcavoid_cli.launch import main\nsys.argv[0] = 'pcavoid'\nmain()\n"
+    out = tmp_path / "d.csv"
+    cases = [
+        (["replay", str(SAMPLES / "paper_profile.mcap"), "-o", str(out)], 0, "wrote 20 rows"),
+        (["replay", str(tmp_path / "missing.mcap")], 1, "missing.mcap"),
+        (["replay", "--no-such-option"], 2, "No such option"),
+    ]
+    for args, code, text in cases:
+        proc = subprocess.run(
+            [sys.executable, "-c", entry, *args], capture_output=True, text=True, cwd=tmp_path
+        )
+        assert proc.returncode == code, (args, proc.stderr)
+        assert text in proc.stdout + proc.stderr, args
+    assert len(out.read_text().splitlines()) == 21  # the header and 20 rows, flushed and closed
 
 
 def test_the_console_script_passes_a_users_thread_setting_through() -> None:

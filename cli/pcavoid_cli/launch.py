@@ -13,6 +13,7 @@ The library (``import pcavoid``) sets nothing: only this entry point does.
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import MutableMapping
 
@@ -40,8 +41,20 @@ def one_thread_defaults(environ: MutableMapping[str, str]) -> bool:
 
 
 def main() -> None:
-    """The console script's entry point."""
+    """The console script's entry point.
+
+    When the command is done (click ends it with ``SystemExit``), every object still alive is
+    moved out of the garbage collector's reach (:func:`gc.freeze`): the interpreter's last
+    collection at exit then does not walk numpy's, click's and pcavoid's objects once more
+    (about 15 ms on the development machine, a tenth of a replay of a small log). Outputs are
+    closed by then (every writer is a context manager) and exit handlers still run; the only
+    difference is that cyclic garbage left at exit is not collected, which Python does not
+    promise anyway.
+    """
     one_thread_defaults(os.environ)
     from pcavoid_cli.main import main as cli
 
-    cli()
+    try:
+        cli()
+    finally:
+        gc.freeze()
