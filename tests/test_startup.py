@@ -13,7 +13,8 @@ from pcavoid_cli.launch import THREAD_VARIABLES, one_thread_defaults
 
 from .conftest import SAMPLES, run_python
 
-#: Modules that neither ``--help`` nor a replay of a plain MCAP of LaserScans needs.
+#: Modules that neither ``--help`` nor a replay of a plain MCAP of LaserScans needs (``--help``
+#: needs neither numpy nor mcap either).
 NOT_AT_START = (
     "matplotlib",
     "rosbags",
@@ -52,7 +53,7 @@ def _launch(args: list[str], env: dict[str, str]) -> dict[str, object]:
         "    main()\n"
         "except SystemExit as e:\n"
         "    code = e.code\n"
-        f"heavy = [m for m in {NOT_AT_START!r} if m in sys.modules]\n"
+        f"heavy = [m for m in {(*NOT_AT_START, 'numpy', 'mcap')!r} if m in sys.modules]\n"
         f"threads = {{k: os.environ.get(k) for k in {THREAD_VARIABLES!r}}}\n"
         "print(json.dumps({'code': code, 'heavy': heavy, 'threads': threads}), file=sys.stderr)\n"
     )
@@ -67,7 +68,7 @@ def test_help_and_a_replay_import_only_what_they_need(tmp_path: Path) -> None:
     for args in (["--help"], ["replay", log, "-o", str(tmp_path / "d.csv")], ["replay", log]):
         seen = _launch(args, {})
         assert seen["code"] in (0, None), args
-        assert seen["heavy"] == [], args
+        assert seen["heavy"] == ([] if args == ["--help"] else ["numpy", "mcap"]), args
         assert seen["threads"] == dict.fromkeys(THREAD_VARIABLES, "1"), args
     assert (tmp_path / "d.csv").stat().st_size > 0
 
