@@ -11,11 +11,12 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import Settings, config_grid, parse_kernel
-from pcavoid.io.mcap_chunks import decompress_chunk
+from pcavoid.io.decompress import decompress
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap
 from pcavoid.replay import replay
-from pcavoid.sweep import SweepOptions, sweep_log
+from pcavoid.spec import RunSpec
+from pcavoid.sweep import SweepPlan, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 
 from .test_readers import _flatten
@@ -47,7 +48,7 @@ def test_two_channels_of_one_topic_keep_time_order(tmp_path: Path) -> None:
         bulk = _flatten(list(r.stream(["/scan"])))
         lib = _flatten(list(r.messages(["/scan"])))
     assert [t for t, _ in bulk["/scan"]] == times == [t for t, _ in lib["/scan"]]
-    outcome = replay(p, config_grid([parse_kernel("greedy")]))
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
     assert outcome.frames == 12 and not outcome.notes  # no "stamp goes backwards"
 
 
@@ -93,7 +94,7 @@ def test_an_empty_payload_is_a_message_that_does_not_decode(tmp_path: Path) -> N
         w.add_message(cid, log_time=T0, data=b"", publish_time=T0)
         w.add_message(cid, log_time=T0 + 1, data=ser(good), publish_time=T0 + 1)
         w.finish()  # type: ignore[no-untyped-call]
-    outcome = replay(p, config_grid([parse_kernel("greedy")]))
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")])))
     assert outcome.frames == 1
     assert any("do not decode" in k for k in outcome.problems)
 
@@ -116,7 +117,7 @@ def test_a_damaged_record_inside_one_chunk_loses_that_chunk_only(tmp_path: Path)
     records = second + 9 + 32 + clen + 8  # the first record inside the chunk
     struct.pack_into("<Q", data, records + 1, 10**9)  # its length now runs past the chunk
     p.write_bytes(bytes(data))
-    outcome = replay(p, config_grid([parse_kernel("greedy")]), Settings())
+    outcome = replay(p, RunSpec(config_grid([parse_kernel("greedy")]), Settings()))
     assert 0 < outcome.frames < 60
     assert any("damaged record inside" in k for k in outcome.problems)
 
@@ -134,8 +135,8 @@ def test_decompression_never_exceeds_the_declared_size() -> None:
         ("bz2", bz2.compress(payload)),
     ):
         with pytest.raises(ValueError, match="bytes"):
-            decompress_chunk(kind, packed, 4096)
-        assert len(decompress_chunk(kind, packed, len(payload))) == len(payload)
+            decompress(kind, packed, 4096)
+        assert len(decompress(kind, packed, len(payload))) == len(payload)
 
 
 def test_relative_times_work_without_mcap_statistics(tmp_path: Path) -> None:
@@ -155,7 +156,7 @@ def test_jitter_percentile_of_whole_sector_steps_is_exact(tmp_path: Path) -> Non
         profiles.append(profile_scan(x, time_ns=T0 + k * 100_000_000))
     p = tmp_path / "alt.mcap"
     write_mcap(p, profiles)
-    res = sweep_log(p, config_grid([parse_kernel("greedy")], betas=[0.0]), Settings(), SweepOptions())
+    res = sweep_log(p, SweepPlan(RunSpec(config_grid([parse_kernel("greedy")], betas=[0.0]))))
     assert res.sums is not None
     v = res.sums.values(0)
     assert v["jitter_p95_deg"] == 15.0 and v["jitter_mean_deg"] == pytest.approx(15.0)
@@ -214,3 +215,24 @@ def test_invalid_tf_rotations_and_sensors_facing_down_get_no_mount() -> None:
     msg = type("M", (), {"transforms": [T(Q(float("nan"), 0, 0, 1)), T(Q(0, 0, 0, 0)), T(Q(0, 0, 0, 1))]})()
     out = list(_transforms(msg))
     assert out[0] is None and out[1] is None and out[2] is not None
+
+
+def test_a_rosbags_hash_mismatch_with_a_long_hash_is_one_short_line(tmp_path: Path) -> None:
+    """rosbags quotes the bag's type_description_hash in its "hash mismatch" error: a hash of
+    5,000 digits in metadata.yaml made a 5,224-character message (the YAML fuzz test allows 600)."""
+    from pcavoid.errors import LogError
+    from pcavoid.io.rosbags_log import REASON_LIMIT
+    from pcavoid.io.writers import write_ros2_bag
+
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, list(corridor_run(4, seed=1)))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text(encoding="utf-8")
+    assert "type_description_hash: \n" in text
+    meta.write_text(text.replace("type_description_hash: \n", f"type_description_hash: {'9' * 5000}\n"))
+    with pytest.raises(LogError) as caught:
+        open_log(bag)
+    message = str(caught.value)
+    assert message.startswith(f"{bag}: Message type 'sensor_msgs/msg/LaserScan' hash mismatch RIHS01_")
+    assert message.endswith("99...") and "\n" not in message
+    assert len(message) == len(f"{bag}: ") + REASON_LIMIT
