@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -166,6 +165,8 @@ class DecisionWriter:
         self.rows += len(b) * len(pre)
 
     def _write_jsonl(self, result: BatchResult) -> None:
+        import json  # here: a CSV table needs no json (start-up)
+
         b = result.batch
         lines = []
         heading = np.degrees(result.heading)

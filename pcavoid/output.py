@@ -6,7 +6,6 @@ import contextlib
 import errno
 import fnmatch
 import io
-import json
 import os
 import shutil
 import tempfile
@@ -140,6 +139,8 @@ def _read_earlier(path: Path, marker: str) -> _Earlier:
         raise _named(err, path) from err
     if marker not in names:
         return _Earlier(True, names, None, frozenset(), None)
+    import json
+
     mpath = path / marker
     try:
         manifest = json.loads(mpath.read_text(encoding="utf-8"))
@@ -299,6 +300,8 @@ def _output_error(err: OSError, tmp: Path, path: Path) -> OSError:
 
 
 def _write_json(path: Path, data: dict[str, object]) -> None:
+    import json  # json is imported where it is used: a CSV replay needs none (start-up)
+
     with path.open("w", encoding="utf-8") as f:
         f.write(json.dumps(data, indent=1) + "\n")
 
