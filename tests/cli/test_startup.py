@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from pcavoid_cli.launch import THREAD_VARIABLES, one_thread_defaults
 
-from .conftest import SAMPLES, run_python
+from tests.conftest import SAMPLES, run_python
 
 #: Modules that neither ``--help`` nor a replay of a plain MCAP of LaserScans needs (``--help``
 #: needs neither numpy nor mcap either).
