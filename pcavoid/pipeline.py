@@ -15,7 +15,7 @@ here, once.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Generator, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,6 +109,7 @@ def open_frames(
     *,
     batch_frames: int = BATCH_FRAMES,
     every_scan_topic: bool = False,
+    on_select: Callable[[list[str]], None] | None = None,
 ) -> Iterator[Frames]:
     """Open the log at ``path`` and frame the topics ``source`` selects, in its window.
 
@@ -122,11 +123,13 @@ def open_frames(
     with open_log(path) as reader:
         if every_scan_topic:
             ring, chosen = False, scan_topics(reader)
-            lo = hi = None
         else:
             ring, chosen = select_sources(reader, source.topics)
-            lo, hi = resolve_window(reader, source.start, source.end)
         names = [t.name for t in chosen]
+        streams = [ring_label(names)] if ring else names
+        if on_select is not None:
+            on_select(streams)
+        lo, hi = (None, None) if every_scan_topic else resolve_window(reader, source.start, source.end)
         tf = log_mounts(reader, source)
         mounts = {**tf, **source.mounts}
         framer: Batcher | SonarFramer
@@ -146,7 +149,7 @@ def open_frames(
         stream: Iterator[Batch] = framer.run(reader.stream(names, lo, hi))
         batches = prefetch(stream)
         try:
-            yield Frames(reader, chosen, [ring_label(names)] if ring else names, mounts, tf, ring, batches)
+            yield Frames(reader, chosen, streams, mounts, tf, ring, batches)
         finally:
             batches.close()
 

@@ -80,6 +80,9 @@ class GridOptions:
         A grid of more than ``max_configs`` configurations is refused before any is made
         (``where``, the grid file, is named in the message).
         """
+        for name in ("kernels", "alpha", "beta", "sector_width"):
+            if getattr(self, name) == ():
+                raise ConfigError(f"{name}: the list is empty (None for the default)")
         kernels = self.kernels if self.kernels is not None else tuple(map(parse_kernel, DEFAULT_KERNELS))
         kernels = tuple(dict.fromkeys(kernels))
         alpha, beta = self.alpha or (1.0,), self.beta or (1.0,)

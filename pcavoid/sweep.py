@@ -113,8 +113,8 @@ class SweepPlan:
         where: Path | None = None,
     ) -> SweepPlan:
         """A plan from merged grid options (the command line over a grid file named ``where``)."""
-        if grid.topic is not None and not source.topics:
-            source = source.with_topics([grid.topic])
+        topics = [t for t in source.topics if t]  # an empty --topic is none, as in a grid file
+        source = source.with_topics(topics or ([grid.topic] if grid.topic else []))
         options = MetricOptions(
             robot_width=0.5 if grid.robot_width is None else grid.robot_width,
             seed=0 if grid.seed is None else grid.seed,
@@ -131,10 +131,15 @@ def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
     result = LogResult(str(path))
     try:
         evaluator = Evaluator(plan.run.configs, plan.run.settings)
-        with open_frames(path, plan.source, batch_frames=evaluator.batch_frames()) as frames:
-            if len(frames.streams) > 1:
+
+        def chosen(streams: Sequence[str]) -> None:  # named in the result even if the log then fails
+            if len(streams) > 1:
                 raise LogError(f"{path}: a sweep reads one scan topic per log; pass --topic")
-            result.topic = frames.streams[0] if frames.streams else ""
+            result.topic = streams[0] if streams else ""
+
+        with open_frames(
+            path, plan.source, batch_frames=evaluator.batch_frames(), on_select=chosen
+        ) as frames:
             measure = MetricAccumulator(evaluator, plan.options)
             for batch in frames:
                 measure.add(batch)

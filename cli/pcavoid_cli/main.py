@@ -405,7 +405,7 @@ def sweep(
     from pcavoid.sweep import SweepPlan, find_logs, run_sweep
     from pcavoid.sweep_folder import write_sweep
 
-    given = dataclasses.replace(grid, robot_width=robot_width, seed=seed, rank_by=rank_by)
+    given = dataclasses.replace(grid, robot_width=robot_width, seed=seed, rank_by=rank_by or None)
     if grid_file is not None:
         from pcavoid.grid import load_grid
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from pathlib import Path
 
 import pytest
@@ -101,9 +102,37 @@ def test_open_frames_frames_a_scan_log_and_a_ring() -> None:
     assert 0 < windowed < counted
 
 
-def test_stopping_early_closes_the_log() -> None:
+def _read_ahead_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name == "pcavoid-prefetch"]
+
+
+def test_stopping_early_stops_the_read_ahead() -> None:
     with open_frames(SAMPLES / "corridor.mcap", batch_frames=10) as frames:
         first = next(iter(frames))
-    assert len(first) == 10
-    with open_frames(SAMPLES / "corridor.mcap", batch_frames=10) as frames:  # opens again
-        assert sum(len(b) for b in frames) == 200
+        assert _read_ahead_threads()  # reading ahead of the consumer
+    assert len(first) == 10 and not _read_ahead_threads()
+
+    def fail_after_one() -> None:
+        with open_frames(SAMPLES / "corridor_ros1.bag", batch_frames=10) as frames:
+            next(iter(frames))
+            raise RuntimeError("a consumer that fails")
+
+    with pytest.raises(RuntimeError):
+        fail_after_one()
+    assert not _read_ahead_threads()
+
+
+def test_the_topics_are_named_before_the_window_fails() -> None:
+    named: list[list[str]] = []
+    with (
+        pytest.raises(ConfigError, match="ends before it starts"),
+        open_frames(SAMPLES / "corridor.mcap", Source(start="+2", end="+1"), on_select=named.append),
+    ):
+        pass
+    assert named == [["/scan"]]
+
+
+def test_empty_grid_lists_are_refused() -> None:
+    for name in ("kernels", "alpha", "beta", "sector_width"):
+        with pytest.raises(ConfigError, match=f"{name}: the list is empty"):
+            GridOptions(**{name: ()}).run()  # type: ignore[arg-type]

@@ -17,7 +17,7 @@ from pcavoid.core.metrics import MetricOptions, corridor_clearance, ranking, spi
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.spec import RunSpec
+from pcavoid.spec import RunSpec, Source
 from pcavoid.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 from tests.conftest import SAMPLES
@@ -221,3 +221,23 @@ def test_ranking_puts_the_best_first_and_nan_last(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cannot rank by 'speed'"):
         ranking(total, "speed")
     assert not math.isnan(values[0])
+
+
+def test_empty_option_texts_are_not_given(tmp_path: Path) -> None:
+    """`--topic ""` and `--rank-by ""` mean "not given", as before the options became records:
+    the log's only topic, and the grid file's metric."""
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("rank_by: spike_rate\n")
+    log = str(SAMPLES / "corridor.mcap")
+    args = ["sweep", log, "--grid", str(grid), "--topic", "", "--rank-by", "", "-o", str(tmp_path / "o")]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "ranked by spike_rate" in result.stdout
+
+
+def test_a_failed_log_is_listed_with_its_topic(tmp_path: Path) -> None:
+    """A log that fails after its topic is chosen (here: its window) still names the topic."""
+    plan = SweepPlan(RunSpec(config_grid([parse_kernel("greedy")])), Source(start="+2", end="+1"))
+    result = sweep_log(SAMPLES / "corridor.mcap", plan)
+    assert result.error is not None and "ends before it starts" in result.error
+    assert result.topic == "/scan"
