@@ -678,11 +678,13 @@ class SpikeInjection:
             rise = raised - p[:, rows, at]  # (A, F)
             sectors, inverse = np.unique(at, return_inverse=True)
             kernel_rows = work.kernels.smooth(np.eye(p.shape[-1])[sectors], normalize=False)  # (K, U, n)
-            spiked = q + rise[None, :, :, None] * kernel_rows[:, None, inverse, :]
-            top = spiked.max(axis=-1)
+            spiked = rise[None, :, :, None] * kernel_rows[:, None, inverse, :]
+            spiked += q  # (the sum of q + rise * row, in place)
             at_q = spiked[:, :, rows, at]
             spiked[:, :, rows, at] = -np.inf
-            lead = at_q - spiked.max(axis=-1)
+            others = spiked.max(axis=-1)
+            top = np.maximum(at_q, others)  # the max with at_q: max is exact, and NaN stays NaN
+            lead = at_q - others
         band = SPIKE_BAND * top
         jumps: NDArray[np.bool_] = lead > band
         unsure = ~(jumps | (lead < -band))
