@@ -71,10 +71,13 @@ def clearance(
     # (One power per pair, though a grid repeats exponents: numpy's power takes faster paths
     # for some exponents, such as sqrt for 0.5, depending on the shapes of the call, and the
     # last bit of P, hence a decision at a tie, would depend on the grid.)
+    # (The products and the zeroing in place: each element is the same, with fewer arrays.)
     with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
-        weight = np.power(rel, a) * np.power(cos, b)
-    if not (rel > 0).all():  # (when every sector has clearance there is nothing to clear)
-        weight = np.where(rel > 0, weight, 0.0)
+        weight: FloatArray = np.power(rel, a)
+        np.multiply(weight, np.power(cos, b), out=weight)
+    blocked = ~(rel > 0)
+    if blocked.any():  # (when every sector has clearance there is nothing to clear)
+        np.copyto(weight, 0.0, where=blocked)
     total = weight.sum(axis=-1, keepdims=True)
     if (total > 0).all():
         p: FloatArray = np.divide(weight, total, out=weight)
