@@ -18,9 +18,9 @@ from pcavoid.core.metrics import (
     MetricOptions,
     MetricSums,
     ranking,
-    spike_sectors,
 )
 from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
+from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.io.writers import write_mcap
 from pcavoid.spec import RunSpec
@@ -274,7 +274,7 @@ def _rays(rng: np.random.Generator, frames: int, beams: int, span_deg: float) ->
 
 @pytest.mark.parametrize("seed", range(16))
 def test_the_corridor_search_is_the_brute_force_bit_for_bit(seed: int) -> None:
-    from pcavoid.core.metrics import Corridors, corridor_clearance
+    from pcavoid.core.corridors import Corridors, corridor_clearance
 
     rng = np.random.default_rng(seed)
     bearings, d, obstacle = _rays(rng, 40, int(rng.integers(2, 400)), float(rng.choice([90, 270, 360])))
@@ -298,7 +298,7 @@ def test_the_corridor_search_is_the_brute_force_bit_for_bit(seed: int) -> None:
 
 @pytest.mark.parametrize("far_m", [0.2, 0.6, 1.01, 3.0])
 def test_the_corridor_search_keeps_points_on_the_corridor_edges(far_m: float) -> None:
-    from pcavoid.core.metrics import Corridors
+    from pcavoid.core.corridors import Corridors
 
     # points half a width to the side of each heading (just inside and just outside), at the
     # far distance, just below it and well beyond it; around the whole circle
@@ -340,7 +340,7 @@ def _spikes_in_full(ev: Evaluator, batch: ScanBatch, seed: int) -> tuple[np.ndar
 
 @pytest.mark.parametrize("seed", range(6))
 def test_the_spike_shortcut_decides_as_the_full_evaluation(seed: int) -> None:
-    from pcavoid.core.metrics import SpikeInjection
+    from pcavoid.core.spikes import SpikeInjection
 
     rng = np.random.default_rng(seed)
     frames, n = 40, 36
@@ -365,7 +365,7 @@ def test_the_spike_shortcut_decides_as_the_full_evaluation(seed: int) -> None:
 
 
 def test_the_spike_shortcut_alone_decides_clear_calls() -> None:
-    from pcavoid.core.metrics import SpikeInjection
+    from pcavoid.core.spikes import SpikeInjection
 
     rng = np.random.default_rng(9)
     profiles = rng.uniform(0.5, 11.0, (50, 36))  # no two sectors alike, none at range_max
@@ -381,7 +381,7 @@ def test_the_spike_shortcut_alone_decides_clear_calls() -> None:
 
 
 def test_the_best_corridor_is_found_from_the_chosen_ones_first() -> None:
-    from pcavoid.core.metrics import Corridors, _chosen_and_best
+    from pcavoid.core.corridors import Corridors, chosen_and_best
 
     rng = np.random.default_rng(4)
     bearings, d, obstacle = _rays(rng, 60, 300, 360)
@@ -391,7 +391,7 @@ def test_the_best_corridor_is_found_from_the_chosen_ones_first() -> None:
     full = corridors.clearance(headings)
     sectors = rng.integers(0, headings.size, (5, 60))
     sectors[:, 1::3] = 7  # some frames agree on a sector
-    chosen, best = _chosen_and_best(corridors, headings, sectors)
+    chosen, best = chosen_and_best(corridors, headings, sectors)
     assert np.array_equal(chosen, full[np.arange(60), sectors])
     assert np.array_equal(best, full.max(axis=1))
     assert (best[::3] == 12.0).all() and (best < 12.0).any()

@@ -13,7 +13,9 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.core.metrics import MetricOptions, corridor_clearance, ranking, spike_sectors
+from pcavoid.core.corridors import corridor_clearance
+from pcavoid.core.metrics import MetricOptions, ranking
+from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap, write_ros1_bag
