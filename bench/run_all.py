@@ -48,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_memory import peak_rss_kb
 from bench_replay import OUT, bare_mcap, make_log, pcavoid_replay
+from pcavoid_cli.launch import THREAD_VARIABLES
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.io.sources import open_log
@@ -123,15 +124,6 @@ def startup() -> list[str]:
 
 
 SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
-#: The variables pcavoid_cli.launch looks at (not imported: the harness must not pick a copy).
-THREAD_VARIABLES = (
-    "OPENBLAS_NUM_THREADS",
-    "GOTO_NUM_THREADS",
-    "OMP_NUM_THREADS",
-    "MKL_NUM_THREADS",
-    "BLIS_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS",
-)
 BARE_MCAP = (
     "import sys\n"
     "from mcap.reader import make_reader\n"

@@ -94,8 +94,7 @@ class SweepPlan:
     jobs: int = 1
 
     def __post_init__(self) -> None:
-        if self.rank_by not in METRICS:
-            raise ConfigError(f"--rank-by {self.rank_by!r} is not a metric; metrics: {', '.join(METRICS)}")
+        _check_metric(self.rank_by)
         if len(self.source.topics) > 1:
             raise ConfigError("a sweep reads one scan topic per log: give --topic once")
         if self.jobs < 1:
@@ -115,14 +114,16 @@ class SweepPlan:
         """A plan from merged grid options (the command line over a grid file named ``where``)."""
         topics = [t for t in source.topics if t]  # an empty --topic is none, as in a grid file
         source = source.with_topics(topics or ([grid.topic] if grid.topic else []))
-        options = MetricOptions(
-            robot_width=0.5 if grid.robot_width is None else grid.robot_width,
-            seed=0 if grid.seed is None else grid.seed,
-        )
-        rank_by = grid.rank_by or DEFAULT_RANK
-        if rank_by not in METRICS:  # before the grid is made: a typo costs nothing
-            raise ConfigError(f"--rank-by {rank_by!r} is not a metric; metrics: {', '.join(METRICS)}")
+        given = {"robot_width": grid.robot_width, "seed": grid.seed}
+        options = MetricOptions(**{k: v for k, v in given.items() if v is not None})  # type: ignore[arg-type]
+        rank_by = _check_metric(grid.rank_by or DEFAULT_RANK)  # before the grid is made: a typo costs nothing
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
+
+
+def _check_metric(name: str) -> str:
+    if name not in METRICS:
+        raise ConfigError(f"--rank-by {name!r} is not a metric; metrics: {', '.join(METRICS)}")
+    return name
 
 
 def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
