@@ -57,6 +57,7 @@ def decide(
     safety_distance: float = 0.0,
     *,
     with_margin: bool = True,
+    preference: IntArray | None = None,
 ) -> Decisions:
     """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
 
@@ -73,6 +74,8 @@ def decide(
         safety_distance: a chosen sector whose R is below this is ``blocked``, metres. A chosen
             sector with ``R = 0`` (blocked or unknown, picked because its neighbours are clear)
             is always ``blocked``: the avoider would drive into it.
+        preference: per-row tie ranks broadcastable to ``q`` (0 = preferred), instead of
+            :func:`tie_rank` of ``centers`` (the closed loop prefers the sector nearest the goal).
     """
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
@@ -84,11 +87,15 @@ def decide(
     # Of the tied sectors, the best under the tie rule: the largest of (n - rank), the first max
     # (uint16 while it fits: less memory to scan).
     pref_type = np.uint16 if n < 2**16 else np.intp
-    preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
+    if preference is None:
+        prefer = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
+    else:
+        prefer = np.broadcast_to((n - np.asarray(preference)).astype(pref_type), q.shape)
     sector = np.asarray(first).astype(np.intp)  # a row's only tied sector is its first max
     ties = np.count_nonzero(tied, axis=-1) > 1
     if ties.any():
-        sector[ties] = (tied[ties] * preference).argmax(axis=-1)
+        row_prefer = prefer if prefer.ndim == 1 else prefer[ties]
+        sector[ties] = (tied[ties] * row_prefer).argmax(axis=-1)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
     elif n > 1:

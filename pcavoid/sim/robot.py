@@ -1,0 +1,104 @@
+"""A differential-drive robot and the controller that follows the avoider (ALGORITHM.md s. 7)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pcavoid.errors import ConfigError
+from pcavoid.sim.geometry import BoolArray, FloatArray, Footprint
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Limits and outline: BARN's Jackal by default (0.42 m x 0.33 m, 2 m/s, pi rad/s)."""
+
+    footprint: Footprint = field(default_factory=Footprint)
+    v_max: float = 2.0
+    w_max: float = math.pi
+    a_max: float = 2.0  # m/s^2
+    alpha_max: float = 4.0  # rad/s^2
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "w_max", "a_max", "alpha_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"robot {name} must be positive, got {value}")
+
+
+@dataclass(frozen=True)
+class Controller:
+    """From the chosen heading ``h`` and its sector range ``R_h`` to velocities.
+
+    ``w = clip(k_w h, +-w_max)``; ``v = v_max clip((R_h - d_stop) / d_slow, 0, 1) max(0, cos h)``;
+    a blocked frame stops and turns in place at ``w_max`` towards the side with more clearance.
+    """
+
+    k_w: float = 2.0
+    d_stop: float = 0.3
+    d_slow: float = 2.0
+    period: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (self.k_w > 0 and self.d_stop >= 0 and self.d_slow > 0 and self.period > 0):
+            raise ConfigError(
+                "controller: k_w, d_slow and the period must be positive and d_stop >= 0,"
+                f" got {self.k_w}, {self.d_slow}, {self.period}, {self.d_stop}"
+            )
+
+    def command(
+        self,
+        robot: Robot,
+        heading: FloatArray,
+        r_chosen: FloatArray,
+        blocked: BoolArray,
+        turn_left: BoolArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Commanded ``(v, w)`` per run (R,)."""
+        h = np.where(blocked, 0.0, np.nan_to_num(heading))
+        w = np.clip(self.k_w * h, -robot.w_max, robot.w_max)
+        speed = np.clip((np.nan_to_num(r_chosen) - self.d_stop) / self.d_slow, 0.0, 1.0)
+        v = robot.v_max * speed * np.maximum(0.0, np.cos(h))
+        v = np.where(blocked, 0.0, v)
+        w = np.where(blocked, np.where(turn_left, robot.w_max, -robot.w_max), w)
+        return v, w
+
+
+def limit(
+    robot: Robot, v: FloatArray, w: FloatArray, v_cmd: FloatArray, w_cmd: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """The velocities after one period towards the command, within the acceleration limits."""
+    dv = np.clip(v_cmd - v, -robot.a_max * dt, robot.a_max * dt)
+    dw = np.clip(w_cmd - w, -robot.alpha_max * dt, robot.alpha_max * dt)
+    return (
+        np.clip(v + dv, -robot.v_max, robot.v_max),
+        np.clip(w + dw, -robot.w_max, robot.w_max),
+    )
+
+
+def arc(poses: FloatArray, v: FloatArray, w: FloatArray, t: FloatArray | float) -> FloatArray:
+    """Poses (..., 3) after driving at constant ``v``, ``w`` for ``t`` seconds (exact arcs)."""
+    x, y, th = poses[..., 0], poses[..., 1], poses[..., 2]
+    dth = w * t
+    small = np.abs(dth) < 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(small, t, np.sin(dth) / np.where(small, 1.0, w))
+        m = np.where(small, 0.5 * w * t * t, (1.0 - np.cos(dth)) / np.where(small, 1.0, w))
+    dx = v * (k * np.cos(th) - m * np.sin(th))
+    dy = v * (k * np.sin(th) + m * np.cos(th))
+    out: FloatArray = np.stack([x + dx, y + dy, th + dth], axis=-1)
+    return out
+
+
+def substeps(robot: Robot, v: FloatArray, w: FloatArray, dt: float, resolution: float) -> int:
+    """Checks along one period so that no point of the footprint moves more than
+    ``resolution`` metres between two of them (at least 1)."""
+    reach = np.abs(v) + np.abs(w) * robot.footprint.bounding_radius
+    worst = float(reach.max()) * dt if reach.size else 0.0
+    return max(1, math.ceil(worst / resolution))
+
+
+NDBool = NDArray[np.bool_]
