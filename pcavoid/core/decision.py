@@ -57,7 +57,7 @@ def decide(
     safety_distance: float = 0.0,
     *,
     with_margin: bool = True,
-    preference: IntArray | None = None,
+    tie_key: FloatArray | None = None,
 ) -> Decisions:
     """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
 
@@ -74,8 +74,9 @@ def decide(
         safety_distance: a chosen sector whose R is below this is ``blocked``, metres. A chosen
             sector with ``R = 0`` (blocked or unknown, picked because its neighbours are clear)
             is always ``blocked``: the avoider would drive into it.
-        preference: per-row tie ranks broadcastable to ``q`` (0 = preferred), instead of
-            :func:`tie_rank` of ``centers`` (the closed loop prefers the sector nearest the goal).
+        tie_key: per-row tie preferences broadcastable to ``q`` (the largest wins, then the
+            lower index), instead of :func:`tie_rank` of ``centers`` (the closed loop prefers
+            the sector nearest the goal).
     """
     q = np.asarray(q, dtype=np.float64)
     n = q.shape[-1]
@@ -87,15 +88,14 @@ def decide(
     # Of the tied sectors, the best under the tie rule: the largest of (n - rank), the first max
     # (uint16 while it fits: less memory to scan).
     pref_type = np.uint16 if n < 2**16 else np.intp
-    if preference is None:
-        prefer = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
-    else:
-        prefer = np.broadcast_to((n - np.asarray(preference)).astype(pref_type), q.shape)
     sector = np.asarray(first).astype(np.intp)  # a row's only tied sector is its first max
     ties = np.count_nonzero(tied, axis=-1) > 1
-    if ties.any():
-        row_prefer = prefer if prefer.ndim == 1 else prefer[ties]
-        sector[ties] = (tied[ties] * row_prefer).argmax(axis=-1)
+    if ties.any() and tie_key is None:
+        preference = (n - tie_rank(np.asarray(centers, dtype=np.float64))).astype(pref_type)
+        sector[ties] = (tied[ties] * preference).argmax(axis=-1)
+    elif ties.any():
+        key = np.broadcast_to(np.asarray(tie_key, dtype=np.float64), q.shape)[ties]
+        sector[ties] = np.where(tied[ties], key, -np.inf).argmax(axis=-1)
     if not with_margin:
         margin = np.full(q_max.shape, np.nan)
     elif n > 1:

@@ -52,12 +52,9 @@ def goal_clearance(
     return p
 
 
-def goal_preference(centers: FloatArray, goal: FloatArray) -> IntArray:
-    """Tie ranks (F, n): the sector closest to the goal's bearing first, then the lower index."""
+def goal_tie_key(centers: FloatArray, goal: FloatArray) -> FloatArray:
+    """Tie preferences (F, n) for :func:`~pcavoid.core.decision.decide`: the sector closest to
+    the goal's bearing wins (the largest key), then the lower index."""
     diff = np.asarray(centers, dtype=np.float64)[None, :] - np.asarray(goal, dtype=np.float64)[:, None]
-    off = np.round(np.abs(np.mod(diff + np.pi, 2 * np.pi) - np.pi), 12)
-    index = np.broadcast_to(np.arange(off.shape[1]), off.shape)
-    order = np.lexsort((index, off), axis=-1)
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.broadcast_to(np.arange(off.shape[1]), off.shape), axis=-1)
-    return rank.astype(np.intp)
+    key: FloatArray = -np.round(np.abs(np.mod(diff + np.pi, 2 * np.pi) - np.pi), 12)
+    return key

@@ -99,7 +99,9 @@ def cast_rays(
     increment: float,
     n_beams: int,
     max_range: float,
-) -> tuple[FloatArray, FloatArray]:
+    *,
+    incidence: bool = False,
+) -> tuple[FloatArray, FloatArray | None]:
     """Exact range of every beam of a regular fan from every pose.
 
     Args:
@@ -110,12 +112,13 @@ def cast_rays(
     Returns:
         ``(ranges, cos_incidence)``, both (R, B): the distance to the first obstacle along each
         beam (``inf`` for none within ``max_range``; 0 when the sensor is inside an obstacle)
-        and the cosine of the angle between the beam and the surface normal there (1 for none).
+        and, with ``incidence`` (else None), the cosine of the angle between the beam and the
+        surface normal there (1 for none).
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     n_robots = poses.shape[0]
     ranges = np.full(n_robots * n_beams, np.inf)
-    cosine = np.ones(n_robots * n_beams)
+    cosine = np.ones(n_robots * n_beams) if incidence else None
     full = increment * n_beams >= TWO_PI - 1e-9
     beam: FloatArray = angle_min + increment * np.arange(n_beams, dtype=np.float64)
     if obstacles.radii.size:
@@ -123,23 +126,16 @@ def cast_rays(
     if obstacles.segments.shape[0]:
         _cast_segments(obstacles, poses, angle_min, increment, n_beams, beam, full, ranges, cosine)
     ranges[ranges > max_range] = np.inf
-    return ranges.reshape(n_robots, n_beams), cosine.reshape(n_robots, n_beams)
+    return ranges.reshape(n_robots, n_beams), None if cosine is None else cosine.reshape(n_robots, n_beams)
 
 
-def _keep_nearest(
-    ranges: FloatArray, cosine: FloatArray, flat: IntArray, t: FloatArray, cos_t: FloatArray
-) -> None:
-    """Lower ``ranges[flat]`` to ``t`` where nearer, with the incidence of the nearest hit."""
+def _keep_nearest(ranges: FloatArray, flat: IntArray, t: FloatArray) -> BoolArray:
+    """Lower ``ranges[flat]`` to ``t`` where nearer; True for the hits that are now the nearest."""
     if flat.size == 0:
-        return
-    order = np.lexsort((t, flat))  # per beam, the nearest first
-    flat, t, cos_t = flat[order], t[order], cos_t[order]
-    first = np.ones(flat.size, dtype=bool)
-    first[1:] = flat[1:] != flat[:-1]
-    flat, t, cos_t = flat[first], t[first], cos_t[first]
-    nearer = t < ranges[flat]
-    ranges[flat[nearer]] = t[nearer]
-    cosine[flat[nearer]] = cos_t[nearer]
+        return np.zeros(0, dtype=bool)
+    np.minimum.at(ranges, flat, t)
+    won: BoolArray = ranges[flat] == t
+    return won
 
 
 def _cast_circles(
@@ -151,7 +147,7 @@ def _cast_circles(
     beam: FloatArray,
     full: bool,
     ranges: FloatArray,
-    cosine: FloatArray,
+    cosine: FloatArray | None,
 ) -> None:
     centers, radii = obstacles.centers, obstacles.radii
     rel = centers[None, :, :] - poses[:, None, :2]  # (R, M, 2)
@@ -178,11 +174,13 @@ def _cast_circles(
     disc = b * b - (cx * cx + cy * cy - radii[circle] ** 2)
     hit = (disc >= 0) & (b > 0)
     t = b[hit] - np.sqrt(disc[hit])
-    # the surface normal at the hit is (hit point - centre) / r
-    nx = (t * dx[hit] - cx[hit]) / radii[circle[hit]]
-    ny = (t * dy[hit] - cy[hit]) / radii[circle[hit]]
-    cos_t = np.abs(nx * dx[hit] + ny * dy[hit])
-    _keep_nearest(ranges, cosine, robot[hit] * n_beams + k[hit], t, cos_t)
+    flat = robot[hit] * n_beams + k[hit]
+    won = _keep_nearest(ranges, flat, t)
+    if cosine is not None:  # the surface normal at the hit is (hit point - centre) / r
+        w = np.flatnonzero(hit)[won]
+        nx = (t[won] * dx[w] - cx[w]) / radii[circle[w]]
+        ny = (t[won] * dy[w] - cy[w]) / radii[circle[w]]
+        cosine[flat[won]] = np.abs(nx * dx[w] + ny * dy[w])
 
 
 def _cast_segments(
@@ -194,7 +192,7 @@ def _cast_segments(
     beam: FloatArray,
     full: bool,
     ranges: FloatArray,
-    cosine: FloatArray,
+    cosine: FloatArray | None,
 ) -> None:
     seg = obstacles.segments
     p1 = seg[None, :, 0, :] - poses[:, None, :2]  # (R, S, 2)
@@ -217,9 +215,12 @@ def _cast_segments(
         t = (q1[:, 0] * e[:, 1] - q1[:, 1] * e[:, 0]) / denom  # cross(q1, e) / cross(d, e)
         u = (q1[:, 0] * dy - q1[:, 1] * dx) / denom  # cross(q1, d) / cross(d, e)
     hit = np.isfinite(t) & (t >= 0) & (u >= -1e-12) & (u <= 1 + 1e-12)
-    length = np.hypot(e[:, 0], e[:, 1])
-    cos_t = np.abs(denom) / np.maximum(length, 1e-300)  # |sin(d, e)| = |cos(d, normal)|
-    _keep_nearest(ranges, cosine, robot[hit] * n_beams + k[hit], t[hit], cos_t[hit])
+    flat = robot[hit] * n_beams + k[hit]
+    won = _keep_nearest(ranges, flat, t[hit])
+    if cosine is not None:
+        w = np.flatnonzero(hit)[won]
+        length = np.hypot(e[w, 0], e[w, 1])
+        cosine[flat[won]] = np.abs(denom[w]) / np.maximum(length, 1e-300)  # |cos(d, normal)|
 
 
 def cone_readings(

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from pcavoid.core.decision import decide
 from pcavoid.core.engine import Config, Settings
-from pcavoid.core.goal import goal_clearance, goal_preference
+from pcavoid.core.goal import goal_clearance, goal_tie_key
 from pcavoid.core.records import Batch, ConeBatch, ScanBatch
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import KernelBank, kernel_bank
@@ -230,7 +230,7 @@ def simulate_world(
                 r,
                 settings.safety_distance,
                 with_margin=False,
-                preference=goal_preference(centers, g[rows]),
+                tie_key=goal_tie_key(centers, g[rows]),
             )
             sector[rows] = dec.sector
             heading[rows] = dec.heading

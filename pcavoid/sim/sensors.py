@@ -91,7 +91,7 @@ class Noise:
     def apply(
         self,
         true: FloatArray,
-        cos_incidence: FloatArray,
+        cos_incidence: FloatArray | None,
         keys: NDArray[np.uint64],
         range_min: float,
         range_max: float,
@@ -108,7 +108,7 @@ class Noise:
             gauss = np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * math.pi * u2)
             finite = np.isfinite(v)
             v[finite] = np.maximum(v[finite] + self.sigma * gauss[finite], 0.0)
-        if specular and self.specular > 0:
+        if specular and self.specular > 0 and cos_incidence is not None:
             grazing = cos_incidence < math.cos(math.radians(self.specular_deg))
             lost = grazing & (uniform(keys, STREAM_SPECULAR) < self.specular) & np.isfinite(v)
             v[lost] = range_max
@@ -159,8 +159,8 @@ class Laser:
         self, obstacles: Obstacles, poses: FloatArray, noise: Noise, keys: NDArray[np.uint64]
     ) -> NDArray[np.float32]:
         """The scan (R, beams) from each pose, as a driver writes it."""
-        true, cos = cast_rays(obstacles, poses, self.angle_min, self.increment, self.beams, self.range_max)
-        return noise.apply(true, cos, keys, self.range_min, self.range_max, specular=False)
+        true, _ = cast_rays(obstacles, poses, self.angle_min, self.increment, self.beams, self.range_max)
+        return noise.apply(true, None, keys, self.range_min, self.range_max, specular=False)
 
 
 @dataclass(frozen=True)
