@@ -56,5 +56,6 @@ def goal_tie_key(centers: FloatArray, goal: FloatArray) -> FloatArray:
     """Tie preferences (F, n) for :func:`~pcavoid.core.decision.decide`: the sector closest to
     the goal's bearing wins (the largest key), then the lower index."""
     diff = np.asarray(centers, dtype=np.float64)[None, :] - np.asarray(goal, dtype=np.float64)[:, None]
-    key: FloatArray = -np.round(np.abs(np.mod(diff + np.pi, 2 * np.pi) - np.pi), 12)
+    off = np.abs(np.mod(diff + np.pi, 2 * np.pi) - np.pi)
+    key: FloatArray = -np.round(off, 12).astype(np.float64)
     return key
