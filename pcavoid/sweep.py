@@ -7,12 +7,10 @@ Logs may run in parallel processes; a log that fails is reported and skipped.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import glob
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,8 +18,8 @@ from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.pipeline import open_frames
-from pcavoid.signals import deferred, starting_workers, worker_init
 from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
+from pcavoid.workers import run_parallel
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -162,29 +160,7 @@ def sweep(
     logs: Sequence[Path], plan: SweepPlan, on_done: Callable[[LogResult], None] | None = None
 ) -> list[LogResult]:
     """Sweep every log, ``plan.jobs`` at a time in separate processes; results in the logs' order."""
-    one = functools.partial(sweep_log, plan=plan)
-    results: list[LogResult] = []
-    if plan.jobs <= 1 or len(logs) <= 1:
-        for log in logs:
-            results.append(one(log))
-            if on_done:
-                on_done(results[-1])
-        return results
-    pool = ProcessPoolExecutor(max_workers=plan.jobs, initializer=worker_init)
-    try:
-        with starting_workers():  # the workers start here: signals wait for worker_init
-            ordered = pool.map(one, logs)
-        for r in ordered:
-            if on_done:
-                on_done(r)
-            results.append(r)
-    except BaseException:
-        # Ctrl-C, SIGTERM, an error: stop the workers now, not after the logs they are on.
-        with deferred():
-            _stop_workers(pool)
-        raise
-    pool.shutdown()
-    return results
+    return run_parallel(functools.partial(sweep_log, plan=plan), logs, plan.jobs, on_done)
 
 
 @dataclass
@@ -249,30 +225,6 @@ def run_sweep(
     if total is None:
         raise LogError("no log could be swept: " + "; ".join(r.error or r.log for r in results))
     return SweepOutcome(plan, results, total, ranking(total, plan.rank_by))
-
-
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Terminate the pool's worker processes and wait for them (a second or less)."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
-    if terminate is not None:
-        terminate()
-        return
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    manager = getattr(pool, "_executor_manager_thread", None)
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        with contextlib.suppress(Exception):
-            proc.terminate()
-    end = time.monotonic() + 2
-    for proc in processes:
-        proc.join(timeout=max(0.0, end - time.monotonic()))
-        if proc.is_alive():
-            proc.kill()  # SIGTERM ends a worker at once; this is the last resort
-            proc.join(timeout=2)
-    if manager is not None:
-        # It sees the workers gone and closes its pipes; waiting for it here keeps Python's
-        # exit from writing to a pipe it is closing (a traceback on stderr, in Python 3.11).
-        manager.join(timeout=2)
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:

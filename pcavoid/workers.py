@@ -1,0 +1,69 @@
+"""Work items in parallel worker processes, stopped at once on Ctrl-C, SIGTERM or an error."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import TypeVar
+
+from pcavoid.signals import deferred, starting_workers, worker_init
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def run_parallel(
+    work: Callable[[T], R], items: Sequence[T], jobs: int, on_done: Callable[[R], None] | None = None
+) -> list[R]:
+    """``work`` of every item, ``jobs`` at a time in separate processes (in this process when
+    ``jobs`` is 1 or there is one item); results in the items' order, ``on_done`` called on
+    each as it is taken, in that order. ``work`` must be picklable (a module-level function or
+    a :func:`functools.partial` of one)."""
+    results: list[R] = []
+    if jobs <= 1 or len(items) <= 1:
+        for item in items:
+            results.append(work(item))
+            if on_done:
+                on_done(results[-1])
+        return results
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+    try:
+        with starting_workers():  # the workers start here: signals wait for worker_init
+            ordered = pool.map(work, items)
+        for r in ordered:
+            if on_done:
+                on_done(r)
+            results.append(r)
+    except BaseException:
+        # Ctrl-C, SIGTERM, an error: stop the workers now, not after the items they are on.
+        with deferred():
+            _stop_workers(pool)
+        raise
+    pool.shutdown()
+    return results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes and wait for them (a second or less)."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    end = time.monotonic() + 2
+    for proc in processes:
+        proc.join(timeout=max(0.0, end - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()  # SIGTERM ends a worker at once; this is the last resort
+            proc.join(timeout=2)
+    if manager is not None:
+        # It sees the workers gone and closes its pipes; waiting for it here keeps Python's
+        # exit from writing to a pipe it is closing (a traceback on stderr, in Python 3.11).
+        manager.join(timeout=2)
