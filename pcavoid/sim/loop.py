@@ -195,6 +195,8 @@ def simulate_world(
     goal = np.array(world.goal)
     tol2 = world.goal_tolerance**2
     max_steps = math.ceil(sim.time_limit / dt - 1e-9)
+    n_sub = substeps(sim.robot, dt, sim.resolution)
+    fractions = np.arange(1, n_sub + 1) / n_sub
     for step in range(max_steps):
         active = np.flatnonzero(~done)
         if active.size == 0:
@@ -245,8 +247,6 @@ def simulate_world(
             recorder(StepRecord(step, step * dt, active, p, g, readings, sector, heading, blocked, va, wa))
         blocked_steps[active] += blocked
         steps[active] += 1
-        n_sub = substeps(sim.robot, va, wa, dt, sim.resolution)
-        fractions = np.arange(1, n_sub + 1) / n_sub
         along = arc(p[:, None, :], va[:, None], wa[:, None], dt * fractions[None, :])  # (A, n_sub, 3)
         hit_at, where = first_contact(world.obstacles, p, along, sim.robot.footprint)
         reached = ((along[..., :2] - goal) ** 2).sum(axis=-1) <= tol2  # (A, n_sub)

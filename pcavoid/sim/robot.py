@@ -93,12 +93,12 @@ def arc(poses: FloatArray, v: FloatArray, w: FloatArray, t: FloatArray | float) 
     return out
 
 
-def substeps(robot: Robot, v: FloatArray, w: FloatArray, dt: float, resolution: float) -> int:
-    """Checks along one period so that no point of the footprint moves more than
-    ``resolution`` metres between two of them (at least 1)."""
-    reach = np.abs(v) + np.abs(w) * robot.footprint.bounding_radius
-    worst = float(reach.max()) * dt if reach.size else 0.0
-    return max(1, math.ceil(worst / resolution))
+def substeps(robot: Robot, dt: float, resolution: float) -> int:
+    """Collision checks per period, so that no point of the footprint moves more than
+    ``resolution`` metres between two of them at the robot's top speeds (at least 1). The same
+    for every run, whatever it is doing: a run's checks do not depend on the others."""
+    reach = (robot.v_max + robot.w_max * robot.footprint.bounding_radius) * dt
+    return max(1, math.ceil(reach / resolution - 1e-9))
 
 
 NDBool = NDArray[np.bool_]

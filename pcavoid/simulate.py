@@ -1,0 +1,124 @@
+"""Closed-loop studies: every world x configuration x seed, driven by the avoider.
+
+A world is the unit of work: its runs (configurations x seeds) step in lockstep in one
+process (:func:`pcavoid.sim.loop.simulate_world`), and worlds go to ``jobs`` worker processes.
+Runs are deterministic per (world, seed), so a study's results do not depend on ``jobs``.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+from pcavoid.errors import ConfigError
+from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
+from pcavoid.sim.world import World
+from pcavoid.spec import RunSpec
+from pcavoid.workers import run_parallel
+
+
+class KeepLogs(str, Enum):
+    """Which runs keep their MCAP log: none, the failed ones and a few others, or all."""
+
+    NONE = "none"
+    FAILED = "failed"
+    ALL = "all"
+
+
+@dataclass(frozen=True)
+class SimPlan:
+    """A study: the configurations and their settings, the simulation, the seeds, the workers.
+
+    Seeds are ``seed, seed + 1, ..., seed + trials - 1`` for every world.
+    """
+
+    run: RunSpec
+    sim: SimSettings
+    trials: int = 3
+    seed: int = 0
+    jobs: int = 1
+    keep_logs: KeepLogs = KeepLogs.FAILED
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ConfigError(f"--trials must be at least 1, got {self.trials}")
+        if self.jobs < 1:
+            raise ConfigError(f"--jobs must be at least 1, got {self.jobs}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        if self.run.settings.reference_deg != 0:
+            raise ConfigError("--reference is not for simulate: the goal gives the direction")
+        object.__setattr__(self, "keep_logs", KeepLogs(self.keep_logs))
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.trials))
+
+
+@dataclass
+class WorldRuns:
+    """The runs of one world, and how long they took (wall clock, in their worker)."""
+
+    world: str
+    results: list[RunResult]
+    seconds: float
+    steps: int
+
+
+def simulate_one(world: World, plan: SimPlan) -> WorldRuns:
+    """Every configuration x seed of one world (a worker's task)."""
+    t0 = time.perf_counter()
+    results = simulate_world(world, plan.run.configs, plan.seeds, plan.run.settings, plan.sim)
+    steps = sum(r.steps for r in results)
+    return WorldRuns(world.name, results, time.perf_counter() - t0, steps)
+
+
+@dataclass
+class SimOutcome:
+    """A finished study: every run, world by world in the order given."""
+
+    plan: SimPlan
+    worlds: list[World]
+    per_world: list[WorldRuns]
+
+    @property
+    def results(self) -> list[RunResult]:
+        return [r for w in self.per_world for r in w.results]
+
+    @property
+    def steps(self) -> int:
+        return sum(w.steps for w in self.per_world)
+
+    def kept(self, few: int = 1) -> list[RunResult]:
+        """The runs whose logs are kept: per :attr:`SimPlan.keep_logs`; "failed" keeps every
+        run that did not succeed, and the first ``few`` successful runs of each configuration."""
+        mode = self.plan.keep_logs
+        if mode is KeepLogs.NONE:
+            return []
+        if mode is KeepLogs.ALL:
+            return self.results
+        out, shown = [], [0] * len(self.plan.run.configs)
+        for r in self.results:
+            if r.outcome is not Outcome.SUCCESS:
+                out.append(r)
+            elif shown[r.config] < few:
+                shown[r.config] += 1
+                out.append(r)
+        return out
+
+
+def run_simulation(
+    worlds: Sequence[World], plan: SimPlan, on_done: Callable[[WorldRuns], None] | None = None
+) -> SimOutcome:
+    """Simulate every world of ``worlds`` under ``plan`` (``plan.jobs`` worlds at a time)."""
+    if not worlds:
+        raise ConfigError("no world to simulate")
+    names = [w.name for w in worlds]
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ConfigError(f"world {twice[0]} is given twice")
+    per_world = run_parallel(functools.partial(simulate_one, plan=plan), list(worlds), plan.jobs, on_done)
+    return SimOutcome(plan, list(worlds), per_world)
