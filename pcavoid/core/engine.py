@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from pcavoid.core.clearance import clearance, peak_isolation
 from pcavoid.core.decision import NO_SECTOR, Decisions, decide
+from pcavoid.core.goal import goal_clearance, goal_tie_key
 from pcavoid.core.kernels import Kernel
 from pcavoid.core.records import Batch, Scan, batch_scans
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
@@ -262,6 +263,7 @@ class Evaluator:
         decisions_only: bool = False,
         greedy: bool = True,
         observe: Callable[[GroupWork], None] | None = None,
+        goal: FloatArray | None = None,
     ) -> BatchResult:
         """Decisions of every configuration on every frame of ``batch``.
 
@@ -269,21 +271,33 @@ class Evaluator:
         ``q_max``, ``margin`` and ``isolation`` are left NaN (about a third less work: sweeps).
         Without ``greedy`` the greedy reference is not computed (``greedy_sector`` is -1).
         ``observe`` is called with each width group's :class:`GroupWork` (P, Q, decisions).
+        ``goal`` (F,): the goal's bearing in each frame, radians in the robot frame; eq. 1's
+        alignment and the tie rule are then taken from it (ALGORITHM.md section 7, as the
+        closed loop decides: :mod:`pcavoid.core.goal`).
         """
         frames = len(batch)
+        if goal is not None:
+            goal = np.asarray(goal, dtype=np.float64)
+            if goal.shape != (frames,):
+                raise ValueError(f"goal bearings must have shape ({frames},), got {goal.shape}")
+            if self.settings.reference_deg != 0:
+                raise ConfigError("a goal gives the reference direction: --reference must be 0")
         per_group: list[tuple[NDArray[np.intp], Decisions, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         binned = batch.sector_ranges(self.grids(), self.settings.binning)
         for gi, group in enumerate(self._groups):
             r = binned.ranges[gi]
             unknown[gi] = (~binned.known[gi]).sum(axis=1)
-            p = self._clearance(gi, r)
+            p = self._clearance(gi, r, goal=goal)
+            tie = None if goal is None else goal_tie_key(group.grid.centers, goal)
             if greedy:  # argmax P, at the configurations' alpha and beta: (A, F)
                 grid = group.grid
-                greedy_sector = decide(p, grid.centers, grid.reference, with_margin=not decisions_only).sector
+                greedy_sector = decide(
+                    p, grid.centers, grid.reference, with_margin=not decisions_only, tie_key=tie
+                ).sector
             else:
                 greedy_sector = np.full(p.shape[:-1], NO_SECTOR)
-            q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only)
+            q, dec = self._kernel_decisions(gi, r, p, with_margin=not decisions_only, tie_key=tie)
             if observe is not None:
                 alphas, betas = self._exponents(gi)
                 normalized = not decisions_only
@@ -328,12 +342,23 @@ class Evaluator:
         ab = self._groups[gi].ab
         return np.array([a for a, _ in ab]), np.array([b for _, b in ab])
 
-    def _clearance(self, gi: int, r: FloatArray, pairs: Sequence[int] | None = None) -> FloatArray:
-        """P (A, F, n) of one width group at each of its (alpha, beta) pairs (or at ``pairs``)."""
+    def _clearance(
+        self, gi: int, r: FloatArray, pairs: Sequence[int] | None = None, goal: FloatArray | None = None
+    ) -> FloatArray:
+        """P (A, F, n) of one width group at each of its (alpha, beta) pairs (or at ``pairs``),
+        with eq. 1's alignment about the ``goal`` bearings (F,) when given."""
         alphas, betas = self._exponents(gi)
         if pairs is not None:
             alphas, betas = alphas[list(pairs)], betas[list(pairs)]
-        return clearance(r, self._groups[gi].grid.centers, alphas, betas)
+        centers = self._groups[gi].grid.centers
+        if goal is not None:  # as the closed loop computes it: one (alpha, beta) at a time
+            return np.stack(
+                [
+                    goal_clearance(r, centers, goal, float(a), float(b))
+                    for a, b in zip(alphas, betas, strict=True)
+                ]
+            )
+        return clearance(r, centers, alphas, betas)
 
     def _kernel_decisions(
         self,
@@ -342,6 +367,7 @@ class Evaluator:
         p: FloatArray,
         with_margin: bool,
         kernels: Sequence[int] | None = None,
+        tie_key: FloatArray | None = None,
     ) -> tuple[FloatArray, Decisions]:
         """Q (K, A, F, n) of each kernel of one width group (or of ``kernels``) and the
         decisions (K, A, F) on it."""
@@ -351,7 +377,8 @@ class Evaluator:
             bank = KernelBank(bank.half[list(kernels)], bank.edge)
         q = bank.smooth(p, normalize=with_margin)
         safety = self.settings.safety_distance
-        return q, decide(q, grid.centers, grid.reference, r, safety, with_margin=with_margin)
+        dec = decide(q, grid.centers, grid.reference, r, safety, with_margin=with_margin, tie_key=tie_key)
+        return q, dec
 
     def _bank(self, gi: int) -> KernelBank:
         bank = self._groups[gi].bank

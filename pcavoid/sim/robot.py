@@ -58,9 +58,9 @@ class Controller:
         turn_left: BoolArray,
     ) -> tuple[FloatArray, FloatArray]:
         """Commanded ``(v, w)`` per run (R,)."""
-        h = np.where(blocked, 0.0, np.nan_to_num(heading))
+        h = np.where(blocked | np.isnan(heading), 0.0, heading)
         w = np.clip(self.k_w * h, -robot.w_max, robot.w_max)
-        speed = np.clip((np.nan_to_num(r_chosen) - self.d_stop) / self.d_slow, 0.0, 1.0)
+        speed = np.clip((np.where(np.isnan(r_chosen), 0.0, r_chosen) - self.d_stop) / self.d_slow, 0.0, 1.0)
         v = robot.v_max * speed * np.maximum(0.0, np.cos(h))
         v = np.where(blocked, 0.0, v)
         w = np.where(blocked, np.where(turn_left, robot.w_max, -robot.w_max), w)

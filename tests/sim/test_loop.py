@@ -12,7 +12,7 @@ from pcavoid.core.kernels import parse_kernel
 from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings
 from pcavoid.sim.loop import Outcome, SimSettings, simulate_world
 from pcavoid.sim.robot import Controller, Robot, substeps
-from pcavoid.sim.sensors import Laser, Noise, SonarRing, reading_keys
+from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing, reading_keys
 from pcavoid.sim.world import World, empty_world, generate_world
 
 GAUSSIAN = Config(parse_kernel("gaussian"))
@@ -170,7 +170,7 @@ def test_noise_rates_are_what_they_say() -> None:
     assert abs(float(np.mean(v - 2.0))) < 0.002
     v = Noise(dropout=0.1).apply(true, None, keys, 0.1, 30.0, specular=False)
     assert float(np.isnan(v).mean()) == pytest.approx(0.1, abs=0.003)
-    v = Noise(dropout=0.1, dropout_as="no-return").apply(true, None, keys, 0.1, 30.0, specular=False)
+    v = Noise(dropout=0.1, dropout_as=Dropout.NO_RETURN).apply(true, None, keys, 0.1, 30.0, specular=False)
     assert float(np.isposinf(v).mean()) == pytest.approx(0.1, abs=0.003)
     v = Noise(crosstalk=0.05).apply(true, None, keys, 0.1, 30.0, specular=False)
     assert float((v == 30.0).mean()) == pytest.approx(0.05, abs=0.003)

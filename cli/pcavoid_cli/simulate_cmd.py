@@ -1,0 +1,214 @@
+"""``pcavoid simulate``: the closed loop on benchmark worlds (a thin layer over pcavoid.simulate)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import click
+
+from pcavoid_cli.main import EXIT_CODES_HELP, debug_option, handle_errors, main
+from pcavoid_cli.options import format_option, grid_options
+
+if TYPE_CHECKING:
+    from pcavoid.spec import GridOptions
+
+
+def _rate(what: str) -> Any:
+    return click.option(
+        f"--{what}",
+        type=click.FloatRange(0.0, 1.0),
+        default=0.0,
+        show_default=True,
+        help=f"Share of readings with {what} errors (ALGORITHM.md section 7).",
+    )
+
+
+def _positive(name: str, default: float, unit: str, text: str) -> Any:
+    return click.option(
+        name,
+        type=click.FloatRange(min=0.0, min_open=True),
+        default=default,
+        show_default=True,
+        help=f"{text}, {unit}.",
+    )
+
+
+@main.command(epilog=EXIT_CODES_HELP)
+@click.argument("worlds", nargs=-1, required=True)
+@handle_errors
+@grid_options
+@click.option(
+    "--sensor",
+    type=click.Choice(["laser", "sonar"]),
+    default="laser",
+    show_default=True,
+    help="BARN's laser (720 beams over 270 deg, 0.1-30 m) or a ring of sonars (0.2-5 m).",
+)
+@click.option("--beams", type=click.IntRange(min=1), default=720, show_default=True, help="Laser beams.")
+@click.option(
+    "--sonars", type=click.IntRange(min=1), default=16, show_default=True, help="Sonars in the ring."
+)
+@click.option(
+    "--cone",
+    type=click.FloatRange(0.0, 180.0, min_open=True, max_open=True),
+    default=30.0,
+    show_default=True,
+    help="A sonar's cone, deg.",
+)
+@click.option(
+    "--noise",
+    "sigma",
+    type=click.FloatRange(min=0.0),
+    default=0.0,
+    show_default=True,
+    help="Gaussian range noise (standard deviation), m.",
+)
+@_rate("dropout")
+@click.option(
+    "--dropout-as",
+    type=click.Choice(["nan", "no-return"]),
+    default="nan",
+    show_default=True,
+    help="What a dropped reading reads: NaN, or no return (+inf).",
+)
+@_rate("specular")
+@_rate("crosstalk")
+@click.option("--trials", type=click.IntRange(min=1), default=3, show_default=True, help="Seeds per world.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The first seed.")
+@click.option(
+    "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Worlds in parallel processes."
+)
+@_positive("--v-max", 2.0, "m/s", "Top speed")
+@_positive("--w-max", math.pi, "rad/s", "Top turn rate")
+@_positive("--k-w", 2.0, "1/s", "Turn gain: w = k_w * heading")
+@click.option(
+    "--d-stop",
+    type=click.FloatRange(min=0.0),
+    default=0.3,
+    show_default=True,
+    help="Range of the chosen sector at which the robot stops, m.",
+)
+@_positive("--d-slow", 2.0, "m", "Range over which it slows down to a stop")
+@_positive("--time-limit", 100.0, "s", "A run that has not arrived by then is a timeout")
+@click.option(
+    "--footprint",
+    default="0.42x0.33",
+    show_default=True,
+    help="The robot's outline: LENGTHxWIDTH (a rectangle, m) or a radius (a circle, m).",
+)
+@click.option("--start", "start_pose", default=None, help="Start x,y,yaw (m, m, rad) for a map world.")
+@click.option("--goal", "goal_point", default=None, help="Goal x,y (m) for a map world.")
+@click.option(
+    "--keep-logs",
+    type=click.Choice(["none", "failed", "all"]),
+    default="failed",
+    show_default=True,
+    help="Which runs keep an MCAP log in OUTPUT/logs: failed ones and one success per configuration, or all.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Folder for the results.",
+)
+@format_option
+@debug_option
+def simulate(
+    worlds: tuple[str, ...],
+    grid: GridOptions,
+    max_configs: int,
+    sensor: str,
+    beams: int,
+    sonars: int,
+    cone: float,
+    sigma: float,
+    dropout: float,
+    dropout_as: str,
+    specular: float,
+    crosstalk: float,
+    trials: int,
+    seed: int,
+    jobs: int,
+    v_max: float,
+    w_max: float,
+    k_w: float,
+    d_stop: float,
+    d_slow: float,
+    time_limit: float,
+    footprint: str,
+    start_pose: str | None,
+    goal_point: str | None,
+    keep_logs: str,
+    output: Path,
+    fmt: str,
+) -> None:
+    """Drive the avoider through WORLDS and count successes, collisions and timeouts.
+
+    WORLDS are worlds files in BARN's form (worlds.json, worlds.json:1-20, worlds.json:3,7,9),
+    `barn` or `barn:1-20` (the BARN set shipped with pcavoid), or ROS map_server maps
+    (map.yaml, with --start and --goal). Every world x configuration x seed is one run; the
+    configurations are every combination of --kernel, --alpha, --beta and --sector-width.
+    Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
+    """
+    from pcavoid.io.worlds import load_worlds, parse_pose
+
+    from pcavoid.output import atomic_report_dir
+    from pcavoid.sim.geometry import Footprint
+    from pcavoid.sim.loop import SimSettings
+    from pcavoid.sim.robot import Controller, Robot
+    from pcavoid.sim.sensors import Laser, Noise, SonarRing
+    from pcavoid.simulate import SimPlan, run_simulation
+
+    start = parse_pose(start_pose, 3) if start_pose is not None else None
+    goal = parse_pose(goal_point, 2) if goal_point is not None else None
+    loaded = [w for spec in worlds for w in load_worlds(spec, start=start, goal=goal)]
+    noise = Noise(sigma=sigma, dropout=dropout, dropout_as=dropout_as, specular=specular, crosstalk=crosstalk)
+    sim = SimSettings(
+        sensor=Laser(beams=beams) if sensor == "laser" else SonarRing(count=sonars, cone_deg=cone),
+        noise=noise,
+        robot=Robot(footprint=_footprint(footprint, Footprint), v_max=v_max, w_max=w_max),
+        controller=Controller(k_w=k_w, d_stop=d_stop, d_slow=d_slow),
+        time_limit=time_limit,
+    )
+    plan = SimPlan(grid.run(max_configs), sim, trials=trials, seed=seed, jobs=jobs, keep_logs=keep_logs)
+    n_runs = len(loaded) * len(plan.run.configs) * trials
+    click.echo(
+        f"simulating {len(loaded)} world(s) x {len(plan.run.configs)} configuration(s) x {trials} seed(s)"
+        f" = {n_runs} runs",
+        err=True,
+    )
+    with atomic_report_dir(output, marker="pcavoid-simulate.json", fmt=fmt) as tmp:
+        outcome = _run(loaded, plan, run_simulation)
+        from pcavoid.sim_report import write_study
+
+        files = write_study(tmp, outcome, fmt)
+    from pcavoid.render import render_simulation
+
+    click.echo(render_simulation(outcome))
+    click.echo(f"wrote {len(files)} files to {output}; open {output / 'index.html'}", err=True)
+
+
+def _footprint(text: str, footprint: Any) -> Any:
+    from pcavoid.errors import ConfigError
+
+    try:
+        if "x" in text:
+            length, width = (float(v) for v in text.lower().split("x"))
+            return footprint(length=length, width=width)
+        return footprint(radius=float(text))
+    except ValueError as err:
+        raise ConfigError(
+            f"--footprint {text!r}: expected LENGTHxWIDTH or a radius in metres ({err})"
+        ) from err
+
+
+def _run(worlds: list[Any], plan: Any, run: Any) -> Any:
+    """The study, with a progress bar on a terminal (worlds done, runs, ETA)."""
+    if not sys.stderr.isatty():
+        return run(worlds, plan)
+    with click.progressbar(length=len(worlds), label="worlds", file=sys.stderr, show_eta=True) as bar:
+        return run(worlds, plan, on_done=lambda _w: bar.update(1))
