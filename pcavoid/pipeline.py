@@ -18,6 +18,10 @@ import contextlib
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
 
 from pcavoid.core.records import Batch, Mount
 from pcavoid.errors import ConfigError, LogError
@@ -29,6 +33,9 @@ from pcavoid.io.sources import open_log
 from pcavoid.prefetch import prefetch
 from pcavoid.spec import DEFAULT_SOURCE, Source
 from pcavoid.timespec import parse_time
+
+if TYPE_CHECKING:
+    from pcavoid.io.goal import GoalTrack
 
 #: Frames per batch unless the run asks for fewer (a large grid does: Evaluator.batch_frames).
 BATCH_FRAMES = 512
@@ -63,6 +70,7 @@ class Frames:
         mounts: the sensor mounts in use (TF, then the layout over it).
         tf: the mounts the log's TF gives.
         ring: the frames are a ring of Range sensors (cone batches), not scans.
+        goal: the goal and the robot's pose over time, when the source names a goal topic.
     """
 
     reader: LogReader
@@ -72,6 +80,11 @@ class Frames:
     tf: dict[str, Mount]
     ring: bool
     _batches: Generator[Batch, None, None]
+    goal: GoalTrack | None = None
+
+    def goal_bearings(self, batch: Batch) -> NDArray[np.float64] | None:
+        """The goal's bearing at each frame of ``batch`` (``None`` without a goal topic)."""
+        return None if self.goal is None else self.goal.bearings(batch.time_ns)
 
     def __iter__(self) -> Iterator[Batch]:
         return self._batches
@@ -132,6 +145,11 @@ def open_frames(
         lo, hi = (None, None) if every_scan_topic else resolve_window(reader, source.start, source.end)
         tf = log_mounts(reader, source)
         mounts = {**tf, **source.mounts}
+        goal = None
+        if source.goal_topic is not None:
+            from pcavoid.io.goal import read_goal_track
+
+            goal = read_goal_track(reader, source.goal_topic, source.base_frame or "base_link")
         framer: Batcher | SonarFramer
         if ring:
             check_mounts(reader, chosen, mounts)
@@ -149,7 +167,7 @@ def open_frames(
         stream: Iterator[Batch] = framer.run(reader.stream(names, lo, hi))
         batches = prefetch(stream)
         try:
-            yield Frames(reader, chosen, streams, mounts, tf, ring, batches)
+            yield Frames(reader, chosen, streams, mounts, tf, ring, batches, goal)
         finally:
             batches.close()
 

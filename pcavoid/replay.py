@@ -10,6 +10,9 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from pcavoid.core.engine import BatchResult, Evaluator
 from pcavoid.core.records import Batch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
@@ -86,11 +89,14 @@ def replay_batches(
     evaluator: Evaluator,
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),
+    goal: Callable[[Batch], NDArray[np.float64] | None] | None = None,
 ) -> Iterator[BatchResult]:
-    """Evaluate a stream of batches, update ``outcome`` and feed ``sinks``; yields each result."""
+    """Evaluate a stream of batches, update ``outcome`` and feed ``sinks``; yields each result.
+
+    ``goal`` gives the goal's bearings of a batch's frames (:meth:`Frames.goal_bearings`)."""
     accumulators: dict[str, SummaryAccumulator] = {}
     n_cfg = len(evaluator.configs)
-    for result in (evaluator.evaluate(b) for b in batches):
+    for result in (evaluator.evaluate(b, goal=goal(b) if goal else None) for b in batches):
         topic = result.batch.topic
         acc = accumulators.get(topic)
         if acc is None:
@@ -129,7 +135,7 @@ def replay(
     evaluator = Evaluator(run.configs, run.settings)
     with open_frames(path, source, batch_frames=evaluator.batch_frames()) as frames:
         outcome = ReplayOutcome(Path(path), list(frames.streams))
-        for _ in replay_batches(frames, evaluator, outcome, sinks):
+        for _ in replay_batches(frames, evaluator, outcome, sinks, frames.goal_bearings):
             pass
         outcome.problems.update(frames.problems.counts)
         outcome.notes.update(frames.problems.notes)

@@ -127,6 +127,9 @@ class Source:
             (closed: equal bounds keep the points at exactly that height).
         max_beams: scans with more beams are skipped and counted (a loss: see
             :mod:`pcavoid.io.limits`).
+        goal_topic: a goal topic (PoseStamped): eq. 1's alignment and the tie rule are then
+            taken from the goal's bearing at each frame (the robot's pose from ``/tf``), as the
+            closed loop decides (:mod:`pcavoid.io.goal`).
     """
 
     topics: tuple[str, ...] = ()
@@ -137,6 +140,7 @@ class Source:
     base_frame: str | None = "base_link"
     z_band: tuple[float, float] = (-math.inf, math.inf)
     max_beams: int = DEFAULT_MAX_BEAMS
+    goal_topic: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "topics", tuple(self.topics))

@@ -292,6 +292,12 @@ WINDOW_OPTIONS: list[Decorator] = [
         is_flag=True,
         help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
     ),
+    click.option(
+        "--goal-topic",
+        default=None,
+        help="PoseStamped goal topic (as `pcavoid simulate` logs /goal_pose): eq. 1's alignment is taken "
+        "from the goal's bearing, with the robot's pose from /tf, as the closed loop decides.",
+    ),
 ]
 
 
@@ -314,6 +320,7 @@ def source_from_values(values: dict[str, Any]) -> Source:
         base_frame=values["base_frame"],
         z_band=(values.get("z_min", -math.inf), values.get("z_max", math.inf)),
         max_beams=values["max_beams"],
+        goal_topic=values.get("goal_topic") or None,
     )
 
 
