@@ -5,14 +5,18 @@ Deterministic: the same scans every time (fixed seeds, fixed start time). See RE
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 from pcavoid.io.writers import write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
+from pcavoid.sim.world import barn_record, generate_world
 from pcavoid.synth import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
 
 HERE = Path(__file__).resolve().parent
 FRAMES = 200
+#: The sample worlds for ``pcavoid simulate``: BARN-like fields of cylinders (index, fill).
+SAMPLE_WORLDS = ((1, 0.05), (2, 0.10), (3, 0.15), (4, 0.20))
 
 
 def make(out: Path = HERE) -> list[Path]:
@@ -46,6 +50,10 @@ def make(out: Path = HERE) -> list[Path]:
         max_range=ring.max_range,
         radius=ring.radius,
     )
+    made.append(path)
+    path = out / "worlds.json"
+    worlds = {f"generated_{i}": barn_record(generate_world(i, fill)) for i, fill in SAMPLE_WORLDS}
+    path.write_text(json.dumps(worlds, indent=1) + "\n")
     made.append(path)
     return made
 

@@ -103,6 +103,22 @@ def generate_world(index: int, fill: float = 0.12, *, seed: int = 0) -> World:
     )
 
 
+def barn_record(world: World) -> dict[str, object]:
+    """A circles-only world as an entry of a BARN worlds file (``worlds.json``'s form)."""
+    ob = world.obstacles
+    if ob.segments.shape[0] or (ob.radii.size and not np.all(ob.radii == ob.radii[0])):
+        raise ConfigError(f"world {world.name}: only cylinders of one radius fit BARN's form")
+    return {
+        "index": world.index,
+        "radius": float(ob.radii[0]) if ob.radii.size else 0.075,
+        "cylinders": [[round(float(x), 6), round(float(y), 6)] for x, y in ob.centers],
+        "start": [float(v) for v in world.start],
+        "goal": [float(v) for v in world.goal],
+        "goal_tolerance": world.goal_tolerance,
+        "astar_path": [[float(x), float(y)] for x, y in np.asarray(world.reference_path).reshape(-1, 2)],
+    }
+
+
 def empty_world(length: float = 10.0) -> World:
     """No obstacles: the start at the origin facing +x, the goal ``length`` metres ahead."""
     return World("empty", 0, Obstacles(), (0.0, 0.0, 0.0), (length, 0.0))
