@@ -62,8 +62,8 @@ def test_the_wheel_holds_every_module(wheel: zipfile.ZipFile) -> None:
 
 
 def test_the_wheel_holds_the_package_data(wheel: zipfile.ZipFile) -> None:
-    data = _source_files((".typed", ".json", ".yaml"))
-    assert "pcavoid/py.typed" in data
+    data = _source_files((".typed", ".json", ".yaml", ".md"))
+    assert {"pcavoid/py.typed", "pcavoid/data/barn_worlds.json", "pcavoid/data/BARN-LICENSE.md"} <= data
     assert not sorted(data - set(wheel.namelist()))
 
 
