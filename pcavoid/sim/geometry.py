@@ -150,36 +150,39 @@ def _cast_circles(
     cosine: FloatArray | None,
 ) -> None:
     centers, radii = obstacles.centers, obstacles.radii
+    m = centers.shape[0]
     rel = centers[None, :, :] - poses[:, None, :2]  # (R, M, 2)
-    dist = np.hypot(rel[..., 0], rel[..., 1])
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    lx = c * rel[..., 0] + s * rel[..., 1]  # the centres in each sensor's frame: beams need no trig
+    ly = -s * rel[..., 0] + c * rel[..., 1]
+    d2 = lx * lx + ly * ly
+    dist = np.sqrt(d2)
     inside = dist <= radii[None, :]
     if inside.any():  # a sensor inside an obstacle reads 0 everywhere
         robots = np.flatnonzero(inside.any(axis=1))
         for r in robots:
             ranges[r * n_beams : (r + 1) * n_beams] = 0.0
-    bearing = np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, 2:3]  # sensor frame
+    bearing = np.arctan2(ly, lx)
     half = np.arcsin(np.clip(radii[None, :] / np.maximum(dist, 1e-300), 0.0, 1.0))
-    half = np.where(inside, math.pi, half)
     flat_pairs = np.flatnonzero(~inside.ravel())
     lo = (bearing - half).ravel()[flat_pairs]
     hi = (bearing + half).ravel()[flat_pairs]
     rows, first, count = _beam_spans(lo, hi, angle_min, increment, n_beams, full)
     item, k = _expand(first, count)
     pair = flat_pairs[rows[item]]  # index into (R * M)
-    robot, circle = np.divmod(pair, centers.shape[0])
-    phi = beam[k] + poses[robot, 2]
-    dx, dy = np.cos(phi), np.sin(phi)
-    cx, cy = rel[robot, circle, 0], rel[robot, circle, 1]
+    dx, dy = np.cos(beam)[k], np.sin(beam)[k]
+    cx, cy = lx.ravel()[pair], ly.ravel()[pair]
     b = dx * cx + dy * cy
-    disc = b * b - (cx * cx + cy * cy - radii[circle] ** 2)
+    disc = b * b - (d2 - radii[None, :] ** 2).ravel()[pair]
     hit = (disc >= 0) & (b > 0)
     t = b[hit] - np.sqrt(disc[hit])
-    flat = robot[hit] * n_beams + k[hit]
+    flat = (pair[hit] // m) * n_beams + k[hit]
     won = _keep_nearest(ranges, flat, t)
     if cosine is not None:  # the surface normal at the hit is (hit point - centre) / r
         w = np.flatnonzero(hit)[won]
-        nx = (t[won] * dx[w] - cx[w]) / radii[circle[w]]
-        ny = (t[won] * dy[w] - cy[w]) / radii[circle[w]]
+        r_w = radii[pair[w] % m]
+        nx = (t[won] * dx[w] - cx[w]) / r_w
+        ny = (t[won] * dy[w] - cy[w]) / r_w
         cosine[flat[won]] = np.abs(nx * dx[w] + ny * dy[w])
 
 
