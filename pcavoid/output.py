@@ -87,6 +87,10 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
 REPORT_MARKER: Final = "pcavoid-report.json"
 SWEEP_MARKER: Final = "pcavoid-sweep.json"
 FIGURES_MARKER: Final = "pcavoid-figures.json"
+SIMULATE_MARKER: Final = "pcavoid-simulate.json"
+#: The name of a run log ``pcavoid simulate`` keeps in its folder (world index, configuration,
+#: seed); :data:`OUTPUT_NAMES` owns only logs named so (pcavoid.sim_folder.log_name).
+SIM_LOG_PATTERN: Final = "run_w*_c*_s*.mcap"
 FIGURE_FORMATS: Final = ("png", "svg", "pdf")
 
 #: What each command writes into its folder, by its manifest; ``{fmt}`` is the figure format.
@@ -102,6 +106,17 @@ OUTPUT_NAMES: Final[dict[str, tuple[str, ...]]] = {
     ),
     SWEEP_MARKER: ("results.csv", "results.jsonl", "sweep-logs.json", "heatmap_*.{fmt}", "tradeoff.{fmt}"),
     FIGURES_MARKER: ("figure1.{fmt}", "figure2.{fmt}", "figure3.{fmt}"),
+    SIMULATE_MARKER: (
+        "index.html",
+        "runs.csv",
+        "runs.jsonl",
+        "summary.csv",
+        "summary.json",
+        "comparisons.csv",
+        "rates.{fmt}",
+        "trajectories_*.{fmt}",
+        SIM_LOG_PATTERN,
+    ),
 }
 
 _PARTIAL_PREFIX: Final = ".pcavoid-"
