@@ -14,6 +14,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Final
@@ -144,11 +145,14 @@ def write_simulation(
     rates = draw_rates(folder / f"rates.{fmt}", summary)
     written.append(rates)
     trajectories = [
-        draw_trajectories(folder / f"trajectories_{slug}.{fmt}", worlds[name], results, configs)
+        (
+            worlds[name],
+            draw_trajectories(folder / f"trajectories_{slug}.{fmt}", worlds[name], results, configs),
+        )
         for name, slug in _slugs(select_worlds(results, len(configs))).items()
         if name in worlds
     ]
-    written += trajectories
+    written += [p for _, p in trajectories]
     index = folder / "index.html"
     index.write_text(
         _page(summary, configs, settings_info, rates, trajectories, [Path(x) for x in logs], len(results)),
@@ -359,10 +363,11 @@ def select_worlds(
 
 
 def _slugs(names: Sequence[str]) -> dict[str, str]:
-    """A file-name part per world name: letters, digits and ``_``, unique."""
+    """A file-name part per world name: ASCII letters and digits, runs of anything else as one
+    ``_``; unique (``_2``, ``_3`` after a name already taken)."""
     out: dict[str, str] = {}
     for name in names:
-        base = "".join(ch if ch.isascii() and ch.isalnum() else "_" for ch in name)[:40].strip("_") or "world"
+        base = re.sub(r"[^A-Za-z0-9]+", "_", name)[:40].strip("_") or "world"
         slug, k = base, 1
         while slug in out.values():
             k += 1
@@ -547,10 +552,11 @@ def _href(path: Path) -> str:
     return _e(quote(PurePosixPath(path.as_posix()).as_posix()))
 
 
-def _img(path: Path, alt: str) -> str:
+def _img(path: Path, alt: str, caption: str = "") -> str:
     if path.suffix == ".pdf":
-        return f'<p><a href="{_href(Path(path.name))}">{_e(alt)} (PDF)</a></p>'
-    return f'<figure><img src="{_href(Path(path.name))}" alt="{_e(alt)}"></figure>'
+        return f'<p><a href="{_href(Path(path.name))}">{_e(caption or alt)} (PDF)</a></p>'
+    cap = f"<figcaption>{_e(caption)}</figcaption>" if caption else ""
+    return f'<figure><img src="{_href(Path(path.name))}" alt="{_e(alt)}">{cap}</figure>'
 
 
 def _num(value: float, digits: int = 3) -> str:
@@ -638,7 +644,7 @@ def _page(
     configs: Sequence[Config],
     settings_info: Mapping[str, object],
     rates: Path,
-    trajectories: Sequence[Path],
+    trajectories: Sequence[tuple[World, Path]],
     logs: Sequence[Path],
     n_runs: int,
 ) -> str:
@@ -657,7 +663,7 @@ def _page(
         1 for c in summary.comparisons for v in (c.success_verdict, c.score_verdict) if v.endswith("better")
     )
     traj = (
-        "".join(_img(p, f"trajectories in {p.stem.removeprefix('trajectories_')}") for p in trajectories)
+        "".join(_img(p, f"trajectories in {w.name}", f"{w.name} (world {w.index})") for w, p in trajectories)
         or "<p>No world to draw.</p>"
     )
     files = ["runs.csv", "runs.jsonl", "summary.csv", "summary.json", "comparisons.csv"]

@@ -218,7 +218,8 @@ class _Runs:
 
     @classmethod
     def of(cls, results: Sequence[RunResult], n_configs: int) -> _Runs:
-        names = list(dict.fromkeys(r.world for r in results))
+        index = {r.world: r.world_index for r in results}
+        names = sorted(index, key=lambda n: (index[n], n))  # not the order of the runs
         where = {n: i for i, n in enumerate(names)}
         config = np.array([r.config for r in results], dtype=np.intp)
         if config.size and (config.min() < 0 or config.max() >= n_configs):

@@ -1,0 +1,1 @@
+"""The closed-loop simulator: geometry, sensors, robot, loop and the study's statistics."""
