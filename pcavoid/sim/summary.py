@@ -52,6 +52,9 @@ MIN_WORLDS_FOR_VERDICT: Final = 6
 #: each against the baseline.
 ALL_PAIRS_UP_TO: Final = 8
 
+#: Interval bounds within this of 0 count as 0 (rates and scores are at most 1).
+ROUNDING: Final = 1e-12
+
 A_BETTER: Final = "A better"
 B_BETTER: Final = "B better"
 NOT_SUPPORTED: Final = "not supported"
@@ -103,7 +106,9 @@ class Estimate:
     high: float
 
     def excludes_zero(self) -> bool:
-        return self.low > 0 or self.high < 0
+        """Whether 0 lies outside the interval by more than rounding (a bound of a mean of
+        differences that is 0 in exact arithmetic can come out as 1e-17)."""
+        return self.low > ROUNDING or self.high < -ROUNDING
 
 
 NAN_ESTIMATE: Final = Estimate(math.nan, math.nan, math.nan)

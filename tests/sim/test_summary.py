@@ -20,6 +20,7 @@ from pcavoid.sim.summary import (
     MIN_WORLDS_FOR_VERDICT,
     NOT_COMPARED,
     NOT_SUPPORTED,
+    Estimate,
     baseline_index,
     bootstrap_mean,
     comparison_pairs,
@@ -195,6 +196,12 @@ def test_a_small_noisy_difference_is_not_supported() -> None:
     cmp = summarize(study({0: greedy, 1: gaussian}, worlds=20), [GREEDY, GAUSSIAN]).comparisons[0]
     assert cmp.success_diff.low <= 0 <= cmp.success_diff.high
     assert cmp.success_verdict == NOT_SUPPORTED
+
+
+def test_an_interval_touching_zero_by_rounding_does_not_exclude_it() -> None:
+    assert not Estimate(0.07, 1e-17, 0.15).excludes_zero()
+    assert not Estimate(-0.07, -0.15, -1e-17).excludes_zero()
+    assert Estimate(0.07, 1e-3, 0.15).excludes_zero() and Estimate(-0.07, -0.15, -1e-3).excludes_zero()
 
 
 def test_too_few_worlds_give_no_verdict() -> None:
