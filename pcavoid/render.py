@@ -17,6 +17,7 @@ from pcavoid.spec import RunSpec
 from pcavoid.text import printable
 
 if TYPE_CHECKING:  # the sweep module is loaded by the sweep command only
+    from pcavoid.sim.summary import SimSummary
     from pcavoid.sweep import SweepOutcome
 
 
@@ -144,3 +145,61 @@ def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
 
 def _rank(value: object) -> int:
     return value if isinstance(value, int) else 0
+
+
+def _pct(rate: float, low: float, high: float) -> str:
+    if math.isnan(rate):
+        return "-"
+    return f"{100 * rate:5.1f} [{100 * low:4.1f}, {100 * high:5.1f}]"
+
+
+def render_simulation(summary: SimSummary) -> str:
+    """Rates per configuration with their 95 % intervals, then the paired comparisons that the
+    intervals support (or a line saying none is)."""
+    rows = []
+    for i, c in enumerate(summary.configs):
+        s = c.score
+        score = "-" if math.isnan(s.value) else f"{s.value:.3f} [{s.low:.3f}, {s.high:.3f}]"
+        rows.append(
+            [
+                str(i),
+                c.label,
+                str(c.runs),
+                _pct(c.success.rate, c.success.low, c.success.high),
+                _pct(c.collision.rate, c.collision.low, c.collision.high),
+                _pct(c.timeout.rate, c.timeout.low, c.timeout.high),
+                score,
+            ]
+        )
+    out = [
+        table(
+            [
+                "#",
+                "configuration",
+                "runs",
+                "success % [95% CI]",
+                "collision %",
+                "timeout %",
+                "score [95% CI]",
+            ],
+            rows,
+            [True, False, True, True, True, True, True],
+        )
+    ]
+    supported = [
+        c for c in summary.comparisons if c.comparable and "better" in (c.success_verdict + c.score_verdict)
+    ]
+    if not supported:
+        out.append("paired comparisons (same worlds and seeds): no difference is supported by the intervals")
+    else:
+        out.append("paired comparisons (same worlds and seeds) that the 95 % intervals support:")
+        for c in supported:
+            parts = []
+            if "better" in c.success_verdict:
+                d = c.success_diff
+                parts.append(f"success {100 * d.value:+.1f} pts [{100 * d.low:+.1f}, {100 * d.high:+.1f}]")
+            if "better" in c.score_verdict:
+                d = c.score_diff
+                parts.append(f"score {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]")
+            out.append(printable(f"  {c.label_a} vs {c.label_b}: " + "; ".join(parts)))
+    return "\n".join(out)

@@ -37,6 +37,8 @@ from pcavoid.text import json_lines_safe, spreadsheet_safe
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
+    from pcavoid.simulate import SimOutcome
+
 RUN_COLUMNS: Final = (
     "world",
     "world_index",
@@ -712,3 +714,43 @@ docs/decisions.md.</small></p>
 </body>
 </html>
 """
+
+
+def study_info(outcome: SimOutcome) -> dict[str, object]:
+    """What the page and ``summary.json`` say of a study's settings."""
+    plan = outcome.plan
+    sim = plan.sim
+    settings = plan.run.settings
+    return {
+        "worlds": len(outcome.worlds),
+        "configurations": len(plan.run.configs),
+        "seeds": plan.seeds,
+        "sensor": repr(sim.sensor),
+        "noise": repr(sim.noise),
+        "robot": repr(sim.robot),
+        "controller": repr(sim.controller),
+        "time_limit_s": sim.time_limit,
+        "fov_deg": settings.fov_deg,
+        "edge": settings.edge.value,
+        "reduction": settings.binning.reduction.value,
+        "unknown_sectors": settings.binning.unknown.value,
+        "horizon_m": settings.binning.horizon,
+        "steps": outcome.steps,
+    }
+
+
+def write_study(
+    folder: Path, outcome: SimOutcome, summary: SimSummary, fmt: str = "png", logs: Sequence[Path] = ()
+) -> list[Path]:
+    """:func:`write_simulation` of a finished study (``logs``: the kept run logs, in ``folder``)."""
+    worlds = {w.name: w for w in outcome.worlds}
+    return write_simulation(
+        folder,
+        outcome.results,
+        outcome.plan.run.configs,
+        worlds,
+        summary,
+        settings_info=study_info(outcome),
+        fmt=fmt,
+        logs=logs,
+    )

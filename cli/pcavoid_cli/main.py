@@ -431,3 +431,6 @@ def sweep(
         _say("warning", line)
     if outcome.lost:
         sys.exit(EXIT_LOST)
+
+
+from pcavoid_cli import simulate_cmd  # noqa: E402, F401  (registers `pcavoid simulate` on main)

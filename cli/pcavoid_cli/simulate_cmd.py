@@ -155,7 +155,6 @@ def simulate(
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
     from pcavoid.io.worlds import load_worlds, parse_pose
-
     from pcavoid.output import atomic_report_dir
     from pcavoid.sim.geometry import Footprint
     from pcavoid.sim.loop import SimSettings
@@ -181,14 +180,11 @@ def simulate(
         f" = {n_runs} runs",
         err=True,
     )
-    with atomic_report_dir(output, marker="pcavoid-simulate.json", fmt=fmt) as tmp:
+    with atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp:
         outcome = _run(loaded, plan, run_simulation)
-        from pcavoid.sim_report import write_study
-
-        files = write_study(tmp, outcome, fmt)
-    from pcavoid.render import render_simulation
-
-    click.echo(render_simulation(outcome))
+        summary = summarize(outcome.results, plan.run.configs)
+        files = write_study(tmp, outcome, summary, fmt)
+    click.echo(render_simulation(summary))
     click.echo(f"wrote {len(files)} files to {output}; open {output / 'index.html'}", err=True)
 
 
