@@ -1,0 +1,1 @@
+"""The simulator: geometry, sensors, robot, worlds and the closed loop."""
