@@ -1,1 +1,1 @@
-"""The closed-loop simulator: geometry, sensors, robot, loop and the study's statistics."""
+"""Tests of the closed-loop simulator (pcavoid.sim) and its worlds."""
