@@ -187,19 +187,19 @@ def render_simulation(summary: SimSummary) -> str:
         )
     ]
     supported = [
-        c for c in summary.comparisons if c.comparable and "better" in (c.success_verdict + c.score_verdict)
+        p for p in summary.comparisons if p.comparable and "better" in (p.success_verdict + p.score_verdict)
     ]
     if not supported:
         out.append("paired comparisons (same worlds and seeds): no difference is supported by the intervals")
     else:
-        out.append("paired comparisons (same worlds and seeds) that the 95 % intervals support:")
-        for c in supported:
+        out.append("paired comparisons (same worlds and seeds) that the 95 % intervals support (A - B):")
+        for p in supported:
             parts = []
-            if "better" in c.success_verdict:
-                d = c.success_diff
+            if "better" in p.success_verdict:
+                d = p.success_diff
                 parts.append(f"success {100 * d.value:+.1f} pts [{100 * d.low:+.1f}, {100 * d.high:+.1f}]")
-            if "better" in c.score_verdict:
-                d = c.score_diff
+            if "better" in p.score_verdict:
+                d = p.score_diff
                 parts.append(f"score {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]")
-            out.append(printable(f"  {c.label_a} vs {c.label_b}: " + "; ".join(parts)))
+            out.append(printable(f"  A {p.label_a} vs B {p.label_b}: " + "; ".join(parts)))
     return "\n".join(out)

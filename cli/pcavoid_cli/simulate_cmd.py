@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -15,8 +16,10 @@ from pcavoid_cli.options import format_option, grid_options
 if TYPE_CHECKING:
     from pcavoid.spec import GridOptions
 
+F = TypeVar("F", bound=Callable[..., Any])
 
-def _rate(what: str) -> Any:
+
+def _rate(what: str) -> Callable[[F], F]:
     return click.option(
         f"--{what}",
         type=click.FloatRange(0.0, 1.0),
@@ -26,7 +29,7 @@ def _rate(what: str) -> Any:
     )
 
 
-def _positive(name: str, default: float, unit: str, text: str) -> Any:
+def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], F]:
     return click.option(
         name,
         type=click.FloatRange(min=0.0, min_open=True),
@@ -155,17 +158,30 @@ def simulate(
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
     from pcavoid.io.worlds import load_worlds, parse_pose
-    from pcavoid.output import atomic_report_dir
+    from pcavoid.output import SIMULATE_MARKER, atomic_report_dir
+    from pcavoid.render import render_simulation
     from pcavoid.sim.geometry import Footprint
     from pcavoid.sim.loop import SimSettings
     from pcavoid.sim.robot import Controller, Robot
-    from pcavoid.sim.sensors import Laser, Noise, SonarRing
-    from pcavoid.simulate import SimPlan, run_simulation
+    from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
+    from pcavoid.sim.summary import summarize
+    from pcavoid.sim_folder import write_study
+    from pcavoid.simulate import KeepLogs, SimPlan, run_simulation
 
-    start = parse_pose(start_pose, 3) if start_pose is not None else None
-    goal = parse_pose(goal_point, 2) if goal_point is not None else None
-    loaded = [w for spec in worlds for w in load_worlds(spec, start=start, goal=goal)]
-    noise = Noise(sigma=sigma, dropout=dropout, dropout_as=dropout_as, specular=specular, crosstalk=crosstalk)
+    start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
+    goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
+    loaded = [
+        w
+        for spec in worlds
+        for w in load_worlds(
+            spec,
+            start=(start[0], start[1], start[2]) if start else None,
+            goal=(goal[0], goal[1]) if goal else None,
+        )
+    ]
+    noise = Noise(
+        sigma=sigma, dropout=dropout, dropout_as=Dropout(dropout_as), specular=specular, crosstalk=crosstalk
+    )
     sim = SimSettings(
         sensor=Laser(beams=beams) if sensor == "laser" else SonarRing(count=sonars, cone_deg=cone),
         noise=noise,
@@ -173,7 +189,9 @@ def simulate(
         controller=Controller(k_w=k_w, d_stop=d_stop, d_slow=d_slow),
         time_limit=time_limit,
     )
-    plan = SimPlan(grid.run(max_configs), sim, trials=trials, seed=seed, jobs=jobs, keep_logs=keep_logs)
+    plan = SimPlan(
+        grid.run(max_configs), sim, trials=trials, seed=seed, jobs=jobs, keep_logs=KeepLogs(keep_logs)
+    )
     n_runs = len(loaded) * len(plan.run.configs) * trials
     click.echo(
         f"simulating {len(loaded)} world(s) x {len(plan.run.configs)} configuration(s) x {trials} seed(s)"
