@@ -236,14 +236,17 @@ def test_irsim_runs_apart_and_models_circles_as_inscribed_polygons(irsim_result:
 
 
 def _casts(shrink: float) -> tuple[FloatArray, FloatArray]:
-    return cast_rays(
+    ranges, cosine = cast_rays(
         _obstacles(shrink),
         np.array(SCAN_POSES),
         LASER.angle_min,
         LASER.increment,
         LASER.beams,
         LASER.range_max,
+        incidence=True,
     )
+    assert cosine is not None
+    return ranges, cosine
 
 
 def test_scans_agree_beam_by_beam_within_the_polygon_bound(irsim_result: dict[str, Any]) -> None:
