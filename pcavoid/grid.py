@@ -12,11 +12,11 @@ Schema (every key optional; see docs/metrics.md, "Grid files"):
     fov: 180                # degrees
     horizon: 8              # metres; omit for each scan's range_max
     edge: truncate          # truncate | renormalize | wrap
-    reduction: min          # min | mean | median
+    reduction: min          # min | mean | median | corridor
     unknown: blocked        # blocked | free
     no_return: [nan]        # nan and/or zero
     safety_distance: 0      # metres
-    robot_width: 0.5        # metres, for the clearance metrics
+    robot_width: 0.5        # metres, for the clearance metrics and the corridor reduction
     seed: 0                 # spike injection seed
     rank_by: clearance_p5   # a metric name
     topic: /scan
@@ -58,7 +58,7 @@ KEYS = {
 }
 CHOICES = {
     "edge": ("truncate", "renormalize", "wrap"),
-    "reduction": ("min", "mean", "median"),
+    "reduction": ("min", "mean", "median", "corridor"),
     "unknown": ("blocked", "free"),
 }
 #: A kernel spec string longer than this is refused (the longest real one is a few dozen characters).

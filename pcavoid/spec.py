@@ -50,7 +50,8 @@ class GridOptions:
     """A parameter grid and the run's settings, each ``None`` where not given.
 
     The lists (kernels, alpha, beta, sector_width) span the grid: every combination is a
-    configuration. ``robot_width``, ``seed``, ``rank_by`` and ``topic`` are a sweep's.
+    configuration. ``seed``, ``rank_by`` and ``topic`` are a sweep's; ``robot_width`` is the
+    corridor of the corridor reduction and of the sweep's clearance metrics.
     """
 
     kernels: tuple[Kernel, ...] | None = None
@@ -96,6 +97,7 @@ class GridOptions:
             reduction=self.reduction or Reduction.MIN,
             unknown=self.unknown or Unknown.BLOCKED,
             no_return=self.no_return or frozenset(),
+            **({} if self.robot_width is None else {"corridor_width": self.robot_width}),
         )
         settings = Settings(
             fov_deg=180.0 if self.fov is None else self.fov,

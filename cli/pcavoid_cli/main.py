@@ -20,7 +20,7 @@ from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
 from pcavoid.signals import raise_on_signals, signal_of
 from pcavoid.text import printable
-from pcavoid_cli.options import distance, format_option, grid_options, mount_options, source_options
+from pcavoid_cli.options import format_option, grid_options, mount_options, source_options
 
 if TYPE_CHECKING:
     from pcavoid.replay import ReplayOutcome
@@ -353,13 +353,6 @@ def report(
 @grid_options
 @source_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
-@click.option(
-    "--robot-width",
-    type=float,
-    default=None,
-    callback=distance("the robot width", zero=False),
-    help="Corridor width for the clearance metrics, m [0.5].",
-)
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
 @click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
 @click.option(
@@ -383,7 +376,6 @@ def sweep(
     max_configs: int,
     source: Source,
     grid_file: Path | None,
-    robot_width: float | None,
     seed: int | None,
     rank_by: str | None,
     top: int,
@@ -405,7 +397,7 @@ def sweep(
     from pcavoid.sweep import SweepPlan, find_logs, run_sweep
     from pcavoid.sweep_folder import write_sweep
 
-    given = dataclasses.replace(grid, robot_width=robot_width, seed=seed, rank_by=rank_by or None)
+    given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None)
     if grid_file is not None:
         from pcavoid.grid import load_grid
 

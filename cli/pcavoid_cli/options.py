@@ -146,6 +146,7 @@ def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
         unknown=Unknown(values["unknown"]) if has("unknown") else None,
         no_return=frozenset(NoReturn(v) for v in values["no_return"]) if values["no_return"] else None,
         safety_distance=values["safety_distance"] if has("safety_distance") else None,
+        robot_width=values["robot_width"],
     )
 
 
@@ -167,7 +168,8 @@ GRID_OPTIONS: list[Decorator] = [
         metavar="SPEC",
         help="Kernel NAME or NAME:key=value,... (repeatable; default: greedy and gaussian). "
         "Names: greedy, gaussian, rational, inverse-power, inverse-shifted, triangular, box; "
-        "every kernel takes radius=N (default 4, 'inf' for none).",
+        "every kernel takes radius=N (default 4, 'inf' for none). Robust filters: erosion, median "
+        "(k=1), trimmed (k=2, cut=1), over sectors i-k..i+k.",
     ),
     _numbers("--alpha", "alpha", "Range exponent of eq. 1 (comma list)."),
     _numbers("--beta", "beta", "Alignment exponent of eq. 1 (comma list)."),
@@ -199,7 +201,20 @@ GRID_OPTIONS: list[Decorator] = [
         ["truncate", "renormalize", "wrap"],
         "Kernel at the edges of the view ('wrap' needs --fov 360).",
     ),
-    _choice("--reduction", ["min", "mean", "median"], "How a sector's beams make its range."),
+    _choice(
+        "--reduction",
+        ["min", "mean", "median", "corridor"],
+        "How a sector's beams make its range (corridor: the free length of a --robot-width corridor "
+        "along the sector's centre, from every beam).",
+    ),
+    click.option(
+        "--robot-width",
+        type=float,
+        default=None,
+        callback=distance("the robot width", zero=False),
+        help="Robot width, m: the corridor of --reduction corridor [0.33] and of the sweep's clearance "
+        "metrics [0.5].",
+    ),
     _choice(
         "--unknown", ["blocked", "free"], "A sector with no valid reading: blocked (R=0) or free (R=horizon)."
     ),

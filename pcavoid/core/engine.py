@@ -374,7 +374,7 @@ class Evaluator:
         grid = self._groups[gi].grid
         bank = self._bank(gi)
         if kernels is not None:
-            bank = KernelBank(bank.half[list(kernels)], bank.edge)
+            bank = bank.select(kernels)
         q = bank.smooth(p, normalize=with_margin)
         safety = self.settings.safety_distance
         dec = decide(q, grid.centers, grid.reference, r, safety, with_margin=with_margin, tie_key=tie_key)

@@ -1,8 +1,15 @@
-"""Weighing kernels G(d) of equations 4-7 and their peers, in a registry users can extend.
+"""Weighing kernels G(d) of equations 4-7 and their peers, and robust filters, in a registry
+users can extend.
 
 A kernel is a function of the sector distance ``d = |x - x_i|`` (a float array, ``d >= 0``) and
 named float parameters. :class:`Kernel` binds a registered kernel to parameter values and a
 truncation radius; its :meth:`Kernel.weights` give ``G(0..radius)``.
+
+A *filter* (:func:`register_filter`: ``erosion``, ``median``, ``trimmed``) is no weighted sum:
+``Q_i`` is a statistic of P over the window of sectors ``i-k .. i+k`` (its parameter ``k``), so
+it has no kernel matrix. It is bound, named and parsed like a kernel (``median:k=2``), and
+:class:`pcavoid.core.smoothing.KernelBank` applies it wherever a kernel is applied. Its
+"weights" are its window (1 within ``k``, 0 beyond), which is what figure 2 draws for it.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ from pcavoid.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 WeightFn = Callable[..., FloatArray]
+#: ``stat(window, **params)``: the filter's statistic over the last axis of ``window`` (..., n, w),
+#: in which NaN marks a position outside the field of view (never the centre sector).
+FilterFn = Callable[..., FloatArray]
 
 #: The paper takes at most 4 neighbours on each side (section II.C).
 DEFAULT_RADIUS: Final = 4
@@ -36,6 +46,16 @@ class KernelType:
     """Parameters that must be > 0 (the others must be >= 0)."""
     radius_from: str | None = None
     """A parameter whose value is the default truncation radius (the kernel's own support)."""
+    filter: FilterFn | None = None
+    """A filter's statistic over its window (None: a weighing kernel)."""
+    whole: frozenset[str] = field(default_factory=frozenset)
+    """Parameters that must be whole numbers."""
+    check: Callable[[Mapping[str, float]], str | None] | None = None
+    """A check of the parameters together: the problem, as a phrase, or None."""
+
+    @property
+    def is_filter(self) -> bool:
+        return self.filter is not None
 
 
 KERNELS: dict[str, KernelType] = {}
@@ -94,6 +114,78 @@ def _box(d: FloatArray) -> FloatArray:
     return np.ones_like(d)
 
 
+def register_filter(
+    name: str,
+    stat: FilterFn,
+    defaults: Mapping[str, float] | None = None,
+    *,
+    formula: str = "",
+    whole: frozenset[str] | set[str] = frozenset(),
+    check: Callable[[Mapping[str, float]], str | None] | None = None,
+    replace: bool = False,
+) -> KernelType:
+    """Add a robust filter to the registry: ``Q_i = stat(P over sectors i-k .. i+k)``.
+
+    ``defaults`` must hold ``k``, the half-width of the window in sectors (a whole number >= 0).
+    ``stat(window, **params)`` reduces the last axis of ``window`` (shape (..., n, 2k+1), or
+    (..., n, n) when a wrapped window covers the whole circle) to shape (..., n); NaN marks a
+    window position outside the field of view (truncated edges), and the centre is never NaN.
+    It must be a statistic of the window's values as a set (their order is not defined), >= 0
+    for P >= 0.
+    """
+    if name in KERNELS and not replace:
+        raise ConfigError(f"a kernel named {name!r} is already registered")
+    params = dict(defaults or {})
+    if "k" not in params:
+        raise ConfigError(f"filter {name!r} needs a window half-width parameter 'k'")
+    if "radius" in params:
+        raise ConfigError("'radius' is reserved for the truncation radius of every kernel")
+    kt = KernelType(name, _window, params, formula, frozenset(), "k", stat, frozenset(whole) | {"k"}, check)
+    KERNELS[name] = kt
+    return kt
+
+
+def _window(d: FloatArray, **_params: float) -> FloatArray:
+    """A filter's window as weights: 1 everywhere (cut at ``k`` by the radius)."""
+    return np.ones_like(d)
+
+
+def _valid_count(window: FloatArray) -> NDArray[np.intp]:
+    count: NDArray[np.intp] = np.count_nonzero(~np.isnan(window), axis=-1)
+    return count
+
+
+def _erosion(window: FloatArray, k: float) -> FloatArray:
+    out: FloatArray = np.fmin.reduce(window, axis=-1)  # fmin skips the NaN of truncated edges
+    return out
+
+
+def _median(window: FloatArray, k: float) -> FloatArray:
+    ordered = np.sort(window, axis=-1)  # NaN last
+    m = _valid_count(window)
+    lo = np.take_along_axis(ordered, ((m - 1) // 2)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(ordered, (m // 2)[..., None], axis=-1)[..., 0]
+    out: FloatArray = (lo + hi) / 2  # of an even count (a truncated edge): the mean of the middle two
+    return out
+
+
+def _trimmed(window: FloatArray, k: float, cut: float) -> FloatArray:
+    ordered = np.sort(window, axis=-1)  # NaN last
+    m = _valid_count(window)
+    c = np.minimum(int(cut), (m - 1) // 2)  # a truncated window keeps at least one value
+    j = np.arange(window.shape[-1])
+    keep = (j >= c[..., None]) & (j < (m - c)[..., None])
+    total = np.where(keep, ordered, 0.0).sum(axis=-1)
+    out: FloatArray = total / (m - 2 * c)
+    return out
+
+
+def _cut_leaves_values(params: Mapping[str, float]) -> str | None:
+    if params["cut"] > params["k"]:
+        return f"cut must be at most k (it drops 2 cut of the 2 k + 1 values), got cut={params['cut']:g}"
+    return None
+
+
 register_kernel("greedy", _greedy, formula="1 if d == 0 else 0  (Q = P, ref. [1])")
 register_kernel("gaussian", _gaussian, {"w": 1.0}, formula="exp(-(d/w)^2)  (eq. 4)", positive={"w"})
 register_kernel(
@@ -107,6 +199,16 @@ register_kernel(
 )
 register_kernel("triangular", _triangular, {"l": 4.0}, formula="l - d + 1 for d <= l  (VFH)", radius_from="l")
 register_kernel("box", _box, formula="1  (moving average over the radius)")
+register_filter("erosion", _erosion, {"k": 1.0}, formula="min of P over i-k..i+k  (filter)")
+register_filter("median", _median, {"k": 1.0}, formula="median of P over i-k..i+k  (filter)")
+register_filter(
+    "trimmed",
+    _trimmed,
+    {"k": 2.0, "cut": 1.0},
+    formula="mean of P over i-k..i+k without its cut lowest and cut highest  (filter)",
+    whole={"cut"},
+    check=_cut_leaves_values,
+)
 
 
 def format_number(value: float) -> str:
@@ -123,7 +225,7 @@ class Kernel:
 
     ``radius`` may be ``math.inf`` (no truncation: every sector of the view weighs in); ``None``
     means the kernel's default: 4 (the paper's), or the kernel's own support where it has one
-    (``triangular``: ``l``).
+    (``triangular``: ``l``). A filter takes no radius: its window is ``k`` (the radius is set to it).
     """
 
     name: str
@@ -146,6 +248,16 @@ class Kernel:
                 raise ConfigError(
                     f"kernel {self.name!r}: {key} must be a finite number {need}, got {value:g}"
                 )
+            if key in kt.whole and value != int(value):
+                raise ConfigError(f"kernel {self.name!r}: {key} must be a whole number >= 0, got {value:g}")
+        problem = kt.check(full) if kt.check is not None else None
+        if problem:
+            raise ConfigError(f"kernel {self.name!r}: {problem}")
+        if kt.is_filter and self.radius is not None:
+            raise ConfigError(
+                f"filter {self.name!r} takes no radius: its window is k sectors on each side "
+                f"(e.g. {self.name}:k=2)"
+            )
         radius = self.radius
         if radius is None:
             radius = math.floor(full[kt.radius_from]) if kt.radius_from else DEFAULT_RADIUS
@@ -172,12 +284,19 @@ class Kernel:
         return KERNELS[self.name]
 
     @property
+    def is_filter(self) -> bool:
+        """A robust filter (no weighted sum, no kernel matrix): :func:`register_filter`."""
+        return self.type.is_filter
+
+    @property
     def label(self) -> str:
-        """Canonical spec, e.g. ``gaussian:w=1,radius=4``; :func:`parse_kernel` reads it back."""
+        """Canonical spec, e.g. ``gaussian:w=1,radius=4`` or ``median:k=1``; :func:`parse_kernel`
+        reads it back."""
         if self.name == "greedy":
             return "greedy"
         parts = [f"{k}={format_number(v)}" for k, v in self.params]
-        parts.append(f"radius={format_number(self.radius_value)}")
+        if not self.is_filter:
+            parts.append(f"radius={format_number(self.radius_value)}")
         return f"{self.name}:{','.join(parts)}"
 
     def __call__(self, d: FloatArray) -> FloatArray:
@@ -195,7 +314,7 @@ class Kernel:
 
 
 def parse_kernel(spec: str) -> Kernel:
-    """Read ``NAME`` or ``NAME:key=value,...`` (e.g. ``gaussian:w=1.5,radius=4``)."""
+    """Read ``NAME`` or ``NAME:key=value,...`` (e.g. ``gaussian:w=1.5,radius=4``, ``trimmed:k=3``)."""
     name, _, rest = spec.strip().partition(":")
     name = name.strip()
     params: dict[str, float] = {}

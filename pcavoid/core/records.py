@@ -16,9 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.cones import clean_readings, cone_sector_ranges
+from pcavoid.core.corridors import Corridors
 from pcavoid.core.sectors import (
     BeamLayout,
     BinningPolicy,
+    Reduction,
     SectorGrid,
     beam_angles,
     clean_ranges,
@@ -253,7 +255,10 @@ class ScanBatch:
     def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
         """R per grid from the beams inside the field of view; the counts are those of the first
         grid's field of view (the grids of a run share one). Grids whose field of view holds the
-        same beams in the same order share one cleaning."""
+        same beams in the same order share one cleaning. The corridor reduction: see
+        :func:`corridor_binned`."""
+        if policy.reduction is Reduction.CORRIDOR:
+            return corridor_binned(self, grids, policy)
         horizon = self.horizon(policy)
         geometry = (self.ranges.shape[1], self.angle_min, self.angle_increment, self.yaw)
         layouts = [_beam_layout(*geometry, grid) for grid in grids]
@@ -343,7 +348,10 @@ class ConeBatch:
         return self.max_range if policy.horizon is None else policy.horizon
 
     def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
-        """R per grid: each valid reading sets every sector its cone overlaps."""
+        """R per grid: each valid reading sets every sector its cone overlaps (the corridor
+        reduction: see :func:`corridor_binned`)."""
+        if policy.reduction is Reduction.CORRIDOR:
+            return corridor_binned(self, grids, policy)
         horizon = self.horizon(policy)
         values, dropped_nan, dropped_range = self._cleaned(policy)
         binned = Binned([], [], int(np.count_nonzero(self.reported)), dropped_nan, dropped_range)
@@ -366,6 +374,26 @@ class ConeBatch:
 
     def _cleaned(self, policy: BinningPolicy) -> tuple[FloatArray, int, int]:
         return clean_readings(self.values, self.range_min, self.range_max, policy, self.reported)
+
+
+def corridor_binned(batch: Batch, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
+    """The corridor reduction (``Reduction.CORRIDOR``): ``R_i`` is the free length of a corridor
+    ``policy.corridor_width`` wide along sector ``i``'s centre, capped at the horizon.
+
+    Computed as the sweep's clearance metric computes it (:class:`Corridors`), from every valid
+    reading of the batch as a point (:meth:`Batch.points`: beams outside the field of view too,
+    a cone as an arc), obstacles being the echoes nearer than ``range_max``: a corridor is free
+    to the horizon unless an echo lies in it, so no sector is blocked by missing data (the
+    unknown-sector rule does not apply). ``known`` and the counts are the ``min`` reduction's
+    (whether a valid reading touched the sector: for the reports).
+    """
+    base = batch.sector_ranges(grids, replace(policy, reduction=Reduction.MIN))
+    horizon = batch.horizon(policy)
+    angles, ranges, obstacle = batch.points(policy)
+    v = np.where(obstacle, ranges, 0.0).astype(np.float32)
+    corridors = Corridors.of_rays(angles, v, obstacle, policy.corridor_width / 2, horizon)
+    r = [corridors.clearance(grid.centers + grid.reference) for grid in grids]
+    return base._replace(ranges=r)
 
 
 def batch_scans(scans: Iterable[Scan], max_frames: int = 512) -> Iterator[ScanBatch]:

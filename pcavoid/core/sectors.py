@@ -44,6 +44,10 @@ class Reduction(str, Enum):
     MIN = "min"
     MEAN = "mean"
     MEDIAN = "median"
+    CORRIDOR = "corridor"
+    """The free length of a corridor ``BinningPolicy.corridor_width`` wide along the sector's
+    centre, from every valid reading as a point (not only the sector's own beams): computed by
+    the batches (:meth:`pcavoid.core.records.ScanBatch.sector_ranges`), not by :func:`sector_ranges`."""
 
 
 class Unknown(str, Enum):
@@ -139,16 +143,24 @@ class BinningPolicy:
         unknown: what a sector without any valid beam becomes (default: blocked, R_i = 0).
         no_return: extra readings to read as "no return" (free up to ``range_max``), for drivers
             that write NaN or 0 instead of REP 117's +inf.
+        corridor_width: the width of the robot's corridor for ``Reduction.CORRIDOR``, metres
+            (default 0.33, BARN's Jackal).
     """
 
     horizon: float | None = None
     reduction: Reduction = Reduction.MIN
     unknown: Unknown = Unknown.BLOCKED
     no_return: frozenset[NoReturn] = frozenset()
+    corridor_width: float = 0.33
 
     def __post_init__(self) -> None:
         if self.horizon is not None and not (0 < self.horizon < math.inf):
             raise ConfigError(f"horizon must be a finite positive distance in metres, got {self.horizon}")
+        if not (0 < self.corridor_width < math.inf):  # NaN too
+            raise ConfigError(
+                f"the corridor width (the robot's width) must be a finite positive number of metres, "
+                f"got {self.corridor_width}"
+            )
 
 
 @dataclass(frozen=True)
@@ -269,6 +281,8 @@ def sector_ranges(
     """
     if cleaned.ndim != 2 or cleaned.shape[1] != layout.order.size:
         raise ValueError(f"expected beams of shape (F, {layout.order.size}), got {cleaned.shape}")
+    if policy.reduction is Reduction.CORRIDOR:
+        raise ValueError("the corridor reduction needs every beam as a point: use Batch.sector_ranges")
     frames = cleaned.shape[0]
     r = np.full((frames, layout.n_sectors), np.nan)
     if layout.present.size:

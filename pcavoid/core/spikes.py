@@ -53,6 +53,8 @@ class SpikeInjection:
     the spiked R in full gives (every term is positive, so round-off is relative); where it does
     not, or a kernel has negative weights, the configurations of those kernels and (alpha, beta)
     pairs are evaluated in full on the spiked R (all frames: the same arithmetic as before).
+    A robust filter (``erosion``, ``median``, ``trimmed``) is no sum of rows: its configurations
+    are always evaluated in full.
     """
 
     def __init__(self, evaluator: Evaluator, batch: Batch, seed: int) -> None:
@@ -95,7 +97,8 @@ class SpikeInjection:
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """(jumps, unsure), (K, A, F), from the evaluated Q plus the spike's row of the kernels."""
         q = work.q
-        if work.normalized or work.kernels.half.min() < 0:  # (not P @ M; negative terms)
+        linear = work.kernels.linear  # (K,): a filter's Q is no P @ M: its slots are unsure
+        if work.normalized or work.kernels.half.min() < 0 or not linear.any():  # (not P @ M; negative terms)
             unsure: NDArray[np.bool_] = np.ones(q.shape[:-1], dtype=bool)
             return ~unsure, unsure
         rows = np.arange(at.size)
@@ -120,4 +123,7 @@ class SpikeInjection:
         band = SPIKE_BAND * top
         jumps: NDArray[np.bool_] = lead > band
         unsure = ~(jumps | (lead < -band))
+        if not linear.all():
+            jumps[~linear] = False
+            unsure[~linear] = True
         return jumps, unsure
