@@ -317,3 +317,18 @@ def test_the_readme_shows_what_sweep_prints(tmp_path: Path, monkeypatch: pytest.
     _, out, _ = run(*args, "--rank-by", "spike_rate", "-o", tmp_path / "s")
     for line in out.splitlines():
         assert line in readme, line
+
+
+def test_replay_with_robust_filters_and_the_corridor_reduction(tmp_path: Path) -> None:
+    args = ["replay", SAMPLES / "corridor.mcap", "--kernel", "erosion:k=2", "--kernel", "median"]
+    code, _, err = run(*args, "--reduction", "corridor", "-o", tmp_path / "out.csv")
+    assert code == 0, err
+    table = rows(tmp_path / "out.csv")
+    assert {r["kernel"] for r in table} == {"erosion:k=2", "median:k=1"} and len(table) == 400
+    assert all(r["status"] == "ok" for r in table)
+    code, _, err = run(*args, "--reduction", "corridor", "--robot-width", "3", "-o", tmp_path / "wide.csv")
+    assert code == 0, err
+    wide = rows(tmp_path / "wide.csv")
+    assert sum(float(w["range_m"]) < float(r["range_m"]) for w, r in zip(wide, table, strict=True)) > 100
+    code, _, err = run(*args, "--kernel", "median:radius=2")
+    assert code == 2 and "takes no radius" in err  # a bad option: a usage error

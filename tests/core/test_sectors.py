@@ -1,10 +1,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from pcavoid.core.records import ConeBatch, ScanBatch
 from pcavoid.core.sectors import (
     BeamLayout,
     BinningPolicy,
@@ -175,3 +177,65 @@ def test_regular_layout_fast_path_equals_a_per_sector_nanmin() -> None:
     assert np.array_equal(known, ~np.isnan(expected))
     assert np.allclose(r[known], np.minimum(expected[known], 8.0))
     assert (r[~known] == 0).all()
+
+
+def _wall_scan(gap: float, range_max: float = 10.0) -> ScanBatch:
+    """A wall 2 m ahead (x = 2) with a gap ``gap`` m wide about y = 0; beams every 0.25 deg over
+    180 deg; through the gap (and past the wall's reach) no return (+inf)."""
+    angles = np.radians(-90 + 0.25 * np.arange(720))
+    with np.errstate(divide="ignore"):
+        r = 2.0 / np.cos(angles)
+    r[(np.abs(2.0 * np.tan(angles)) < gap / 2) | (r > range_max) | (r < 0)] = np.inf
+    return ScanBatch(
+        "/scan", "laser", -math.pi / 2, math.radians(0.25), 0.05, range_max, 0.0,
+        r[None, :].astype(np.float32), np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64),
+    )  # fmt: skip
+
+
+def test_the_corridor_reduction_closes_a_gap_narrower_than_the_robot() -> None:
+    grid = SectorGrid.from_degrees(180, 2)  # sectors 44..45 ([-2, 2) deg) look through the gap
+    narrow = _wall_scan(gap=0.3)
+    by_min = narrow.sector_ranges([grid], BinningPolicy()).ranges[0][0]
+    assert by_min[44] == by_min[45] == 10.0  # min: the gap's sectors are free to the horizon
+    assert by_min[40] == pytest.approx(2.0 / math.cos(math.radians(8.25)), rel=1e-6)  # [-10, -8) deg
+    policy = BinningPolicy(reduction=Reduction.CORRIDOR, corridor_width=0.33)
+    binned = narrow.sector_ranges([grid], policy)
+    corridor = binned.ranges[0][0]
+    assert corridor[44] == corridor[45] == pytest.approx(2.0, abs=0.01)  # a 0.33 m robot hits the wall
+    assert (corridor <= 10.0).all() and (corridor[:2] == 10.0).all()  # along the wall: nothing ahead
+    assert binned.known[0].all() and binned.readings == 720
+    wide = _wall_scan(gap=0.6).sector_ranges([grid], policy).ranges[0][0]
+    assert wide[44] == wide[45] == 10.0  # a 0.33 m robot passes a 0.6 m gap
+    assert wide[40] == pytest.approx(2.0 / math.cos(math.radians(9)), abs=0.01)  # the wall, at -9 deg
+    wider = _wall_scan(gap=0.6).sector_ranges([grid], replace(policy, corridor_width=0.7)).ranges[0][0]
+    assert wider[45] == pytest.approx(2.0, abs=0.01)  # ... and a 0.7 m one does not
+    capped = narrow.sector_ranges([grid], replace(policy, horizon=1.5)).ranges[0][0]
+    assert (capped == 1.5).all()
+
+
+def test_the_corridor_reduction_is_never_blocked_by_missing_data() -> None:
+    """One sonar ahead (30 deg cone, 1 m): the sectors it misses are unknown; min blocks them
+    (R = 0), the corridor finds them free to the horizon."""
+    cones = ConeBatch(
+        "/sonar", ("s0",), np.zeros(1), np.radians([15.0]), np.full(1, 0.2), np.full(1, 5.0),
+        np.ones((1, 1)), np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64),
+        np.ones((1, 1), bool),
+    )  # fmt: skip
+    grid = SectorGrid.from_degrees(180, 5)
+    by_min = cones.sector_ranges([grid], BinningPolicy())
+    assert by_min.ranges[0][0, 0] == 0.0 and not by_min.known[0][0, 0]
+    binned = cones.sector_ranges([grid], BinningPolicy(reduction=Reduction.CORRIDOR))
+    r = binned.ranges[0][0]
+    assert r[0] == r[35] == 5.0
+    assert 0.98 < r[17] == r[18] < 1.0  # the arc's nearest point in the corridor: cos 7.5 deg
+    assert np.array_equal(binned.known[0], by_min.known[0])
+
+
+def test_corridor_width_is_checked_and_the_plain_reduction_refuses_corridor() -> None:
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="corridor width"):
+            BinningPolicy(corridor_width=bad)
+    grid = SectorGrid.from_degrees(180, 5)
+    layout = layout_beams(beam_angles(-math.pi / 2, math.pi / 36, 36), grid)
+    with pytest.raises(ValueError, match="every beam"):
+        sector_ranges(np.ones((1, 36)), layout, BinningPolicy(reduction=Reduction.CORRIDOR), 10.0)
