@@ -320,7 +320,8 @@ def test_the_readme_shows_what_sweep_prints(tmp_path: Path, monkeypatch: pytest.
 
 
 def test_replay_with_robust_filters_and_the_corridor_reduction(tmp_path: Path) -> None:
-    args = ["replay", SAMPLES / "corridor.mcap", "--kernel", "erosion:k=2", "--kernel", "median"]
+    log = SAMPLES / "corridor.mcap"
+    args: list[str | Path] = ["replay", log, "--kernel", "erosion:k=2", "--kernel", "median"]
     code, _, err = run(*args, "--reduction", "corridor", "-o", tmp_path / "out.csv")
     assert code == 0, err
     table = rows(tmp_path / "out.csv")
