@@ -66,6 +66,24 @@ class LaserScanSerializer:
         return bytes(self.store.serialize_cdr(msg, LASERSCAN))
 
 
+class MessageSerializer:
+    """Serialise messages of one ROS 2 type (rosbags' Humble typestore) to CDR.
+
+    ``types`` are the typestore's message classes (to build messages with); ``msgdef`` is the
+    type's full definition, dependencies included, as an MCAP ``ros2msg`` schema holds it.
+    """
+
+    def __init__(self, msgtype: str, store: Any = None) -> None:
+        self.msgtype = msgtype
+        self.store = _stores(False) if store is None else store
+        self.types: Any = self.store.types
+        text, _digest = self.store.generate_msgdef(msgtype, ros_version=2)
+        self.msgdef: str = text
+
+    def __call__(self, msg: Any) -> bytes:
+        return bytes(self.store.serialize_cdr(msg, self.msgtype))
+
+
 def write_mcap(
     path: str | Path,
     scans: Iterable[Scan],
