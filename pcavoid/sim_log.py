@@ -49,8 +49,8 @@ DECISION_TOPIC: Final = "/pcavoid/decision"
 RUN_TOPIC: Final = "/pcavoid/run"
 ULTRASOUND: Final = 0
 
-_NUMBER: Final = {"type": ["number", "null"]}  # null: not a finite number
-DECISION_SCHEMA: Final = {
+_NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}  # null: not a finite number
+DECISION_SCHEMA: Final[dict[str, Any]] = {
     "title": "pcavoid decision",
     "description": "One closed-loop step: the sector the avoider chose and the command it gave.",
     "type": "object",
@@ -65,9 +65,19 @@ DECISION_SCHEMA: Final = {
         "w": {**_NUMBER, "description": "angular velocity, rad/s"},
         "goal_bearing_deg": {**_NUMBER, "description": "the goal's bearing in the robot frame"},
     },
-    "required": ["step", "time_s", "config", "sector", "heading_deg", "blocked", "v", "w", "goal_bearing_deg"],
+    "required": [
+        "step",
+        "time_s",
+        "config",
+        "sector",
+        "heading_deg",
+        "blocked",
+        "v",
+        "w",
+        "goal_bearing_deg",
+    ],
 }
-RUN_SCHEMA: Final = {
+RUN_SCHEMA: Final[dict[str, Any]] = {
     "title": "pcavoid run",
     "description": "How a closed-loop run ended.",
     "type": "object",

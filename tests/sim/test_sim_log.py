@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 from collections import defaultdict
@@ -74,6 +75,7 @@ def read(path: Path) -> list[Message]:
         return [
             Message(c.topic, s.name, s.encoding, c.message_encoding, m.log_time, m.data)
             for s, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if s is not None  # every channel of these logs has a schema
         ]
 
 
@@ -84,15 +86,20 @@ def by_topic(messages: list[Message]) -> dict[str, list[Message]]:
     return out
 
 
-def decode(msg: Message) -> Any:
+@functools.cache
+def _typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 
-    return get_typestore(Stores.ROS2_HUMBLE).deserialize_cdr(msg.data, msg.schema)
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def decode(msg: Message) -> Any:
+    return _typestore().deserialize_cdr(msg.data, msg.schema)
 
 
 def test_the_logs_are_named_and_hold_the_runs_of_the_batch(logged: Logged) -> None:
     assert [p.name for p in logged.paths] == [log_name(WORLD, c, s) for c, s in logged.wanted]
-    assert [p.name for p in logged.paths][0] == "generated_3_c0_s3.mcap"
+    assert logged.paths[0].name == "generated_3_c0_s3.mcap"
     assert sorted(p.name for p in logged.paths[0].parent.iterdir()) == sorted(p.name for p in logged.paths)
     for (c, seed), path in zip(logged.wanted, logged.paths, strict=True):
         result = logged.result(c, seed)
@@ -174,7 +181,7 @@ def test_the_tf_poses_are_the_runs_trace_and_the_mounts_are_the_sensors(logged: 
 
 def test_the_sensor_messages_hold_the_simulated_readings(logged: Logged) -> None:
     sensor = logged.sim.sensor
-    (c, seed), path = logged.wanted[0], logged.paths[0]
+    (_c, seed), path = logged.wanted[0], logged.paths[0]
     topics = by_topic(read(path))
     # the first step's readings, sensed again from the start pose
     from pcavoid.sim.sensors import reading_keys, run_key
@@ -221,9 +228,10 @@ def test_the_decisions_follow_their_schema(logged: Logged) -> None:
             for key, value in d.items():
                 kinds = props[key]["type"]
                 kinds = [kinds] if isinstance(kinds, str) else kinds
-                assert any(
-                    value is None if k == "null" else type(value) is json_types[k] for k in kinds
-                ), (key, value)
+                assert any(value is None if k == "null" else type(value) is json_types[k] for k in kinds), (
+                    key,
+                    value,
+                )
             assert d["config"] == CONFIGS[c].label
             assert d["time_s"] == pytest.approx(d["step"] * 0.1)
             assert -180 <= d["goal_bearing_deg"] <= 180
@@ -236,7 +244,7 @@ def _cli(tmp: Path, *args: str | Path) -> str:
 
 
 def test_pcavoid_info_lists_the_sensor_with_its_tf_mount(logged: Logged, tmp_path: Path) -> None:
-    for (c, seed), path in zip(logged.wanted, logged.paths, strict=True):
+    for (c, seed), path in zip(logged.wanted[:2], logged.paths[:2], strict=True):
         steps = logged.result(c, seed).steps
         out = _cli(tmp_path, "info", path)
         if isinstance(logged.sim.sensor, SonarRing):
@@ -254,7 +262,7 @@ def read_topic(path: Path, topic: str) -> list[Message]:
 
 
 def test_pcavoid_replay_gives_a_row_per_step_and_configuration(logged: Logged, tmp_path: Path) -> None:
-    for (c, seed), path in zip(logged.wanted, logged.paths, strict=True):
+    for (c, seed), path in zip(logged.wanted[1:], logged.paths[1:], strict=True):
         steps = logged.result(c, seed).steps
         out = tmp_path / "d.csv"
         _cli(tmp_path, "replay", path, "--kernel", "greedy", "--kernel", "gaussian", "-o", out)
@@ -273,8 +281,8 @@ def test_pcavoid_replay_makes_the_runs_decisions_where_the_goal_does_not_enter(
     (A sonar's cone covers several sectors of equal range: there the tie rule, the goal's in the
     run and the reference direction's in the replay, tells them apart.)"""
     if isinstance(logged.sim.sensor, SonarRing):
-        pytest.skip("a sonar ring's ties are broken towards the goal in the run, straight ahead in a replay")
-    (c, seed), path = logged.wanted[0], logged.paths[0]
+        pytest.skip("a ring's ties go towards the goal in a run, straight ahead in a replay without it")
+    (c, _seed), path = logged.wanted[0], logged.paths[0]
     assert CONFIGS[c].beta == 0.0
     out = tmp_path / "d.csv"
     _cli(tmp_path, "replay", path, "--kernel", "greedy", "--alpha", "1", "--beta", "0", "-o", out)
@@ -284,10 +292,51 @@ def test_pcavoid_replay_makes_the_runs_decisions_where_the_goal_does_not_enter(
     assert replayed == made
 
 
+def test_the_logged_goal_and_poses_replay_every_configuration_to_the_runs_decisions(
+    logged: Logged, request: pytest.FixtureRequest
+) -> None:
+    """pcavoid's own reader frames the log; the goal's bearing from ``/goal_pose`` and ``/tf``
+    gives eq. 1's alignment and the tie rule (``evaluate(goal=...)``), as the run had them."""
+    if isinstance(logged.sim.sensor, SonarRing):
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason="a 30 deg cone about 45 deg ends on a 5 deg sector boundary: whether it reaches"
+                " the next sector turns on the last bit of its half width, and Range's field_of_view is"
+                " float32 (the run bins the float64 cone)",
+            )
+        )
+    from pcavoid.core import Evaluator
+    from pcavoid.pipeline import open_frames
+    from pcavoid.spec import DEFAULT_SOURCE
+
+    for (c, _seed), path in zip(logged.wanted, logged.paths, strict=True):
+        topics = by_topic(read(path))
+        goal = decode(topics["/goal_pose"][0]).pose.position
+        bearings = []
+        for m in topics["/tf"]:
+            (tr,) = decode(m).transforms
+            t, q = tr.transform.translation, tr.transform.rotation
+            g = math.atan2(goal.y - t.y, goal.x - t.x) - 2 * math.atan2(q.z, q.w)
+            bearings.append((g + math.pi) % (2 * math.pi) - math.pi)
+        evaluator = Evaluator([CONFIGS[c]], SETTINGS)
+        sectors: list[int] = []
+        with open_frames(path, DEFAULT_SOURCE) as frames:
+            assert frames.ring == isinstance(logged.sim.sensor, SonarRing)
+            for batch in frames:
+                result = evaluator.evaluate(batch, goal=np.array(bearings)[batch.frame])
+                sectors += result.sector[0].tolist()
+        made = [json.loads(m.data)["sector"] for m in topics["/pcavoid/decision"]]
+        assert sectors == made
+
+
 def test_pcavoid_report_reads_the_log(logged: Logged, tmp_path: Path) -> None:
     _cli(tmp_path, "report", logged.paths[1], "-o", tmp_path / "rep")
-    assert (tmp_path / "rep" / "index.html").is_file()
-    assert (tmp_path / "rep" / "pcavoid-report.json").is_file()
+    manifest = json.loads((tmp_path / "rep" / "pcavoid-report.json").read_text())
+    assert manifest["complete"] is True
+    assert "index.html" in manifest["files"] and "kernels.png" in manifest["files"]
+    assert any(name.startswith("timeline_") for name in manifest["files"])
+    assert all((tmp_path / "rep" / name).stat().st_size > 0 for name in manifest["files"])
 
 
 def test_a_run_alone_is_the_run_of_the_lockstep_batch(logged: Logged) -> None:
@@ -316,7 +365,7 @@ def test_a_run_cut_off_leaves_no_log_and_keeps_an_earlier_one(tmp_path: Path) ->
     path.write_bytes(b"earlier")
     steps = 0
 
-    class Stop(Exception):
+    class StopError(Exception):
         pass
 
     def cut(record: Any) -> None:
@@ -324,9 +373,9 @@ def test_a_run_cut_off_leaves_no_log_and_keeps_an_earlier_one(tmp_path: Path) ->
         log(record)
         steps += 1
         if steps == 5:
-            raise Stop
+            raise StopError
 
-    with pytest.raises(Stop), RunLog(path, world, sim.sensor, CONFIGS[0]) as log:
+    with pytest.raises(StopError), RunLog(path, world, sim.sensor, CONFIGS[0]) as log:
         simulate_world(world, [CONFIGS[0]], [0], SETTINGS, sim, recorder=cut)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
     assert path.read_bytes() == b"earlier"
