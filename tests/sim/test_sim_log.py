@@ -273,61 +273,30 @@ def test_pcavoid_replay_gives_a_row_per_step_and_configuration(logged: Logged, t
         assert [r["config"] for r in rows] == ["0", "1"] * steps
 
 
-def test_pcavoid_replay_makes_the_runs_decisions_where_the_goal_does_not_enter(
-    logged: Logged, tmp_path: Path
+def test_pcavoid_replay_with_the_logged_goal_makes_the_runs_decisions(
+    logged: Logged, tmp_path: Path, request: pytest.FixtureRequest
 ) -> None:
-    """With beta = 0 the goal enters only the tie rule: the laser's runs replay to the same sectors.
-
-    (A sonar's cone covers several sectors of equal range: there the tie rule, the goal's in the
-    run and the reference direction's in the replay, tells them apart.)"""
-    if isinstance(logged.sim.sensor, SonarRing):
-        pytest.skip("a ring's ties go towards the goal in a run, straight ahead in a replay without it")
-    (c, _seed), path = logged.wanted[0], logged.paths[0]
-    assert CONFIGS[c].beta == 0.0
-    out = tmp_path / "d.csv"
-    _cli(tmp_path, "replay", path, "--kernel", "greedy", "--alpha", "1", "--beta", "0", "-o", out)
-    with out.open(newline="") as f:
-        replayed = [int(r["sector"]) for r in csv.DictReader(f)]
-    made = [json.loads(m.data)["sector"] for m in read_topic(path, "/pcavoid/decision")]
-    assert replayed == made
-
-
-def test_the_logged_goal_and_poses_replay_every_configuration_to_the_runs_decisions(
-    logged: Logged, request: pytest.FixtureRequest
-) -> None:
-    """pcavoid's own reader frames the log; the goal's bearing from ``/goal_pose`` and ``/tf``
-    gives eq. 1's alignment and the tie rule (``evaluate(goal=...)``), as the run had them."""
+    """``--goal-topic /goal_pose``: eq. 1's alignment and the tie rule from the goal's bearing
+    (``/goal_pose`` and ``/tf``), as the run had them: the same sector at every step."""
     if isinstance(logged.sim.sensor, SonarRing):
         request.applymarker(
             pytest.mark.xfail(
                 strict=True,
-                reason="a 30 deg cone about 45 deg ends on a 5 deg sector boundary: whether it reaches"
-                " the next sector turns on the last bit of its half width, and Range's field_of_view is"
-                " float32 (the run bins the float64 cone)",
+                reason="the ring's cone edges (45 +- 15 deg, ...) fall on 5 deg sector boundaries, so"
+                " whether a cone reaches the next sector turns on its last bits: the log's cone (yaw"
+                " through a TF quaternion, float32 field_of_view) differs from the run's by 1e-16-1e-8"
+                " rad; with the run's exact cones the replay makes every decision of the run",
             )
         )
-    from pcavoid.core import Evaluator
-    from pcavoid.pipeline import open_frames
-    from pcavoid.spec import DEFAULT_SOURCE
-
     for (c, _seed), path in zip(logged.wanted, logged.paths, strict=True):
-        topics = by_topic(read(path))
-        goal = decode(topics["/goal_pose"][0]).pose.position
-        bearings = []
-        for m in topics["/tf"]:
-            (tr,) = decode(m).transforms
-            t, q = tr.transform.translation, tr.transform.rotation
-            g = math.atan2(goal.y - t.y, goal.x - t.x) - 2 * math.atan2(q.z, q.w)
-            bearings.append((g + math.pi) % (2 * math.pi) - math.pi)
-        evaluator = Evaluator([CONFIGS[c]], SETTINGS)
-        sectors: list[int] = []
-        with open_frames(path, DEFAULT_SOURCE) as frames:
-            assert frames.ring == isinstance(logged.sim.sensor, SonarRing)
-            for batch in frames:
-                result = evaluator.evaluate(batch, goal=np.array(bearings)[batch.frame])
-                sectors += result.sector[0].tolist()
-        made = [json.loads(m.data)["sector"] for m in topics["/pcavoid/decision"]]
-        assert sectors == made
+        cfg = CONFIGS[c]
+        out = tmp_path / "d.csv"
+        args = ["--kernel", cfg.kernel.label, "--alpha", f"{cfg.alpha:g}", "--beta", f"{cfg.beta:g}"]
+        _cli(tmp_path, "replay", path, *args, "--goal-topic", "/goal_pose", "-o", out)
+        with out.open(newline="") as f:
+            replayed = [int(r["sector"]) for r in csv.DictReader(f)]
+        made = [json.loads(m.data)["sector"] for m in read_topic(path, "/pcavoid/decision")]
+        assert replayed == made, path.name
 
 
 def test_pcavoid_report_reads_the_log(logged: Logged, tmp_path: Path) -> None:
