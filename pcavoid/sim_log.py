@@ -201,8 +201,7 @@ class RunLog:
     def _serializer(self, msgtype: str) -> MessageSerializer:
         ser = self._ser.get(msgtype)
         if ser is None:
-            store = next(iter(self._ser.values())).store if self._ser else None
-            ser = self._ser[msgtype] = MessageSerializer(msgtype, store)
+            ser = self._ser[msgtype] = MessageSerializer(msgtype, self._scan_ser.store)  # one typestore
         return ser
 
     def _ros_channel(self, topic: str, msgtype: str) -> int:
@@ -417,7 +416,8 @@ def record_runs(
     folder: Path,
 ) -> list[Path]:
     """Run again, alone and with a :class:`RunLog` each, the runs ``(config index, seed)`` of
-    ``world``; their logs ``<folder>/<world>_c<config>_s<seed>.mcap`` (:func:`log_name`).
+    ``world``; their logs ``<folder>/<world>_c<config>_s<seed>.mcap`` (:func:`log_name`; the
+    folder must exist).
 
     A run is deterministic per seed and independent of the runs stepped with it, so each log
     holds the very run a lockstep batch made.
