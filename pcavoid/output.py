@@ -7,6 +7,7 @@ import errno
 import fnmatch
 import io
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -88,10 +89,18 @@ REPORT_MARKER: Final = "pcavoid-report.json"
 SWEEP_MARKER: Final = "pcavoid-sweep.json"
 FIGURES_MARKER: Final = "pcavoid-figures.json"
 SIMULATE_MARKER: Final = "pcavoid-simulate.json"
-#: The name of a run log ``pcavoid simulate`` keeps in its folder (world index, configuration,
-#: seed); :data:`OUTPUT_NAMES` owns only logs named so (pcavoid.sim_folder.log_name).
-SIM_LOG_PATTERN: Final = "run_w*_c*_s*.mcap"
+#: The name of a run log ``pcavoid simulate`` keeps in its folder (world, configuration, seed);
+#: :data:`OUTPUT_NAMES` owns only logs named so (:func:`sim_log_name`).
+SIM_LOG_PATTERN: Final = "run_*_c*_s*.mcap"
 FIGURE_FORMATS: Final = ("png", "svg", "pdf")
+
+
+def sim_log_name(world: str, config: int, seed: int) -> str:
+    """``run_<world>_c<config>_s<seed>.mcap``: a kept run log's name (the world's name with
+    runs of characters other than ASCII letters and digits as one ``_``)."""
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", world).strip("_") or "world"
+    return f"run_{slug}_c{config}_s{seed}.mcap"
+
 
 #: What each command writes into its folder, by its manifest; ``{fmt}`` is the figure format.
 #: pcavoid replaces or deletes a file there only when its manifest lists it and its name is one

@@ -23,6 +23,7 @@ from urllib.parse import quote
 import numpy as np
 
 from pcavoid.core.engine import Config
+from pcavoid.output import sim_log_name
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import (
     MIN_WORLDS_FOR_VERDICT,
@@ -113,9 +114,9 @@ MAX_TRACES: Final = 10
 OUTCOME_COLORS: Final = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:gray"}
 
 
-def log_name(world_index: int, config: int, seed: int) -> str:
+def log_name(world: str, config: int, seed: int) -> str:
     """The file name of a kept run log (matches :data:`pcavoid.output.SIM_LOG_PATTERN`)."""
-    return f"run_w{world_index}_c{config}_s{seed}.mcap"
+    return sim_log_name(world, config, seed)
 
 
 def write_simulation(

@@ -34,6 +34,7 @@ from pcavoid.core.engine import Config, Settings
 from pcavoid.core.records import Scan
 from pcavoid.errors import ConfigError
 from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
+from pcavoid.output import sim_log_name
 from pcavoid.signals import deferred
 from pcavoid.sim.loop import RunResult, SimSettings, StepRecord, simulate_world
 from pcavoid.sim.sensors import Laser, Sensor, SonarRing
@@ -98,8 +99,8 @@ RUN_SCHEMA: Final[dict[str, Any]] = {
 
 
 def log_name(world: World, config: int, seed: int) -> str:
-    """``<world>_c<config>_s<seed>.mcap``: the name :func:`record_runs` gives a run's log."""
-    return f"{world.name}_c{config}_s{seed}.mcap"
+    """The name :func:`record_runs` gives a run's log (:func:`pcavoid.output.sim_log_name`)."""
+    return sim_log_name(world.name, config, seed)
 
 
 def _finite(x: float) -> float | None:
@@ -416,7 +417,7 @@ def record_runs(
     folder: Path,
 ) -> list[Path]:
     """Run again, alone and with a :class:`RunLog` each, the runs ``(config index, seed)`` of
-    ``world``; their logs ``<folder>/<world>_c<config>_s<seed>.mcap`` (:func:`log_name`; the
+    ``world``; their logs ``<folder>/run_<world>_c<config>_s<seed>.mcap`` (:func:`log_name`; the
     folder must exist).
 
     A run is deterministic per seed and independent of the runs stepped with it, so each log

@@ -17,6 +17,9 @@ from pcavoid.core.sectors import BinningPolicy, NoReturn, SectorGrid, Unknown
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+#: Overlaps of a cone with a sector smaller than this (radians) are round-off, not overlaps.
+EDGE_TOLERANCE = 1e-6
+
 
 def clean_readings(
     values: FloatArray,
@@ -68,10 +71,14 @@ def cone_sector_ranges(
         grid: the sectors; policy: the unknown-sector rule; horizon: the cap, metres.
 
     Returns ``(R, known)``, shape (F, n): a sector is known when a valid cone overlaps it.
+    A cone that reaches into a sector by less than :data:`EDGE_TOLERANCE` does not overlap it:
+    an edge on a sector boundary (a 30 deg cone every 22.5 deg on 5 deg sectors) must not
+    depend on the last bits of the mount's yaw (a TF quaternion) or of the float32 field of view.
     """
     rel = grid.centers[None, :] + grid.reference - np.asarray(center, dtype=np.float64)[:, None]  # (S, n)
     rel = (rel + math.pi) % (2 * math.pi) - math.pi
-    overlap = np.abs(rel) < np.asarray(half_width, dtype=np.float64)[:, None] + grid.width / 2  # (S, n)
+    reach = np.asarray(half_width, dtype=np.float64)[:, None] + grid.width / 2 - EDGE_TOLERANCE
+    overlap = np.abs(rel) < reach  # (S, n)
     vals = np.where(np.isnan(values), np.inf, values)  # (F, S)
     per = np.where(overlap[None, :, :], vals[:, :, None], np.inf)  # (F, S, n)
     r = per.min(axis=1)

@@ -99,7 +99,7 @@ def decode(msg: Message) -> Any:
 
 def test_the_logs_are_named_and_hold_the_runs_of_the_batch(logged: Logged) -> None:
     assert [p.name for p in logged.paths] == [log_name(WORLD, c, s) for c, s in logged.wanted]
-    assert logged.paths[0].name == "generated_3_c0_s3.mcap"
+    assert logged.paths[0].name == "run_generated_3_c0_s3.mcap"
     assert sorted(p.name for p in logged.paths[0].parent.iterdir()) == sorted(p.name for p in logged.paths)
     for (c, seed), path in zip(logged.wanted, logged.paths, strict=True):
         result = logged.result(c, seed)
@@ -273,21 +273,11 @@ def test_pcavoid_replay_gives_a_row_per_step_and_configuration(logged: Logged, t
         assert [r["config"] for r in rows] == ["0", "1"] * steps
 
 
-def test_pcavoid_replay_with_the_logged_goal_makes_the_runs_decisions(
-    logged: Logged, tmp_path: Path, request: pytest.FixtureRequest
-) -> None:
+def test_pcavoid_replay_with_the_logged_goal_makes_the_runs_decisions(logged: Logged, tmp_path: Path) -> None:
     """``--goal-topic /goal_pose``: eq. 1's alignment and the tie rule from the goal's bearing
-    (``/goal_pose`` and ``/tf``), as the run had them: the same sector at every step."""
-    if isinstance(logged.sim.sensor, SonarRing):
-        request.applymarker(
-            pytest.mark.xfail(
-                strict=True,
-                reason="the ring's cone edges (45 +- 15 deg, ...) fall on 5 deg sector boundaries, so"
-                " whether a cone reaches the next sector turns on its last bits: the log's cone (yaw"
-                " through a TF quaternion, float32 field_of_view) differs from the run's by 1e-16-1e-8"
-                " rad; with the run's exact cones the replay makes every decision of the run",
-            )
-        )
+    (``/goal_pose`` and ``/tf``), as the run had them: the same sector at every step. (The
+    ring's cone edges fall on sector boundaries: the cones' edge tolerance keeps the log's
+    rounded mounts, a TF quaternion and a float32 field of view, from changing the binning.)"""
     for (c, _seed), path in zip(logged.wanted, logged.paths, strict=True):
         cfg = CONFIGS[c]
         out = tmp_path / "d.csv"
