@@ -12,12 +12,16 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
+from pathlib import Path
 
 from pcavoid.errors import ConfigError
 from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
 from pcavoid.sim.world import World
 from pcavoid.spec import RunSpec
 from pcavoid.workers import run_parallel
+
+#: ``--keep-logs failed`` keeps at most this many failed runs' logs per configuration.
+MAX_FAILED_LOGS = 10
 
 
 class KeepLogs(str, Enum):
@@ -92,22 +96,52 @@ class SimOutcome:
     def steps(self) -> int:
         return sum(w.steps for w in self.per_world)
 
-    def kept(self, few: int = 1) -> list[RunResult]:
-        """The runs whose logs are kept: per :attr:`SimPlan.keep_logs`; "failed" keeps every
-        run that did not succeed, and the first ``few`` successful runs of each configuration."""
+    def kept(self, few: int = 1, failed: int = MAX_FAILED_LOGS) -> list[RunResult]:
+        """The runs whose logs are kept, per :attr:`SimPlan.keep_logs`: "failed" keeps the first
+        ``failed`` collisions and timeouts of each configuration (in the worlds' order) and its
+        first ``few`` successes; "all" keeps every run."""
         mode = self.plan.keep_logs
         if mode is KeepLogs.NONE:
             return []
         if mode is KeepLogs.ALL:
             return self.results
-        out, shown = [], [0] * len(self.plan.run.configs)
+        n = len(self.plan.run.configs)
+        out, shown, lost = [], [0] * n, [0] * n
         for r in self.results:
-            if r.outcome is not Outcome.SUCCESS:
+            if r.outcome is not Outcome.SUCCESS and lost[r.config] < failed:
+                lost[r.config] += 1
                 out.append(r)
-            elif shown[r.config] < few:
+            elif r.outcome is Outcome.SUCCESS and shown[r.config] < few:
                 shown[r.config] += 1
                 out.append(r)
         return out
+
+    def failed_without_log(self, kept: Sequence[RunResult]) -> int:
+        """Failed runs whose logs were not kept (beyond the cap of "failed")."""
+        have = {(r.world, r.config, r.seed) for r in kept}
+        return sum(
+            1
+            for r in self.results
+            if r.outcome is not Outcome.SUCCESS and (r.world, r.config, r.seed) not in have
+        )
+
+
+def _record_world(item: tuple[World, list[tuple[int, int]]], plan: SimPlan, folder: Path) -> list[Path]:
+    from pcavoid.sim_log import record_runs  # the MCAP writer: loaded by the workers that write
+
+    world, pairs = item
+    return record_runs(world, plan.run.configs, pairs, plan.run.settings, plan.sim, folder)
+
+
+def record_kept(outcome: SimOutcome, folder: Path, kept: Sequence[RunResult]) -> list[Path]:
+    """Write the logs of the ``kept`` runs into ``folder`` (runs again, alone, with a recorder:
+    runs are deterministic, so each log is the run the study made), ``jobs`` worlds at a time."""
+    by_world: dict[str, list[tuple[int, int]]] = {}
+    for r in kept:
+        by_world.setdefault(r.world, []).append((r.config, r.seed))
+    items = [(w, by_world[w.name]) for w in outcome.worlds if w.name in by_world]
+    work = functools.partial(_record_world, plan=outcome.plan, folder=folder)
+    return [p for paths in run_parallel(work, items, outcome.plan.jobs) for p in paths]
 
 
 def run_simulation(

@@ -166,7 +166,7 @@ def simulate(
     from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
     from pcavoid.sim.summary import summarize
     from pcavoid.sim_folder import write_study
-    from pcavoid.simulate import KeepLogs, SimPlan, run_simulation
+    from pcavoid.simulate import KeepLogs, SimPlan, record_kept, run_simulation
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
@@ -201,9 +201,19 @@ def simulate(
     with atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp:
         outcome = _run(loaded, plan, run_simulation)
         summary = summarize(outcome.results, plan.run.configs)
-        files = write_study(tmp, outcome, summary, fmt)
+        kept = outcome.kept()
+        logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept)]
+        files = write_study(tmp, outcome, summary, fmt, logs)
     click.echo(render_simulation(summary))
-    click.echo(f"wrote {len(files)} files to {output}; open {output / 'index.html'}", err=True)
+    click.echo(
+        f"wrote {len(files)} files and {len(logs)} run logs to {output}; open {output / 'index.html'}",
+        err=True,
+    )
+    untold = outcome.failed_without_log(kept)
+    if untold:
+        click.echo(
+            f"note: {untold} more failed runs have no log (--keep-logs all keeps every run's)", err=True
+        )
 
 
 def _footprint(text: str, footprint: Any) -> Any:
