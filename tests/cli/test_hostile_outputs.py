@@ -35,6 +35,7 @@ from tests.conftest import SAMPLES
 
 SMALL = SAMPLES / "paper_profile.mcap"  # 10 frames: a report of it takes a second
 CORRIDOR = SAMPLES / "corridor.mcap"
+WORLDS = str(SAMPLES / "worlds.json")  # the sample worlds of `pcavoid simulate`
 
 
 def cli(*args: str | Path) -> tuple[int, str]:
@@ -356,6 +357,11 @@ def test_every_file_a_command_writes_is_one_its_manifest_may_own(tmp_path: Path)
         ("pcavoid-report.json", "svg", ["report", SMALL, "--frame", "1"]),
         ("pcavoid-sweep.json", "svg", ["sweep", CORRIDOR, "--kernel", "greedy", "--kernel", "box"]),
         ("pcavoid-figures.json", "pdf", ["figures"]),
+        (
+            "pcavoid-simulate.json",
+            "svg",
+            ["simulate", WORLDS + ":1", "--kernel", "greedy", "--trials", "1", "--time-limit", "3"],
+        ),
     ]
     for marker, fmt, args in runs:
         out = tmp_path / f"{marker}.{fmt}"
