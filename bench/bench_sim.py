@@ -48,9 +48,8 @@ def one_robot(worlds: str) -> None:
         seconds += time.perf_counter() - t0
         steps += run.steps
         outcomes[run.outcome.value] = outcomes.get(run.outcome.value, 0) + 1
-    print(
-        f"1. one robot, {len(loaded)} worlds ({worlds}), 720 beams, gaussian: {steps} steps in {seconds:.2f} s"
-    )
+    print(f"1. one robot, {len(loaded)} worlds ({worlds}), 720 beams, gaussian:")
+    print(f"   {steps} steps in {seconds:.2f} s")
     print(f"   {steps / seconds:8.0f} steps/s   (target >= 500)   outcomes {outcomes}")
 
 
@@ -79,8 +78,7 @@ def study(worlds: str, jobs: int) -> None:
             exe,
             "simulate",
             worlds,
-            "--kernel",
-            STUDY_KERNELS,
+            *(arg for k in STUDY_KERNELS.split(",") for arg in ("--kernel", k)),
             "--trials",
             "3",
             "--noise",
@@ -94,6 +92,7 @@ def study(worlds: str, jobs: int) -> None:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         dt = time.perf_counter() - t0
         print(f"3. study: {' '.join(cmd[1:-2])}")
+        print(f"   ({STUDY_KERNELS})")
         if proc.returncode != 0:
             print(f"   failed ({proc.returncode}): {proc.stderr.strip()[-500:]}")
             return
