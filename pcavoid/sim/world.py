@@ -75,10 +75,12 @@ def barn_score(success: bool, time_s: float, optimal_time: float) -> float:
     return optimal_time / min(max(time_s, 2 * optimal_time), 8 * optimal_time)
 
 
-def generate_world(index: int, fill: float = 0.12, *, seed: int = 0) -> World:
+def generate_world(index: int, fill: float = 0.12, *, seed: int = 0, lane: float = 0.9) -> World:
     """A BARN-like world: cylinders (r = 0.075 m) on a 0.15 m lattice filling ``fill`` of a
     4.2 m x 4.5 m field, walls on both sides and behind, an empty start corridor, the goal
-    10 m ahead of the start. Deterministic in (index, fill, seed)."""
+    10 m ahead of the start. A lane ``lane`` metres wide winds through the field (a random
+    sine), kept free, so that every world can be crossed (its centre line is the reference
+    path). Deterministic in (index, fill, seed)."""
     if not (0.0 <= fill < 1.0):
         raise ConfigError(f"fill must be in [0, 1), got {fill}")
     rng = np.random.default_rng([seed, index])
@@ -93,6 +95,14 @@ def generate_world(index: int, fill: float = 0.12, *, seed: int = 0) -> World:
     gx, gy = np.meshgrid(xs[1:-1], field_y)
     cells = np.column_stack([gx.ravel(), gy.ravel()])
     cells = cells[rng.random(len(cells)) < fill]
+    amplitude, phase = rng.uniform(0.3, 1.2), rng.uniform(0, 2 * math.pi)
+    ys = np.linspace(3.0, 13.0, 101)
+    xs_path = -2.25 + amplitude * np.sin(2 * math.pi * (ys - 3.0) / 10.0 * 1.5 + phase) * (
+        (ys > 4.0) & (ys < 10.0)
+    )
+    path = np.column_stack([xs_path, ys])
+    gap = np.hypot(cells[:, None, 0] - path[None, :, 0], cells[:, None, 1] - path[None, :, 1]).min(axis=1)
+    cells = cells[gap > lane / 2 + radius]
     centers = np.vstack([*walls, cells])
     return World(
         name=f"generated_{index}",
@@ -100,6 +110,7 @@ def generate_world(index: int, fill: float = 0.12, *, seed: int = 0) -> World:
         obstacles=Obstacles(centers, np.full(len(centers), radius)),
         start=(-2.25, 3.0, math.pi / 2),
         goal=(-2.25, 13.0),
+        reference_path=path[1:-1],
     )
 
 
