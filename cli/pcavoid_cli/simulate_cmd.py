@@ -189,6 +189,10 @@ def simulate(
         controller=Controller(k_w=k_w, d_stop=d_stop, d_slow=d_slow),
         time_limit=time_limit,
     )
+    if grid.robot_width is None:  # the corridor reduction, if chosen, is as wide as the robot
+        import dataclasses
+
+        grid = dataclasses.replace(grid, robot_width=2 * sim.robot.footprint.half_width)
     plan = SimPlan(
         grid.run(max_configs), sim, trials=trials, seed=seed, jobs=jobs, keep_logs=KeepLogs(keep_logs)
     )
