@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.records import Batch, Mount
-from pcavoid.errors import ConfigError, LogError
+from pcavoid.errors import ConfigError, LogError, TopicError
 from pcavoid.io.batching import Batcher
 from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.scans import scan_topics, select_sources
@@ -134,6 +134,9 @@ def open_frames(
         ConfigError: the window is not one.
     """
     with open_log(path) as reader:
+        if source.fused and not every_scan_topic:
+            yield from _fused_frames(reader, path, source, on_select)
+            return
         if every_scan_topic:
             ring, chosen = False, scan_topics(reader)
         else:
@@ -170,6 +173,65 @@ def open_frames(
             yield Frames(reader, chosen, streams, mounts, tf, ring, batches, goal)
         finally:
             batches.close()
+
+
+def fusion_sources(reader: LogReader, topics: Sequence[str] = ()) -> tuple[list[TopicInfo], list[TopicInfo]]:
+    """The scan topics and Range topics to fuse: those named, or every one of the log."""
+    from pcavoid.io.decoders import SCAN_DECODERS
+    from pcavoid.io.sonar import RANGE_TYPES
+
+    by_name = {t.name: t for t in reader.topics}
+    named = [by_name.get(name) for name in topics]
+    missing = [name for name, t in zip(topics, named, strict=True) if t is None]
+    if missing:
+        raise TopicError(f"{reader.path}: no topic {missing[0]!r} to fuse")
+    pool = [t for t in named if t is not None] or list(reader.topics)
+    rings = [t for t in pool if t.msgtype in RANGE_TYPES]
+    scans = [t for t in pool if t.msgtype in SCAN_DECODERS]
+    odd = [t.name for t in pool if topics and t not in rings and t not in scans]
+    if odd:
+        raise TopicError(f"{reader.path}: {odd[0]} is not a scan, cloud or Range topic: it cannot be fused")
+    if not scans and not rings:
+        raise LogError(f"{reader.path}: no scan, cloud or Range topic to fuse")
+    return scans, rings
+
+
+def _fused_frames(
+    reader: LogReader, path: str | Path, source: Source, on_select: Callable[[list[str]], None] | None
+) -> Iterator[Frames]:
+    from pcavoid.io.fusion import FusionFramer
+
+    scans, rings = fusion_sources(reader, source.topics)
+    label = scans[0].name if len(scans) + len(rings) == 1 else "fused"
+    if on_select is not None:
+        on_select([label])
+    lo, hi = resolve_window(reader, source.start, source.end)
+    tf = log_mounts(reader, source)
+    mounts = {**tf, **source.mounts}
+    goal = None
+    if source.goal_topic is not None:
+        from pcavoid.io.goal import read_goal_track
+
+        goal = read_goal_track(reader, source.goal_topic, source.base_frame or "base_link")
+    framer = FusionFramer(
+        scans,
+        rings,
+        reader.problems,
+        mounts,
+        clock=source.clock,
+        stale=source.stale,
+        footprint=source.footprint,
+        min_range=source.min_range,
+        z_band=source.z_band,
+        source=str(path),
+        base_frame=source.base_frame or "base_link",
+    )
+    stream: Iterator[Batch] = framer.run(reader.messages(framer.topic_names, lo, hi))
+    batches = prefetch(stream)
+    try:
+        yield Frames(reader, [*scans, *rings], [label], mounts, tf, False, batches, goal)
+    finally:
+        batches.close()
 
 
 def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:

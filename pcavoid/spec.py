@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings, check_grid_size, config_grid
+from pcavoid.core.fused import Footprint
 from pcavoid.core.kernels import Kernel, parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, Unknown
@@ -132,6 +133,11 @@ class Source:
         goal_topic: a goal topic (PoseStamped): eq. 1's alignment and the tie rule are then
             taken from the goal's bearing at each frame (the robot's pose from ``/tf``), as the
             closed loop decides (:mod:`pcavoid.io.goal`).
+        fuse: one frame from every source (or every source in ``topics``) about the base
+            frame's origin, ticking with ``clock`` (default: the fastest sensor); a source older
+            than ``stale`` of its periods is left out of a frame (:mod:`pcavoid.io.fusion`).
+        footprint, min_range: readings inside the footprint, or nearer their sensor than
+            ``min_range`` metres, are the robot's own body: dropped and counted (fuses).
     """
 
     topics: tuple[str, ...] = ()
@@ -143,6 +149,11 @@ class Source:
     z_band: tuple[float, float] = (-math.inf, math.inf)
     max_beams: int = DEFAULT_MAX_BEAMS
     goal_topic: str | None = None
+    fuse: bool = False
+    clock: str | None = None
+    stale: float = 1.5
+    footprint: Footprint | None = None
+    min_range: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "topics", tuple(self.topics))
@@ -154,6 +165,15 @@ class Source:
             raise ConfigError(f"--z-min {lo:g} is above --z-max {hi:g}: the height band would keep no point")
         if self.max_beams < 1:
             raise ConfigError(f"max_beams must be at least 1, got {self.max_beams}")
+        if not (math.isfinite(self.stale) and self.stale > 0):
+            raise ConfigError(f"--stale must be a positive number of periods, got {self.stale}")
+        if not (math.isfinite(self.min_range) and self.min_range >= 0):
+            raise ConfigError(f"--min-range must be a distance >= 0 in metres, got {self.min_range}")
+
+    @property
+    def fused(self) -> bool:
+        """Whether frames are fused (``fuse``, or a self-filter that needs the base frame)."""
+        return self.fuse or self.footprint is not None or self.min_range > 0
 
     @property
     def windowed(self) -> bool:

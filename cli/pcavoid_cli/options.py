@@ -23,6 +23,7 @@ import click
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 
 if TYPE_CHECKING:
+    from pcavoid.core.fused import Footprint
     from pcavoid.spec import GridOptions, Source
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -308,6 +309,35 @@ WINDOW_OPTIONS: list[Decorator] = [
         help="Refuse a damaged log (exit 1) instead of replaying what could be saved from it.",
     ),
     click.option(
+        "--fuse",
+        is_flag=True,
+        help="One frame from every scan, cloud and Range source (or those named by --topic), about the "
+        "base frame's origin, through each sensor's full mount (docs/decisions.md, 'Fusion').",
+    ),
+    click.option(
+        "--clock", default=None, help="With --fuse: the topic whose messages make the frames [the fastest]."
+    ),
+    click.option(
+        "--stale",
+        type=float,
+        default=1.5,
+        show_default=True,
+        help="With --fuse: a source's latest reading older than this many of its periods is left out.",
+    ),
+    click.option(
+        "--footprint",
+        default=None,
+        help="The robot's outline about the base frame: LENGTHxWIDTH (m) or a radius (m); readings inside "
+        "it are its own body: dropped and counted (fuses the sources).",
+    ),
+    click.option(
+        "--min-range",
+        type=float,
+        default=0.0,
+        callback=distance("--min-range", zero=True),
+        help="Readings nearer their sensor than this (m) are the robot's own body: dropped (fuses).",
+    ),
+    click.option(
         "--goal-topic",
         default=None,
         help="PoseStamped goal topic (as `pcavoid simulate` logs /goal_pose): eq. 1's alignment is taken "
@@ -336,7 +366,34 @@ def source_from_values(values: dict[str, Any]) -> Source:
         z_band=(values.get("z_min", -math.inf), values.get("z_max", math.inf)),
         max_beams=values["max_beams"],
         goal_topic=values.get("goal_topic") or None,
+        fuse=bool(values.get("fuse", False)),
+        clock=values.get("clock") or None,
+        stale=float(values.get("stale", 1.5)),
+        footprint=parse_footprint(values.get("footprint")),
+        min_range=float(values.get("min_range") or 0.0),
     )
+
+
+def parse_footprint(text: str | None) -> Footprint | None:
+    """``LENGTHxWIDTH`` or a radius, in metres (``None``: no footprint)."""
+    from pcavoid.core.fused import Footprint
+    from pcavoid.errors import ConfigError
+
+    if not text:
+        return None
+    try:
+        if "x" in text.lower():
+            length, width = (float(v) for v in text.lower().split("x"))
+            fp = Footprint(length=length, width=width)
+            sizes = [length, width]
+        else:
+            fp = Footprint(radius=float(text))
+            sizes = [float(text)]
+    except ValueError as err:
+        raise ConfigError(f"--footprint {text!r}: expected LENGTHxWIDTH or a radius in metres") from err
+    if not all(math.isfinite(v) and v > 0 for v in sizes):
+        raise ConfigError(f"--footprint {text!r}: sizes must be positive distances in metres")
+    return fp
 
 
 def source_options(f: F) -> F:

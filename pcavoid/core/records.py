@@ -153,11 +153,14 @@ class Batch(Protocol):
 
 
 class Mount(NamedTuple):
-    """How a planar sensor sits on the robot: its yaw (radians, positive = left) and whether it
-    is rolled by pi (mounted upside down, which mirrors its angles)."""
+    """How a planar sensor sits on the robot: its yaw (radians, positive = left), whether it
+    is rolled by pi (mounted upside down, which mirrors its angles), and where it is in the
+    base frame (``x``, ``y``, metres: used when the sensors are fused about the robot's centre)."""
 
     yaw: float = 0.0
     flipped: bool = False
+    x: float = 0.0
+    y: float = 0.0
 
     def apply(self, angle_min: float, angle_increment: float) -> tuple[float, float, float]:
         """``(angle_min, angle_increment, yaw)`` of the scan as seen in the robot frame."""

@@ -77,5 +77,7 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
         roll = values["roll_deg"] % 360
         if roll not in (0.0, 180.0):
             raise ConfigError(f"{where}.roll_deg: a planar sensor can only be rolled by 0 or 180 degrees")
-        mounts[key] = Mount(yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0)
+        mounts[key] = Mount(
+            yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0, x=values["x"], y=values["y"]
+        )
     return mounts

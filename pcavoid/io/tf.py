@@ -107,10 +107,13 @@ def compose_all(transforms: Mapping[str, Transform], base: str) -> dict[str, Pos
     return {name: pose for name, pose in known.items() if pose is not None and name != root}
 
 
-def planar_mount(rotation: NDArray[np.float64]) -> Mount:
-    """The yaw of the sensor's x axis in the base xy plane, and whether its z axis points down."""
+def planar_mount(rotation: NDArray[np.float64], translation: NDArray[np.float64] | None = None) -> Mount:
+    """The yaw of the sensor's x axis in the base xy plane, whether its z axis points down, and
+    where it sits in the base xy plane."""
     x_axis = rotation[:, 0]
-    return Mount(yaw=math.atan2(float(x_axis[1]), float(x_axis[0])), flipped=bool(rotation[2, 2] < 0))
+    x, y = (0.0, 0.0) if translation is None else (float(translation[0]), float(translation[1]))
+    yaw = math.atan2(float(x_axis[1]), float(x_axis[0]))
+    return Mount(yaw=yaw, flipped=bool(rotation[2, 2] < 0), x=x, y=y)
 
 
 def read_transforms(reader: LogReader) -> dict[str, Transform]:
@@ -171,12 +174,12 @@ def tf_mounts(reader: LogReader, base_frame: str) -> dict[str, Mount]:
     transforms = read_transforms(reader)
     mounts = {}
     upright: list[str] = []
-    for child, (rotation, _translation) in compose_all(transforms, base_frame).items():
+    for child, (rotation, translation) in compose_all(transforms, base_frame).items():
         if math.hypot(float(rotation[0, 0]), float(rotation[1, 0])) < 0.5:
             # the sensor looks up or down: it has no planar mount (a scan from it is not planar)
             upright.append(child)
             continue
-        mounts[child] = planar_mount(rotation)
+        mounts[child] = planar_mount(rotation, translation)
     if len(upright) == 1:
         name = upright[0]
         reader.problems.note(f"sensor frame {name!r} does not face sideways in {base_frame!r} (no mount)")
