@@ -271,3 +271,100 @@ def sonar_ring_run(
                 value = float(rng.uniform(0.1, value))
             value = min(max(round(value / ring.step) * ring.step, 0.02), ring.max_range)
             yield start_ns + k * period, i, value
+
+
+@dataclass(frozen=True)
+class AmrSensor:
+    """A sensor on the AMR: its name (frame id and topic stem), where it sits in ``base_link``
+    and, for a scanner, its beams; a sonar has a cone instead."""
+
+    name: str
+    x: float
+    y: float
+    yaw_deg: float
+    beams: int = 0  # 0: a sonar
+    fov_deg: float = 270.0
+    range_min: float = 0.05
+    range_max: float = 12.0
+
+
+def amr_sensors() -> tuple[AmrSensor, ...]:
+    """Two scanners on opposite corners (front-left facing 45 deg, rear-right facing -135 deg),
+    each seeing 270 deg, and eight sonars around the body every 45 deg (30 deg cones, 0.02-3 m)."""
+    scanners = (
+        AmrSensor("laser_front_left", 0.30, 0.20, 45.0, beams=541),
+        AmrSensor("laser_rear_right", -0.30, -0.20, -135.0, beams=541),
+    )
+    sonars = tuple(
+        AmrSensor(
+            f"sonar_{i}",
+            0.32 * math.cos(math.radians(45 * i)),
+            0.24 * math.sin(math.radians(45 * i)),
+            45.0 * i,
+            fov_deg=30.0,
+            range_min=0.02,
+            range_max=3.0,
+        )
+        for i in range(8)
+    )
+    return scanners + sonars
+
+
+@dataclass(frozen=True)
+class AmrReading:
+    """One sensor's reading at ``time_ns``: a scan's ranges, or a sonar's one range."""
+
+    sensor: AmrSensor
+    time_ns: int
+    ranges: NDArray[np.float32]
+
+
+def amr_run(
+    seconds: float = 10.0, *, start_ns: int = 1_700_000_000_000_000_000, seed: int = 5
+) -> Iterator[tuple[int, tuple[float, float, float], list[AmrReading]]]:
+    """An AMR driving down :func:`corridor_scene` at 0.5 m/s: per 10 ms tick, its pose and the
+    readings due then (scanners at 15 Hz, the sonars at 10 Hz one after another), with exact
+    ray casting from each sensor's pose, 1 cm noise and the robot's own body in view (each
+    scanner sees a strip of the chassis at 0.12-0.2 m behind it)."""
+    from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings
+
+    scene = corridor_scene()
+    obstacles = Obstacles(scene.circles[:, :2], scene.circles[:, 2], scene.segments.reshape(-1, 2, 2))
+    rng = np.random.default_rng(seed)
+    sensors = amr_sensors()
+    scan_period, sonar_period = 1e9 / 15, 1e8 / 8  # each sonar every 0.1 s, fired in turn
+    ticks = int(seconds * 100)
+    for k in range(ticks):
+        t = k * 10_000_000
+        x = 0.5 * t / 1e9
+        y = 0.3 * math.sin(0.4 * x)
+        yaw = math.atan2(0.12 * math.cos(0.4 * x), 1.0)
+        readings = []
+        for i, s in enumerate(sensors):
+            if s.beams:
+                offset = int(i * scan_period / 2)
+                due = (t - offset) % int(scan_period) < 10_000_000 and t >= offset
+            else:
+                j = i - 2
+                due = (t - j * sonar_period) % 100_000_000 < 10_000_000 and t >= j * sonar_period
+            if not due:
+                continue
+            c, sn = math.cos(yaw), math.sin(yaw)
+            pose = np.array([[x + c * s.x - sn * s.y, y + sn * s.x + c * s.y, yaw + math.radians(s.yaw_deg)]])
+            if s.beams:
+                fov = math.radians(s.fov_deg)
+                true, _ = cast_rays(obstacles, pose, -fov / 2, fov / (s.beams - 1), s.beams, s.range_max)
+                r = true[0] + rng.normal(0.0, 0.01, s.beams)
+                # the chassis: beams pointing back across the body hit it
+                a = -fov / 2 + fov / (s.beams - 1) * np.arange(s.beams)
+                body = np.abs(np.abs(a) - math.radians(125)) < math.radians(8)
+                r = np.where(body, 0.12 + 0.08 * rng.random(s.beams), r)
+            else:
+                true, _ = cone_readings(
+                    obstacles, pose, np.array([0.0]), math.radians(s.fov_deg) / 2, s.range_max
+                )
+                r = np.round(true[0] + rng.normal(0.0, 0.01, 1), 2)
+            r = np.where(np.isfinite(r), np.maximum(r, 0.0), np.inf)
+            readings.append(AmrReading(s, start_ns + t, r.astype(np.float32)))
+        if readings:
+            yield start_ns + t, (x, y, yaw), readings

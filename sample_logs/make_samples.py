@@ -9,7 +9,7 @@ import json
 import shutil
 from pathlib import Path
 
-from pcavoid.io.writers import write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
+from pcavoid.io.writers import write_amr_mcap, write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
 from pcavoid.sim.world import barn_record, generate_world
 from pcavoid.synth import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
 
@@ -50,6 +50,10 @@ def make(out: Path = HERE) -> list[Path]:
         max_range=ring.max_range,
         radius=ring.radius,
     )
+    made.append(path)
+    path = out / "amr.mcap"
+    path.unlink(missing_ok=True)
+    write_amr_mcap(path)
     made.append(path)
     path = out / "worlds.json"
     worlds = {f"generated_{i}": barn_record(generate_world(i, fill)) for i, fill in SAMPLE_WORLDS}

@@ -6,6 +6,7 @@ filtered scans into logs that Foxglove, PlotJuggler or rosbags open.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
@@ -231,4 +232,105 @@ def write_sonar_bag(
             )
             writer.write(conns[i], time_ns, store.serialize_ros1(reading, "sensor_msgs/msg/Range"))
             count += 1
+    return count
+
+
+def write_amr_mcap(path: str | Path, seconds: float = 10.0) -> int:
+    """The AMR of :func:`pcavoid.synth.amr_run` as a plain MCAP file: its two scanners
+    (``/scan_front_left``, ``/scan_rear_right``), its sonars (``/sonar/<i>``, Range), the mounts
+    on ``/tf_static`` (``base_link`` -> each sensor, offset from the centre) and its pose on
+    ``/tf`` (``odom`` -> ``base_link``). Returns the number of messages."""
+    from mcap.writer import CompressionType, Writer
+
+    from pcavoid.synth import amr_run, amr_sensors
+
+    scan_ser = LaserScanSerializer("cdr")
+    store = scan_ser.store
+    tf_ser = MessageSerializer("tf2_msgs/msg/TFMessage", store)
+    range_ser = MessageSerializer("sensor_msgs/msg/Range", store)
+    t = store.types
+
+    def stamp(ns: int) -> Any:
+        sec, nsec = divmod(ns, 1_000_000_000)
+        return t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+
+    def transform(ns: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
+        return t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](stamp=stamp(ns), frame_id=parent),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.3),
+                rotation=t["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                ),
+            ),
+        )
+
+    count = 0
+    with Path(path).open("wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="pcavoid")
+        schemas = {
+            name: writer.register_schema(name=name, encoding="ros2msg", data=ser.msgdef.encode())
+            for name, ser in ((LASERSCAN, scan_ser), (tf_ser.msgtype, tf_ser), (range_ser.msgtype, range_ser))
+        }
+        channels: dict[str, int] = {}
+
+        def channel(topic: str, msgtype: str) -> int:
+            if topic not in channels:
+                channels[topic] = writer.register_channel(
+                    topic=topic, message_encoding="cdr", schema_id=schemas[msgtype]
+                )
+            return channels[topic]
+
+        sensors = amr_sensors()
+        first = True
+        for time_ns, (x, y, yaw), readings in amr_run(seconds):
+            if first:
+                static = [
+                    transform(time_ns, "base_link", s.name, s.x, s.y, math.radians(s.yaw_deg))
+                    for s in sensors
+                ]
+                msg = t["tf2_msgs/msg/TFMessage"](transforms=static)
+                writer.add_message(channel("/tf_static", tf_ser.msgtype), time_ns, tf_ser(msg), time_ns)
+                count += 1
+                first = False
+            pose = t["tf2_msgs/msg/TFMessage"](
+                transforms=[transform(time_ns, "odom", "base_link", x, y, yaw)]
+            )
+            writer.add_message(channel("/tf", tf_ser.msgtype), time_ns, tf_ser(pose), time_ns)
+            count += 1
+            for r in readings:
+                s = r.sensor
+                if s.beams:
+                    fov = math.radians(s.fov_deg)
+                    scan = Scan(
+                        topic="/scan_" + s.name.removeprefix("laser_"),
+                        time_ns=r.time_ns,
+                        stamp_ns=r.time_ns,
+                        frame_id=s.name,
+                        angle_min=-fov / 2,
+                        angle_increment=fov / (s.beams - 1),
+                        range_min=s.range_min,
+                        range_max=s.range_max,
+                        ranges=r.ranges,
+                    )
+                    data, topic, msgtype = scan_ser(scan), scan.topic, LASERSCAN
+                else:
+                    msg = t["sensor_msgs/msg/Range"](
+                        header=t["std_msgs/msg/Header"](stamp=stamp(r.time_ns), frame_id=s.name),
+                        radiation_type=0,
+                        field_of_view=math.radians(s.fov_deg),
+                        min_range=s.range_min,
+                        max_range=s.range_max,
+                        range=float(r.ranges[0]) if math.isfinite(float(r.ranges[0])) else s.range_max,
+                    )
+                    data, topic, msgtype = (
+                        range_ser(msg),
+                        "/sonar/" + s.name.removeprefix("sonar_"),
+                        range_ser.msgtype,
+                    )
+                writer.add_message(channel(topic, msgtype), r.time_ns, data, r.time_ns)
+                count += 1
+        writer.finish()  # type: ignore[no-untyped-call]
     return count
