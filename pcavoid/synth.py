@@ -325,7 +325,7 @@ def amr_run(
     """An AMR driving down :func:`corridor_scene` at 0.5 m/s: per 10 ms tick, its pose and the
     readings due then (scanners at 15 Hz, the sonars at 10 Hz one after another), with exact
     ray casting from each sensor's pose, 1 cm noise and the robot's own body in view (each
-    scanner sees a strip of the chassis at 0.12-0.2 m behind it)."""
+    scanner sees a strip of the chassis 0.08-0.14 m away)."""
     from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings
 
     scene = corridor_scene()
@@ -358,7 +358,7 @@ def amr_run(
                 # the chassis: beams pointing back across the body hit it
                 a = -fov / 2 + fov / (s.beams - 1) * np.arange(s.beams)
                 body = np.abs(np.abs(a) - math.radians(125)) < math.radians(8)
-                r = np.where(body, 0.12 + 0.08 * rng.random(s.beams), r)
+                r = np.where(body, 0.08 + 0.06 * rng.random(s.beams), r)
             else:
                 true, _ = cone_readings(
                     obstacles, pose, np.array([0.0]), math.radians(s.fov_deg) / 2, s.range_max

@@ -1,0 +1,222 @@
+"""Fusing several sensors into one robot-centred frame (issue 14), on real logs the writers make."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pcavoid.core.engine import Config, Evaluator, Settings
+from pcavoid.core.fused import Footprint, FusedBatch
+from pcavoid.core.kernels import parse_kernel
+from pcavoid.core.records import Mount
+from pcavoid.core.sectors import BinningPolicy, SectorGrid
+from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
+from pcavoid.pipeline import open_frames
+from pcavoid.replay import replay
+from pcavoid.sim.geometry import Obstacles, cast_rays
+from pcavoid.spec import GridOptions, Source
+from tests.conftest import SAMPLES
+
+FOV = math.radians(270)
+BEAMS = 2161
+T0 = 1_700_000_000_000_000_000
+
+
+def _write(
+    path: Path,
+    sensors: dict[str, tuple[float, float, float]],
+    world: Obstacles,
+    *,
+    frames: int = 5,
+    stop: dict[str, int] | None = None,
+    period_ns: int = 100_000_000,
+) -> Path:
+    """A log of scanners ``name -> (x, y, yaw)`` on a robot at the origin facing +x, each scan
+    cast exactly against ``world`` from the sensor's pose; mounts on /tf_static. A sensor in
+    ``stop`` publishes only its first ``stop[name]`` scans."""
+    from mcap.writer import Writer
+
+    from pcavoid.core.records import Scan
+
+    ser = LaserScanSerializer("cdr")
+    tf = MessageSerializer("tf2_msgs/msg/TFMessage", ser.store)
+    t = ser.store.types
+    stop = stop or {}
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        s_scan = w.register_schema(
+            name="sensor_msgs/msg/LaserScan", encoding="ros2msg", data=ser.msgdef.encode()
+        )
+        s_tf = w.register_schema(name="tf2_msgs/msg/TFMessage", encoding="ros2msg", data=tf.msgdef.encode())
+        c_tf = w.register_channel(topic="/tf_static", message_encoding="cdr", schema_id=s_tf)
+        transforms = []
+        for name, (x, y, yaw) in sensors.items():
+            transforms.append(
+                t["geometry_msgs/msg/TransformStamped"](
+                    header=t["std_msgs/msg/Header"](
+                        stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="base_link"
+                    ),
+                    child_frame_id=name,
+                    transform=t["geometry_msgs/msg/Transform"](
+                        translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+                        rotation=t["geometry_msgs/msg/Quaternion"](
+                            x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                        ),
+                    ),
+                )
+            )
+        w.add_message(c_tf, T0, tf(t["tf2_msgs/msg/TFMessage"](transforms=transforms)), T0)
+        channels = {
+            n: w.register_channel(topic=f"/scan_{n}", message_encoding="cdr", schema_id=s_scan)
+            for n in sensors
+        }
+        for k in range(frames):
+            for i, (name, (x, y, yaw)) in enumerate(sensors.items()):
+                if k >= stop.get(name, frames):
+                    continue
+                ranges, _ = cast_rays(
+                    world, np.array([[x, y, yaw]]), -FOV / 2, FOV / (BEAMS - 1), BEAMS, 30.0
+                )
+                time_ns = T0 + k * period_ns + i * 1_000_000
+                scan = Scan(
+                    f"/scan_{name}",
+                    time_ns,
+                    time_ns,
+                    name,
+                    -FOV / 2,
+                    FOV / (BEAMS - 1),
+                    0.01,
+                    30.0,
+                    ranges[0].astype(np.float32),
+                )
+                w.add_message(channels[name], time_ns, ser(scan), time_ns)
+        w.finish()  # type: ignore[no-untyped-call]
+    return path
+
+
+WALL = Obstacles(segments=np.array([[[3.0, -50.0], [3.0, 50.0]]]))  # 3 m ahead of the centre
+
+
+def _ranges(path: Path, source: Source, width: float = 5.0) -> np.ndarray:
+    grid = SectorGrid.from_degrees(180.0, width)
+    out = []
+    with open_frames(path, source) as frames:
+        for batch in frames:
+            out.append(batch.sector_ranges([grid], BinningPolicy(horizon=10.0)).ranges[0])
+    return np.vstack(out)
+
+
+def test_two_offset_scanners_see_a_wall_as_one_scanner_at_the_centre(tmp_path: Path) -> None:
+    two = _write(
+        tmp_path / "two.mcap",
+        {"fl": (0.3, 0.2, math.radians(45)), "rr": (-0.3, -0.2, math.radians(-135))},
+        WALL,
+    )
+    one = _write(tmp_path / "one.mcap", {"c": (0.0, 0.0, 0.0)}, WALL)
+    fused = _ranges(two, Source(fuse=True))
+    centre = _ranges(one, Source(fuse=True))
+    assert fused.shape[1] == 36
+    # the wall's nearest point in each sector is where the sector's edge nearer the axis meets
+    # it: the same point however many sensors see it, so the same R
+    seen = np.isfinite(fused).all(axis=0)
+    np.testing.assert_allclose(fused[-1], centre[-1], rtol=5e-3)  # up to the beams' spacing
+    assert seen.all()
+    # without the mounts' offsets (as before fusion: each scan about its own sensor) they differ
+    assert np.abs(_ranges(two, Source(topics=("/scan_fl",)))[-1] - centre[-1]).max() > 0.1
+
+
+def test_a_scanner_behind_the_centre_sees_an_obstacle_ahead_at_its_bearing(tmp_path: Path) -> None:
+    post = Obstacles(np.array([[2.0, 1.0]]), np.array([0.05]))  # 26.6 deg left of the centre
+    log = _write(tmp_path / "rear.mcap", {"back": (-1.0, 0.0, 0.0)}, post)  # 1 m behind, facing ahead
+    r = _ranges(log, Source(fuse=True), width=1.0)[-1]
+    nearest = int(np.argmin(np.where(r > 0, r, np.inf)))
+    bearing = -90.0 + nearest + 0.5
+    assert bearing == pytest.approx(math.degrees(math.atan2(1.0, 2.0)), abs=1.5)
+    # seen from the sensor it would be at atan2(1, 3) = 18.4 deg
+    assert abs(bearing - 18.4) > 5
+    assert r[nearest] == pytest.approx(math.hypot(2.0, 1.0) - 0.05, abs=0.02)
+
+
+def test_readings_inside_the_footprint_are_dropped_and_counted(tmp_path: Path) -> None:
+    body = Obstacles(np.array([[0.0, 0.25]]), np.array([0.05]))  # part of the robot, left of the centre
+    world = Obstacles(np.vstack([body.centers]), body.radii, WALL.segments)
+    log = _write(tmp_path / "self.mcap", {"c": (0.2, 0.0, 0.0)}, world)
+    without = _ranges(log, Source(fuse=True))[-1]
+    with_fp = _ranges(log, Source(footprint=Footprint(length=0.8, width=0.7)))[-1]
+    assert without.min() < 0.4  # the body blocks sectors
+    assert with_fp.min() > 2.9  # only the wall is left
+    with open_frames(log, Source(footprint=Footprint(length=0.8, width=0.7))) as frames:
+        for _ in frames:
+            pass
+        notes = dict(frames.problems.notes)
+    [(kind, n)] = [(k, v) for k, v in notes.items() if "footprint" in k]
+    assert n > 0 and "dropped" in kind
+
+
+def test_a_sensor_that_stops_is_left_out_after_the_bound_and_reported(tmp_path: Path) -> None:
+    log = _write(
+        tmp_path / "stale.mcap",
+        {"a": (0.0, 0.0, 0.0), "b": (0.0, 0.0, math.pi)},  # b looks backwards: its sectors are its own
+        WALL,
+        frames=20,
+        stop={"b": 5},
+        period_ns=100_000_000,
+    )
+    grid = SectorGrid.from_degrees(360.0, 10.0)
+    known = []
+    with open_frames(log, Source(fuse=True, clock="/scan_a")) as frames:
+        for batch in frames:
+            known.append(batch.sector_ranges([grid], BinningPolicy()).known[0])
+        notes = dict(frames.problems.notes)
+    k = np.vstack(known)
+    behind = np.abs(grid.centers) > math.radians(150)
+    assert not k[0, behind].any()  # the first tick comes before b's first scan
+    assert k[1:5][:, behind].all()  # b's readings cover the back while it publishes
+    assert not k[8:][:, behind].any()  # after 1.5 of its periods it is left out: unknown behind
+    [n] = [v for key, v in notes.items() if "/scan_b" in key and "older" in key]
+    assert n >= 14
+
+
+def _sectors(source: Source) -> np.ndarray:
+    run = GridOptions(kernels=(parse_kernel("greedy"), parse_kernel("gaussian"))).run()
+    got: list[np.ndarray] = []
+    replay(SAMPLES / "corridor.mcap", run, source, sinks=[lambda r: got.append(np.array(r.sector))])
+    return np.hstack(got)
+
+
+def test_fusing_one_sensor_at_the_origin_replays_byte_for_byte() -> None:
+    plain, fused = _sectors(Source()), _sectors(Source(fuse=True))
+    assert plain.shape == fused.shape == (2, 200)
+    np.testing.assert_array_equal(plain, fused)
+
+
+def test_the_sample_amr_fuses_its_scanners_and_sonars() -> None:
+    log = SAMPLES / "amr.mcap"
+    with open_frames(log, Source(fuse=True)) as frames:
+        batches = list(frames)
+        assert frames.streams == ["fused"]
+    assert sum(len(b) for b in batches) > 100
+    assert isinstance(batches[-1], FusedBatch)
+    sources = set(batches[-1].sources)
+    assert {"/scan_front_left", "/scan_rear_right"} <= sources
+    assert sum(s.startswith("/sonar/") for s in sources) == 8
+    ev = Evaluator([Config(parse_kernel("gaussian"))], Settings(fov_deg=360.0))
+    r = ev.evaluate(batches[-1]).ranges[0][5:]  # (the first ticks come before every sensor spoke)
+    assert r.shape[1] == 72 and (r > 0).any()
+    # the chassis in view: without a footprint some sector reads the body (inside 0.7 m x 0.5 m)
+    assert float(r.min()) < 0.35
+    with open_frames(log, Source(footprint=Footprint(length=0.7, width=0.5))) as frames:
+        last = list(frames)[-1]
+    clean = ev.evaluate(last).ranges[0][5:]
+    assert float(clean.min()) > 1.0  # the corridor's walls and posts only
+
+
+def test_mounts_from_tf_carry_the_sensors_offsets() -> None:
+    with open_frames(SAMPLES / "amr.mcap", Source(fuse=True)) as frames:
+        m = frames.mounts["laser_front_left"]
+    assert isinstance(m, Mount) and not m.flipped
+    assert (m.yaw, m.x, m.y) == pytest.approx((math.radians(45), 0.30, 0.20))
