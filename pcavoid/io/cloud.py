@@ -4,6 +4,13 @@ The points with ``z_min <= z <= z_max`` (in the cloud's frame) are projected ont
 and binned into :data:`BINS` equal bearing bins over the full circle; a bin's range is its
 nearest point, a bin without points reads NaN (no return: ``--no-return nan`` reads it as free).
 The result is a LaserScan-like record, so every command reads clouds like scans.
+
+A point within :data:`~pcavoid.core.sectors.BOUNDARY_TOLERANCE` (1e-5 rad) *below* a bin edge
+is binned above it, the rule a LaserScan beam meets at a sector boundary: a sector boundary at
+a multiple of 0.25 deg is a bin edge, and a driver that writes a scan as a float32 cloud puts
+the beams meant to lie on it up to 1e-5 rad below. Without it, every such beam of the SICK
+bag's ``/cloud`` fell one sector clockwise of its LaserScan twin (docs/decisions.md, "The SICK
+LMS1xx bag: scan and cloud").
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from pcavoid.core.sectors import BOUNDARY_TOLERANCE
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import Fields
 
@@ -76,7 +84,8 @@ def cloud_to_fields(msg: Any, z_min: float, z_max: float) -> Fields:
     if band.size:
         r = np.hypot(band[:, 0], band[:, 1])
         bearing = np.arctan2(band[:, 1], band[:, 0])
-        idx = np.floor((bearing + math.pi) / (2 * math.pi) * BINS).astype(np.intp) % BINS
+        turn = (bearing + math.pi + BOUNDARY_TOLERANCE) / (2 * math.pi)
+        idx = np.floor(turn * BINS).astype(np.intp) % BINS
         low = np.full(BINS, np.inf)
         np.minimum.at(low, idx, r)
         ranges = np.where(np.isfinite(low), low, np.nan).astype(np.float32)
