@@ -69,10 +69,10 @@ def test_the_sick_cloud_decides_like_its_laserscan_on_most_frames(tmp_path: Path
         assert result.exit_code in (0, 3), result.stderr
         rows[name] = list(csv.DictReader(out.open()))
     pairs = list(zip(rows["cloud"], rows["scan"], strict=True))
-    close = sum(
-        1 for a, b in pairs if a["sector"] and b["sector"] and abs(int(a["sector"]) - int(b["sector"])) <= 1
-    )
-    assert close / len(pairs) > 0.6  # measured: 115 of 178 decisions (64.6 %)
+    same = sum(1 for a, b in pairs if a["sector"] == b["sector"])
+    # 178 of 178 since the cloud's bins take the scan's boundary tolerance (115 before:
+    # docs/decisions.md, "The SICK LMS1xx bag")
+    assert same == len(pairs) == 178
 
 
 def test_a_pointcloud2_log_written_with_rosbags_replays(tmp_path: Path) -> None:
