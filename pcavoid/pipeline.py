@@ -202,7 +202,7 @@ def _fused_frames(
     from pcavoid.io.fusion import FusionFramer
 
     scans, rings = fusion_sources(reader, source.topics)
-    label = scans[0].name if len(scans) + len(rings) == 1 else "fused"
+    label = [*scans, *rings][0].name if len(scans) + len(rings) == 1 else "fused"
     if on_select is not None:
         on_select([label])
     lo, hi = resolve_window(reader, source.start, source.end)

@@ -196,6 +196,11 @@ class FusionFramer:
         if not (math.isfinite(fov) and 0 < fov < 2 * math.pi and math.isfinite(hi) and hi > 0):
             self.problems.add(f"readings on {channel.topic} with an unusable field of view or limits")
             return None
+        if normalize_frame_id(frame_id) not in self.mounts:  # a sonar facing ahead by default is wrong
+            raise LogError(
+                f"{self.path}: no mounting pose for the range sensor frame {frame_id!r} (no TF chain to "
+                "the base frame); pass --layout FILE with a yaw_deg (and x, y) for each sensor frame"
+            )
         mount = self._mount(channel.topic, frame_id)
         n = max(3, math.ceil(fov * ARC_DENSITY) + 1)
         phi = mount.yaw + np.linspace(-fov / 2, fov / 2, n)

@@ -18,7 +18,7 @@ from pcavoid.pipeline import open_frames
 from pcavoid.replay import replay
 from pcavoid.sim.geometry import Obstacles, cast_rays
 from pcavoid.spec import GridOptions, Source
-from tests.conftest import SAMPLES
+from tests.conftest import SAMPLES, real_log
 
 FOV = math.radians(270)
 BEAMS = 2161
@@ -220,3 +220,30 @@ def test_mounts_from_tf_carry_the_sensors_offsets() -> None:
         m = frames.mounts["laser_front_left"]
     assert isinstance(m, Mount) and not m.flipped
     assert (m.yaw, m.x, m.y) == pytest.approx((math.radians(45), 0.30, 0.20))
+
+
+@pytest.mark.real_logs
+@pytest.mark.parametrize(
+    "rel",
+    [
+        "ros1/sick_lms1xx_radar.bag",  # a scan, its cloud and radar clouds: several sources
+        "ros1/hokuyo_scan_matcher_demo.bag",
+        "ros1/tiago_laser.bag",
+        "ros1/utm30_tilt_laser.bag",
+        "ros2/lidar360_nov1",
+    ],
+)
+def test_the_real_logs_fuse_without_error(rel: str) -> None:
+    path = real_log(rel)
+    run = GridOptions(kernels=(parse_kernel("gaussian"),)).run()
+    outcome = replay(path, run, Source(fuse=True))
+    assert outcome.frames > 50
+
+
+@pytest.mark.real_logs
+def test_a_fused_sonar_without_mounts_is_refused_as_the_ring_is() -> None:
+    from pcavoid.errors import LogError
+
+    run = GridOptions(kernels=(parse_kernel("gaussian"),)).run()
+    with pytest.raises(LogError, match="no mounting pose for the range sensor frame"):
+        replay(real_log("ros1/tiago_sonar.bag"), run, Source(fuse=True))
