@@ -46,6 +46,8 @@ class LogInfo:
     lost: bool = False  # something could not be read as recorded (the command exits 3)
     mounts: dict[str, str] = field(default_factory=dict)  # scan topic -> where its mount comes from
     sources: list[SourceInfo] = field(default_factory=list)
+    plan: list[list[str]] = field(default_factory=list)  # what --fuse would fuse: a row per source
+    clock: str = ""  # the source whose messages make the fused frames by default
 
 
 def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
@@ -67,6 +69,7 @@ def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
         rings = [t for t in reader.topics if t.msgtype in RANGE_TYPES]
         if rings:
             sources.append(_ring_source(reader, rings, frames.mounts, tf, layout))
+        plan, clock = _fusion_plan(reader, stats, frames.mounts, sources)
         found = [*reader.problems.counts.items(), *reader.problems.notes.items()]
         # ``LOG: ...``, as replay's warnings (ReplayOutcome.warnings) are
         log = Path(path)
@@ -81,7 +84,42 @@ def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
             lost,
             where,
             sources,
+            plan,
+            clock,
         )
+
+
+def _mount_text(m: Mount | None) -> str:
+    if m is None:
+        return "none (at the origin, facing ahead)"
+    flip = ", upside down" if m.flipped else ""
+    return f"x {m.x:+.3f} m, y {m.y:+.3f} m, yaw {math.degrees(m.yaw):+.1f} deg{flip}"
+
+
+def _fusion_plan(
+    reader: LogReader, stats: Mapping[str, ScanStats], mounts: Mapping[str, Mount], sources: list[SourceInfo]
+) -> tuple[list[list[str]], str]:
+    """The sources ``--fuse`` would fuse (when there are two or more), each with its frame,
+    rate and mount, and the default clock (the source with the most messages)."""
+    rows: list[list[str]] = []
+    counts: dict[str, int] = {}
+    for name, st in stats.items():
+        frames_ = sorted(st.frame_ids)
+        mount = mounts.get(normalize_frame_id(frames_[0])) if len(frames_) == 1 else None
+        rate = "-" if math.isnan(st.rate_hz) else f"{st.rate_hz:.1f}"
+        rows.append([name, "LaserScan", ", ".join(frames_) or "-", rate, _mount_text(mount)])
+        counts[name] = st.messages
+    for src in sources:
+        if src.problem:
+            continue
+        rate = "-" if math.isnan(src.rate_hz) else f"{src.rate_hz:.1f}"
+        rows.append([src.name, src.kind, "-", rate, src.mount])
+        counts[src.name] = src.frames
+    if len(rows) < 2:
+        return [], ""
+    topics = {t.name: t.count or 0 for t in reader.topics}
+    clock = max(counts, key=lambda n: topics.get(n, counts[n]))
+    return rows, clock
 
 
 def _frame_names(layout: Mapping[str, Mount] | None) -> set[str] | None:
@@ -238,6 +276,11 @@ def render_info(info: LogInfo) -> str:
             for src in info.sources
         ]
         lines.append(table(["other source", "kind", "frames", "Hz", "mount", "notes"], rows_s))
+    if info.plan:
+        lines.append("")
+        head = f"fusion plan (--fuse): {len(info.plan)} sources about the base frame's origin"
+        lines.append(f"{head}, clock {info.clock}")
+        lines.append(table(["source", "kind", "frame", "Hz", "mount in the base frame"], info.plan))
     used = {s.topic for s in info.scans} | {src.name for src in info.sources}
     other = [t for t in info.topics if t.name not in used and t.msgtype not in CLOUD_TYPES | RANGE_TYPES]
     if other:
