@@ -279,7 +279,7 @@ def render_info(info: LogInfo) -> str:
     if info.plan:
         lines.append("")
         head = f"fusion plan (--fuse): {len(info.plan)} sources about the base frame's origin"
-        lines.append(f"{head}, clock {info.clock}")
+        lines.append(f"{head}, clock {printable(info.clock)}")
         lines.append(table(["source", "kind", "frame", "Hz", "mount in the base frame"], info.plan))
     used = {s.topic for s in info.scans} | {src.name for src in info.sources}
     other = [t for t in info.topics if t.name not in used and t.msgtype not in CLOUD_TYPES | RANGE_TYPES]
