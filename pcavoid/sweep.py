@@ -112,7 +112,10 @@ class SweepPlan:
         """A plan from merged grid options (the command line over a grid file named ``where``)."""
         topics = [t for t in source.topics if t]  # an empty --topic is none, as in a grid file
         source = source.with_topics(topics or ([grid.topic] if grid.topic else []))
-        given = {"robot_width": grid.robot_width, "seed": grid.seed}
+        width = grid.robot_width
+        if width is None and source.footprint is not None:  # the corridor as wide as the robot
+            width = source.footprint.corridor_width
+        given = {"robot_width": width, "seed": grid.seed}
         options = MetricOptions(**{k: v for k, v in given.items() if v is not None})  # type: ignore[arg-type]
         rank_by = _check_metric(grid.rank_by or DEFAULT_RANK)  # before the grid is made: a typo costs nothing
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)

@@ -247,3 +247,13 @@ def test_a_fused_sonar_without_mounts_is_refused_as_the_ring_is() -> None:
     run = GridOptions(kernels=(parse_kernel("gaussian"),)).run()
     with pytest.raises(LogError, match="no mounting pose for the range sensor frame"):
         replay(real_log("ros1/tiago_sonar.bag"), run, Source(fuse=True))
+
+
+def test_a_sweeps_corridor_is_as_wide_as_the_footprint() -> None:
+    from pcavoid.sweep import SweepPlan
+
+    plan = SweepPlan.from_options(GridOptions(), Source(footprint=Footprint(length=0.9, width=0.62)))
+    assert plan.options.robot_width == pytest.approx(0.62)
+    plan = SweepPlan.from_options(GridOptions(robot_width=0.4), Source(footprint=Footprint(radius=0.5)))
+    assert plan.options.robot_width == pytest.approx(0.4)  # --robot-width wins
+    assert SweepPlan.from_options(GridOptions(), Source()).options.robot_width == pytest.approx(0.5)
