@@ -369,9 +369,17 @@ def source_from_values(values: dict[str, Any]) -> Source:
         fuse=bool(values.get("fuse", False)),
         clock=values.get("clock") or None,
         stale=float(values.get("stale", 1.5)),
-        footprint=parse_footprint(values.get("footprint")),
+        footprint=parse_footprint(values.get("footprint")) or _layout_footprint(layout),
         min_range=float(values.get("min_range") or 0.0),
     )
+
+
+def _layout_footprint(layout: Path | None) -> Footprint | None:
+    if layout is None:
+        return None
+    from pcavoid.io.layout import load_footprint
+
+    return load_footprint(layout)
 
 
 def parse_footprint(text: str | None) -> Footprint | None:

@@ -1,14 +1,16 @@
 """Sensor layout files: where each sensor frame sits on the robot, when the log has no TF.
 
     base_frame: base_link
+    footprint: {length: 0.7, width: 0.5}          # or {radius: 0.3}: the robot's own body
     sensors:
       base_laser: {yaw_deg: 180}                # mounted facing backwards
       front_laser: {yaw_deg: 0, roll_deg: 180}  # mounted upside down: its angles run the other way
       base_sonar_01_link: {yaw_deg: 180, x: -0.25, y: 0.0}
 
 ``yaw_deg`` turns the sensor about the vertical axis (positive = left); ``roll_deg`` is 0 or
-180 (a planar sensor rolled by pi sees its scan mirrored). ``x`` and ``y`` (metres) are read
-and checked; bearings are taken about the sensor (docs/decisions.md).
+180 (a planar sensor rolled by pi sees its scan mirrored). ``x`` and ``y`` (metres) place the
+sensor in the base frame: fused frames (``--fuse``) take bearings about the robot's centre;
+unfused ones about the sensor. ``footprint`` is ``--footprint``'s default (docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from pcavoid.core.fused import Footprint
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.names import normalize_frame_id
@@ -37,9 +40,11 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
     data = read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping with 'sensors' (and optionally 'base_frame')")
-    unknown = sorted(set(map(str, data)) - {"base_frame", "sensors"})
+    unknown = sorted(set(map(str, data)) - {"base_frame", "sensors", "footprint"})
     if unknown:
-        raise ConfigError(f"{p}: unknown key {brief(unknown[0])} (known keys: base_frame, sensors)")
+        raise ConfigError(
+            f"{p}: unknown key {brief(unknown[0])} (known keys: base_frame, footprint, sensors)"
+        )
     sensors = data.get("sensors")
     if not isinstance(sensors, dict) or not sensors:
         raise ConfigError(f"{p}: sensors: expected a mapping of frame ids to mounts")
@@ -81,3 +86,20 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
             yaw=math.radians(values["yaw_deg"]), flipped=roll == 180.0, x=values["x"], y=values["y"]
         )
     return mounts
+
+
+def load_footprint(path: str | Path) -> Footprint | None:
+    """The layout's ``footprint`` ({length, width} or {radius}, metres), if it has one."""
+    p = Path(path)
+    data = read_yaml(p)
+    entry = data.get("footprint") if isinstance(data, dict) else None
+    if entry is None:
+        return None
+    if not isinstance(entry, dict) or set(map(str, entry)) not in ({"length", "width"}, {"radius"}):
+        raise ConfigError(f"{p}: footprint: expected {{length: L, width: W}} or {{radius: R}} in metres")
+    values = {}
+    for name, v in entry.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"{p}: footprint.{clip(str(name))}: expected a positive number, got {brief(v)}")
+        values[str(name)] = float(v)
+    return Footprint(**values)

@@ -257,3 +257,16 @@ def test_a_sweeps_corridor_is_as_wide_as_the_footprint() -> None:
     plan = SweepPlan.from_options(GridOptions(robot_width=0.4), Source(footprint=Footprint(radius=0.5)))
     assert plan.options.robot_width == pytest.approx(0.4)  # --robot-width wins
     assert SweepPlan.from_options(GridOptions(), Source()).options.robot_width == pytest.approx(0.5)
+
+
+def test_a_layouts_footprint_is_the_default_footprint(tmp_path: Path) -> None:
+    from pcavoid.errors import ConfigError
+    from pcavoid.io.layout import load_footprint
+
+    good = tmp_path / "layout.yaml"
+    good.write_text("footprint: {length: 0.7, width: 0.5}\nsensors:\n  laser: {yaw_deg: 0, x: 0.2}\n")
+    assert load_footprint(good) == Footprint(length=0.7, width=0.5)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("footprint: {radius: 0}\nsensors:\n  laser: {yaw_deg: 0}\n")
+    with pytest.raises(ConfigError, match="bad.yaml: footprint.radius"):
+        load_footprint(bad)
