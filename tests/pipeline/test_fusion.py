@@ -268,5 +268,5 @@ def test_a_layouts_footprint_is_the_default_footprint(tmp_path: Path) -> None:
     assert load_footprint(good) == Footprint(length=0.7, width=0.5)
     bad = tmp_path / "bad.yaml"
     bad.write_text("footprint: {radius: 0}\nsensors:\n  laser: {yaw_deg: 0}\n")
-    with pytest.raises(ConfigError, match="bad.yaml: footprint.radius"):
+    with pytest.raises(ConfigError, match=r"bad\.yaml: footprint\.radius"):
         load_footprint(bad)
