@@ -176,6 +176,7 @@ class FusedBatch:
         """Every reading as a point about the base frame's origin (``per_cone`` does not apply:
         a cone is already an arc of readings)."""
         values, _, _ = self._cleaned(policy)
+        values = np.where(np.isneginf(self.raw), self.rmin, values)  # too close: at range_min
         bearing, dist = self._polar(values)
         obstacle = ~np.isnan(values) & (values < self.rmax)
         return Points(bearing, dist.astype(np.float32), obstacle)

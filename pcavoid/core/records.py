@@ -284,6 +284,9 @@ class ScanBatch:
         """Every beam (the field of view or not) as a point; ``per_cone`` does not apply."""
         angles = beam_angles(self.angle_min, self.angle_increment, self.ranges.shape[1], self.yaw)
         values = clean_ranges(self.ranges, self.range_min, self.range_max, policy).values
+        # "too close" (-inf, cleaned to 0) is an echo at the sensor's range_min along its beam,
+        # not at the robot's centre (which is in every corridor)
+        values = np.where(np.isneginf(self.ranges), np.float32(self.range_min), values)
         obstacle = np.isfinite(values) & (values < np.float32(self.range_max))
         return Points(angles, values, obstacle)
 
@@ -368,6 +371,8 @@ class ConeBatch:
         """Each reading as an arc of ``per_cone`` points across its cone (a ``max_range``
         reading is no echo; NaN where a sensor has no valid reading)."""
         cleaned = self._cleaned(policy)[0]
+        # "too close" (-inf, cleaned to 0): an echo at range_min across the cone, not at the centre
+        cleaned = np.where(np.isneginf(self.values), self.range_min[None, :], cleaned)
         spread = np.linspace(-1.0, 1.0, per_cone)
         angles = (self.center[:, None] + self.half_width[:, None] * spread[None, :]).ravel()
         ranges = np.repeat(cleaned, per_cone, axis=1)

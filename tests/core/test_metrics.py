@@ -430,5 +430,6 @@ def test_a_too_close_sonar_reading_is_an_obstacle_for_the_sweep_too() -> None:
         reported=np.ones((1, 2), bool),
     )
     _, ranges, obstacle = b.points(BinningPolicy(), per_cone=3)
-    assert obstacle[0, :3].all() and (ranges[0, :3] == 0).all()  # -inf: an obstacle at the sensor
+    # -inf: an obstacle at the sensor's range_min across its cone (not at the robot's centre)
+    assert obstacle[0, :3].all() and (ranges[0, :3] == 0.02).all()
     assert not obstacle[0, 3:].any()  # max_range: no echo

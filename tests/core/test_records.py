@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pcavoid.core.fused import FusedBatch
 from pcavoid.core.records import Batch, ConeBatch, ScanBatch, batch_scans, read_only
 from pcavoid.pipeline import open_frames
+from pcavoid.spec import Source
 from pcavoid.synth import corridor_run
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
@@ -25,10 +27,12 @@ def _arrays(batch: ScanBatch | ConeBatch) -> dict[str, np.ndarray]:
 
 
 def assert_read_only(batch: Batch) -> None:
-    assert isinstance(batch, ScanBatch | ConeBatch)
+    assert isinstance(batch, ScanBatch | ConeBatch | FusedBatch)
     arrays = _arrays(batch)
     expected = {"ranges", "time_ns", "stamp_ns", "frame"}
-    if isinstance(batch, ConeBatch):
+    if isinstance(batch, FusedBatch):
+        expected = {"phi", "ox", "oy", "raw", "rmin", "rmax", "present", "time_ns", "stamp_ns", "frame"}
+    elif isinstance(batch, ConeBatch):
         expected = {"values", "reported", "center", "half_width", "range_min", "range_max"} | expected - {
             "ranges"
         }
@@ -44,7 +48,8 @@ def assert_read_only(batch: Batch) -> None:
 
 def _batches(log: Path) -> list[Batch]:
     seen: list[Batch] = []
-    with open_frames(log, batch_frames=64) as frames:
+    source = Source(fuse=True) if log.name == "amr.mcap" else Source()  # several sensors: fused
+    with open_frames(log, source, batch_frames=64) as frames:
         for batch in frames:
             seen += [batch, batch.take(slice(0, 3)), batch.take([0])]
     return seen

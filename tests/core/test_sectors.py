@@ -239,3 +239,39 @@ def test_corridor_width_is_checked_and_the_plain_reduction_refuses_corridor() ->
     layout = layout_beams(beam_angles(-math.pi / 2, math.pi / 36, 36), grid)
     with pytest.raises(ValueError, match="every beam"):
         sector_ranges(np.ones((1, 36)), layout, BinningPolicy(reduction=Reduction.CORRIDOR), 10.0)
+
+
+def test_a_too_close_reading_blocks_only_its_corridors_under_the_corridor_reduction() -> None:
+    """-inf ("too close") is an echo at range_min along its beam, not at the robot's centre:
+    one such reading at +90 deg must not zero every corridor (review of issue 13)."""
+    import math
+
+    from pcavoid.core.records import ScanBatch
+    from pcavoid.core.sectors import BinningPolicy, Reduction, SectorGrid
+
+    n = 361
+    ranges = np.full((1, n), np.inf, dtype=np.float32)
+    ranges[0, 270] = -np.inf  # +90 deg
+    batch = ScanBatch(
+        "/scan",
+        "laser",
+        -math.pi,
+        math.pi / 180,
+        0.2,
+        10.0,
+        0.0,
+        ranges,
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+    )
+    grid = SectorGrid.from_degrees(180.0, 5.0)
+    r = batch.sector_ranges([grid], BinningPolicy(reduction=Reduction.CORRIDOR, corridor_width=0.33)).ranges[
+        0
+    ]
+    # the echo at (0, 0.2) lies in the 0.33 m corridors heading 34.4-90 deg (0.2 cos(h) <= 0.165):
+    # those are blocked at once, every other one stays free (before: all 36 were 0)
+    centers = np.degrees(grid.centers)
+    blocked = centers > 34.4
+    assert (r[0][~blocked] == 10.0).all()
+    assert (r[0][blocked] < 0.25).all() and (r[0][blocked] > 0).all()
