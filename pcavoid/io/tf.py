@@ -24,6 +24,8 @@ from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import LogReader
 
 TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
+#: The TF topics read unless others are named (the static ones are those named ``*_static``).
+DEFAULT_TF_TOPICS: Final = ("/tf_static", "/tf", "tf", "tf_static")
 #: Dynamic /tf is read only this far (the first transform of each frame is taken as its mount).
 MAX_TF_MESSAGES: Final = 5000
 
@@ -115,11 +117,7 @@ def planar_mount(rotation: NDArray[np.float64]) -> Mount:
 
 def read_transforms(reader: LogReader) -> dict[str, Transform]:
     """Every static transform, and the first dynamic one of each child frame, by child frame."""
-    topics = [
-        t
-        for t in reader.topics
-        if t.msgtype in TF_TYPES and t.name in ("/tf_static", "/tf", "tf", "tf_static")
-    ]
+    topics = [t for t in reader.topics if t.msgtype in TF_TYPES and t.name in DEFAULT_TF_TOPICS]
     static = [t for t in topics if "static" in t.name]
     dynamic = [t for t in topics if "static" not in t.name]
     out: dict[str, Transform] = {}
