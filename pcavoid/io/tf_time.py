@@ -338,11 +338,11 @@ def read_tf_buffer(
         decoders = {
             c.key: make_message_decoder(c.msgtype, c.msgdef, c.encoding) for t in group for c in t.channels
         }
-        read = 0
+        read, full = 0, False
         for raw in reader.messages([t.name for t in group]):
-            if not group_static and len(stamps) >= max_messages:
+            if full:
                 total = [t.count for t in group]
-                left = None if None in total else sum(c or 0 for c in total) - read
+                left = None if None in total else sum(c or 0 for c in total) - read + 1
                 _note_limit(problems, max_messages, left)
                 break
             read += 1
@@ -359,19 +359,23 @@ def read_tf_buffer(
                 parent, child, stamp, vals = parsed
                 known = parents.setdefault(child, parent)
                 if known != parent:
-                    problems.note(f"TF frames given a second parent (the first kept: {child} in {known})")
-                    continue
-                if group_static:
+                    problems.note(f"transforms giving {child} a second parent (ignored; its parent: {known})")
+                elif group_static:
                     q = np.array(vals[3:])
                     static[child] = StaticEdge(
                         parent, child, quaternion_matrices(q[None, :])[0], np.array(vals[:3])
                     )
                 elif child in static:
-                    problems.note(f"TF frames both static and dynamic (the static transform kept: {child})")
+                    problems.note(f"dynamic transforms of the static frame {child} (ignored)")
                 elif len(stamps) < max_messages:
                     stamps.append(stamp)
                     edges.append(edge_ids.setdefault(child, len(edge_ids)))
                     values.extend(vals)
+                else:
+                    full = True  # this message is the first (partly) left out
+        else:
+            if full:  # the last message was the one that did not fit
+                _note_limit(problems, max_messages, 1)
     return TfBuffer(static, _series(stamps, edges, values, edge_ids, parents), problems)
 
 

@@ -349,3 +349,21 @@ def test_the_first_transform_mounts_are_unchanged(tmp_path: Path) -> None:
     with open_log(panning_log(tmp_path / "pan.mcap", seconds=1.0)) as reader:
         mounts = tf_mounts(reader, "base_link")
     assert mounts["laser"].yaw == pytest.approx(math.pi / 2) and not mounts["laser"].flipped
+
+
+def test_a_second_parent_and_dynamic_transforms_of_a_static_frame_are_noted_and_ignored(
+    tmp_path: Path,
+) -> None:
+    msgs = [
+        Msg("/tf_static", T0, [Tf("base_link", "laser", T0, (0.1, 0, 0), quat())]),
+        Msg("/tf", T0, [Tf("base_link", "laser", T0, (9.0, 0, 0), quat())]),
+        Msg("/tf", T0, [Tf("odom", "base_link", T0, (0, 0, 0), quat())]),
+        Msg("/tf", T0 + 1, [Tf("map", "base_link", T0 + 1, (5.0, 0, 0), quat())]),
+    ]
+    buf, problems = read(write_tf_mcap(tmp_path / "odd.mcap", msgs))
+    assert buf.parent("base_link") == "odom" and buf.dynamic["base_link"].stamps_ns.tolist() == [T0]
+    assert buf.lookup("base_link", "laser", T0).translation == pytest.approx([0.1, 0, 0])
+    assert problems.notes == {
+        "dynamic transforms of the static frame laser (ignored)": 1,
+        "transforms giving base_link a second parent (ignored; its parent: odom)": 1,
+    }
