@@ -302,7 +302,8 @@ def tf_topics_of(reader: LogReader, tf_topics: Sequence[str] | None) -> list[Top
         return [t for t in reader.topics if t.msgtype in TF_TYPES and t.name in DEFAULT_TF_TOPICS]
     out: dict[str, TopicInfo] = {}
     for given in tf_topics:
-        spellings = [given, "/" + given.lstrip("/"), given.lstrip("/")]
+        bare = given.removeprefix("/")
+        spellings = [given, "/" + bare, bare]
         topic = next((by_name[s] for s in spellings if s in by_name), None)
         if topic is None or topic.msgtype not in TF_TYPES:
             known = ", ".join(t.name for t in reader.topics if t.msgtype in TF_TYPES) or "none"
