@@ -15,6 +15,7 @@ from enum import Enum
 from pathlib import Path
 
 from pcavoid.errors import ConfigError
+from pcavoid.output import sim_log_name
 from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
 from pcavoid.sim.world import World
 from pcavoid.spec import RunSpec
@@ -154,5 +155,10 @@ def run_simulation(
     if len(set(names)) != len(names):
         twice = sorted({n for n in names if names.count(n) > 1})
         raise ConfigError(f"world {twice[0]} is given twice")
+    files: dict[str, str] = {}
+    for name in names:  # the kept logs are named by the world: two names must not make one file
+        other = files.setdefault(sim_log_name(name, 0, 0), name)
+        if other != name:
+            raise ConfigError(f"worlds {other!r} and {name!r} would name their run logs alike: rename one")
     per_world = run_parallel(functools.partial(simulate_one, plan=plan), list(worlds), plan.jobs, on_done)
     return SimOutcome(plan, list(worlds), per_world)

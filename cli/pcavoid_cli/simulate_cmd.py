@@ -50,9 +50,9 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
     show_default=True,
     help="BARN's laser (720 beams over 270 deg, 0.1-30 m) or a ring of sonars (0.2-5 m).",
 )
-@click.option("--beams", type=click.IntRange(min=1), default=720, show_default=True, help="Laser beams.")
+@click.option("--beams", type=click.IntRange(1, 100_000), default=720, show_default=True, help="Laser beams.")
 @click.option(
-    "--sonars", type=click.IntRange(min=1), default=16, show_default=True, help="Sonars in the ring."
+    "--sonars", type=click.IntRange(1, 360), default=16, show_default=True, help="Sonars in the ring."
 )
 @click.option(
     "--cone",
@@ -79,7 +79,7 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
 )
 @_rate("specular")
 @_rate("crosstalk")
-@click.option("--trials", type=click.IntRange(min=1), default=3, show_default=True, help="Seeds per world.")
+@click.option("--trials", type=click.IntRange(1, 1000), default=3, show_default=True, help="Seeds per world.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The first seed.")
 @click.option(
     "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Worlds in parallel processes."
@@ -109,7 +109,8 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
     type=click.Choice(["none", "failed", "all"]),
     default="failed",
     show_default=True,
-    help="Which runs keep an MCAP log in OUTPUT/logs: failed ones and one success per configuration, or all.",
+    help="Which runs keep an MCAP log in OUTPUT: up to 10 failed ones and one success per configuration, "
+    "all, or none.",
 )
 @click.option(
     "-o",

@@ -75,6 +75,8 @@ def read_goal_track(reader: LogReader, goal_topic: str, base_frame: str = "base_
     pose: list[tuple[float, float, float]] = []
     goal_ns: list[int] = []
     goal: list[tuple[float, float]] = []
+    goal_frames: set[str] = set()
+    parents: set[str] = set()
     for raw in reader.messages([goal_topic, *(t.name for t in tf)]):
         try:
             msg = decoders[raw.channel.key](raw.data)
@@ -86,10 +88,14 @@ def read_goal_track(reader: LogReader, goal_topic: str, base_frame: str = "base_
             position = getattr(p, "position", p)
             goal_ns.append(raw.time_ns)
             goal.append((float(position.x), float(position.y)))
+            header = getattr(msg, "header", None)
+            if header is not None and str(header.frame_id):
+                goal_frames.add(normalize_frame_id(str(header.frame_id)))
             continue
         for tr in getattr(msg, "transforms", []):
             if normalize_frame_id(str(tr.child_frame_id)) != base:
                 continue
+            parents.add(normalize_frame_id(str(tr.header.frame_id)))
             t = tr.transform
             pose_ns.append(raw.time_ns)
             pose.append((float(t.translation.x), float(t.translation.y), _yaw(t.rotation)))
@@ -98,6 +104,11 @@ def read_goal_track(reader: LogReader, goal_topic: str, base_frame: str = "base_
     if not pose:
         raise LogError(
             f"{path}: /tf has no transform of {base!r}: the robot's pose is needed for the goal's bearing"
+        )
+    if goal_frames and parents and goal_frames != parents:
+        raise LogError(
+            f"{path}: the goal is in frame {sorted(goal_frames)[0]!r} but /tf gives {base!r} in"
+            f" {sorted(parents)[0]!r}: the goal's bearing needs both in one frame"
         )
     p_ns, g_ns = np.asarray(pose_ns, dtype=np.int64), np.asarray(goal_ns, dtype=np.int64)
     po, go = np.argsort(p_ns, kind="stable"), np.argsort(g_ns, kind="stable")

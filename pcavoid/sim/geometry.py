@@ -252,6 +252,9 @@ def cone_readings(
     best_cos = np.ones((n_robots, n_sensors))
     if obstacles.radii.size:
         _cone_circles(obstacles, poses, axes, half_width, best, best_cos)
+        rel = obstacles.centers[None, :, :] - poses[:, None, :2]
+        inside = (np.hypot(rel[..., 0], rel[..., 1]) <= obstacles.radii[None, :]).any(axis=1)
+        best[inside] = 0.0  # a sensor inside an obstacle reads 0 in every cone, as cast_rays does
     if obstacles.segments.shape[0]:
         _cone_segments(obstacles, poses, axes, half_width, best, best_cos)
     best[best > max_range] = np.inf

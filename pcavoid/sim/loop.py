@@ -22,10 +22,13 @@ from pcavoid.core.records import Batch, ConeBatch, ScanBatch
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
-from pcavoid.sim.geometry import BoolArray, FloatArray, first_contact
+from pcavoid.sim.geometry import BoolArray, FloatArray, first_contact, touches
 from pcavoid.sim.robot import Controller, Robot, arc, limit, substeps
 from pcavoid.sim.sensors import Laser, Noise, Sensor, SonarRing, reading_keys, run_key
 from pcavoid.sim.world import World, barn_score
+
+#: Collision checks per control period at most (the robot's reach over a period / resolution).
+MAX_CHECKS = 1000
 
 
 class Outcome(str, Enum):
@@ -57,6 +60,12 @@ class SimSettings:
             raise ConfigError(f"the collision-check resolution must be positive, got {self.resolution}")
         if self.trace_every < 1:
             raise ConfigError(f"trace_every must be at least 1, got {self.trace_every}")
+        checks = substeps(self.robot, self.controller.period, self.resolution)
+        if checks > MAX_CHECKS:
+            raise ConfigError(
+                f"the footprint would move up to {checks * self.resolution:g} m per control period: more"
+                f" than {MAX_CHECKS} collision checks of {self.resolution:g} m (a smaller robot or speed)"
+            )
 
 
 @dataclass
@@ -156,6 +165,17 @@ def sensor_batch(sensor: Sensor, readings: NDArray[np.float32], frame: NDArray[n
     )
 
 
+def check_start(world: World, sim: SimSettings) -> None:
+    """Refuse a world whose start is not a start: the footprint on an obstacle, or the goal
+    already reached."""
+    start = np.array([world.start], dtype=np.float64)
+    if touches(world.obstacles, start, sim.robot.footprint)[0]:
+        raise ConfigError(f"world {world.name}: the robot's footprint at the start touches an obstacle")
+    gx, gy = world.goal
+    if math.hypot(gx - world.start[0], gy - world.start[1]) <= world.goal_tolerance:
+        raise ConfigError(f"world {world.name}: the start is already within the goal tolerance")
+
+
 def goal_bearings(poses: FloatArray, goal: tuple[float, float]) -> FloatArray:
     """The goal's bearing in each robot's frame, radians in [-pi, pi)."""
     g = np.arctan2(goal[1] - poses[:, 1], goal[0] - poses[:, 0]) - poses[:, 2]
@@ -176,6 +196,10 @@ def simulate_world(
     if not configs or not seeds:
         raise ConfigError("a simulation needs at least one configuration and one seed")
     avoiders, grids = _avoiders(configs, settings)
+    # a chosen sector nearer than d_stop, where the controller stops, is blocked: the robot turns
+    # in place towards more clearance instead of freezing (docs/decisions.md, "The closed loop")
+    safety = max(settings.safety_distance, sim.controller.d_stop)
+    check_start(world, sim)
     n_runs = len(configs) * len(seeds)
     cfg_of = np.repeat(np.arange(len(configs)), len(seeds))
     seed_of = np.tile(np.asarray(seeds, dtype=np.int64), len(configs))
@@ -230,7 +254,7 @@ def simulate_world(
                 centers,
                 0.0,
                 r,
-                settings.safety_distance,
+                safety,
                 with_margin=False,
                 tie_key=goal_tie_key(centers, g[rows]),
             )

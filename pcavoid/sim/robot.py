@@ -23,10 +23,10 @@ class Robot:
     alpha_max: float = 4.0  # rad/s^2
 
     def __post_init__(self) -> None:
-        for name in ("v_max", "w_max", "a_max", "alpha_max"):
+        for name, top in (("v_max", 50.0), ("w_max", 50.0), ("a_max", 1e4), ("alpha_max", 1e4)):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"robot {name} must be positive, got {value}")
+            if not (math.isfinite(value) and 0 < value <= top):
+                raise ConfigError(f"robot {name} must be positive and at most {top:g}, got {value}")
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,10 @@ class Controller:
     period: float = 0.1
 
     def __post_init__(self) -> None:
-        if not (self.k_w > 0 and self.d_stop >= 0 and self.d_slow > 0 and self.period > 0):
+        values = (self.k_w, self.d_stop, self.d_slow, self.period)
+        if not all(math.isfinite(v) for v in values) or not (
+            self.k_w > 0 and self.d_stop >= 0 and self.d_slow > 0 and self.period > 0
+        ):
             raise ConfigError(
                 "controller: k_w, d_slow and the period must be positive and d_stop >= 0,"
                 f" got {self.k_w}, {self.d_slow}, {self.period}, {self.d_stop}"

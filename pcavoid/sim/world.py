@@ -10,6 +10,8 @@ import numpy as np
 from pcavoid.errors import ConfigError
 from pcavoid.sim.geometry import FloatArray, Obstacles
 
+#: World coordinates (and obstacle sizes) are at most this, metres: a 2,000 km world is a typo.
+MAX_COORDINATE = 1e6
 #: BARN's reference speed for the optimal time OT (m/s).
 BARN_SPEED = 2.0
 
@@ -35,8 +37,19 @@ class World:
             raise ConfigError(
                 f"world {self.name}: the goal tolerance must be positive, got {self.goal_tolerance}"
             )
-        if not all(math.isfinite(v) for v in (*self.start, *self.goal)):
-            raise ConfigError(f"world {self.name}: the start and goal must be finite")
+        if not all(math.isfinite(v) and abs(v) <= MAX_COORDINATE for v in (*self.start, *self.goal)):
+            raise ConfigError(
+                f"world {self.name}: the start and goal must be finite, within {MAX_COORDINATE:g} m"
+            )
+        ob = self.obstacles
+        extent = max(
+            float(np.abs(ob.centers).max(initial=0.0)) + float(ob.radii.max(initial=0.0)),
+            float(np.abs(ob.segments).max(initial=0.0)),
+        )
+        if extent > MAX_COORDINATE:
+            raise ConfigError(
+                f"world {self.name}: obstacles reach {extent:g} m: at most {MAX_COORDINATE:g} m"
+            )
 
     @property
     def reference_length(self) -> float:

@@ -140,7 +140,52 @@ def test_bad_worlds_get_one_line_and_leave_nothing(
 
 
 def test_bad_options_are_usage_errors(tmp_path: Path) -> None:
-    for args in (["--dropout", "2"], ["--footprint", "wide"], ["--trials", "0"], ["--start", "1,2"]):
+    bad = (
+        ["--dropout", "2"],
+        ["--footprint", "wide"],
+        ["--trials", "0"],
+        ["--start", "1,2"],
+        ["--w-max", "1e308"],  # (review: a traceback from a huge collision-check count)
+        ["--v-max", "1e5"],
+        ["--trials", "1000000000"],  # (review: 24 GB and an OOM kill)
+        ["--beams", "100000000"],
+        ["--d-stop", "inf"],
+        ["--footprint", "1000x1000"],  # more than 1000 contact checks a period
+    )
+    for args in bad:
         run = run_cli(["simulate", WORLDS, *args, "-o", str(tmp_path / "x")], tmp_path)
         assert run.code == 2, (args, run.stderr)
         assert "Traceback" not in run.stderr
+
+
+def _world(name: str, index: int, **extra: object) -> dict[str, object]:
+    entry: dict[str, object] = {
+        "index": index,
+        "radius": 0.075,
+        "cylinders": [[0.0, 5.0]],
+        "start": [0.0, 0.0, 1.5708],
+        "goal": [0.0, 10.0],
+    }
+    entry.update(extra)
+    return {name: entry}
+
+
+@pytest.mark.parametrize(
+    ("worlds", "words"),
+    [
+        ({**_world("room-1", 1), **_world("room_1", 2)}, ["room-1", "room_1", "run logs"]),
+        (_world("far", 1, start=[1e300, 0.0, 0.0]), ["far", "within"]),
+        (_world("stuck", 1, cylinders=[[0.1, 0.0]]), ["stuck", "touches an obstacle"]),
+        (_world("there", 1, goal=[0.0, 0.5]), ["there", "goal tolerance"]),
+    ],
+)
+def test_worlds_that_cannot_be_run_are_refused_in_one_line(
+    tmp_path: Path, worlds: dict[str, object], words: list[str]
+) -> None:
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps(worlds))
+    out = tmp_path / "study"
+    run = run_cli(["simulate", str(path), "--trials", "1", "-o", str(out)], tmp_path)
+    assert run.code == 2, run.stderr
+    assert "Traceback" not in run.stderr and all(w in run.stderr for w in words), run.stderr
+    assert not out.exists()

@@ -21,7 +21,7 @@ LOGS = sorted(
 )
 
 
-def _arrays(batch: ScanBatch | ConeBatch) -> dict[str, np.ndarray]:
+def _arrays(batch: ScanBatch | ConeBatch | FusedBatch) -> dict[str, np.ndarray]:
     out = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
     return {k: v for k, v in out.items() if isinstance(v, np.ndarray)}
 
