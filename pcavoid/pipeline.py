@@ -36,6 +36,7 @@ from pcavoid.timespec import parse_time
 
 if TYPE_CHECKING:
     from pcavoid.io.goal import GoalTrack
+    from pcavoid.io.tf_time import TfBuffer
 
 #: Frames per batch unless the run asks for fewer (a large grid does: Evaluator.batch_frames).
 BATCH_FRAMES = 512
@@ -56,7 +57,13 @@ def log_mounts(reader: LogReader, source: Source) -> dict[str, Mount]:
     """Mounts from the log's TF alone, up to the source's base frame (none without one)."""
     from pcavoid.io.tf import tf_mounts
 
-    return tf_mounts(reader, source.base_frame) if source.base_frame else {}
+    if not source.base_frame:
+        return {}
+    if source.tf_topics:  # a namespaced tree
+        from pcavoid.io.tf_time import read_tf_buffer
+
+        return buffer_mounts(read_tf_buffer(reader, tf_topics=source.tf_topics), source.base_frame)
+    return tf_mounts(reader, source.base_frame)
 
 
 @dataclass
@@ -175,6 +182,27 @@ def open_frames(
             batches.close()
 
 
+def buffer_mounts(buffer: TfBuffer, base_frame: str) -> dict[str, Mount]:
+    """Each frame's mount in ``base_frame`` at the buffer's first transform of its chain (the
+    unfused replay's reading of TF; fused frames look moving mounts up at each reading)."""
+    from pcavoid.io.names import normalize_frame_id
+
+    base = normalize_frame_id(base_frame)
+    out: dict[str, Mount] = {}
+    for frame in sorted(buffer.frames - {base}):
+        if base not in buffer.chain(frame):
+            continue
+        chain = buffer.chain(frame)
+        edges = [buffer.dynamic[f] for f in chain[: chain.index(base)] if f in buffer.dynamic]
+        t = min((int(e.stamps_ns[0]) for e in edges), default=0)
+        p = buffer.planar(base, frame, t)
+        if bool(p.valid):
+            out[frame] = Mount(yaw=float(p.yaw), flipped=bool(p.flipped), x=float(p.x), y=float(p.y))
+    if out:
+        out.setdefault(base, Mount())
+    return out
+
+
 def fusion_sources(reader: LogReader, topics: Sequence[str] = ()) -> tuple[list[TopicInfo], list[TopicInfo]]:
     """The scan topics and Range topics to fuse: those named, or every one of the log."""
     from pcavoid.io.decoders import SCAN_DECODERS
@@ -206,7 +234,14 @@ def _fused_frames(
     if on_select is not None:
         on_select([label])
     lo, hi = resolve_window(reader, source.start, source.end)
-    tf = log_mounts(reader, source)
+    buffer = None
+    if source.base_frame:
+        from pcavoid.io.tf_time import read_tf_buffer
+
+        buffer = read_tf_buffer(reader, tf_topics=source.tf_topics or None)
+        tf = buffer_mounts(buffer, source.base_frame)
+    else:
+        tf = {}
     mounts = {**tf, **source.mounts}
     goal = None
     if source.goal_topic is not None:
@@ -225,6 +260,8 @@ def _fused_frames(
         z_band=source.z_band,
         source=str(path),
         base_frame=source.base_frame or "base_link",
+        tf=buffer,
+        layout=list(source.mounts),
     )
     stream: Iterator[Batch] = framer.run(reader.messages(framer.topic_names, lo, hi))
     batches = prefetch(stream)

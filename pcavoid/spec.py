@@ -138,6 +138,8 @@ class Source:
             than ``stale`` of its periods is left out of a frame (:mod:`pcavoid.io.fusion`).
         footprint, min_range: readings inside the footprint, or nearer their sensor than
             ``min_range`` metres, are the robot's own body: dropped and counted (fuses).
+        tf_topics: TF topics to read instead of ``/tf`` and ``/tf_static`` (a namespaced tree,
+            e.g. ``/robot/tf``: its ``_static`` sibling comes with it).
     """
 
     topics: tuple[str, ...] = ()
@@ -154,9 +156,11 @@ class Source:
     stale: float = 1.5
     footprint: Footprint | None = None
     min_range: float = 0.0
+    tf_topics: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "topics", tuple(self.topics))
+        object.__setattr__(self, "tf_topics", tuple(self.tf_topics))
         object.__setattr__(self, "mounts", {normalize_frame_id(k): v for k, v in self.mounts.items()})
         lo, hi = self.z_band
         if math.isnan(lo) or math.isnan(hi):

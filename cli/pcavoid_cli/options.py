@@ -267,6 +267,13 @@ MOUNT_OPTIONS: list[Decorator] = [
         help="Robot frame that the log's TF (/tf_static, /tf) is composed up to, for sensor mounts.",
     ),
     click.option(
+        "--tf-topic",
+        "tf_topics",
+        multiple=True,
+        help="TF topic to read instead of /tf and /tf_static (repeatable; e.g. /robot/tf, which brings "
+        "/robot/tf_static).",
+    ),
+    click.option(
         "--max-beams",
         type=click.IntRange(min=1),
         default=DEFAULT_MAX_BEAMS,
@@ -365,6 +372,7 @@ def source_from_values(values: dict[str, Any]) -> Source:
         base_frame=values["base_frame"],
         z_band=(values.get("z_min", -math.inf), values.get("z_max", math.inf)),
         max_beams=values["max_beams"],
+        tf_topics=tuple(values.get("tf_topics") or ()),
         goal_topic=values.get("goal_topic") or None,
         fuse=bool(values.get("fuse", False)),
         clock=values.get("clock") or None,

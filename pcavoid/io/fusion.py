@@ -32,6 +32,7 @@ from pcavoid.io.laserscan import make_message_decoder
 from pcavoid.io.limits import geometry_problem
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import RawBlock, RawMessage, ReadProblems, TopicInfo
+from pcavoid.io.tf_time import TfBuffer
 
 #: Readings per radian of a sonar cone's arc (one every 0.25 deg).
 ARC_DENSITY = 4 * 180 / math.pi
@@ -86,6 +87,8 @@ class FusionFramer:
         source: str = "",
         base_frame: str = "base_link",
         max_frames: int = 128,
+        tf: TfBuffer | None = None,
+        layout: Sequence[str] = (),
     ) -> None:
         from pcavoid.io.decoders import scan_decoding
 
@@ -97,6 +100,8 @@ class FusionFramer:
         self.path = source
         self.base_frame = normalize_frame_id(base_frame)
         self.max_frames = max_frames
+        self.tf = tf
+        self.layout = {normalize_frame_id(f) for f in layout}  # frames whose mount the layout fixes
         self._scan: dict[int, Callable[[bytes | memoryview], Any]] = {}
         self._ring: dict[int, Callable[[bytes | memoryview], Any]] = {}
         for ch in (c for t in scans for c in t.channels):
@@ -147,8 +152,25 @@ class FusionFramer:
 
     # -- reading ---------------------------------------------------------------------------------
 
-    def _mount(self, topic: str, frame_id: str) -> Mount:
+    def _moving(self, frame: str) -> bool:
+        """Whether ``frame``'s chain to the base frame has a dynamic (/tf) edge."""
+        if self.tf is None or frame in self.layout:
+            return False
+        chain = self.tf.chain(frame)
+        if self.base_frame not in chain:
+            return False
+        below = chain[: chain.index(self.base_frame)]  # the edges from the sensor up to the base
+        return any(f in self.tf.dynamic for f in below)
+
+    def _mount(self, topic: str, frame_id: str, stamp_ns: int = 0) -> Mount | None:
+        """The mount of a reading: TF's at the reading's stamp for a moving frame (interpolated;
+        ``None`` where the chain breaks: a counted note), else TF's or the layout's."""
         frame = normalize_frame_id(frame_id)
+        if self.tf is not None and self._moving(frame):
+            p = self.tf.planar(self.base_frame, frame, stamp_ns)
+            if not bool(p.valid):
+                return None
+            return Mount(yaw=float(p.yaw), flipped=bool(p.flipped), x=float(p.x), y=float(p.y))
         mount = self.mounts.get(frame)
         if mount is None:
             if self.mounts and frame != self.base_frame and frame not in self._unmounted:
@@ -177,7 +199,9 @@ class FusionFramer:
         if problem is not None:
             self.problems.add(f"scans on {channel.topic} with unusable geometry ({problem})")
             return None
-        mount = self._mount(channel.topic, str(frame_id))
+        mount = self._mount(channel.topic, str(frame_id), int(stamp) or time_ns)
+        if mount is None:
+            return None
         a0, inc, yaw = mount.apply(float(amin), float(ainc))
         phi = beam_angles(a0, inc, int(ranges.shape[0]), yaw)  # as an unfused scan's angles
         raw = np.asarray(ranges, dtype=np.float32)
@@ -196,12 +220,15 @@ class FusionFramer:
         if not (math.isfinite(fov) and 0 < fov < 2 * math.pi and math.isfinite(hi) and hi > 0):
             self.problems.add(f"readings on {channel.topic} with an unusable field of view or limits")
             return None
-        if normalize_frame_id(frame_id) not in self.mounts:  # a sonar facing ahead by default is wrong
+        frame = normalize_frame_id(frame_id)
+        if frame not in self.mounts and not (self.tf is not None and self._moving(frame)):  # not ahead
             raise LogError(
                 f"{self.path}: no mounting pose for the range sensor frame {frame_id!r} (no TF chain to "
                 "the base frame); pass --layout FILE with a yaw_deg (and x, y) for each sensor frame"
             )
-        mount = self._mount(channel.topic, frame_id)
+        mount = self._mount(channel.topic, frame_id, stamp or time_ns)
+        if mount is None:
+            return None
         n = max(3, math.ceil(fov * ARC_DENSITY) + 1)
         phi = mount.yaw + np.linspace(-fov / 2, fov / 2, n)
         raw = np.full(n, value, dtype=np.float32)

@@ -270,3 +270,103 @@ def test_a_layouts_footprint_is_the_default_footprint(tmp_path: Path) -> None:
     bad.write_text("footprint: {radius: 0}\nsensors:\n  laser: {yaw_deg: 0}\n")
     with pytest.raises(ConfigError, match=r"bad\.yaml: footprint\.radius"):
         load_footprint(bad)
+
+
+def _panning_log(path: Path, *, tf_until_s: float = 10.0, prefix: str = "") -> Path:
+    """A scanner on a panning mount: /tf_static base_link -> pan_mount (0.2 m ahead), /tf
+    pan_mount -> laser at yaw 0.4 sin(t) (20 Hz, until ``tf_until_s``), scans at 10 Hz 25 ms
+    after the transforms (between two of them), of one post 3 m ahead and 1 m left."""
+    from mcap.writer import Writer
+
+    from pcavoid.core.records import Scan
+
+    ser = LaserScanSerializer("cdr")
+    tf = MessageSerializer("tf2_msgs/msg/TFMessage", ser.store)
+    t = ser.store.types
+    post = Obstacles(np.array([[3.0, 1.0]]), np.array([0.05]))
+
+    def transform(ns: int, parent: str, child: str, x: float, yaw: float) -> object:
+        sec, nsec = divmod(ns, 1_000_000_000)
+        return t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=parent
+            ),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=0.0, z=0.0),
+                rotation=t["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                ),
+            ),
+        )
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        s_scan = w.register_schema(
+            name="sensor_msgs/msg/LaserScan", encoding="ros2msg", data=ser.msgdef.encode()
+        )
+        s_tf = w.register_schema(name="tf2_msgs/msg/TFMessage", encoding="ros2msg", data=tf.msgdef.encode())
+        c_static = w.register_channel(topic=f"{prefix}/tf_static", message_encoding="cdr", schema_id=s_tf)
+        c_tf = w.register_channel(topic=f"{prefix}/tf", message_encoding="cdr", schema_id=s_tf)
+        c_scan = w.register_channel(topic="/scan", message_encoding="cdr", schema_id=s_scan)
+        msg = t["tf2_msgs/msg/TFMessage"](transforms=[transform(T0, "base_link", "pan_mount", 0.2, 0.0)])
+        w.add_message(c_static, T0, tf(msg), T0)
+        for k in range(200):  # 10 s of events every 25 ms
+            ns = T0 + k * 25_000_000
+            secs = k * 0.025
+            if k % 2 == 0 and secs <= tf_until_s:
+                msg = t["tf2_msgs/msg/TFMessage"](
+                    transforms=[transform(ns, "pan_mount", "laser", 0.0, 0.4 * math.sin(secs))]
+                )
+                w.add_message(c_tf, ns, tf(msg), ns)
+            if k % 4 == 1:
+                yaw = 0.4 * math.sin(secs)
+                fov = math.radians(270)
+                r, _ = cast_rays(post, np.array([[0.2, 0.0, yaw]]), -fov / 2, fov / (BEAMS - 1), BEAMS, 30.0)
+                scan = Scan(
+                    "/scan", ns, ns, "laser", -fov / 2, fov / (BEAMS - 1), 0.01, 30.0, r[0].astype(np.float32)
+                )
+                w.add_message(c_scan, ns, ser(scan), ns)
+        w.finish()  # type: ignore[no-untyped-call]
+    return path
+
+
+def _post_bearings(path: Path, source: Source) -> np.ndarray:
+    grid = SectorGrid.from_degrees(180.0, 0.5)
+    out = []
+    with open_frames(path, source) as frames:
+        for batch in frames:
+            r = batch.sector_ranges([grid], BinningPolicy(horizon=10.0)).ranges[0]
+            out.append(np.degrees(grid.centers[np.argmin(np.where(r > 0, r, np.inf), axis=1)]))
+    return np.concatenate(out)
+
+
+def test_a_panning_mount_is_looked_up_at_each_scans_stamp(tmp_path: Path) -> None:
+    log = _panning_log(tmp_path / "pan.mcap")
+    truth = math.degrees(math.atan2(1.0, 3.0))  # the post seen from the base frame's origin
+    moving = _post_bearings(log, Source(fuse=True))
+    assert len(moving) == 50
+    assert np.abs(moving - truth).max() <= 1.0  # interpolated at each stamp: the post stays put
+    # taken as fixed at its first transform (the unfused reading of TF), it swings with the pan
+    fixed = _post_bearings(log, Source())
+    assert np.abs(fixed - truth).max() > 10
+
+
+def test_a_tf_chain_that_breaks_mid_log_is_a_counted_note(tmp_path: Path) -> None:
+    log = _panning_log(tmp_path / "broken.mcap", tf_until_s=2.0)
+    with open_frames(log, Source(fuse=True)) as frames:
+        n = sum(len(b) for b in frames)
+        notes = dict(frames.problems.notes)
+    assert 0 < n < 50  # the scans after the chain broke (2 s + 0.5 s held) make no frame
+    [(kind, count)] = [(k, v) for k, v in notes.items() if "no transform" in k]
+    assert "laser" in kind and count >= 20
+
+
+def test_a_namespaced_tf_tree_is_read_with_tf_topic(tmp_path: Path) -> None:
+    log = _panning_log(tmp_path / "ns.mcap", prefix="/robot")
+    truth = math.degrees(math.atan2(1.0, 3.0))
+    plain = _post_bearings(log, Source(fuse=True))  # no /tf: the laser is at the origin, fixed
+    assert np.abs(plain - truth).max() > 5
+    named = _post_bearings(log, Source(fuse=True, tf_topics=("/robot/tf",)))
+    assert np.abs(named - truth).max() <= 1.0
