@@ -262,6 +262,7 @@ def _fused_frames(
         base_frame=source.base_frame or "base_link",
         tf=buffer,
         layout=list(source.mounts),
+        max_beams=source.max_beams,
     )
     stream: Iterator[Batch] = framer.run(reader.messages(framer.topic_names, lo, hi))
     batches = prefetch(stream)
@@ -271,13 +272,20 @@ def _fused_frames(
         batches.close()
 
 
-def probe(path: str | Path, topics: Sequence[str] = ()) -> tuple[int | None, int | None]:
+def probe(
+    path: str | Path, topics: Sequence[str] = (), *, fused: bool = False
+) -> tuple[int | None, int | None]:
     """(messages on the scan topics that would be replayed, log start time in ns), cheaply.
 
-    Counts come from the log's index where it has one (``None`` when it does not say).
+    Counts come from the log's index where it has one (``None`` when it does not say). Fused,
+    the count is an upper bound (the frames are the clock's messages).
     """
     with open_log(path) as reader:
-        chosen = select_sources(reader, topics).topics
+        if fused:
+            scans, rings = fusion_sources(reader, topics)
+            chosen = [*scans, *rings]
+        else:
+            chosen = select_sources(reader, topics).topics
         counts = [t.count for t in chosen]
         total = None if any(c is None for c in counts) else sum(c for c in counts if c is not None)
         return total, reader.start_ns

@@ -322,7 +322,7 @@ def report(
     from pcavoid.timespec import parse_time
 
     run = grid.run(max_configs)
-    total, origin = probe(log, source.topics)
+    total, origin = probe(log, source.topics, fused=source.fused)
     when = [parse_time(t, origin) for t in times]
     with atomic_report_dir(output, fmt=fmt) as tmp, _progress(total, "replaying") as bar:
 

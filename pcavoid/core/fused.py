@@ -148,6 +148,7 @@ class FusedBatch:
             )
         horizon = self.horizon(policy)
         values, _, _ = self._cleaned(policy)
+        values = np.where(np.isneginf(self.raw), self.rmin, values)  # too close: at range_min
         bearing, dist = self._polar(values)
         frames = len(self)
         valid = ~np.isnan(dist)

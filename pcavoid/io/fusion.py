@@ -16,9 +16,8 @@ robot's own body: they are dropped and counted, before any sector sees them.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,17 +26,15 @@ from numpy.typing import NDArray
 from pcavoid.core.fused import Footprint, FusedBatch
 from pcavoid.core.records import Mount
 from pcavoid.core.sectors import beam_angles
-from pcavoid.errors import DecodeError, LogError
+from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.laserscan import make_message_decoder
-from pcavoid.io.limits import geometry_problem
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import RawBlock, RawMessage, ReadProblems, TopicInfo
 from pcavoid.io.tf_time import TfBuffer
 
 #: Readings per radian of a sonar cone's arc (one every 0.25 deg).
 ARC_DENSITY = 4 * 180 / math.pi
-#: Intervals a source's period is the median of.
-PERIOD_WINDOW = 16
 
 
 @dataclass
@@ -59,14 +56,21 @@ class _Reading:
 class _Source:
     name: str
     latest: _Reading | None = None
-    times: deque[int] = field(default_factory=lambda: deque(maxlen=PERIOD_WINDOW + 1))
+    first_ns: int = 0
+    count: int = 0
     stale: int = 0
-    silent: int = 0
+
+    def heard(self, time_ns: int) -> None:
+        if self.count == 0:
+            self.first_ns = time_ns
+        self.count += 1
 
     def period_ns(self) -> float | None:
-        if len(self.times) < 2:
+        """The mean interval of its readings so far (a burst of messages logged together does
+        not make it 0, as a median of recent intervals would); ``None`` before two."""
+        if self.count < 2 or self.latest is None:
             return None
-        return float(np.median(np.diff(np.asarray(self.times, dtype=np.int64))))
+        return max((self.latest.time_ns - self.first_ns) / (self.count - 1), 1.0)
 
 
 class FusionFramer:
@@ -87,6 +91,7 @@ class FusionFramer:
         source: str = "",
         base_frame: str = "base_link",
         max_frames: int = 128,
+        max_beams: int = DEFAULT_MAX_BEAMS,
         tf: TfBuffer | None = None,
         layout: Sequence[str] = (),
     ) -> None:
@@ -100,6 +105,7 @@ class FusionFramer:
         self.path = source
         self.base_frame = normalize_frame_id(base_frame)
         self.max_frames = max_frames
+        self.max_beams = max_beams
         self.tf = tf
         self.layout = {normalize_frame_id(f) for f in layout}  # frames whose mount the layout fixes
         self._scan: dict[int, Callable[[bytes | memoryview], Any]] = {}
@@ -114,11 +120,12 @@ class FusionFramer:
         self.topics = [t.name for t in (*scans, *rings)]
         counts = {t.name: t.count or 0 for t in (*scans, *rings)}
         if clock is not None and clock not in counts:
-            raise LogError(f"{source}: the clock topic {clock!r} is not one of the fused sources")
+            raise TopicError(f"{source}: the clock topic {clock!r} is not one of the fused sources")
         # the fastest sensor: a ring's topic carries each of its sensors' readings
-        self.clock = clock or max(self.topics, key=lambda name: counts[name])
+        self.clock = clock or max(self.topics, key=lambda name: counts[name], default="")
         self.sources: dict[str, _Source] = {}
         self.dropped_self = 0
+        self.silent: dict[str, int] = {}  # topic -> frames made before it first published
         self.frames = 0
         self._rows: list[tuple[int, int, list[_Reading]]] = []
         self._unmounted: set[str] = set()
@@ -195,6 +202,12 @@ class FusionFramer:
         except DecodeError:
             self.problems.add(f"messages on {channel.topic} that do not decode as a scan")
             return None
+        if int(ranges.shape[0]) > self.max_beams:
+            self.problems.add(
+                f"scans on {channel.topic} with more than {self.max_beams} beams skipped "
+                "(--max-beams raises the limit)"
+            )
+            return None
         problem = geometry_problem(int(ranges.shape[0]), amin, ainc, rmin, rmax)
         if problem is not None:
             self.problems.add(f"scans on {channel.topic} with unusable geometry ({problem})")
@@ -250,8 +263,8 @@ class FusionFramer:
         src = self.sources.get(name)
         if src is None:
             src = self.sources[name] = _Source(name)
-        src.times.append(time_ns)
         src.latest = _Reading(time_ns, stamp, phi, raw, rmin, rmax, mount.x, mount.y, keep)
+        src.heard(time_ns)
         return name
 
     def _self_filter(
@@ -264,8 +277,16 @@ class FusionFramer:
         d = raw.astype(np.float64)
         echo = np.isfinite(d) & (d > 0)
         own = echo & (d < self.min_range)
+        # "too close" (-inf): at the sensor; the robot's own body when the sensor is inside it
+        near = np.isneginf(d)
+        if self.min_range > 0:
+            own |= near
         if self.footprint is not None:
-            own |= echo & self.footprint.contains(mount.x + d * np.cos(phi), mount.y + d * np.sin(phi))
+            at = np.where(echo, d, 0.0)
+            inside = self.footprint.contains(mount.x + at * np.cos(phi), mount.y + at * np.sin(phi))
+            own |= echo & inside
+            if bool(self.footprint.contains(np.array([mount.x]), np.array([mount.y]))[0]):
+                own |= near
         self.dropped_self += int(np.count_nonzero(own))
         keep[own] = False
         return keep
@@ -274,16 +295,22 @@ class FusionFramer:
 
     def _tick(self, time_ns: int) -> None:
         fresh: list[_Reading] = []
+        clock = self.sources.get(self._clock_source())
+        clock_period = clock.period_ns() if clock is not None else None
         for src in self.sources.values():
             r = src.latest
             if r is None:
                 continue
-            period = src.period_ns()
+            # a source heard once has no period yet: the clock's bounds it meanwhile
+            period = src.period_ns() or clock_period
             if period is not None and time_ns - r.time_ns > self.stale * period:
                 src.stale += 1
                 continue
             fresh.append(r)
-        clock = self.sources.get(self._clock_source())
+        heard = {n.split(":", 1)[0] for n in self.sources}
+        for topic in self.topics:
+            if topic not in heard:
+                self.silent[topic] = self.silent.get(topic, 0) + 1
         stamp = clock.latest.stamp_ns if clock is not None and clock.latest is not None else 0
         self._rows.append((time_ns, stamp, fresh))
 
@@ -353,6 +380,8 @@ class FusionFramer:
         for topic in self.topics:
             if topic not in heard:
                 self.problems.note(f"fused source {topic} never published")
+            elif self.silent.get(topic):
+                self.problems.note(f"fused frames made before {topic} first published", self.silent[topic])
 
     def summary(self) -> dict[str, dict[str, float]]:
         """Per source: its rate (Hz) and the frames it was stale in (for ``pcavoid info``)."""

@@ -307,8 +307,12 @@ def tf_topics_of(reader: LogReader, tf_topics: Sequence[str] | None) -> list[Top
         topic = next((by_name[s] for s in spellings if s in by_name), None)
         if topic is None or topic.msgtype not in TF_TYPES:
             known = ", ".join(t.name for t in reader.topics if t.msgtype in TF_TYPES) or "none"
-            what = "no topic" if topic is None else f"topic {topic.name!r} is {topic.msgtype}, not"
-            raise TopicError(f"{reader.path}: {what} TF topic {given!r} (TF topics in the log: {known})")
+            if topic is None:
+                raise TopicError(f"{reader.path}: no TF topic {given!r} (TF topics in the log: {known})")
+            raise TopicError(
+                f"{reader.path}: topic {topic.name!r} is {topic.msgtype}, not a TF topic"
+                f" (TF topics in the log: {known})"
+            )
         out[topic.name] = topic
         sibling = by_name.get(topic.name + "_static")
         if sibling is not None and sibling.msgtype in TF_TYPES:

@@ -232,6 +232,7 @@ def _draw_frame(
 
     points = batch.points(settings.binning, per_cone=15)  # a cone: an arc across it
     cleaned = points.ranges[0].astype(np.float64)
+    angles = points.angles[0] if points.angles.ndim == 2 else points.angles  # fused: per frame
     horizon = batch.horizon(settings.binning)
     shade = next((i for i, cfg in enumerate(configs[: len(shown)]) if cfg.kernel.name != "greedy"), 0)
     headings = [
@@ -240,7 +241,7 @@ def _draw_frame(
     ]
     fig = new_figure((7.5, 7.4 if details[shade].grid.is_full_circle else 5.8))
     ax = fig.add_subplot()
-    plot_polar_scan(ax, points.angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
+    plot_polar_scan(ax, angles, cleaned, details[shade].grid, details[shade].q, headings, horizon)
     # Centred on the figure, not on the axes (which the colour bar pushes left), and wrapped to
     # the figure's width: a long log name is never cut off.
     fig.suptitle(

@@ -237,7 +237,7 @@ def test_a_namespaced_tree_is_read_with_its_topic(tmp_path: Path) -> None:
     )
     assert not no_transform_notes(problems)
 
-    with open_log(path) as reader, pytest.raises(TopicError, match=r"robot\.bag: no topic TF topic '/nope'"):
+    with open_log(path) as reader, pytest.raises(TopicError, match=r"robot\.bag: no TF topic '/nope'"):
         read_tf_buffer(reader, tf_topics=["/nope"])
 
 

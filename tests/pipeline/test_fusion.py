@@ -370,3 +370,52 @@ def test_a_namespaced_tf_tree_is_read_with_tf_topic(tmp_path: Path) -> None:
     assert np.abs(plain - truth).max() > 5
     named = _post_bearings(log, Source(fuse=True, tf_topics=("/robot/tf",)))
     assert np.abs(named - truth).max() <= 1.0
+
+
+def test_a_sensor_heard_once_goes_stale_and_a_late_one_is_reported(tmp_path: Path) -> None:
+    """(review) A source heard once is bounded by the clock's period; one that starts late is
+    counted in the frames made before it."""
+    log = _write(
+        tmp_path / "once.mcap",
+        {"a": (0.0, 0.0, 0.0), "b": (0.0, 0.0, math.pi)},
+        WALL,
+        frames=20,
+        stop={"b": 1},
+    )
+    grid = SectorGrid.from_degrees(360.0, 10.0)
+    with open_frames(log, Source(fuse=True, clock="/scan_a")) as frames:
+        known = np.vstack([b.sector_ranges([grid], BinningPolicy()).known[0] for b in frames])
+        notes = dict(frames.problems.notes)
+    behind = np.abs(grid.centers) > math.radians(150)
+    assert not known[5:][:, behind].any()  # b spoke once at 0 s: stale after 1.5 clock periods
+    assert any("/scan_b" in k and "older" in k for k in notes)
+
+
+def test_the_self_filter_drops_too_close_readings_of_a_sensor_inside_the_body(tmp_path: Path) -> None:
+    from pcavoid.core.records import Mount
+    from pcavoid.io.fusion import FusionFramer
+    from pcavoid.io.reader import ReadProblems
+
+    framer = FusionFramer([], [], ReadProblems(), {}, footprint=Footprint(length=0.8, width=0.6))
+    raw = np.array([np.inf, -np.inf, 0.05, 2.0, np.nan], dtype=np.float32)
+    keep = framer._self_filter(np.zeros(5), raw, Mount(x=0.3, y=0.0))
+    # -inf at a sensor inside the body: the body; 0.05 m ahead of it (0.35 m): the body; 2 m: not
+    assert keep.tolist() == [True, False, False, True, True]
+    assert framer.dropped_self == 2
+
+
+def test_a_report_and_a_sweep_of_fused_frames(tmp_path: Path) -> None:
+    """(review) report drew the scan of a fused frame with one frame's angles of every frame."""
+    from tests.hostile import run_cli
+
+    log = str(SAMPLES / "amr.mcap")
+    rep = run_cli(
+        ["report", log, "--fuse", "--footprint", "0.7x0.5", "--kernel", "greedy", "-o", "rep"], tmp_path
+    )
+    assert rep.code == 0, rep.stderr
+    assert (tmp_path / "rep" / "index.html").is_file()
+    sw = run_cli(
+        ["sweep", log, "--fuse", "--footprint", "0.7x0.5", "--kernel", "greedy", "-o", "sw"], tmp_path
+    )
+    assert sw.code == 0, sw.stderr
+    assert (tmp_path / "sw" / "results.csv").is_file()
