@@ -263,6 +263,7 @@ def _fused_frames(
         tf=buffer,
         layout=list(source.mounts),
         max_beams=source.max_beams,
+        reference_point=source.reference_point,
     )
     stream: Iterator[Batch] = framer.run(reader.messages(framer.topic_names, lo, hi))
     batches = prefetch(stream)

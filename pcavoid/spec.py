@@ -138,6 +138,8 @@ class Source:
             than ``stale`` of its periods is left out of a frame (:mod:`pcavoid.io.fusion`).
         footprint, min_range: readings inside the footprint, or nearer their sensor than
             ``min_range`` metres, are the robot's own body: dropped and counted (fuses).
+        reference_point: the point of the base frame (x, y, metres) that fused sectors, R and
+            P are taken about (default its origin; the footprint stays about the origin).
         tf_topics: TF topics to read instead of ``/tf`` and ``/tf_static`` (a namespaced tree,
             e.g. ``/robot/tf``: its ``_static`` sibling comes with it).
     """
@@ -157,6 +159,7 @@ class Source:
     footprint: Footprint | None = None
     min_range: float = 0.0
     tf_topics: tuple[str, ...] = ()
+    reference_point: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "topics", tuple(self.topics))
@@ -171,13 +174,17 @@ class Source:
             raise ConfigError(f"max_beams must be at least 1, got {self.max_beams}")
         if not (math.isfinite(self.stale) and self.stale > 0):
             raise ConfigError(f"--stale must be a positive number of periods, got {self.stale}")
+        if not all(math.isfinite(v) for v in self.reference_point):
+            raise ConfigError(f"--reference-point must be finite metres, got {self.reference_point}")
         if not (math.isfinite(self.min_range) and self.min_range >= 0):
             raise ConfigError(f"--min-range must be a distance >= 0 in metres, got {self.min_range}")
 
     @property
     def fused(self) -> bool:
-        """Whether frames are fused (``fuse``, or a self-filter that needs the base frame)."""
-        return self.fuse or self.footprint is not None or self.min_range > 0
+        """Whether frames are fused (``fuse``, a self-filter that needs the base frame, or a
+        reference point other than the origin)."""
+        moved = self.reference_point != (0.0, 0.0)
+        return self.fuse or self.footprint is not None or self.min_range > 0 or moved
 
     @property
     def windowed(self) -> bool:

@@ -338,6 +338,12 @@ WINDOW_OPTIONS: list[Decorator] = [
         "it are its own body: dropped and counted (fuses the sources).",
     ),
     click.option(
+        "--reference-point",
+        default=None,
+        metavar="X,Y",
+        help="With --fuse: the point of the base frame (m) that sectors are taken about [0,0] (fuses).",
+    ),
+    click.option(
         "--min-range",
         type=float,
         default=0.0,
@@ -379,7 +385,20 @@ def source_from_values(values: dict[str, Any]) -> Source:
         stale=float(values.get("stale", 1.5)),
         footprint=parse_footprint(values.get("footprint")) or _layout_footprint(layout),
         min_range=float(values.get("min_range") or 0.0),
+        reference_point=_point(values.get("reference_point")),
     )
+
+
+def _point(text: str | None) -> tuple[float, float]:
+    from pcavoid.errors import ConfigError
+
+    if not text:
+        return (0.0, 0.0)
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError as err:
+        raise ConfigError(f"--reference-point {text!r}: expected X,Y in metres") from err
+    return (x, y)
 
 
 def _layout_footprint(layout: Path | None) -> Footprint | None:

@@ -92,6 +92,7 @@ class FusionFramer:
         base_frame: str = "base_link",
         max_frames: int = 128,
         max_beams: int = DEFAULT_MAX_BEAMS,
+        reference_point: tuple[float, float] = (0.0, 0.0),
         tf: TfBuffer | None = None,
         layout: Sequence[str] = (),
     ) -> None:
@@ -106,6 +107,7 @@ class FusionFramer:
         self.base_frame = normalize_frame_id(base_frame)
         self.max_frames = max_frames
         self.max_beams = max_beams
+        self.reference_point = reference_point
         self.tf = tf
         self.layout = {normalize_frame_id(f) for f in layout}  # frames whose mount the layout fixes
         self._scan: dict[int, Callable[[bytes | memoryview], Any]] = {}
@@ -326,6 +328,7 @@ class FusionFramer:
         widths = [sum(int(k.sum()) for k in ks) for ks in keeps]
         p = max(widths) if widths else 0
         f = len(rows)
+        rx, ry = self.reference_point
         phi = np.zeros((f, p))
         ox = np.zeros((f, p))
         oy = np.zeros((f, p))
@@ -339,8 +342,8 @@ class FusionFramer:
                 m = int(k.sum())
                 sl = slice(at, at + m)
                 phi[i, sl] = r.phi[k]
-                ox[i, sl] = r.x
-                oy[i, sl] = r.y
+                ox[i, sl] = r.x - rx  # sensors about the reference point
+                oy[i, sl] = r.y - ry
                 raw[i, sl] = r.raw[k]
                 rmin[i, sl] = r.rmin
                 rmax[i, sl] = r.rmax

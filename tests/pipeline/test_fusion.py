@@ -419,3 +419,10 @@ def test_a_report_and_a_sweep_of_fused_frames(tmp_path: Path) -> None:
     )
     assert sw.code == 0, sw.stderr
     assert (tmp_path / "sw" / "results.csv").is_file()
+
+
+def test_sectors_are_taken_about_the_reference_point(tmp_path: Path) -> None:
+    log = _write(tmp_path / "ref.mcap", {"c": (0.0, 0.0, 0.0)}, WALL)  # the wall 3 m ahead
+    ahead = _ranges(log, Source(fuse=True, reference_point=(1.0, 0.0)))[-1]
+    assert float(ahead.min()) == pytest.approx(2.0, abs=0.01)  # from 1 m ahead, 2 m to the wall
+    assert float(_ranges(log, Source(fuse=True))[-1].min()) == pytest.approx(3.0, abs=0.01)
