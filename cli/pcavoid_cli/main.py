@@ -221,10 +221,10 @@ def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, outpu
 
     Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
     """
-    from pcavoid.decision_table import DecisionWriter, format_for
-    from pcavoid.output import atomic_output
+    from pcavoid.decision_table import DecisionWriter
     from pcavoid.render import render_summary
     from pcavoid.replay import replay as run_replay
+    from pcavoid.sinks import SinkContext, open_sink
 
     run = grid.run(max_configs)
     to_stdout = output is not None and str(output) == "-"
@@ -236,13 +236,11 @@ def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, outpu
         outcome = run_replay(log, run, source, sinks=[writer.write])
         rows = writer.rows
     else:
-        fmt = format_for(output)
         if not output.parent.exists():
             raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
-        with atomic_output(output) as stream:
-            writer = DecisionWriter(stream, fmt, run.configs)
-            outcome = run_replay(log, run, source, sinks=[writer.write])
-        rows = writer.rows
+        with open_sink(output, SinkContext(run, log)) as sink:
+            outcome = run_replay(log, run, source, sinks=[sink.write])
+        rows = sink.rows
     click.echo(render_summary(outcome, run), err=to_stdout)
     if output is not None and not to_stdout:
         click.echo(f"wrote {rows} rows to {output}", err=True)

@@ -184,7 +184,7 @@ def test_window_options(tmp_path: Path) -> None:
         (["--alpha", "x"], 2, "'x' is not a number"),
         (["--edge", "wrap"], 2, "pass --fov 360"),
         (["--topic", "/nope"], 2, "no topic '/nope'"),
-        (["-o", "out.txt"], 2, "use .csv or .jsonl"),
+        (["-o", "out.txt"], 2, "use .csv, .jsonl"),
     ],
 )
 def test_usage_errors_exit_2_and_say_what_is_wrong(
