@@ -70,3 +70,14 @@ def _table(path: Path, context: SinkContext) -> Iterator[Sink]:
 
 register_sink((".csv",), "CSV decision table", _table)
 register_sink((".jsonl", ".ndjson"), "JSON Lines decision table", _table)
+
+
+@contextlib.contextmanager
+def _foxglove(path: Path, context: SinkContext) -> Iterator[Sink]:
+    from pcavoid.foxglove_out import open_foxglove  # here: a CSV replay loads no protobuf (start-up)
+
+    with open_foxglove(path, context) as sink:
+        yield sink
+
+
+register_sink((".mcap",), "MCAP for Foxglove and Lichtblick (scan, arrows, decision records)", _foxglove)

@@ -1,0 +1,231 @@
+"""``pcavoid replay LOG -o decisions.mcap``, read by a real client: the TypeScript ``@mcap/core``
+reader and ``protobufjs``, as Foxglove and Lichtblick read MCAP (tests/node/read_mcap.js).
+
+The Node check runs ``npm ci`` into a temporary copy of tests/node (or uses its node_modules
+when present) and skips with the reason where Node or npm is missing or the registry cannot be
+reached. The rest (atomic output, sonar rings, start-up) needs only Python.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from pcavoid_cli.main import main
+
+from tests.conftest import REPO, run_python
+
+NODE_DIR = REPO / "tests" / "node"
+NPM_TIMEOUT_S = 120
+NODE_MODULES = ("@mcap/core", "protobufjs", "@foxglove/wasm-zstd")
+
+
+def _replay(log: Path, out: Path, *args: str) -> None:
+    result = CliRunner().invoke(main, ["replay", str(log), "-o", str(out), *args])
+    assert result.exit_code == 0, result.output
+    assert f"to {out}" in result.output
+
+
+@pytest.fixture(scope="module")
+def node_reader(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of read_mcap.js with its node_modules installed from the lock file."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node and npm are needed for the @mcap/core check (not on PATH)")
+    if all((NODE_DIR / "node_modules" / m / "package.json").is_file() for m in NODE_MODULES):
+        return NODE_DIR
+    work = tmp_path_factory.mktemp("node")
+    for name in ("package.json", "package-lock.json", "read_mcap.js"):
+        shutil.copy(NODE_DIR / name, work / name)
+    try:
+        done = subprocess.run(
+            [npm, "ci", "--no-audit", "--no-fund", "--loglevel=error", "--fetch-retries=1"],
+            cwd=work,
+            capture_output=True,
+            text=True,
+            timeout=NPM_TIMEOUT_S,
+            env={**os.environ, "npm_config_update_notifier": "false"},
+        )
+    except subprocess.TimeoutExpired:
+        pytest.skip(f"npm ci did not finish in {NPM_TIMEOUT_S} s (is the npm registry reachable?)")
+    if done.returncode != 0:
+        said = [ln for ln in done.stderr.splitlines() if ln.strip() and "complete log" not in ln]
+        pytest.skip(f"npm ci failed (is the npm registry reachable?): {(said or ['no output'])[0]}")
+    return work
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """corridor.mcap replayed under two configurations, as MCAP and as the CSV table."""
+    out = tmp_path_factory.mktemp("fox")
+    log = REPO / "sample_logs" / "corridor.mcap"
+    args = ("--kernel", "greedy", "--kernel", "gaussian", "--safety-distance", "11.9")  # a few frames blocked
+    _replay(log, out / "decisions.mcap", *args)
+    _replay(log, out / "decisions.csv", *args)
+    return out / "decisions.mcap", out / "decisions.csv"
+
+
+def _read_with_node(reader_dir: Path, mcap: Path) -> dict[str, Any]:
+    node = shutil.which("node")
+    assert node is not None
+    done = subprocess.run(
+        [node, str(reader_dir / "read_mcap.js"), str(mcap)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    summary: dict[str, Any] = json.loads(done.stdout)
+    return summary
+
+
+def _validate(record: dict[str, Any], schema: dict[str, Any]) -> None:
+    """``record`` against its JSON schema: with jsonschema where installed, else by hand."""
+    try:
+        import jsonschema  # type: ignore[import-untyped]
+    except ImportError:
+        types: dict[str, type | tuple[type, ...]] = {
+            "integer": int,
+            "number": (int, float),
+            "string": str,
+            "array": list,
+            "null": type(None),
+        }
+        assert set(record) <= set(schema["properties"])
+        for name in schema["required"]:
+            assert name in record, name
+            prop = schema["properties"][name]
+            if "enum" in prop:
+                assert record[name] in prop["enum"]
+                continue
+            allowed = prop["type"] if isinstance(prop["type"], list) else [prop["type"]]
+            assert isinstance(record[name], tuple(types[t] for t in allowed)), (name, record[name])
+        return
+    jsonschema.validate(record, schema)
+
+
+def test_foxglove_and_lichtblick_read_every_message(node_reader: Path, replayed: tuple[Path, Path]) -> None:
+    mcap, table = replayed
+    summary = _read_with_node(node_reader, mcap)
+    topics = summary["topics"]
+    with (REPO / "sample_logs" / "corridor.mcap").open("rb") as f:
+        source_times = [str(m.log_time) for _, _, m in make_reader(f).iter_messages(topics=["/scan"])]
+    with table.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    configs = sorted({int(r["config"]) for r in rows})
+    assert configs == [0, 1]
+    assert {r["status"] for r in rows} == {"ok", "blocked"}
+    frames = len(source_times)
+    assert frames == 200
+    assert len(rows) == frames * len(configs)
+    stamps = [r["stamp_ns"] for r in rows if r["config"] == "0"]
+
+    expected = {"/scan", "/tf_static"} | {
+        f"/pcavoid/c{c}/{k}" for c in configs for k in ("scene", "decision")
+    }
+    assert set(topics) == expected
+    scan = topics["/scan"]
+    assert (scan["schema"], scan["schemaEncoding"], scan["messageEncoding"]) == (
+        "foxglove.LaserScan",
+        "protobuf",
+        "protobuf",
+    )
+    assert {"timestamp", "frame_id", "pose", "start_angle", "end_angle", "ranges"} <= set(scan["fields"])
+    assert scan["sample"]["frame_id"] == "base_laser"
+    assert len(scan["sample"]["ranges"]) == 360
+    assert scan["logTimes"] == source_times  # log times are the original log's
+    assert scan["stamps"] == stamps  # the scan's timestamp is its header stamp
+    tf = topics["/tf_static"]
+    assert (tf["schema"], tf["count"]) == ("foxglove.FrameTransforms", 1)
+    transform = tf["sample"]["transforms"][0]
+    assert (transform["parent_frame_id"], transform["child_frame_id"]) == ("base_link", "base_laser")
+
+    for c in configs:
+        mine = [r for r in rows if r["config"] == str(c)]
+        scene = topics[f"/pcavoid/c{c}/scene"]
+        assert (scene["schema"], scene["count"]) == ("foxglove.SceneUpdate", frames)
+        assert scene["logTimes"] == source_times
+        assert scene["stamps"] == stamps
+        entity = scene["sample"]["entities"][0]
+        assert {"timestamp", "frame_id", "id", "arrows", "spheres"} <= set(entity)
+        assert entity["frame_id"] == "base_link"
+        assert {"pose", "shaft_length", "head_length", "color"} <= set(entity["arrows"][0])
+
+        decision = topics[f"/pcavoid/c{c}/decision"]
+        assert (decision["schema"], decision["schemaEncoding"], decision["messageEncoding"]) == (
+            "pcavoid.Decision",
+            "jsonschema",
+            "json",
+        )
+        assert decision["count"] == frames
+        assert decision["logTimes"] == source_times
+        for record, row in zip(decision["records"], mine, strict=True):
+            _validate(record, decision["schemaData"])
+            assert record["sector"] == int(row["sector"])
+            assert record["heading_deg"] == pytest.approx(float(row["heading_deg"]), abs=1e-3)
+            assert record["status"] == row["status"]
+            assert len(record["r"]) == 36  # R per sector: 180 deg of 5 deg sectors
+        assert summary["messageStartTime"] == source_times[0]
+        assert summary["messageEndTime"] == source_times[-1]
+
+
+def _channels(path: Path) -> dict[str, tuple[str, int]]:
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = summary.statistics.channel_message_counts
+    return {ch.topic: (summary.schemas[ch.schema_id].name, counts[i]) for i, ch in summary.channels.items()}
+
+
+def test_blocked_frames_carry_a_marker(replayed: tuple[Path, Path]) -> None:
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    mcap, table = replayed
+    with table.open(newline="") as f:
+        blocked = [r["status"] == "blocked" for r in csv.DictReader(f) if r["config"] == "0"]
+    spheres = []
+    with mcap.open("rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/pcavoid/c0/scene"]):
+            update = SceneUpdate.FromString(message.data)
+            entity = update.entities[0]
+            spheres.append(len(entity.spheres) == 1)
+            assert len(entity.arrows) == 1  # a blocked frame still shows its chosen heading
+    assert spheres == blocked
+    assert any(blocked)
+
+
+def test_a_sonar_ring_has_no_scan_to_relog(tmp_path: Path) -> None:
+    out = tmp_path / "sonar.mcap"
+    _replay(REPO / "sample_logs" / "sonar_ring.bag", out)
+    channels = _channels(out)
+    assert not any(schema == "foxglove.LaserScan" for schema, _ in channels.values())
+    assert "/tf_static" not in channels
+    frames = channels["/pcavoid/c0/decision"][1]
+    assert frames > 0
+    assert channels["/pcavoid/c0/scene"] == ("foxglove.SceneUpdate", frames)
+
+
+def test_a_failed_replay_leaves_no_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"earlier")
+    result = CliRunner().invoke(main, ["replay", str(bad), "-o", str(out)])
+    assert result.exit_code != 0
+    assert out.read_bytes() == b"earlier"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap", "out.mcap"]
+
+
+def test_csv_replay_start_up_loads_no_protobuf() -> None:
+    done = run_python(
+        "import sys, pcavoid.sinks\n"
+        "assert '.mcap' in pcavoid.sinks.SINKS\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('google.protobuf', 'foxglove'))))"
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
