@@ -113,6 +113,15 @@ def _finite(values: Sequence[float]) -> list[float | None]:
     return [v if math.isfinite(v) else None for v in values]
 
 
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
 def _stamp(msg_time: Any, ns: int) -> None:
     msg_time.seconds, msg_time.nanos = divmod(int(ns), 1_000_000_000)
 
@@ -178,9 +187,12 @@ class FoxgloveWriter:
         else:
             self.skipped_scans += len(times)
         heading = np.degrees(result.heading)
+        r_json: dict[int, list[str]] = {}  # R of each frame as JSON, once per width group
         for c, cfg in enumerate(self.configs):
-            ranges = result.ranges[self._group[c]]
-            self._write_config(c, cfg, result, heading[c], ranges, b.topic, times, stamps, frames)
+            g = self._group[c]
+            if g not in r_json:
+                r_json[g] = [json.dumps(_finite(row)) for row in result.ranges[g].tolist()]
+            self._write_config(c, cfg, result, heading[c], r_json[g], b.topic, times, stamps, frames)
 
     def _write_tf(self, scan: ScanBatch, log_time: int) -> None:
         if scan.frame_id in self._tf_frames or scan.frame_id == BASE_FRAME:
@@ -196,6 +208,8 @@ class FoxgloveWriter:
         self._add(self._proto_channel(TF_TOPIC, FrameTransforms), log_time, log_time, msg.SerializeToString())
 
     def _write_scans(self, scan: ScanBatch, times: list[int], stamps: list[int]) -> None:
+        """Each scan as ``foxglove.LaserScan``: the fields shared by the batch are serialized
+        once, and each frame's stamp and packed ranges appended (protobuf messages concatenate)."""
         channel = self._proto_channel(scan.topic, LaserScan)
         beams = scan.ranges.shape[1]
         msg = LaserScan()
@@ -204,11 +218,14 @@ class FoxgloveWriter:
         msg.pose.orientation.w = 1.0
         msg.start_angle = scan.angle_min
         msg.end_angle = scan.angle_min + scan.angle_increment * (beams - 1)
-        for f, row in enumerate(scan.ranges.astype(np.float64).tolist()):
-            _stamp(msg.timestamp, stamps[f])
-            del msg.ranges[:]
-            msg.ranges.extend(row)
-            self._add(channel, times[f], stamps[f], msg.SerializeToString())
+        fixed = msg.SerializeToString()
+        ranges_key = _varint(LaserScan.RANGES_FIELD_NUMBER << 3 | 2) + _varint(8 * beams)
+        stamp = LaserScan()
+        rows = scan.ranges.astype("<f8")
+        for f in range(len(times)):
+            _stamp(stamp.timestamp, stamps[f])
+            data = b"".join((stamp.SerializeToString(), fixed, ranges_key, rows[f].tobytes()))
+            self._add(channel, times[f], stamps[f], data)
 
     def _write_config(
         self,
@@ -216,7 +233,7 @@ class FoxgloveWriter:
         cfg: Config,
         result: BatchResult,
         heading_deg: np.ndarray[Any, Any],
-        ranges: np.ndarray[Any, Any],
+        r_json: list[str],
         topic: str,
         times: list[int],
         stamps: list[int],
@@ -231,7 +248,6 @@ class FoxgloveWriter:
         margin = result.margin[c].tolist()
         r_chosen = result.r_chosen[c].tolist()
         blocked = result.blocked[c].tolist()
-        r_rows = ranges.tolist()
         scene_ch, decision_ch = self._scene_ch[c], self._decision_ch[c]
         for f, log_time in enumerate(times):
             none = sector[f] < 0
@@ -248,9 +264,9 @@ class FoxgloveWriter:
                 "margin": None if none or not math.isfinite(margin[f]) else margin[f],
                 "r_m": None if none or not math.isfinite(r_m) else r_m,
                 "status": "blocked" if blocked[f] else "ok",
-                "r": _finite(r_rows[f]),
             }
-            self._add(decision_ch, log_time, stamps[f], json.dumps(record, allow_nan=False).encode())
+            text = json.dumps(record, allow_nan=False)
+            self._add(decision_ch, log_time, stamps[f], f'{text[:-1]}, "r": {r_json[f]}}}'.encode())
             update = SceneUpdate()
             entity = update.entities.add()
             _stamp(entity.timestamp, stamps[f])
