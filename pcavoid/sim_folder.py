@@ -1,4 +1,4 @@
-"""The simulation folder: ``runs.csv``/``.jsonl``, the summary, the comparisons, the plots and
+"""The simulation folder: ``runs.csv``/``.jsonl``/``.parquet``, the summary, the comparisons, the plots and
 ``index.html`` (issue 13).
 
 :func:`write_simulation` writes a finished study into a folder the caller gives: the command
@@ -57,6 +57,26 @@ RUN_COLUMNS: Final = (
     "blocked_steps",
     "contact_x",
     "contact_y",
+)
+
+#: The column types of ``runs.parquet`` (kinds of :func:`pcavoid.parquet_out.schema`).
+RUN_TYPES: Final = (
+    ("world", "string"),
+    ("world_index", "int32"),
+    ("config", "int32"),
+    ("kernel", "dictionary"),
+    ("alpha", "float64"),
+    ("beta", "float64"),
+    ("sector_width_deg", "float64"),
+    ("seed", "int64"),
+    ("outcome", "dictionary"),
+    ("time_s", "float64"),
+    ("path_m", "float64"),
+    ("score", "float64"),
+    ("steps", "int64"),
+    ("blocked_steps", "int64"),
+    ("contact_x", "float64"),
+    ("contact_y", "float64"),
 )
 
 SUMMARY_COLUMNS: Final = (
@@ -198,7 +218,8 @@ def run_rows(results: Sequence[RunResult], configs: Sequence[Config]) -> list[di
 
 
 def write_runs(folder: Path, results: Sequence[RunResult], configs: Sequence[Config]) -> list[Path]:
-    """``runs.csv`` and ``runs.jsonl`` (no contact, NaN: an empty cell in CSV, null in JSON)."""
+    """``runs.csv``, ``runs.jsonl`` and ``runs.parquet`` (no contact, NaN: an empty cell in CSV,
+    null in JSON and Parquet)."""
     rows = run_rows(results, configs)
     csv_path = _write_csv(folder / "runs.csv", RUN_COLUMNS, rows)
     jsonl_path = folder / "runs.jsonl"
@@ -206,7 +227,10 @@ def write_runs(folder: Path, results: Sequence[RunResult], configs: Sequence[Con
         for row in rows:
             clean = {c: _json_value(row[c]) for c in RUN_COLUMNS}
             f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
-    return [csv_path, jsonl_path]
+    from pcavoid.parquet_out import write_rows
+
+    parquet_path = write_rows(folder / "runs.parquet", RUN_TYPES, rows)
+    return [csv_path, jsonl_path, parquet_path]
 
 
 def _rate_cells(name: str, low_high: tuple[float, float, float]) -> dict[str, object]:
@@ -669,7 +693,7 @@ def _page(
         "".join(_img(p, f"trajectories in {w.name}", f"{w.name} (world {w.index})") for w, p in trajectories)
         or "<p>No world to draw.</p>"
     )
-    files = ["runs.csv", "runs.jsonl", "summary.csv", "summary.json", "comparisons.csv"]
+    files = ["runs.csv", "runs.jsonl", "runs.parquet", "summary.csv", "summary.json", "comparisons.csv"]
     links = "".join(f'<li><a href="{_href(Path(f))}">{_e(f)}</a></li>' for f in files)
     if logs:
         log_list = "".join(f'<li><a href="{_href(p)}">{_e(p.as_posix())}</a></li>' for p in logs)

@@ -81,3 +81,12 @@ def _foxglove(path: Path, context: SinkContext) -> Iterator[Sink]:
 
 
 register_sink((".mcap",), "MCAP for Foxglove and Lichtblick (scan, arrows, decision records)", _foxglove)
+
+
+def _parquet(path: Path, context: SinkContext) -> ContextManager[Sink]:
+    from pcavoid.parquet_out import open_decisions  # pyarrow only when a .parquet is written
+
+    return open_decisions(path, context)
+
+
+register_sink((".parquet",), "Parquet decision table", _parquet)

@@ -1,4 +1,4 @@
-"""The sweep folder: ``results.csv``, ``results.jsonl``, the plots and ``sweep-logs.json``.
+"""The sweep folder: ``results.csv``, ``.jsonl`` and ``.parquet``, the plots and ``sweep-logs.json``.
 
 :func:`write_sweep` writes a finished :class:`~pcavoid.sweep.SweepOutcome` into a folder (the
 command gives it the temporary folder of :func:`pcavoid.output.atomic_report_dir`, so a sweep
@@ -18,6 +18,20 @@ from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 #: The file of the sweep folder that lists each log: how it went, what it lost.
 LOGS_FILE = "sweep-logs.json"
+
+#: The column types of ``results.parquet`` (kinds of :func:`pcavoid.parquet_out.schema`).
+RESULT_TYPES = (
+    ("log", "string"),
+    ("topic", "string"),
+    ("config", "int32"),
+    ("kernel", "dictionary"),
+    ("alpha", "float64"),
+    ("beta", "float64"),
+    ("sector_width_deg", "float64"),
+    ("rank", "int32"),
+    ("frames", "int64"),
+    *((m, "float64") for m in METRICS),
+)
 
 
 def write_sweep(folder: Path, outcome: SweepOutcome, fmt: str = "png") -> list[Path]:
@@ -55,7 +69,8 @@ def write_log_list(folder: Path, outcome: SweepOutcome) -> Path:
 
 
 def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]:
-    """``results.csv`` and ``results.jsonl`` (NaN: empty in CSV, null in JSON)."""
+    """``results.csv``, ``results.jsonl`` and ``results.parquet`` (NaN: empty in CSV, null in JSON
+    and Parquet)."""
     import csv
 
     columns = [*ID_COLUMNS, *VALUE_COLUMNS]
@@ -70,7 +85,10 @@ def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]
         for row in rows:
             clean = {c: _json_value(row[c]) for c in columns}
             f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
-    return [csv_path, jsonl_path]
+    from pcavoid.parquet_out import write_rows
+
+    parquet_path = write_rows(folder / "results.parquet", RESULT_TYPES, rows)
+    return [csv_path, jsonl_path, parquet_path]
 
 
 def _json_value(value: object) -> object:

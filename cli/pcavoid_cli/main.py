@@ -213,7 +213,8 @@ def log_command(f: F) -> F:
     "--output",
     type=click.Path(path_type=Path, dir_okay=False),
     default=None,
-    help="Write the decisions, one row per frame per configuration: .csv or .jsonl ('-': CSV on stdout).",
+    help="Write the decisions, one row per frame per configuration: .csv, .jsonl or .parquet "
+    "('-': CSV on stdout).",
 )
 @debug_option
 def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, output: Path | None) -> None:

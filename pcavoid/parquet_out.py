@@ -1,0 +1,260 @@
+"""Parquet output: the decision table of a replay, and the results tables of sweep and simulate.
+
+The decision file holds the rows of the CSV decision table (:mod:`pcavoid.decision_table`) with
+typed columns: int64 times and frame, int32 configuration and sector, float64 values, and
+dictionary-encoded ``topic``, ``kernel`` and ``status``; zstd compressed. Where the CSV leaves a
+cell empty (no sector: every value; a margin that is NaN) the Parquet value is null. Values are
+kept at full precision (the CSV rounds them to six significant digits, headings to 0.001 deg);
+text is kept as it is (the CSV neutralises a formula start, as JSON Lines does not).
+
+Rows are streamed in row groups of about :data:`ROW_GROUP_ROWS` through
+``pyarrow.parquet.ParquetWriter``, so memory stays flat; the file is written beside the target
+under a hidden temporary name and renamed over it only on success.
+
+pyarrow is imported here only, when a Parquet file is written (a CSV replay never loads it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, BinaryIO, Final
+
+import numpy as np
+
+from pcavoid.core.engine import BatchResult, Config
+from pcavoid.signals import deferred
+
+if TYPE_CHECKING:
+    from pcavoid.sinks import SinkContext
+
+#: Rows gathered before one row group is written (batches are joined up to at least this many).
+ROW_GROUP_ROWS: Final = 65_536
+COMPRESSION: Final = "zstd"
+
+#: The decision columns and their types (:data:`pcavoid.decision_table.COLUMNS`, in order).
+DECISION_TYPES: Final = (
+    ("time_ns", "int64"),
+    ("stamp_ns", "int64"),
+    ("frame", "int64"),
+    ("topic", "dictionary"),
+    ("config", "int32"),
+    ("kernel", "dictionary"),
+    ("alpha", "float64"),
+    ("beta", "float64"),
+    ("sector_width_deg", "float64"),
+    ("sector", "int32"),
+    ("heading_deg", "float64"),
+    ("q_max", "float64"),
+    ("margin", "float64"),
+    ("range_m", "float64"),
+    ("status", "dictionary"),
+)
+
+
+def _named(err: OSError, path: Path) -> OSError:
+    """``err`` naming ``path`` (the output asked for, not the temporary name)."""
+    named = OSError(err.errno, err.strerror or str(err), str(path))
+    named.__cause__ = err
+    return named
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_binary(path: Path) -> Iterator[BinaryIO]:
+    """A binary file beside ``path`` under a hidden temporary name, renamed over ``path`` when
+    the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept."""
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
+    except OSError as err:
+        raise _named(err, path) from err
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())
+        f = os.fdopen(fd, "wb")
+        try:
+            yield f
+        except BaseException:
+            with contextlib.suppress(OSError):  # the error of the block is the one to report
+                f.close()
+            raise
+        try:
+            f.close()
+            os.replace(tmp, path)
+        except OSError as err:
+            raise _named(err, path) from err
+    except BaseException:
+        with deferred(), contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _arrow_type(kind: str) -> Any:
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+    if kind == "dictionary":
+        return pa.dictionary(pa.int32(), pa.string())
+    return {
+        "int64": pa.int64(),
+        "int32": pa.int32(),
+        "float64": pa.float64(),
+        "string": pa.string(),
+        "bool": pa.bool_(),
+    }[kind]
+
+
+def schema(types: Sequence[tuple[str, str]]) -> Any:
+    """The ``pyarrow.Schema`` of ``(name, kind)`` columns (kinds as in :data:`DECISION_TYPES`)."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+    return pa.schema([pa.field(name, _arrow_type(kind)) for name, kind in types])
+
+
+class ParquetDecisionWriter:
+    """A replay sink writing the decision table to an open binary file, row group by row group.
+
+    Call :meth:`close` when the replay is done (it writes the last row group and the footer).
+    """
+
+    def __init__(
+        self, stream: BinaryIO, target: Path, configs: Sequence[Config], row_group_rows: int = ROW_GROUP_ROWS
+    ) -> None:
+        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+        import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
+
+        self.rows = 0
+        self.target = target
+        self.row_group_rows = max(1, row_group_rows)
+        self.configs = list(configs)
+        self.schema = schema(DECISION_TYPES)
+        labels = [c.kernel.label for c in self.configs]
+        names = list(dict.fromkeys(labels))
+        self._kernels = pa.array(names, pa.string())
+        self._kernel_index = np.array([names.index(x) for x in labels], dtype=np.int32)
+        self._alpha = np.array([c.alpha for c in self.configs], dtype=np.float64)
+        self._beta = np.array([c.beta for c in self.configs], dtype=np.float64)
+        self._width = np.array([c.sector_width_deg for c in self.configs], dtype=np.float64)
+        self._status = pa.array(["ok", "blocked"], pa.string())
+        self._pending: list[Any] = []
+        self._pending_rows = 0
+        try:
+            self._writer = pq.ParquetWriter(
+                stream, self.schema, compression=COMPRESSION, use_dictionary=["topic", "kernel", "status"]
+            )
+        except OSError as err:
+            raise _named(err, target) from err
+
+    def write(self, result: BatchResult) -> None:
+        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+        b = result.batch
+        n_cfg = len(self.configs)
+        frames = len(b)
+        if frames == 0 or n_cfg == 0:
+            return
+        none = (result.sector < 0).T.ravel()  # frame-major, as the CSV: row = frame * n_cfg + config
+
+        def per_row(values: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(values.T).ravel()
+
+        def floats(values: np.ndarray, mask: np.ndarray) -> Any:
+            return pa.array(per_row(values).astype(np.float64, copy=False), pa.float64(), mask=mask)
+
+        def dictionary(indices: np.ndarray, values: Any) -> Any:
+            return pa.DictionaryArray.from_arrays(pa.array(indices, pa.int32()), values)
+
+        margin = per_row(result.margin)
+        n = frames * n_cfg
+        columns = [
+            pa.array(np.repeat(b.time_ns.astype(np.int64, copy=False), n_cfg), pa.int64()),
+            pa.array(np.repeat(b.stamp_ns.astype(np.int64, copy=False), n_cfg), pa.int64()),
+            pa.array(np.repeat(b.frame.astype(np.int64, copy=False), n_cfg), pa.int64()),
+            dictionary(np.zeros(n, dtype=np.int32), pa.array([b.topic], pa.string())),
+            pa.array(np.tile(np.arange(n_cfg, dtype=np.int32), frames), pa.int32()),
+            dictionary(np.tile(self._kernel_index, frames), self._kernels),
+            pa.array(np.tile(self._alpha, frames), pa.float64()),
+            pa.array(np.tile(self._beta, frames), pa.float64()),
+            pa.array(np.tile(self._width, frames), pa.float64()),
+            pa.array(per_row(result.sector).astype(np.int32), pa.int32(), mask=none),
+            floats(np.degrees(result.heading), none),
+            floats(result.q_max, none),
+            pa.array(margin.astype(np.float64, copy=False), pa.float64(), mask=none | np.isnan(margin)),
+            floats(result.r_chosen, none),
+            dictionary(per_row(result.blocked).astype(np.int32), self._status),
+        ]
+        self._pending.append(pa.RecordBatch.from_arrays(columns, schema=self.schema))
+        self._pending_rows += n
+        self.rows += n
+        if self._pending_rows >= self.row_group_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+        if not self._pending:
+            return
+        table = pa.Table.from_batches(self._pending, schema=self.schema)
+        self._pending = []
+        self._pending_rows = 0
+        try:
+            self._writer.write_table(table, row_group_size=max(table.num_rows, 1))
+        except OSError as err:
+            raise _named(err, self.target) from err
+
+    def close(self) -> None:
+        """Write what is left and the file's footer."""
+        self._flush()
+        try:
+            self._writer.close()
+        except OSError as err:
+            raise _named(err, self.target) from err
+
+    def abandon(self) -> None:
+        """Stop without finishing (the file is being removed): close quietly."""
+        self._pending = []
+        with contextlib.suppress(Exception):
+            self._writer.close()
+
+
+@contextlib.contextmanager
+def open_decisions(path: Path, context: SinkContext) -> Iterator[ParquetDecisionWriter]:
+    """The ``.parquet`` replay sink (:func:`pcavoid.sinks.register_sink`): atomic, streamed."""
+    with atomic_binary(path) as stream:
+        sink = ParquetDecisionWriter(stream, path, context.run.configs)
+        try:
+            yield sink
+        except BaseException:
+            sink.abandon()
+            raise
+        sink.close()
+
+
+def write_rows(path: Path, types: Sequence[tuple[str, str]], rows: Sequence[Mapping[str, object]]) -> Path:
+    """A small table (sweep results, simulate runs) as one Parquet file of typed ``(name, kind)``
+    columns; ``None`` and NaN are null (an empty CSV cell). Written as it is: the command's
+    folder is already a temporary one (:func:`pcavoid.output.atomic_folder`)."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+    import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
+
+    arrays = []
+    for name, kind in types:
+        values = [row[name] for row in rows]
+        if kind == "dictionary":
+            arrays.append(pa.array(values, pa.string()).dictionary_encode())
+        elif kind == "float64":
+            cells = [None if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in values]
+            arrays.append(pa.array(cells, pa.float64()))
+        else:
+            arrays.append(pa.array(values, _arrow_type(kind)))
+    table = pa.Table.from_arrays(arrays, schema=schema(types))
+    pq.write_table(table, path, compression=COMPRESSION)
+    return path
