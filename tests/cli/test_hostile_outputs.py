@@ -117,7 +117,14 @@ def test_a_second_sweep_keeps_the_users_files(tmp_path: Path) -> None:
     assert {k: v for k, v in snapshot(out).items() if k in mine} == mine
     files = manifest(out, "pcavoid-sweep.json")["files"]
     assert "heatmap_1.png" not in files and not (out / "heatmap_1.png").exists()
-    assert set(files) == {"heatmap_0.png", "results.csv", "results.jsonl", "sweep-logs.json", "tradeoff.png"}
+    assert set(files) == {
+        "heatmap_0.png",
+        "results.csv",
+        "results.jsonl",
+        "results.parquet",
+        "sweep-logs.json",
+        "tradeoff.png",
+    }
     assert hidden(tmp_path) == []
 
 
