@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Final
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult, Config
 from pcavoid.signals import deferred
@@ -163,13 +164,13 @@ class ParquetDecisionWriter:
             return
         none = (result.sector < 0).T.ravel()  # frame-major, as the CSV: row = frame * n_cfg + config
 
-        def per_row(values: np.ndarray) -> np.ndarray:
+        def per_row(values: NDArray[Any]) -> NDArray[Any]:
             return np.ascontiguousarray(values.T).ravel()
 
-        def floats(values: np.ndarray, mask: np.ndarray) -> Any:
+        def floats(values: NDArray[Any], mask: NDArray[Any]) -> Any:
             return pa.array(per_row(values).astype(np.float64, copy=False), pa.float64(), mask=mask)
 
-        def dictionary(indices: np.ndarray, values: Any) -> Any:
+        def dictionary(indices: NDArray[Any], values: Any) -> Any:
             return pa.DictionaryArray.from_arrays(pa.array(indices, pa.int32()), values)
 
         margin = per_row(result.margin)
