@@ -27,8 +27,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, Final
@@ -43,7 +41,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from pcavoid.core.engine import BatchResult, Config
 from pcavoid.core.records import ScanBatch
-from pcavoid.signals import deferred
+from pcavoid.output import atomic_binary
 from pcavoid.sinks import SinkContext
 
 BASE_FRAME: Final = "base_link"
@@ -298,28 +296,6 @@ class FoxgloveWriter:
 
     def finish(self) -> None:
         self._mcap.finish()  # type: ignore[no-untyped-call]
-
-
-@contextlib.contextmanager
-def atomic_binary(path: Path) -> Iterator[IO[bytes]]:
-    """Write bytes to a hidden temporary file beside ``path``; rename over it when the block succeeds.
-
-    As :func:`pcavoid.output.atomic_output` does for text: on any error or interrupt the
-    temporary file is removed and an existing ``path`` is kept.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
-    try:
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; a finished file gets the usual mode
-        with os.fdopen(fd, "wb") as f:
-            yield f
-        os.replace(tmp, path)
-    except BaseException:
-        with deferred(), contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 @contextlib.contextmanager

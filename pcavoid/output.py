@@ -13,7 +13,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Final
+from typing import IO, BinaryIO, Final
 
 from pcavoid.errors import ConfigError
 from pcavoid.signals import deferred
@@ -373,3 +373,32 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@contextlib.contextmanager
+def atomic_binary(path: Path) -> Iterator[BinaryIO]:
+    """A binary file beside ``path`` under a hidden temporary name, renamed over ``path`` when
+    the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept."""
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
+    except OSError as err:
+        raise _named(err, path) from err
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())
+        f = os.fdopen(fd, "wb")
+        try:
+            yield f
+        except BaseException:
+            with contextlib.suppress(OSError):  # the error of the block is the one to report
+                f.close()
+            raise
+        try:
+            f.close()
+            os.replace(tmp, path)
+        except OSError as err:
+            raise _named(err, path) from err
+    except BaseException:
+        with deferred(), contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise

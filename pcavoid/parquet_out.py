@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Final
@@ -28,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult, Config
-from pcavoid.signals import deferred
+from pcavoid.output import atomic_binary
 
 if TYPE_CHECKING:
     from pcavoid.sinks import SinkContext
@@ -68,35 +67,6 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
-
-
-@contextlib.contextmanager
-def atomic_binary(path: Path) -> Iterator[BinaryIO]:
-    """A binary file beside ``path`` under a hidden temporary name, renamed over ``path`` when
-    the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept."""
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
-    except OSError as err:
-        raise _named(err, path) from err
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())
-        f = os.fdopen(fd, "wb")
-        try:
-            yield f
-        except BaseException:
-            with contextlib.suppress(OSError):  # the error of the block is the one to report
-                f.close()
-            raise
-        try:
-            f.close()
-            os.replace(tmp, path)
-        except OSError as err:
-            raise _named(err, path) from err
-    except BaseException:
-        with deferred(), contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def _arrow_type(kind: str) -> Any:
