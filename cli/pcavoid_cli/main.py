@@ -214,7 +214,7 @@ def log_command(f: F) -> F:
     type=click.Path(path_type=Path, dir_okay=False),
     default=None,
     help="Write the decisions, one row per frame per configuration: .csv, .jsonl or .parquet "
-    "('-': CSV on stdout).",
+    "('-': CSV on stdout); or .mcap, for Foxglove and Lichtblick (the scan, arrows, records).",
 )
 @debug_option
 def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, output: Path | None) -> None:
