@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Final
@@ -27,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult, Config
-from pcavoid.output import atomic_binary
+from pcavoid.output import _named, atomic_binary
 
 if TYPE_CHECKING:
     from pcavoid.sinks import SinkContext
@@ -54,19 +53,6 @@ DECISION_TYPES: Final = (
     ("range_m", "float64"),
     ("status", "dictionary"),
 )
-
-
-def _named(err: OSError, path: Path) -> OSError:
-    """``err`` naming ``path`` (the output asked for, not the temporary name)."""
-    named = OSError(err.errno, err.strerror or str(err), str(path))
-    named.__cause__ = err
-    return named
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _arrow_type(kind: str) -> Any:

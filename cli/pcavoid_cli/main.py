@@ -20,7 +20,13 @@ from pcavoid import __version__
 from pcavoid.errors import ConfigError, PcavoidError, TopicError
 from pcavoid.signals import raise_on_signals, signal_of
 from pcavoid.text import printable
-from pcavoid_cli.options import format_option, grid_options, mount_options, source_options
+from pcavoid_cli.options import (
+    format_option,
+    grid_options,
+    mount_options,
+    results_folder_option,
+    source_options,
+)
 
 if TYPE_CHECKING:
     from pcavoid.replay import ReplayOutcome
@@ -360,13 +366,7 @@ def report(
 @click.option(
     "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Logs in parallel processes."
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Folder for the results.",
-)
+@results_folder_option
 @format_option
 @debug_option
 def sweep(

@@ -442,6 +442,15 @@ def mount_options(f: F) -> F:
     return _option_group("source", MOUNT_OPTIONS, source_from_values)(f)
 
 
+#: ``-o DIR``, the folder a sweep or a study writes into.
+results_folder_option = click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path, file_okay=False),
+    required=True,
+    help="Folder for the results.",
+)
+
 format_option = click.option(
     "--format",
     "fmt",

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import click
 
 from pcavoid_cli.main import EXIT_CODES_HELP, debug_option, handle_errors, main
-from pcavoid_cli.options import format_option, grid_options
+from pcavoid_cli.options import format_option, grid_options, results_folder_option
 
 if TYPE_CHECKING:
     from pcavoid.spec import GridOptions
@@ -112,13 +112,7 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
     help="Which runs keep an MCAP log in OUTPUT: up to 10 failed ones and one success per configuration, "
     "all, or none.",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Folder for the results.",
-)
+@results_folder_option
 @format_option
 @debug_option
 def simulate(
