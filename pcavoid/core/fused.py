@@ -103,21 +103,27 @@ class FusedBatch:
     def horizon(self, policy: BinningPolicy) -> float:
         return self.max_range if policy.horizon is None else policy.horizon
 
-    def _cleaned(self, policy: BinningPolicy) -> tuple[NDArray[np.float32], int, int]:
-        """REP 117 per reading with its sensor's limits; NaN = dropped (or padding)."""
+    def _cleaned(
+        self, policy: BinningPolicy, counted: NDArray[np.bool_] | None = None
+    ) -> tuple[NDArray[np.float32], int, int]:
+        """REP 117 per reading with its sensor's limits; NaN = dropped (or padding). A "too
+        close" reading (-inf) is an echo at its sensor's ``range_min`` along its beam. The
+        drops are counted over ``counted`` (default: every reading)."""
         v = np.array(self.raw, dtype=np.float32, copy=True)
         present = self.present
-        nan = np.isnan(v) & present
+        counted = present if counted is None else counted & present
+        nan = np.isnan(v) & counted
         bad = ~((v >= self.rmin) & (v <= self.rmax))
         posinf = np.isposinf(v)
         neginf = np.isneginf(v)
         zero = (v == 0) & (NoReturn.ZERO in policy.no_return)
-        out_of_range = int(np.count_nonzero(bad & present & ~nan & ~posinf & ~neginf & ~zero))
+        out_of_range = int(np.count_nonzero(bad & counted & ~nan & ~posinf & ~neginf & ~zero))
+        every_nan = np.isnan(v)
         v[bad] = np.nan
         v[posinf | zero] = self.rmax[posinf | zero]
-        v[neginf] = 0.0
+        v[neginf] = self.rmin[neginf]
         if NoReturn.NAN in policy.no_return:
-            v[nan] = self.rmax[nan]
+            v[every_nan] = self.rmax[every_nan]
             dropped_nan = 0
         else:
             dropped_nan = int(np.count_nonzero(nan))
@@ -147,15 +153,17 @@ class FusedBatch:
                 f"--reduction {policy.reduction.value} is not for fused frames (min or corridor)"
             )
         horizon = self.horizon(policy)
-        values, _, _ = self._cleaned(policy)
-        values = np.where(np.isneginf(self.raw), self.rmin, values)  # too close: at range_min
+        # the counts are of the readings whose beams point into the field of view, as a scan's
+        toward = self.present.copy()
+        if grids:
+            toward &= grids[0].sector_of(self.phi.ravel()).reshape(self.phi.shape) >= 0
+        values, dropped_nan, out_of_range = self._cleaned(policy, toward)
         bearing, dist = self._polar(values)
         frames = len(self)
         valid = ~np.isnan(dist)
         rows = np.broadcast_to(np.arange(frames)[:, None], dist.shape)[valid]
         ranges, known = [], []
-        readings = 0
-        for gi, grid in enumerate(grids):
+        for grid in grids:
             sec = grid.sector_of(bearing[valid])
             inside = sec >= 0
             flat = np.full(frames * grid.n, np.inf)
@@ -166,18 +174,12 @@ class FusedBatch:
             r[~k] = horizon if policy.unknown is Unknown.FREE else 0.0
             ranges.append(r)
             known.append(k)
-            if gi == 0:  # the readings whose beams point into the field of view, as a scan counts
-                toward = (grid.sector_of(self.phi.ravel()).reshape(self.phi.shape) >= 0) & self.present
-                readings = int(np.count_nonzero(toward))
-                in_view = replace(self, present=toward)
-                _, dropped_nan, out_of_range = in_view._cleaned(policy)
-        return Binned(ranges, known, readings, dropped_nan, out_of_range)
+        return Binned(ranges, known, int(np.count_nonzero(toward)), dropped_nan, out_of_range)
 
     def points(self, policy: BinningPolicy, per_cone: int = 9) -> Points:
         """Every reading as a point about the base frame's origin (``per_cone`` does not apply:
         a cone is already an arc of readings)."""
         values, _, _ = self._cleaned(policy)
-        values = np.where(np.isneginf(self.raw), self.rmin, values)  # too close: at range_min
         bearing, dist = self._polar(values)
         obstacle = ~np.isnan(values) & (values < self.rmax)
         return Points(bearing, dist.astype(np.float32), obstacle)

@@ -385,11 +385,3 @@ class FusionFramer:
                 self.problems.note(f"fused source {topic} never published")
             elif self.silent.get(topic):
                 self.problems.note(f"fused frames made before {topic} first published", self.silent[topic])
-
-    def summary(self) -> dict[str, dict[str, float]]:
-        """Per source: its rate (Hz) and the frames it was stale in (for ``pcavoid info``)."""
-        out = {}
-        for src in self.sources.values():
-            period = src.period_ns()
-            out[src.name] = {"hz": 1e9 / period if period else math.nan, "stale": float(src.stale)}
-        return out

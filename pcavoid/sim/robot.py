@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from pcavoid.errors import ConfigError
 from pcavoid.sim.geometry import BoolArray, FloatArray, Footprint
@@ -102,6 +101,3 @@ def substeps(robot: Robot, dt: float, resolution: float) -> int:
     for every run, whatever it is doing: a run's checks do not depend on the others."""
     reach = (robot.v_max + robot.w_max * robot.footprint.bounding_radius) * dt
     return max(1, math.ceil(reach / resolution - 1e-9))
-
-
-NDBool = NDArray[np.bool_]
