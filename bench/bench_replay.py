@@ -4,7 +4,7 @@
 
 Writes (once) a plain MCAP of simulated 720-beam LaserScans under ``bench/out/``, then times,
 interleaved and repeated: (a) a bare ``mcap`` ``iter_messages`` loop that decodes nothing, and
-(b) ``pcavoid.replay.replay`` with the greedy and Gaussian kernels writing the CSV decision table.
+(b) ``pcavoid.replayer.replay`` with the greedy and Gaussian kernels writing the CSV decision table.
 Prints the medians (frames/s) and their ratio. Not a unit test: run it by hand.
 """
 
@@ -26,7 +26,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.decision_table import DecisionWriter
 from pcavoid.io.writers import write_mcap
 from pcavoid.output import atomic_output
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec
 from pcavoid.synth import LidarModel, corridor_run
 

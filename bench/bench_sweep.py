@@ -21,7 +21,7 @@ from bench_replay import make_log
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.spec import RunSpec
-from pcavoid.sweep import SweepPlan, sweep_log
+from pcavoid.sweeper import SweepPlan, sweep_log
 
 KERNELS = ("greedy", "gaussian", "gaussian:w=2", "rational", "triangular")
 

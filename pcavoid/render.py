@@ -12,13 +12,13 @@ from typing import TYPE_CHECKING
 
 from pcavoid.core.engine import Config
 from pcavoid.core.kernels import format_number
-from pcavoid.replay import ReplayOutcome
+from pcavoid.replayer import ReplayOutcome
 from pcavoid.spec import RunSpec
 from pcavoid.text import printable
 
 if TYPE_CHECKING:  # the sweep module is loaded by the sweep command only
     from pcavoid.sim.summary import SimSummary
-    from pcavoid.sweep import SweepOutcome
+    from pcavoid.sweeper import SweepOutcome
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
@@ -116,7 +116,7 @@ def _g3(value: object) -> str:
 def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
     """The sweep's ranking for the terminal: a heading line, then its ``top`` configurations."""
     from pcavoid.core.metrics import METRICS
-    from pcavoid.sweep import POOLED
+    from pcavoid.sweeper import POOLED
 
     metric = outcome.plan.rank_by
     pooled = sorted((r for r in outcome.rows() if r["log"] == POOLED), key=lambda r: _rank(r["rank"]))

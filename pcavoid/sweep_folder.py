@@ -1,6 +1,6 @@
 """The sweep folder: ``results.csv``, ``.jsonl`` and ``.parquet``, the plots and ``sweep-logs.json``.
 
-:func:`write_sweep` writes a finished :class:`~pcavoid.sweep.SweepOutcome` into a folder (the
+:func:`write_sweep` writes a finished :class:`~pcavoid.sweeper.SweepOutcome` into a folder (the
 command gives it the temporary folder of :func:`pcavoid.output.atomic_report_dir`, so a sweep
 that stops half-way leaves nothing behind).
 """
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pcavoid.core.metrics import METRICS
-from pcavoid.sweep import ID_COLUMNS, VALUE_COLUMNS, SweepOutcome
+from pcavoid.sweeper import ID_COLUMNS, VALUE_COLUMNS, SweepOutcome
 from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 #: The file of the sweep folder that lists each log: how it went, what it lost.

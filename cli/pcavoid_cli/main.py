@@ -29,7 +29,7 @@ from pcavoid_cli.options import (
 )
 
 if TYPE_CHECKING:
-    from pcavoid.replay import ReplayOutcome
+    from pcavoid.replayer import ReplayOutcome
     from pcavoid.spec import GridOptions, Source
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -230,7 +230,7 @@ def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, outpu
     """
     from pcavoid.decision_table import DecisionWriter
     from pcavoid.render import render_summary
-    from pcavoid.replay import replay as run_replay
+    from pcavoid.replayer import replay as run_replay
     from pcavoid.sinks import SinkContext, open_sink
 
     run = grid.run(max_configs)
@@ -393,8 +393,8 @@ def sweep(
 
     from pcavoid.output import atomic_report_dir
     from pcavoid.render import render_ranking
-    from pcavoid.sweep import SweepPlan, find_logs, run_sweep
     from pcavoid.sweep_folder import write_sweep
+    from pcavoid.sweeper import SweepPlan, find_logs, run_sweep
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None)
     if grid_file is not None:

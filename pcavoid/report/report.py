@@ -17,7 +17,7 @@ import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
 from pcavoid.render import summary_rows
-from pcavoid.replay import ReplayOutcome, replay
+from pcavoid.replayer import ReplayOutcome, replay
 from pcavoid.report.collect import FramePicker, Pick, Timeline
 from pcavoid.report.figures import new_figure, save
 from pcavoid.report.plots import color, plot_kernels, plot_p_and_q, plot_polar_scan, plot_timeline, safe

@@ -17,8 +17,8 @@ from tests.conftest import run_python
 IO_LIBRARIES = ("mcap", "rosbags", "yaml", "zstandard", "lz4", "sqlite3", "matplotlib", "click")
 #: The command layer: the jobs the commands run, and the records and pipeline they share.
 COMMANDS = (
-    "pcavoid.replay",
-    "pcavoid.sweep",
+    "pcavoid.replayer",
+    "pcavoid.sweeper",
     "pcavoid.report",
     "pcavoid.info",
     "pcavoid.pipeline",
@@ -71,5 +71,5 @@ def test_a_layer_imports_only_what_it_may(package: str) -> None:
 
 def test_the_check_sees_a_forbidden_import() -> None:
     """The check itself: a module that does import a forbidden one is named."""
-    _modules, brought = imports_of("pcavoid.io", ("pcavoid.replay",), ("click", "pcavoid.replay"))
-    assert brought.get("pcavoid.replay") == "pcavoid.replay"
+    _modules, brought = imports_of("pcavoid.io", ("pcavoid.replayer",), ("click", "pcavoid.replayer"))
+    assert brought.get("pcavoid.replayer") == "pcavoid.replayer"

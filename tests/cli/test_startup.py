@@ -20,7 +20,7 @@ NOT_AT_START = (
     "rosbags",
     "yaml",
     "google.protobuf",
-    "pcavoid.sweep",
+    "pcavoid.sweeper",
     "pcavoid.report",
     "pcavoid.info",
     "pcavoid.grid",
@@ -112,7 +112,7 @@ def test_the_console_script_passes_a_users_thread_setting_through() -> None:
 
 def test_the_library_sets_no_thread_defaults() -> None:
     code = (
-        "import os, pcavoid, pcavoid.core, pcavoid.replay\n"
+        "import os, pcavoid, pcavoid.core, pcavoid.replayer\n"
         f"print([k for k in {THREAD_VARIABLES!r} if k in os.environ])\n"
     )
     clean = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}

@@ -24,7 +24,7 @@ from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.io.writers import write_mcap
 from pcavoid.spec import RunSpec
-from pcavoid.sweep import SweepPlan, sweep_log
+from pcavoid.sweeper import SweepPlan, sweep_log
 from pcavoid.synth import profile_scan
 
 T0 = 1_700_000_000_000_000_000

@@ -27,7 +27,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import PcavoidError
 from pcavoid.info import describe
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec
 from pcavoid.synth import corridor_run
 

@@ -24,7 +24,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import PcavoidError
 from pcavoid.info import describe
 from pcavoid.io.writers import write_mcap, write_ros2_bag
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import corridor_run
 
@@ -237,7 +237,7 @@ def _bounded(runs: list[Callable[[], object]]) -> None:
 def _grid_run(path: Path) -> None:
     """What `pcavoid sweep --grid` does with a grid, then a replay of the small log under it."""
     from pcavoid.grid import load_grid
-    from pcavoid.sweep import SweepPlan
+    from pcavoid.sweeper import SweepPlan
 
     plan = SweepPlan.from_options(load_grid(path), where=path)
     replay(small_mcap(), plan.run, plan.source)

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec
 
 T0 = 1_700_000_000_000_000_000

@@ -15,7 +15,7 @@ from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.layout import load_layout
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import profile_scan
 

@@ -23,7 +23,7 @@ from pcavoid.io.laserscan import (
 from pcavoid.io.scans import iter_scans, select_topics
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec
 from pcavoid.synth import corridor_run, profile_scan
 from tests.conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
@@ -341,7 +341,7 @@ def test_a_laserscan_with_a_non_standard_definition_is_decoded_by_rosbags(tmp_pa
     assert [s.time_ns for s in got] == [s.time_ns for s in scans]
     assert all(np.array_equal(a.ranges, b.ranges, equal_nan=True) for a, b in zip(scans, got, strict=True))
     from pcavoid.core import config_grid, parse_kernel
-    from pcavoid.replay import replay
+    from pcavoid.replayer import replay
     from pcavoid.spec import RunSpec
 
     outcome = replay(path, RunSpec(config_grid([parse_kernel("gaussian")])))

@@ -13,7 +13,7 @@ from pcavoid_cli.main import main
 from pcavoid.core import Settings, config_grid, parse_kernel
 from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec, Source
 from tests.conftest import real_log
 

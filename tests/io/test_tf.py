@@ -13,7 +13,7 @@ from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.io.tf import Transform, compose, planar_mount, quaternion_matrix
 from pcavoid.io.writers import LaserScanSerializer
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import RunSpec, Source
 from pcavoid.synth import profile_scan
 

@@ -15,7 +15,7 @@ from pcavoid.core.records import Mount
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
 from pcavoid.pipeline import open_frames
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.sim.geometry import Obstacles, cast_rays
 from pcavoid.spec import GridOptions, Source
 from tests.conftest import SAMPLES, real_log
@@ -250,7 +250,7 @@ def test_a_fused_sonar_without_mounts_is_refused_as_the_ring_is() -> None:
 
 
 def test_a_sweeps_corridor_is_as_wide_as_the_footprint() -> None:
-    from pcavoid.sweep import SweepPlan
+    from pcavoid.sweeper import SweepPlan
 
     plan = SweepPlan.from_options(GridOptions(), Source(footprint=Footprint(length=0.9, width=0.62)))
     assert plan.options.robot_width == pytest.approx(0.62)

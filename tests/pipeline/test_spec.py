@@ -16,9 +16,9 @@ from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.pipeline import open_frames
-from pcavoid.replay import replay
+from pcavoid.replayer import replay
 from pcavoid.spec import GridOptions, RunSpec, Source
-from pcavoid.sweep import SweepPlan
+from pcavoid.sweeper import SweepPlan
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 

@@ -20,7 +20,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.spec import RunSpec, Source
-from pcavoid.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
+from pcavoid.sweeper import SweepPlan, find_logs, pooled, sweep, sweep_log
 from pcavoid.synth import corridor_run, profile_scan
 from tests.conftest import SAMPLES
 
