@@ -76,21 +76,14 @@ def schema(types: Sequence[tuple[str, str]]) -> Any:
     return pa.schema([pa.field(name, _arrow_type(kind)) for name, kind in types])
 
 
-class ParquetDecisionWriter:
-    """A replay sink writing the decision table to an open binary file, row group by row group.
+class DecisionColumns:
+    """Turns each :class:`BatchResult` into the decision table's rows as one
+    ``pyarrow.RecordBatch`` of :data:`DECISION_TYPES` (the Parquet file's rows; the Python API's
+    :meth:`pcavoid.api.Decisions.to_arrow`)."""
 
-    Call :meth:`close` when the replay is done (it writes the last row group and the footer).
-    """
-
-    def __init__(
-        self, stream: BinaryIO, target: Path, configs: Sequence[Config], row_group_rows: int = ROW_GROUP_ROWS
-    ) -> None:
+    def __init__(self, configs: Sequence[Config]) -> None:
         import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
-        import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
 
-        self.rows = 0
-        self.target = target
-        self.row_group_rows = max(1, row_group_rows)
         self.configs = list(configs)
         self.schema = schema(DECISION_TYPES)
         labels = [c.kernel.label for c in self.configs]
@@ -101,24 +94,16 @@ class ParquetDecisionWriter:
         self._beta = np.array([c.beta for c in self.configs], dtype=np.float64)
         self._width = np.array([c.sector_width_deg for c in self.configs], dtype=np.float64)
         self._status = pa.array(["ok", "blocked"], pa.string())
-        self._pending: list[Any] = []
-        self._pending_rows = 0
-        try:
-            self._writer = pq.ParquetWriter(
-                stream, self.schema, compression=COMPRESSION, use_dictionary=["topic", "kernel", "status"]
-            )
-        except OSError as err:
-            raise _named(err, target) from err
 
-    def write(self, result: BatchResult) -> None:
+    def record_batch(self, result: BatchResult) -> Any:
+        """The rows of one batch, frame-major as the CSV: row ``f * C + c`` is frame ``f`` under
+        configuration ``c``."""
         import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
 
         b = result.batch
         n_cfg = len(self.configs)
         frames = len(b)
-        if frames == 0 or n_cfg == 0:
-            return
-        none = (result.sector < 0).T.ravel()  # frame-major, as the CSV: row = frame * n_cfg + config
+        none = (result.sector < 0).T.ravel()
 
         def per_row(values: NDArray[Any]) -> NDArray[Any]:
             return np.ascontiguousarray(values.T).ravel()
@@ -148,18 +133,55 @@ class ParquetDecisionWriter:
             floats(result.r_chosen, none),
             dictionary(per_row(result.blocked).astype(np.int32), self._status),
         ]
-        self._pending.append(pa.RecordBatch.from_arrays(columns, schema=self.schema))
+        return pa.RecordBatch.from_arrays(columns, schema=self.schema)
+
+    def table(self, batches: Sequence[Any]) -> Any:
+        """One ``pyarrow.Table`` of record batches (an empty table of the schema for none)."""
+        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+        return pa.Table.from_batches(list(batches), schema=self.schema)
+
+
+class ParquetDecisionWriter:
+    """A replay sink writing the decision table to an open binary file, row group by row group.
+
+    Call :meth:`close` when the replay is done (it writes the last row group and the footer).
+    """
+
+    def __init__(
+        self, stream: BinaryIO, target: Path, configs: Sequence[Config], row_group_rows: int = ROW_GROUP_ROWS
+    ) -> None:
+        import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
+
+        self.rows = 0
+        self.target = target
+        self.row_group_rows = max(1, row_group_rows)
+        self.columns = DecisionColumns(configs)
+        self.schema = self.columns.schema
+        self._pending: list[Any] = []
+        self._pending_rows = 0
+        try:
+            self._writer = pq.ParquetWriter(
+                stream, self.schema, compression=COMPRESSION, use_dictionary=["topic", "kernel", "status"]
+            )
+        except OSError as err:
+            raise _named(err, target) from err
+
+    def write(self, result: BatchResult) -> None:
+        n = len(result.batch) * len(self.columns.configs)
+        if n == 0:
+            return
+        self._pending.append(self.columns.record_batch(result))
         self._pending_rows += n
         self.rows += n
         if self._pending_rows >= self.row_group_rows:
             self._flush()
 
     def _flush(self) -> None:
-        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
 
         if not self._pending:
             return
-        table = pa.Table.from_batches(self._pending, schema=self.schema)
+        table = self.columns.table(self._pending)
         self._pending = []
         self._pending_rows = 0
         try:
@@ -197,10 +219,18 @@ def open_decisions(path: Path, context: SinkContext) -> Iterator[ParquetDecision
 
 def write_rows(path: Path, types: Sequence[tuple[str, str]], rows: Sequence[Mapping[str, object]]) -> Path:
     """A small table (sweep results, simulate runs) as one Parquet file of typed ``(name, kind)``
-    columns; ``None`` and NaN are null (an empty CSV cell). Written as it is: the command's
-    folder is already a temporary one (:func:`pcavoid.output.atomic_folder`)."""
-    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+    columns (:func:`rows_table`). Written as it is: the command's folder is already a temporary
+    one (:func:`pcavoid.output.atomic_folder`)."""
     import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
+
+    pq.write_table(rows_table(types, rows), path, compression=COMPRESSION)
+    return path
+
+
+def rows_table(types: Sequence[tuple[str, str]], rows: Sequence[Mapping[str, object]]) -> Any:
+    """Rows as a ``pyarrow.Table`` of typed ``(name, kind)`` columns; ``None`` and NaN are null
+    (an empty CSV cell)."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
 
     arrays = []
     for name, kind in types:
@@ -212,6 +242,4 @@ def write_rows(path: Path, types: Sequence[tuple[str, str]], rows: Sequence[Mapp
             arrays.append(pa.array(cells, pa.float64()))
         else:
             arrays.append(pa.array(values, _arrow_type(kind)))
-    table = pa.Table.from_arrays(arrays, schema=schema(types))
-    pq.write_table(table, path, compression=COMPRESSION)
-    return path
+    return pa.Table.from_arrays(arrays, schema=schema(types))

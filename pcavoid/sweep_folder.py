@@ -13,25 +13,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pcavoid.core.metrics import METRICS
-from pcavoid.sweeper import ID_COLUMNS, VALUE_COLUMNS, SweepOutcome
+from pcavoid.sweeper import ID_COLUMNS, RESULT_TYPES, VALUE_COLUMNS, SweepOutcome
 from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 #: The file of the sweep folder that lists each log: how it went, what it lost.
 LOGS_FILE = "sweep-logs.json"
-
-#: The column types of ``results.parquet`` (kinds of :func:`pcavoid.parquet_out.schema`).
-RESULT_TYPES = (
-    ("log", "string"),
-    ("topic", "string"),
-    ("config", "int32"),
-    ("kernel", "dictionary"),
-    ("alpha", "float64"),
-    ("beta", "float64"),
-    ("sector_width_deg", "float64"),
-    ("rank", "int32"),
-    ("frames", "int64"),
-    *((m, "float64") for m in METRICS),
-)
 
 
 def write_sweep(folder: Path, outcome: SweepOutcome, fmt: str = "png") -> list[Path]:

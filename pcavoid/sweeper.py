@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
@@ -203,6 +204,21 @@ class SweepOutcome:
     def rows(self) -> list[dict[str, object]]:
         return result_rows(self.results, self.plan.run.configs, self.order)
 
+    def to_arrow(self) -> Any:
+        """``results.csv``'s rows (per log, then pooled) as a ``pyarrow.Table``, typed as
+        ``results.parquet`` is (:data:`RESULT_TYPES`)."""
+        from pcavoid.parquet_out import rows_table
+
+        return rows_table(RESULT_TYPES, self.rows())
+
+    def to_pandas(self) -> Any:
+        """The rows as a ``pandas.DataFrame`` (pandas is optional: ``pip install pandas``)."""
+        try:
+            import pandas  # type: ignore[import-untyped, unused-ignore]  # noqa: F401
+        except ImportError:
+            raise ImportError("SweepOutcome.to_pandas needs pandas: pip install pandas") from None
+        return self.to_arrow().to_pandas()
+
 
 def _line(log: str, kind: str, n: int) -> str:
     return f"{log}: {n} {kind}" if n > 1 else f"{log}: {kind}"
@@ -244,6 +260,20 @@ def pooled(results: Sequence[LogResult]) -> MetricSums | None:
 POOLED = "(pooled)"
 ID_COLUMNS = ("log", "topic", "config", "kernel", "alpha", "beta", "sector_width_deg", "rank")
 VALUE_COLUMNS = ("frames", *METRICS)
+
+#: The column types of ``results.parquet`` (kinds of :func:`pcavoid.parquet_out.schema`).
+RESULT_TYPES = (
+    ("log", "string"),
+    ("topic", "string"),
+    ("config", "int32"),
+    ("kernel", "dictionary"),
+    ("alpha", "float64"),
+    ("beta", "float64"),
+    ("sector_width_deg", "float64"),
+    ("rank", "int32"),
+    ("frames", "int64"),
+    *((m, "float64") for m in METRICS),
+)
 
 
 def result_rows(

@@ -228,30 +228,16 @@ def replay(log: Path, grid: GridOptions, max_configs: int, source: Source, outpu
 
     Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
     """
-    from pcavoid.decision_table import DecisionWriter
+    from pcavoid.api import replay as run_replay
     from pcavoid.render import render_summary
-    from pcavoid.replayer import replay as run_replay
-    from pcavoid.sinks import SinkContext, open_sink
 
-    run = grid.run(max_configs)
     to_stdout = output is not None and str(output) == "-"
-    rows = 0
-    if output is None:
-        outcome = run_replay(log, run, source)
-    elif to_stdout:
-        writer = DecisionWriter(sys.stdout, "csv", run.configs)
-        outcome = run_replay(log, run, source, sinks=[writer.write])
-        rows = writer.rows
-    else:
-        if not output.parent.exists():
-            raise click.UsageError(f"{output}: the folder {output.parent} does not exist")
-        with open_sink(output, SinkContext(run, log)) as sink:
-            outcome = run_replay(log, run, source, sinks=[sink.write])
-        rows = sink.rows
-    click.echo(render_summary(outcome, run), err=to_stdout)
+    target = sys.stdout if to_stdout else output
+    done = run_replay(log, grid=grid, source=source, output=target, keep=False, max_configs=max_configs)
+    click.echo(render_summary(done.outcome, done.run), err=to_stdout)
     if output is not None and not to_stdout:
-        click.echo(f"wrote {rows} rows to {output}", err=True)
-    _finish(outcome)
+        click.echo(f"wrote {done.rows_written} rows to {output}", err=True)
+    _finish(done.outcome)
 
 
 def _finish(outcome: ReplayOutcome) -> None:
@@ -391,10 +377,11 @@ def sweep(
     """
     import dataclasses
 
+    from pcavoid.api import sweep as run_sweep
     from pcavoid.output import atomic_report_dir
     from pcavoid.render import render_ranking
     from pcavoid.sweep_folder import write_sweep
-    from pcavoid.sweeper import SweepPlan, find_logs, run_sweep
+    from pcavoid.sweeper import SweepPlan, find_logs
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None)
     if grid_file is not None:
@@ -414,7 +401,7 @@ def sweep(
             click.echo(f"  {printable(r.log)}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
     with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
-        outcome = run_sweep(paths, plan, on_done=done)
+        outcome = run_sweep([str(p) for p in paths], plan=plan, on_done=done, warn=False)
         write_sweep(tmp, outcome, fmt)
     click.echo(render_ranking(outcome, top))
     click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)

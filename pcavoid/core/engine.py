@@ -143,10 +143,12 @@ class BatchResult:
     greedy_sector: NDArray[np.intp]
     isolation: FloatArray  # (C, F): the largest rise of one sector's P above both neighbours
     ranges: list[FloatArray]  # per width group, (F, n): the sector ranges R
+    known: list[NDArray[np.bool_]]  # per width group, (F, n): a valid reading touched the sector
     unknown_sectors: NDArray[np.int64]  # (W, F): sectors without a valid beam, per width
     readings: int  # beams inside the field of view, over the batch
     dropped_nan: int  # NaN readings dropped (not read as "no return")
     dropped_out_of_range: int  # finite readings outside [range_min, range_max]
+    goal: FloatArray | None = None  # (F,): the goal bearings the batch was decided with, if any
 
 
 @dataclass(frozen=True)
@@ -331,11 +333,23 @@ class Evaluator:
             greedy_sector=np.stack(greedy_s),
             isolation=np.stack(isolation),
             ranges=binned.ranges,
+            known=binned.known,
             unknown_sectors=unknown,
             readings=binned.readings,
             dropped_nan=binned.dropped_nan,
             dropped_out_of_range=binned.dropped_out_of_range,
+            goal=goal,
         )
+
+    def group_arrays(
+        self, gi: int, ranges: FloatArray, goal: FloatArray | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """P (A, F, n) and normalised Q (K, A, F, n) of width group ``gi`` for sector ranges
+        (F, n), e.g. a :class:`BatchResult`'s ``ranges[gi]`` and ``goal``: the same arrays, by
+        the same operations on the same shapes, as :meth:`evaluate` decided on."""
+        r = np.asarray(ranges, dtype=np.float64)
+        p = self._clearance(gi, r, goal=goal)
+        return p, self._bank(gi).smooth(p, normalize=True)
 
     def _exponents(self, gi: int) -> tuple[FloatArray, FloatArray]:
         """The alphas and betas (A,) of one width group's (alpha, beta) pairs."""
