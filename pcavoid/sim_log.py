@@ -10,9 +10,12 @@ loop's recorder). Per step, at log time ``start_ns + step time``:
 - ``/pcavoid/decision`` (JSON, with a JSON schema): the sector, heading and blocked flag chosen.
 
 Once at the start: ``/tf_static`` (``base_link -> laser``, identity; or ``base_link -> sonar_<i>``
-at each sensor's yaw), and ``/goal_pose`` (``geometry_msgs/msg/PoseStamped`` in ``odom``),
-repeated once a second. :meth:`RunLog.close` with the run's result adds ``/pcavoid/run``
-(JSON): the outcome, time, path length and contact point. The file is written under a
+at each sensor's yaw), ``/world`` (``foxglove.SceneUpdate`` in ``odom``, protobuf: the
+obstacles as grey cylinders and lines, the goal's tolerance disc in green, the start pose as
+an arrow; Foxglove and Lichtblick's 3D panel draw it under the scan), and ``/goal_pose``
+(``geometry_msgs/msg/PoseStamped`` in ``odom``), repeated once a second. :meth:`RunLog.close`
+with the run's result adds ``/pcavoid/run`` (JSON): the outcome, time, path length and contact
+point. The file is written under a
 temporary name and renamed on close: a run cut off leaves no log.
 """
 
@@ -48,6 +51,11 @@ LASER_FRAME: Final = "laser"
 SCAN_TOPIC: Final = "/scan"
 DECISION_TOPIC: Final = "/pcavoid/decision"
 RUN_TOPIC: Final = "/pcavoid/run"
+WORLD_TOPIC: Final = "/world"
+#: Obstacles are drawn this high (m), and grey; the goal's disc green.
+OBSTACLE_HEIGHT: Final = 0.5
+OBSTACLE_RGBA: Final = (0.55, 0.55, 0.6, 1.0)
+GOAL_RGBA: Final = (0.1, 0.75, 0.3, 0.35)
 ULTRASOUND: Final = 0
 
 _NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}  # null: not a finite number
@@ -101,6 +109,60 @@ RUN_SCHEMA: Final[dict[str, Any]] = {
 def log_name(world: World, config: int, seed: int) -> str:
     """The name :func:`record_runs` gives a run's log (:func:`pcavoid.output.sim_log_name`)."""
     return sim_log_name(world.name, config, seed)
+
+
+def world_scene(world: World, time_ns: int) -> bytes:
+    """``world`` as one serialized ``foxglove.SceneUpdate`` in ``odom``: a cylinder per circle,
+    one line list of the segments, the goal's tolerance disc and an arrow at the start pose."""
+    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    def colour(target: Any, rgba: tuple[float, float, float, float]) -> None:
+        target.r, target.g, target.b, target.a = rgba
+
+    update = SceneUpdate()
+    entity = update.entities.add()
+    entity.timestamp.seconds, entity.timestamp.nanos = divmod(int(time_ns), 1_000_000_000)
+    entity.frame_id = ODOM
+    entity.id = "world"
+    entity.lifetime.SetInParent()  # zero: for ever
+    meta = entity.metadata.add()
+    meta.key, meta.value = "world", world.name
+    ob = world.obstacles
+    for (cx, cy), r in zip(ob.centers.tolist(), ob.radii.tolist(), strict=True):
+        c = entity.cylinders.add()
+        c.pose.position.x, c.pose.position.y, c.pose.position.z = cx, cy, OBSTACLE_HEIGHT / 2
+        c.pose.orientation.w = 1.0
+        c.size.x = c.size.y = 2 * r
+        c.size.z = OBSTACLE_HEIGHT
+        c.bottom_scale = c.top_scale = 1.0
+        colour(c.color, OBSTACLE_RGBA)
+    if len(ob.segments):
+        line = entity.lines.add()
+        line.type = LinePrimitive.LINE_LIST
+        line.pose.orientation.w = 1.0
+        line.thickness = 0.05
+        for (x0, y0), (x1, y1) in ob.segments.tolist():
+            for x, y in ((x0, y0), (x1, y1)):
+                point = line.points.add()
+                point.x, point.y, point.z = x, y, 0.0
+        colour(line.color, OBSTACLE_RGBA)
+    gx, gy = world.goal
+    disc = entity.cylinders.add()
+    disc.pose.position.x, disc.pose.position.y = float(gx), float(gy)
+    disc.pose.orientation.w = 1.0
+    disc.size.x = disc.size.y = 2 * world.goal_tolerance
+    disc.size.z = 0.02
+    disc.bottom_scale = disc.top_scale = 1.0
+    colour(disc.color, GOAL_RGBA)
+    sx, sy, syaw = world.start
+    arrow = entity.arrows.add()
+    arrow.pose.position.x, arrow.pose.position.y = float(sx), float(sy)
+    arrow.pose.orientation.z, arrow.pose.orientation.w = math.sin(syaw / 2), math.cos(syaw / 2)
+    arrow.shaft_length, arrow.shaft_diameter, arrow.head_length, arrow.head_diameter = 0.5, 0.05, 0.2, 0.15
+    colour(arrow.color, (*GOAL_RGBA[:3], 1.0))
+    data: bytes = update.SerializeToString()
+    return data
 
 
 def _finite(x: float) -> float | None:
@@ -193,6 +255,7 @@ class RunLog:
             if metadata:
                 self._writer.add_metadata("pcavoid.run", dict(metadata))
             self._write_static()
+            self._write_world()
         except BaseException:
             self.abort()
             raise
@@ -259,6 +322,15 @@ class RunLog:
         transforms = [self._transform(t0, BASE, child, 0.0, 0.0, yaw) for child, yaw in mounts]
         msg = self._t["tf2_msgs/msg/TFMessage"](transforms=transforms)
         self._ros(self._ch_tf_static, "tf2_msgs/msg/TFMessage", t0, msg)
+
+    def _write_world(self) -> None:
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+        from mcap_protobuf.schema import build_file_descriptor_set
+
+        data = build_file_descriptor_set(SceneUpdate).SerializeToString()
+        sid = self._writer.register_schema(name="foxglove.SceneUpdate", encoding="protobuf", data=data)
+        channel = self._writer.register_channel(WORLD_TOPIC, "protobuf", sid)
+        self._add(channel, self.start_ns, world_scene(self.world, self.start_ns))
 
     def _write_goal(self, time_ns: int) -> None:
         t = self._t

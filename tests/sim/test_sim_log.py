@@ -121,6 +121,7 @@ def test_topics_counts_schemas_and_log_times(logged: Logged) -> None:
             "/tf_static",
             "/goal_pose",
             "/pcavoid/run",
+            "/world",
             *PER_STEP,
             *sensor_topics,
         }
@@ -139,6 +140,39 @@ def test_topics_counts_schemas_and_log_times(logged: Logged) -> None:
         assert schemas["/cmd_vel"] == {("geometry_msgs/msg/Twist", "ros2msg", "cdr")}
         assert schemas["/pcavoid/decision"] == {("pcavoid.Decision", "jsonschema", "json")}
         assert schemas["/pcavoid/run"] == {("pcavoid.Run", "jsonschema", "json")}
+        assert schemas["/world"] == {("foxglove.SceneUpdate", "protobuf", "protobuf")}
+        assert [m.log_time for m in topics["/world"]] == [START_NS]
+
+
+def test_the_world_scene_draws_the_world(logged: Logged) -> None:
+    """``/world`` decodes with its own schema (the FileDescriptorSet, as Foxglove decodes it) to
+    the world's circles, segments, goal and start."""
+    from google.protobuf import descriptor_pb2, descriptor_pool
+    from google.protobuf.message_factory import GetMessageClass
+
+    with logged.paths[0].open("rb") as f:
+        ((schema, _, message),) = list(make_reader(f).iter_messages(topics=["/world"]))
+    pool = descriptor_pool.DescriptorPool()
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    for fd in files.file:
+        pool.Add(fd)
+    update = GetMessageClass(pool.FindMessageTypeByName("foxglove.SceneUpdate")).FromString(message.data)
+    (entity,) = update.entities
+    assert (entity.frame_id, entity.id) == ("odom", "world")
+    assert entity.lifetime.seconds == entity.lifetime.nanos == 0  # for ever
+    ob = WORLD.obstacles
+    *circles, goal = entity.cylinders
+    assert len(circles) == len(ob.radii) > 0
+    got = np.array([(c.pose.position.x, c.pose.position.y, c.size.x / 2) for c in circles])
+    np.testing.assert_array_equal(got, np.column_stack([ob.centers, ob.radii]))
+    assert (goal.pose.position.x, goal.pose.position.y) == WORLD.goal
+    assert goal.size.x == 2 * WORLD.goal_tolerance
+    lines = [(p.x, p.y) for line in entity.lines for p in line.points]
+    np.testing.assert_array_equal(np.array(lines).reshape(-1, 2, 2), ob.segments)
+    (start,) = entity.arrows
+    yaw = 2 * math.atan2(start.pose.orientation.z, start.pose.orientation.w)
+    assert (start.pose.position.x, start.pose.position.y) == WORLD.start[:2]
+    assert yaw == pytest.approx(WORLD.start[2])
 
 
 def test_the_tf_poses_are_the_runs_trace_and_the_mounts_are_the_sensors(logged: Logged) -> None:
