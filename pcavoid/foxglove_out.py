@@ -12,13 +12,22 @@ log's own ``time_ns``):
   along the chosen heading in ``base_link`` (coloured per configuration, as long as the chosen
   sector's range R, at most :data:`MAX_ARROW_M`) and a red sphere when the frame is blocked;
   and ``/pcavoid/c<c>/decision``, a JSON record (JSON schema ``pcavoid.Decision``) with the
-  sector, ``heading_deg``, ``q_max``, ``margin``, ``status``, ``r_m``, ``label`` and ``r``, the
-  range R of every sector (P and Q are not written: they would need the evaluator's work
-  arrays). A number that JSON cannot hold (NaN, an infinite range) is ``null``.
+  sector, ``heading_deg``, ``q_max``, ``margin``, ``status``, ``r_m``, ``label``, and the arrays
+  per sector ``r`` (the range R), ``p`` (P) and ``q`` (Q, normalised), so that Foxglove's Plot
+  panel plots e.g. ``/pcavoid/c0/decision.q[17]``. P and Q are the evaluator's own arrays, handed
+  over by the replay (:meth:`FoxgloveWriter.observe_group`); a writer fed results without them
+  writes ``null`` there. A number that JSON cannot hold (NaN, an infinite range) is ``null``.
 
-Protobuf through the plain ``mcap`` writer with the precompiled Foxglove schemas; each schema's
-data is a serialized ``FileDescriptorSet`` with its dependencies, as Foxglove decodes it. One
-batch is written at a time (memory stays flat), into a hidden temporary file beside the target
+Protobuf with the precompiled Foxglove schemas (each schema's data a serialized
+``FileDescriptorSet`` with its dependencies, as Foxglove decodes it), JSON with its JSON schema.
+Speed: the file is written here, not message by message through the ``mcap`` writer. Each batch
+becomes one zstd chunk: its messages are serialized from precomputed protobuf pieces (protobuf
+fields concatenate) and numbers are formatted a whole batch at a time (:func:`_number_fields`,
+17 significant digits, so every number decodes to the double it was); the chunk is compressed
+and written by a worker thread while the next batch is evaluated. Each chunk is followed by its
+message indexes; the summary repeats the schemas and channels and holds the statistics and the
+chunk indexes, as the ``mcap`` writer's do. One batch is held at a time (at most two more
+waiting to be compressed: memory stays flat), in a hidden temporary file beside the target
 that is renamed over it only when the replay succeeds.
 """
 
@@ -27,19 +36,39 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-from collections.abc import Iterator, Sequence
+import struct
+import zlib
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any, Final
 
 import numpy as np
+import zstandard
+from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
+from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_protobuf.schema import build_file_descriptor_set
+from numpy.typing import NDArray
 
-from pcavoid.core.engine import BatchResult, Config
+from pcavoid.core.engine import BatchResult, Config, GroupWork
 from pcavoid.core.records import ScanBatch
 from pcavoid.output import atomic_binary
 from pcavoid.sinks import SinkContext
@@ -60,7 +89,9 @@ PALETTE: Final = (
 )
 BLOCKED_RGBA: Final = (0.9, 0.1, 0.1, 0.9)
 DECISION_SCHEMA_NAME: Final = "pcavoid.Decision"
+ZSTD_LEVEL: Final = 1  # the chunks' zstd level (the mcap writer's default is 3: about 2.5x slower)
 _NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
+_SECTOR_ARRAY: Final = {"type": ["array", "null"], "items": _NUMBER_OR_NULL}
 #: The JSON schema of ``/pcavoid/c<c>/decision`` (every record has every property).
 DECISION_SCHEMA: Final[dict[str, Any]] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -80,6 +111,8 @@ DECISION_SCHEMA: Final[dict[str, Any]] = {
         "r_m": {**_NUMBER_OR_NULL, "description": "the chosen sector's range R, metres"},
         "status": {"enum": ["ok", "blocked"]},
         "r": {"type": "array", "items": _NUMBER_OR_NULL, "description": "range R per sector, metres"},
+        "p": {**_SECTOR_ARRAY, "description": "clearance P per sector (sums to 1; null: not given)"},
+        "q": {**_SECTOR_ARRAY, "description": "smoothed Q per sector (sums to 1; null: not given)"},
     },
     "required": [
         "config",
@@ -94,6 +127,8 @@ DECISION_SCHEMA: Final[dict[str, Any]] = {
         "r_m",
         "status",
         "r",
+        "p",
+        "q",
     ],
     "additionalProperties": False,
 }
@@ -107,8 +142,85 @@ def decision_topic(config: int) -> str:
     return f"/pcavoid/c{config}/decision"
 
 
+# -- numbers as JSON, a batch at a time ------------------------------------------------------------
+
+_WIDTH: Final = 24  # sign, 17 digits with the point, "e", the exponent's sign and 3 digits
+_EXACT: Final = np.finfo(np.longdouble).nmant >= 63  # x86's 80-bit long double: the fast path
+_POW_BIAS: Final = 400
+_POW10: Final = np.power(np.longdouble(10), np.arange(-_POW_BIAS, _POW_BIAS, dtype=np.longdouble))
+_DIGITS4: Final = np.frombuffer("".join(f"{i:04d}" for i in range(10_000)).encode(), np.uint8).reshape(-1, 4)
+_DIGITS3: Final = _DIGITS4[:1000, 1:]
+_NULL_FIELD: Final = np.frombuffer(b"null".rjust(_WIDTH), np.uint8)
+
+
 def _finite(values: Sequence[float]) -> list[float | None]:
     return [v if math.isfinite(v) else None for v in values]
+
+
+def _number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
+    """Each number of ``values`` (F, n) as a JSON number of :data:`_WIDTH` characters (uint8, shape
+    (F, n, width)), e.g. `` 1.2345678901234567e-005``: 17 significant digits, correctly rounded
+    (in 64-bit long double arithmetic, whose error is far below the last digit), so the text
+    reads back as the same double. NaN and infinities are a right-aligned ``null``."""
+    v = np.asarray(values, dtype=np.float64)
+    finite = np.isfinite(v)
+    a = np.abs(np.where(finite, v, 1.0))
+    zero = a == 0
+    a[zero] = 1.0
+    e = np.floor(np.log10(a)).astype(np.int64)
+    x = a.astype(np.longdouble)
+
+    def digits(e: NDArray[np.int64]) -> NDArray[np.int64]:
+        exact: NDArray[np.int64] = np.rint(x * _POW10[16 - e + _POW_BIAS]).astype(np.int64)
+        return exact
+
+    d = digits(e)
+    for _ in range(2):  # log10's floor may be one off next to a power of ten
+        off = (d >= 10**17).astype(np.int64) - (d < 10**16)
+        if not off.any():
+            break
+        e += off
+        d = digits(e)
+    d[zero], e[zero] = 0, 0
+    out = np.empty((*v.shape, _WIDTH), np.uint8)
+    out[..., 0] = np.where(v < 0, ord("-"), ord(" "))
+    out[..., 1] = ord("0") + d // 10**16
+    out[..., 2] = ord(".")
+    rest = d % 10**16
+    for i in range(4):
+        out[..., 3 + 4 * i : 7 + 4 * i] = _DIGITS4[rest // 10 ** (12 - 4 * i) % 10_000]
+    out[..., 19] = ord("e")
+    out[..., 20] = np.where(e < 0, ord("-"), ord("+"))
+    out[..., 21:24] = _DIGITS3[np.abs(e)]
+    out[~finite] = _NULL_FIELD
+    return out
+
+
+def _json_rows(values: NDArray[np.float64]) -> list[bytes]:
+    """Each row of ``values`` (F, n) as a JSON array of numbers (``null`` for NaN and infinities)."""
+    frames, n = values.shape
+    if not _EXACT or n == 0:  # a platform without an extended long double: the slow, plain way
+        return [json.dumps(_finite(row)).encode() for row in values.tolist()]
+    fields = _number_fields(values)
+    line = np.empty((frames, 1 + n * (_WIDTH + 1)), np.uint8)
+    line[:, 0] = ord("[")
+    cells = line[:, 1:].reshape(frames, n, _WIDTH + 1)
+    cells[..., :_WIDTH] = fields
+    cells[..., _WIDTH] = ord(",")
+    line[:, -1] = ord("]")
+    blob, size = line.tobytes(), line.shape[1]
+    return [blob[i * size : (i + 1) * size] for i in range(frames)]
+
+
+def _json_numbers(values: NDArray[np.float64]) -> list[bytes]:
+    """Each number of ``values`` (F,) as JSON (``null`` for NaN and infinities)."""
+    if not _EXACT:
+        return [b"%r" % v if math.isfinite(v) else b"null" for v in values.tolist()]
+    blob = _number_fields(values.reshape(-1, 1)).tobytes()
+    return [blob[i * _WIDTH : (i + 1) * _WIDTH] for i in range(len(values))]
+
+
+# -- protobuf, from pieces ---------------------------------------------------------------------------
 
 
 def _varint(value: int) -> bytes:
@@ -120,6 +232,25 @@ def _varint(value: int) -> bytes:
     return bytes(out)
 
 
+def _key(number: int, wire: int) -> bytes:
+    return _varint(number << 3 | wire)
+
+
+def _nested(number: int, payload: bytes) -> bytes:
+    return _key(number, 2) + _varint(len(payload)) + payload
+
+
+def _timestamp(ns: int) -> bytes:
+    """A ``google.protobuf.Timestamp``'s fields (zeros left out, as protobuf leaves them out)."""
+    seconds, nanos = divmod(ns, 1_000_000_000)
+    out = b""
+    if seconds:
+        out += b"\x08" + _varint(seconds if seconds > 0 else seconds + (1 << 64))
+    if nanos:
+        out += b"\x10" + _varint(nanos)
+    return out
+
+
 def _stamp(msg_time: Any, ns: int) -> None:
     msg_time.seconds, msg_time.nanos = divmod(int(ns), 1_000_000_000)
 
@@ -129,11 +260,286 @@ def _yaw(quaternion: Any, yaw: float) -> None:
     quaternion.z, quaternion.w = math.sin(yaw / 2), math.cos(yaw / 2)
 
 
+def _number(cls: Any, field: str) -> int:
+    return int(cls.DESCRIPTOR.fields_by_name[field].number)
+
+
+class _ScenePieces:
+    """One configuration's ``SceneUpdate``, serialized from bytes made once: per frame only the
+    entity's timestamp, the arrow's orientation and length vary (fixed-size doubles)."""
+
+    def __init__(self, config: int, label: str) -> None:
+        entity = SceneEntity()
+        entity.frame_id = BASE_FRAME
+        entity.id = f"c{config}"
+        entity.frame_locked = True
+        entity.lifetime.SetInParent()  # zero: until the next update replaces it
+        meta = entity.metadata.add()
+        meta.key, meta.value = "label", label
+        self.fixed = entity.SerializeToString()
+        arrow = ArrowPrimitive()
+        arrow.shaft_diameter = 0.04
+        arrow.head_length = 0.15
+        arrow.head_diameter = 0.1
+        arrow.color.r, arrow.color.g, arrow.color.b = PALETTE[config % len(PALETTE)]
+        arrow.color.a = 1.0
+        self.arrow_rest = arrow.SerializeToString()
+        # pose {position {} orientation {z w}}, then shaft_length: 4 + 2 + 2 + 18 + 9 bytes
+        self.pose_head = _key(_number(ArrowPrimitive, "pose"), 2) + _varint(2 + 2 + 18)
+        self.pose_head += _nested(1, b"") + _key(2, 2) + _varint(18)
+        self.arrow_head = _key(_number(SceneEntity, "arrows"), 2)
+        self.arrow_head += _varint(len(self.pose_head) + 18 + 9 + len(self.arrow_rest))
+        sphere = SpherePrimitive()
+        sphere.pose.position.SetInParent()
+        sphere.pose.orientation.w = 1.0
+        sphere.size.x = sphere.size.y = sphere.size.z = 0.3
+        sphere.color.r, sphere.color.g, sphere.color.b, sphere.color.a = BLOCKED_RGBA
+        self.sphere = _nested(_number(SceneEntity, "spheres"), sphere.SerializeToString())
+        self.entity_key = _key(_number(SceneUpdate, "entities"), 2)
+
+    def messages(
+        self,
+        stamps: list[bytes],
+        heading: NDArray[np.float64],
+        r_chosen: NDArray[np.float64],
+        sector: NDArray[np.intp],
+        blocked: NDArray[np.bool_],
+    ) -> list[bytes]:
+        """One serialized ``SceneUpdate`` per frame (``stamps``: each frame's timestamp fields)."""
+        length = np.where(np.isfinite(r_chosen) & (r_chosen > 0), np.minimum(r_chosen, MAX_ARROW_M), 1.0)
+        doubles = np.empty((len(stamps), 3), "<f8")
+        doubles[:, 0] = np.sin(heading / 2)
+        doubles[:, 1] = np.cos(heading / 2)
+        doubles[:, 2] = np.maximum(length - 0.15, 0.05)
+        blob = doubles.tobytes()
+        z, w, shaft = b"\x19", b"\x21", _key(_number(ArrowPrimitive, "shaft_length"), 1)
+        head, rest, fixed, sphere, key = (
+            self.pose_head,
+            self.arrow_rest,
+            self.fixed,
+            self.sphere,
+            self.entity_key,
+        )
+        arrow_head = self.arrow_head
+        out = []
+        for f, (stamp, chosen, stop) in enumerate(
+            zip(stamps, (sector >= 0).tolist(), blocked.tolist(), strict=True)
+        ):
+            parts = [b"\x0a", _varint(len(stamp)), stamp, fixed] if stamp else [fixed]
+            if chosen:
+                o = 24 * f
+                parts += (arrow_head, head, z, blob[o : o + 8], w, blob[o + 8 : o + 16])
+                parts += (shaft, blob[o + 16 : o + 24], rest)
+            if stop:
+                parts.append(sphere)
+            entity = b"".join(parts)
+            out.append(b"".join((key, _varint(len(entity)), entity)))
+        return out
+
+
+# -- the MCAP file ------------------------------------------------------------------------------------
+
+_MAGIC: Final = b"\x89MCAP0\r\n"
+_MESSAGE_HEAD: Final = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"), ("pub", "<u8")]
+)
+_INDEX_ENTRY: Final = np.dtype([("time", "<u8"), ("offset", "<u8")])
+
+
+def _built(builder: RecordBuilder) -> bytes:
+    data: bytes = builder.end()  # type: ignore[no-untyped-call]
+    return data
+
+
+class _Column:
+    """One channel's messages of one batch, in frame order."""
+
+    def __init__(self, channel: int, log: NDArray[np.int64], publish: NDArray[np.int64], data: list[bytes]):
+        head = np.zeros(len(data), _MESSAGE_HEAD)
+        head["op"] = Opcode.MESSAGE
+        head["length"] = np.fromiter(map(len, data), np.int64, len(data)) + 22
+        head["channel"], head["log"], head["pub"] = channel, log, publish
+        heads = head.tobytes()
+        self.channel, self.log = channel, log
+        self.records = [heads[31 * i : 31 * i + 31] + d for i, d in enumerate(data)]
+        self.sizes = head["length"].astype(np.int64) + 9
+
+
+class _ChunkedMcap:
+    """An indexed MCAP written a chunk per batch, its chunks compressed on a worker thread."""
+
+    def __init__(self, stream: IO[bytes], library: str) -> None:
+        self._stream = stream
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-chunks")
+        self._pending: deque[Future[None]] = deque()
+        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self.schemas: list[Schema] = []
+        self.channels: list[Channel] = []
+        self.counts: dict[int, int] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._start: int | None = None
+        self._end = 0
+        self._offset = 0
+        self._queued = b""
+        head = RecordBuilder()
+        Header(profile="", library=library).write(head)
+        self._queued = _MAGIC + _built(head)
+
+    def schema(self, name: str, encoding: str, data: bytes) -> int:
+        record = Schema(id=len(self.schemas) + 1, name=name, encoding=encoding, data=data)
+        self.schemas.append(record)
+        self._queue(record)
+        return record.id
+
+    def channel(self, topic: str, encoding: str, schema: int) -> int:
+        record = Channel(
+            id=len(self.channels), topic=topic, message_encoding=encoding, schema_id=schema, metadata={}
+        )
+        self.channels.append(record)
+        self.counts[record.id] = 0
+        self._queue(record)
+        return record.id
+
+    def _queue(self, record: Schema | Channel) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self._queued += _built(builder)
+
+    def chunk(self, columns: Sequence[_Column]) -> None:
+        """The batch's messages, frame by frame in the order of ``columns``, as one chunk."""
+        columns = [c for c in columns if c.records]
+        if not columns:
+            return
+        frames = len(columns[0].records)
+        records: list[bytes] = [b""] * (frames * len(columns))
+        for i, column in enumerate(columns):
+            records[i :: len(columns)] = column.records
+            self.counts[column.channel] += len(column.records)
+        sizes = np.stack([c.sizes for c in columns], axis=1).reshape(-1)
+        offsets = (np.cumsum(sizes) - sizes).reshape(frames, len(columns))
+        indexes = []
+        for i, column in enumerate(columns):
+            entries = np.empty(frames, _INDEX_ENTRY)
+            entries["time"], entries["offset"] = column.log, offsets[:, i]
+            body = entries.tobytes()
+            head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), column.channel, len(body))
+            indexes.append((column.channel, head + body))
+        start = int(min(int(c.log.min()) for c in columns))
+        end = int(max(int(c.log.max()) for c in columns))
+        self._start = start if self._start is None else min(self._start, start)
+        self._end = max(self._end, end)
+        queued, self._queued = self._queued, b""
+        self._submit(lambda: self._write_chunk(queued, b"".join(records), indexes, start, end))
+
+    def _submit(self, job: Callable[[], None]) -> None:
+        self._pending.append(self._pool.submit(job))
+        while len(self._pending) > 2:  # memory stays flat: the replay waits for the writer
+            self._pending.popleft().result()
+
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def _write_chunk(
+        self, queued: bytes, data: bytes, indexes: list[tuple[int, bytes]], start: int, end: int
+    ) -> None:
+        self._write(queued)
+        compressed = self._zstd.compress(data)
+        crc = zlib.crc32(data)
+        head = struct.pack(
+            "<BQQQQI", Opcode.CHUNK, 8 * 3 + 4 + 4 + 4 + 8 + len(compressed), start, end, len(data), crc
+        )
+        head += struct.pack("<I", 4) + b"zstd" + struct.pack("<Q", len(compressed))
+        chunk_start = self._offset
+        self._write(head)
+        self._write(compressed)
+        chunk_length = self._offset - chunk_start
+        index_start = self._offset
+        index_offsets = {}
+        for channel, record in indexes:
+            index_offsets[channel] = self._offset
+            self._write(record)
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_start,
+                chunk_length=chunk_length,
+                message_index_offsets=index_offsets,
+                message_index_length=self._offset - index_start,
+                compression="zstd",
+                compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
+
+    def _drain(self) -> None:
+        while self._pending:
+            self._pending.popleft().result()
+
+    def finish(self) -> None:
+        """Writes what is left, the summary (schemas, channels, statistics, chunk indexes, their
+        offsets) and the footer."""
+        self._drain()
+        self._pool.shutdown()
+        self._write(self._queued)
+        end = RecordBuilder()
+        DataEnd(0).write(end)
+        self._write(_built(end))
+        summary_start = self._offset
+        builder = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+        statistics = Statistics(
+            message_count=sum(self.counts.values()),
+            schema_count=len(self.schemas),
+            channel_count=len(self.channels),
+            attachment_count=0,
+            metadata_count=0,
+            chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start or 0,
+            message_end_time=self._end,
+            channel_message_counts=dict(self.counts),
+        )
+        groups: list[tuple[Opcode, Sequence[Any]]] = [
+            (Opcode.SCHEMA, self.schemas),
+            (Opcode.CHANNEL, self.channels),
+            (Opcode.STATISTICS, [statistics]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+        ]
+        for opcode, records in groups:
+            if records:
+                group_start = builder.count
+                for record in records:
+                    record.write(builder)
+                offsets.append(
+                    SummaryOffset(opcode, summary_start + group_start, builder.count - group_start)
+                )
+        summary_offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = _built(builder)
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        footer = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(
+            footer
+        )
+        self._write(summary + _built(footer) + _MAGIC)
+
+    def abort(self) -> None:
+        """Stops the worker (after the chunk it is writing): nothing is written after this."""
+        for future in self._pending:
+            future.cancel()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 class FoxgloveWriter:
     """A replay sink writing the Foxglove MCAP described in the module's docstring to ``stream``.
 
-    ``rows`` counts decision records (frames x configurations), as the tables count rows.
-    Call :meth:`finish` once the replay is done (it writes the MCAP's index and footer).
+    ``rows`` counts decision records (frames x configurations), as the tables count rows. A
+    replay calls :meth:`observe_group` with each width group's P and Q of a batch, then
+    :meth:`write` with the batch's result. Call :meth:`finish` once the replay is done (it writes
+    the MCAP's index and footer), or :meth:`abort` when it failed.
     """
 
     def __init__(self, stream: IO[bytes], configs: Sequence[Config]) -> None:
@@ -142,19 +548,24 @@ class FoxgloveWriter:
         self.configs = list(configs)
         self.rows = 0
         self.skipped_scans = 0  # frames of batches that are not laser scans: no scan re-logged
-        self._mcap = McapWriter(stream, compression=CompressionType.ZSTD)
-        self._mcap.start(profile="", library=f"pcavoid {__version__}")
+        self._mcap = _ChunkedMcap(stream, f"pcavoid {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._tf_frames: set[str] = set()
-        widths = list(dict.fromkeys(c.sector_width_deg for c in self.configs))
-        self._group = [widths.index(c.sector_width_deg) for c in self.configs]  # as the Evaluator groups
+        self._slots = _slots(self.configs)
+        self._p: dict[tuple[int, int], list[bytes]] = {}  # (group, ab index) -> P rows as JSON
+        self._q: dict[tuple[int, int, int], list[bytes]] = {}  # (group, ab, kernel) -> Q rows
         decision = json.dumps(DECISION_SCHEMA).encode()
-        self._decision_schema = self._mcap.register_schema(DECISION_SCHEMA_NAME, "jsonschema", decision)
+        self._decision_schema = self._mcap.schema(DECISION_SCHEMA_NAME, SchemaEncoding.JSONSchema, decision)
         self._scene_ch = [self._proto_channel(scene_topic(c), SceneUpdate) for c in range(len(self.configs))]
         self._decision_ch = [
-            self._mcap.register_channel(decision_topic(c), "json", self._decision_schema)
+            self._mcap.channel(decision_topic(c), MessageEncoding.JSON, self._decision_schema)
             for c in range(len(self.configs))
+        ]
+        self._scenes = [_ScenePieces(c, cfg.label) for c, cfg in enumerate(self.configs)]
+        self._heads = [
+            b'{"config": %d, "label": %s, "topic": ' % (c, json.dumps(cfg.label).encode())
+            for c, cfg in enumerate(self.configs)
         ]
 
     def _proto_channel(self, topic: str, cls: Any) -> int:
@@ -164,37 +575,64 @@ class FoxgloveWriter:
             schema = self._schemas.get(name)
             if schema is None:
                 data = build_file_descriptor_set(cls).SerializeToString()
-                schema = self._mcap.register_schema(name, "protobuf", data)
+                schema = self._mcap.schema(name, SchemaEncoding.Protobuf, data)
                 self._schemas[name] = schema
-            channel = self._mcap.register_channel(topic, "protobuf", schema)
+            channel = self._mcap.channel(topic, MessageEncoding.Protobuf, schema)
             self._channels[topic] = channel
         return channel
 
-    def _add(self, channel: int, log_time: int, publish_time: int, data: bytes) -> None:
-        self._mcap.add_message(channel, log_time=log_time, data=data, publish_time=publish_time)
+    def observe_group(self, work: GroupWork) -> None:
+        """Keeps (as JSON text) the P and Q of the configurations of one width group of the batch
+        about to be written (the ``observe`` callback of :meth:`Evaluator.evaluate`)."""
+        for gi, ai, ki in self._slots:
+            if gi != work.index:
+                continue
+            if (gi, ai) not in self._p:
+                self._p[gi, ai] = _json_rows(work.p[ai])
+            if (gi, ai, ki) not in self._q:
+                self._q[gi, ai, ki] = _json_rows(work.q[ki, ai])
 
     def write(self, result: BatchResult) -> None:
         b = result.batch
-        times = b.time_ns.tolist()
-        stamps = b.stamp_ns.tolist()
-        frames = b.frame.tolist()
+        times = b.time_ns.astype(np.int64)
+        stamps = b.stamp_ns.astype(np.int64)
+        stamp_fields = [_timestamp(s) for s in stamps.tolist()]
+        columns: list[_Column] = []
         scan = b if isinstance(b, ScanBatch) else None
         if scan is not None:
-            self._write_tf(scan, times[0])
-            self._write_scans(scan, times, stamps)
+            tf = self._tf(scan)
+            if tf is not None:
+                first = times[:1]
+                self._mcap.chunk(
+                    [_Column(self._proto_channel(TF_TOPIC, FrameTransforms), first, first, [tf])]
+                )
+            columns.append(
+                _Column(
+                    self._proto_channel(scan.topic, LaserScan), times, stamps, self._scans(scan, stamp_fields)
+                )
+            )
         else:
             self.skipped_scans += len(times)
-        heading = np.degrees(result.heading)
-        r_json: dict[int, list[str]] = {}  # R of each frame as JSON, once per width group
-        for c, cfg in enumerate(self.configs):
-            g = self._group[c]
+        r_json: dict[int, list[bytes]] = {}  # R of each frame as JSON, once per width group
+        for c in range(len(self.configs)):
+            g, ai, ki = self._slots[c]
             if g not in r_json:
-                r_json[g] = [json.dumps(_finite(row)) for row in result.ranges[g].tolist()]
-            self._write_config(c, cfg, result, heading[c], r_json[g], b.topic, times, stamps, frames)
+                r_json[g] = _json_rows(result.ranges[g])
+            p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
+            records = self._records(c, result, r_json[g], p, q)
+            columns.append(_Column(self._decision_ch[c], times, stamps, records))
+            scenes = self._scenes[c].messages(
+                stamp_fields, result.heading[c], result.r_chosen[c], result.sector[c], result.blocked[c]
+            )
+            columns.append(_Column(self._scene_ch[c], times, stamps, scenes))
+        self._p.clear()
+        self._q.clear()
+        self._mcap.chunk(columns)
+        self.rows += len(times) * len(self.configs)
 
-    def _write_tf(self, scan: ScanBatch, log_time: int) -> None:
+    def _tf(self, scan: ScanBatch) -> bytes | None:
         if scan.frame_id in self._tf_frames or scan.frame_id == BASE_FRAME:
-            return
+            return None
         self._tf_frames.add(scan.frame_id)
         msg = FrameTransforms()
         tf = msg.transforms.add()
@@ -203,12 +641,12 @@ class FoxgloveWriter:
         tf.child_frame_id = scan.frame_id
         tf.translation.SetInParent()  # present (zero): readers that want every field get it
         _yaw(tf.rotation, scan.yaw)
-        self._add(self._proto_channel(TF_TOPIC, FrameTransforms), log_time, log_time, msg.SerializeToString())
+        data: bytes = msg.SerializeToString()
+        return data
 
-    def _write_scans(self, scan: ScanBatch, times: list[int], stamps: list[int]) -> None:
+    def _scans(self, scan: ScanBatch, stamp_fields: list[bytes]) -> list[bytes]:
         """Each scan as ``foxglove.LaserScan``: the fields shared by the batch are serialized
         once, and each frame's stamp and packed ranges appended (protobuf messages concatenate)."""
-        channel = self._proto_channel(scan.topic, LaserScan)
         beams = scan.ranges.shape[1]
         msg = LaserScan()
         msg.frame_id = scan.frame_id
@@ -217,85 +655,93 @@ class FoxgloveWriter:
         msg.start_angle = scan.angle_min
         msg.end_angle = scan.angle_min + scan.angle_increment * (beams - 1)
         fixed = msg.SerializeToString()
-        ranges_key = _varint(LaserScan.RANGES_FIELD_NUMBER << 3 | 2) + _varint(8 * beams)
-        stamp = LaserScan()
-        rows = scan.ranges.astype("<f8")
-        for f in range(len(times)):
-            _stamp(stamp.timestamp, stamps[f])
-            data = b"".join((stamp.SerializeToString(), fixed, ranges_key, rows[f].tobytes()))
-            self._add(channel, times[f], stamps[f], data)
+        ranges_key = _key(LaserScan.RANGES_FIELD_NUMBER, 2) + _varint(8 * beams)
+        ts_key = _key(_number(LaserScan, "timestamp"), 2)
+        rows = scan.ranges.astype("<f8").tobytes()
+        size = 8 * beams
+        return [
+            b"".join((ts_key, _varint(len(s)), s, fixed, ranges_key, rows[f * size : (f + 1) * size]))
+            for f, s in enumerate(stamp_fields)
+        ]
 
-    def _write_config(
-        self,
-        c: int,
-        cfg: Config,
-        result: BatchResult,
-        heading_deg: np.ndarray[Any, Any],
-        r_json: list[str],
-        topic: str,
-        times: list[int],
-        stamps: list[int],
-        frames: list[int],
-    ) -> None:
-        label = cfg.label
-        rgb = PALETTE[c % len(PALETTE)]
-        sector = result.sector[c].tolist()
-        heading_rad = result.heading[c].tolist()
-        heading_l = heading_deg.tolist()
-        q_max = result.q_max[c].tolist()
-        margin = result.margin[c].tolist()
-        r_chosen = result.r_chosen[c].tolist()
-        blocked = result.blocked[c].tolist()
-        scene_ch, decision_ch = self._scene_ch[c], self._decision_ch[c]
-        for f, log_time in enumerate(times):
-            none = sector[f] < 0
-            r_m = r_chosen[f]
-            record = {
-                "config": c,
-                "label": label,
-                "topic": topic,
-                "frame": frames[f],
-                "stamp_ns": stamps[f],
-                "sector": None if none else sector[f],
-                "heading_deg": None if none else round(heading_l[f], 3),
-                "q_max": None if none or not math.isfinite(q_max[f]) else q_max[f],
-                "margin": None if none or not math.isfinite(margin[f]) else margin[f],
-                "r_m": None if none or not math.isfinite(r_m) else r_m,
-                "status": "blocked" if blocked[f] else "ok",
-            }
-            text = json.dumps(record, allow_nan=False)
-            self._add(decision_ch, log_time, stamps[f], f'{text[:-1]}, "r": {r_json[f]}}}'.encode())
-            update = SceneUpdate()
-            entity = update.entities.add()
-            _stamp(entity.timestamp, stamps[f])
-            entity.frame_id = BASE_FRAME
-            entity.id = f"c{c}"
-            entity.frame_locked = True
-            entity.lifetime.SetInParent()  # zero: until the next update replaces it
-            meta = entity.metadata.add()
-            meta.key, meta.value = "label", label
-            if not none:
-                arrow = entity.arrows.add()
-                arrow.pose.position.SetInParent()
-                _yaw(arrow.pose.orientation, heading_rad[f])
-                length = min(r_m, MAX_ARROW_M) if math.isfinite(r_m) and r_m > 0 else 1.0
-                arrow.shaft_length = max(length - 0.15, 0.05)
-                arrow.shaft_diameter = 0.04
-                arrow.head_length = 0.15
-                arrow.head_diameter = 0.1
-                arrow.color.r, arrow.color.g, arrow.color.b = rgb
-                arrow.color.a = 1.0
-            if blocked[f]:
-                sphere = entity.spheres.add()
-                sphere.pose.position.SetInParent()
-                sphere.pose.orientation.w = 1.0
-                sphere.size.x = sphere.size.y = sphere.size.z = 0.3
-                sphere.color.r, sphere.color.g, sphere.color.b, sphere.color.a = BLOCKED_RGBA
-            self._add(scene_ch, log_time, stamps[f], update.SerializeToString())
-        self.rows += len(times)
+    def _records(
+        self, c: int, result: BatchResult, r_json: list[bytes], p: list[bytes] | None, q: list[bytes] | None
+    ) -> list[bytes]:
+        """The batch's JSON decision records of configuration ``c``."""
+        b = result.batch
+        sector = result.sector[c]
+        none = sector < 0
+        # JSON as json.dumps writes it before (same keys, order and separators), numbers a batch at a time
+        q_max = _json_numbers(np.where(none, np.nan, result.q_max[c]))
+        margin = _json_numbers(np.where(none, np.nan, result.margin[c]))
+        r_m = _json_numbers(np.where(none, np.nan, result.r_chosen[c]))
+        heading = [b"%r" % round(h, 3) for h in np.degrees(result.heading[c]).tolist()]
+        head = self._heads[c] + json.dumps(b.topic).encode()
+        null = [b"null"] * len(sector)
+        p, q = p or null, q or null
+        status = [b'"blocked"' if x else b'"ok"' for x in result.blocked[c].tolist()]
+        fmt = (
+            b'%s, "frame": %d, "stamp_ns": %d, "sector": %s, "heading_deg": %s, "q_max": %s, "margin": %s,'
+            b' "r_m": %s, "status": %s, "r": %s, "p": %s, "q": %s}'
+        )
+        return [
+            fmt
+            % (
+                head,
+                frame,
+                stamp,
+                b"null" if s < 0 else b"%d" % s,
+                b"null" if s < 0 else h,
+                qm,
+                mg,
+                rm,
+                st,
+                r,
+                pp,
+                qq,
+            )
+            for frame, stamp, s, h, qm, mg, rm, st, r, pp, qq in zip(
+                b.frame.tolist(),
+                b.stamp_ns.tolist(),
+                sector.tolist(),
+                heading,
+                q_max,
+                margin,
+                r_m,
+                status,
+                r_json,
+                p,
+                q,
+                strict=True,
+            )
+        ]
 
     def finish(self) -> None:
-        self._mcap.finish()  # type: ignore[no-untyped-call]
+        self._mcap.finish()
+
+    def abort(self) -> None:
+        self._mcap.abort()
+
+
+def _slots(configs: Sequence[Config]) -> list[tuple[int, int, int]]:
+    """(width group, (alpha, beta) index, kernel index) of each configuration, as the Evaluator
+    groups them (:attr:`Evaluator.slots`: groups, pairs and kernels in order of appearance)."""
+    widths: list[float] = []
+    pairs: list[list[tuple[float, float]]] = []
+    kernels: list[list[Any]] = []
+    slots = []
+    for cfg in configs:
+        if cfg.sector_width_deg not in widths:
+            widths.append(cfg.sector_width_deg)
+            pairs.append([])
+            kernels.append([])
+        g = widths.index(cfg.sector_width_deg)
+        if (cfg.alpha, cfg.beta) not in pairs[g]:
+            pairs[g].append((cfg.alpha, cfg.beta))
+        if cfg.kernel not in kernels[g]:
+            kernels[g].append(cfg.kernel)
+        slots.append((g, pairs[g].index((cfg.alpha, cfg.beta)), kernels[g].index(cfg.kernel)))
+    return slots
 
 
 @contextlib.contextmanager
@@ -303,5 +749,9 @@ def open_foxglove(path: Path, context: SinkContext) -> Iterator[FoxgloveWriter]:
     """The ``.mcap`` sink: a :class:`FoxgloveWriter` into ``path``, atomically."""
     with atomic_binary(path) as stream:
         writer = FoxgloveWriter(stream, context.run.configs)
-        yield writer
+        try:
+            yield writer
+        except BaseException:
+            writer.abort()
+            raise
         writer.finish()

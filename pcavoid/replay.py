@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.engine import BatchResult, Evaluator
+from pcavoid.core.engine import BatchResult, Evaluator, GroupWork
 from pcavoid.core.records import Batch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import LogError
@@ -96,7 +96,14 @@ def replay_batches(
     ``goal`` gives the goal's bearings of a batch's frames (:meth:`Frames.goal_bearings`)."""
     accumulators: dict[str, SummaryAccumulator] = {}
     n_cfg = len(evaluator.configs)
-    for result in (evaluator.evaluate(b, goal=goal(b) if goal else None) for b in batches):
+    observers = _group_observers(sinks)
+
+    def observe(work: GroupWork) -> None:
+        for observer in observers:
+            observer(work)
+
+    watch = observe if observers else None
+    for result in (evaluator.evaluate(b, goal=goal(b) if goal else None, observe=watch) for b in batches):
         topic = result.batch.topic
         acc = accumulators.get(topic)
         if acc is None:
@@ -111,6 +118,14 @@ def replay_batches(
         yield result
     for topic, acc in accumulators.items():
         outcome.summaries[topic] = acc.summaries()
+
+
+def _group_observers(sinks: Sequence[Sink]) -> list[Callable[[GroupWork], None]]:
+    """The ``observe_group`` methods of sinks that want each batch's P and Q: a sink given as a
+    writer's bound ``write`` whose writer has one (e.g. the MCAP writer). They are called with
+    each width group's :class:`GroupWork` before the sink gets the batch's result."""
+    found = (getattr(getattr(sink, "__self__", sink), "observe_group", None) for sink in sinks)
+    return [observer for observer in found if callable(observer)]
 
 
 def replay(
