@@ -86,7 +86,17 @@ async function main() {
       t.fields = Object.keys(decoded).sort();
       t.sample = decoded;
     }
-    if (t.records !== null) t.records.push(decoded);
+    if (t.records !== null) {
+      // a decision record carries P and Q per sector, as long as R (the Plot panel's `.q[17]`)
+      if (t.schema === "pcavoid.Decision") {
+        for (const name of ["r", "p", "q"]) {
+          if (!Array.isArray(decoded[name]) || decoded[name].length !== decoded.r.length) {
+            throw new Error(`${channel.topic}: a decision record without the array ${name}`);
+          }
+        }
+      }
+      t.records.push(decoded);
+    }
   }
   await handle.close();
   const summary = {

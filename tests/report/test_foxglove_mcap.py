@@ -169,7 +169,7 @@ def test_foxglove_and_lichtblick_read_every_message(node_reader: Path, replayed:
             assert record["sector"] == int(row["sector"])
             assert record["heading_deg"] == pytest.approx(float(row["heading_deg"]), abs=1e-3)
             assert record["status"] == row["status"]
-            assert len(record["r"]) == 36  # R per sector: 180 deg of 5 deg sectors
+            assert len(record["r"]) == len(record["p"]) == len(record["q"]) == 36  # 180 deg / 5 deg
         assert summary["messageStartTime"] == source_times[0]
         assert summary["messageEndTime"] == source_times[-1]
 
@@ -229,3 +229,74 @@ def test_csv_replay_start_up_loads_no_protobuf() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def _decisions(path: Path, topic: str) -> list[dict[str, Any]]:
+    with path.open("rb") as f:
+        return [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Path]) -> None:
+    from pcavoid.core import config_grid, parse_kernel
+    from pcavoid.core.engine import Evaluator, GroupWork, Settings
+    from pcavoid.foxglove_out import DECISION_SCHEMA
+    from pcavoid.pipeline import open_frames
+    from pcavoid.spec import DEFAULT_SOURCE
+
+    mcap, _ = replayed
+    configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
+    evaluator = Evaluator(configs, Settings(safety_distance=11.9))
+    expected: dict[int, list[tuple[list[float], list[float]]]] = {0: [], 1: []}
+    works: list[GroupWork] = []
+    log = REPO / "sample_logs" / "corridor.mcap"
+    with open_frames(log, DEFAULT_SOURCE, batch_frames=64) as frames:
+        for batch in frames:
+            works.clear()
+            evaluator.evaluate(batch, observe=works.append)
+            for c, (g, a, k) in enumerate(evaluator.slots):
+                work = works[g]
+                expected[c] += zip(work.p[a].tolist(), work.q[k, a].tolist(), strict=True)
+    for c in (0, 1):
+        records = _decisions(mcap, f"/pcavoid/c{c}/decision")
+        assert len(records) == len(expected[c]) == 200
+        for record, (p, q) in zip(records, expected[c], strict=True):
+            _validate(record, DECISION_SCHEMA)
+            assert record["p"] == p and record["q"] == q  # the same doubles: 17 digits
+            assert sum(record["q"]) == pytest.approx(1.0)
+            assert sum(record["p"]) == pytest.approx(1.0)
+            if record["status"] == "ok":
+                assert record["q"][record["sector"]] == max(record["q"])  # the chosen sector's Q is the top
+                assert record["q"][record["sector"]] == record["q_max"]
+
+
+def test_numbers_decode_to_the_same_doubles() -> None:
+    import numpy as np
+
+    from pcavoid.foxglove_out import _json_numbers, _json_rows
+
+    rng = np.random.default_rng(7)
+    values = np.concatenate(
+        [
+            rng.random(2000),
+            rng.random(1000) * 10.0 ** rng.integers(-320, 300, 1000),
+            -rng.random(100) * 1e5,
+            [
+                0.0,
+                1.0,
+                0.1,
+                9.999999999999999e22,
+                1e-310,
+                5e-324,
+                1.7976931348623157e308,
+                np.nan,
+                np.inf,
+                -np.inf,
+            ],
+            10.0 ** np.arange(-300, 300),
+            np.nextafter(10.0 ** np.arange(-300, 300), 0),
+        ]
+    )
+    expected = [v if np.isfinite(v) else None for v in values.tolist()]
+    assert json.loads(b"".join([b"[", b",".join(_json_numbers(values)), b"]"])) == expected
+    rows = _json_rows(values[: 50 * 64].reshape(50, 64))
+    assert [x for row in rows for x in json.loads(row)] == expected[: 50 * 64]
