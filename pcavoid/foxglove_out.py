@@ -148,9 +148,18 @@ _WIDTH: Final = 24  # sign, 17 digits with the point, "e", the exponent's sign a
 _EXACT: Final = np.finfo(np.longdouble).nmant >= 63  # x86's 80-bit long double: the fast path
 _POW_BIAS: Final = 400
 _POW10: Final = np.power(np.longdouble(10), np.arange(-_POW_BIAS, _POW_BIAS, dtype=np.longdouble))
-_DIGITS4: Final = np.frombuffer("".join(f"{i:04d}" for i in range(10_000)).encode(), np.uint8).reshape(-1, 4)
-_DIGITS3: Final = _DIGITS4[:1000, 1:]
-_NULL_FIELD: Final = np.frombuffer(b"null".rjust(_WIDTH), np.uint8)
+
+
+def _words(texts: list[str]) -> NDArray[np.uint32]:
+    words: NDArray[np.uint32] = np.frombuffer("".join(texts).encode(), np.uint32).copy()
+    return words
+
+
+_GROUP4: Final = _words([f"{i:04d}" for i in range(10_000)])
+_GROUP3E: Final = _words([f"{i:03d}e" for i in range(1000)])
+_LEAD: Final = _words([f"{sign}{i // 10}.{i % 10}" for sign in " -" for i in range(100)])
+_EXPONENT: Final = _words([f"{'-' if i < 0 else '+'}{abs(i):03d}" for i in range(-999, 1000)])
+_NULL_WORDS: Final = _words(["null".rjust(_WIDTH)])
 
 
 def _finite(values: Sequence[float]) -> list[float | None]:
@@ -182,17 +191,19 @@ def _number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
         e += off
         d = digits(e)
     d[zero], e[zero] = 0, 0
-    out = np.empty((*v.shape, _WIDTH), np.uint8)
-    out[..., 0] = np.where(v < 0, ord("-"), ord(" "))
-    out[..., 1] = ord("0") + d // 10**16
-    out[..., 2] = ord(".")
-    rest = d % 10**16
-    for i in range(4):
-        out[..., 3 + 4 * i : 7 + 4 * i] = _DIGITS4[rest // 10 ** (12 - 4 * i) % 10_000]
-    out[..., 19] = ord("e")
-    out[..., 20] = np.where(e < 0, ord("-"), ord("+"))
-    out[..., 21:24] = _DIGITS3[np.abs(e)]
-    out[~finite] = _NULL_FIELD
+    # four-byte words (uint32 lookups): [sign d0 . d1] [d2-d5] [d6-d9] [d10-d13] [d14-d16 e] [sign e]
+    words = np.empty((*v.shape, _WIDTH // 4), np.uint32)
+    top, rest = np.divmod(d, 10**15)
+    words[..., 0] = _LEAD[top + np.where(v < 0, 100, 0)]
+    words[..., 1] = _GROUP4[rest // 10**11]
+    mid = rest % 10**11
+    words[..., 2] = _GROUP4[mid // 10**7]
+    low = mid % 10**7
+    words[..., 3] = _GROUP4[low // 1000]
+    words[..., 4] = _GROUP3E[low % 1000]
+    words[..., 5] = _EXPONENT[e + 999]
+    words[~finite] = _NULL_WORDS
+    out: NDArray[np.uint8] = words.view(np.uint8)
     return out
 
 
@@ -224,12 +235,22 @@ def _json_numbers(values: NDArray[np.float64]) -> list[bytes]:
 
 
 def _varint(value: int) -> bytes:
+    if value < _SMALL:
+        return _SMALL_VARINTS[value]
+    return _encode_varint(value)
+
+
+def _encode_varint(value: int) -> bytes:
     out = bytearray()
     while value > 0x7F:
         out.append(value & 0x7F | 0x80)
         value >>= 7
     out.append(value)
     return bytes(out)
+
+
+_SMALL: Final = 1 << 14
+_SMALL_VARINTS: Final = [_encode_varint(i) for i in range(_SMALL)]
 
 
 def _key(number: int, wire: int) -> bytes:
@@ -340,9 +361,7 @@ class _ScenePieces:
 # -- the MCAP file ------------------------------------------------------------------------------------
 
 _MAGIC: Final = b"\x89MCAP0\r\n"
-_MESSAGE_HEAD: Final = np.dtype(
-    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"), ("pub", "<u8")]
-)
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log and publish times
 _INDEX_ENTRY: Final = np.dtype([("time", "<u8"), ("offset", "<u8")])
 
 
@@ -355,14 +374,14 @@ class _Column:
     """One channel's messages of one batch, in frame order."""
 
     def __init__(self, channel: int, log: NDArray[np.int64], publish: NDArray[np.int64], data: list[bytes]):
-        head = np.zeros(len(data), _MESSAGE_HEAD)
-        head["op"] = Opcode.MESSAGE
-        head["length"] = np.fromiter(map(len, data), np.int64, len(data)) + 22
-        head["channel"], head["log"], head["pub"] = channel, log, publish
-        heads = head.tobytes()
+        head = _MESSAGE_HEAD.pack
+        op = Opcode.MESSAGE
         self.channel, self.log = channel, log
-        self.records = [heads[31 * i : 31 * i + 31] + d for i, d in enumerate(data)]
-        self.sizes = head["length"].astype(np.int64) + 9
+        self.records = [
+            head(op, len(d) + 22, channel, 0, t, p) + d
+            for t, p, d in zip(log.tolist(), publish.tolist(), data, strict=True)
+        ]
+        self.sizes = np.fromiter(map(len, self.records), np.int64, len(self.records))
 
 
 class _ChunkedMcap:
