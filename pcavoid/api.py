@@ -429,13 +429,13 @@ def replay(
     if output is None:
         outcome = run_replay(log, run, src, sinks=sinks)
     elif isinstance(output, (str, os.PathLike)):
-        from pcavoid.sinks import SinkContext, open_sink
+        from pcavoid.sinks import SinkContext, observers_of, open_sink
 
         target = Path(output)
         if not target.parent.exists():
             raise ConfigError(f"{target}: the folder {target.parent} does not exist")
         with open_sink(target, SinkContext(run, log)) as sink:
-            outcome = run_replay(log, run, src, sinks=[sink.write, *sinks])
+            outcome = run_replay(log, run, src, sinks=[sink.write, *sinks], observers=observers_of(sink))
         written = sink.rows
     else:
         from pcavoid.decision_table import DecisionWriter

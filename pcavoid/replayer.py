@@ -21,6 +21,7 @@ from pcavoid.pipeline import open_frames, refuse_damaged
 from pcavoid.spec import DEFAULT_SOURCE, RunSpec, Source
 
 Sink = Callable[[BatchResult], None]
+Observer = Callable[[GroupWork], None]
 
 
 @dataclass
@@ -90,13 +91,15 @@ def replay_batches(
     outcome: ReplayOutcome,
     sinks: Sequence[Sink] = (),
     goal: Callable[[Batch], NDArray[np.float64] | None] | None = None,
+    observers: Sequence[Observer] = (),
 ) -> Iterator[BatchResult]:
     """Evaluate a stream of batches, update ``outcome`` and feed ``sinks``; yields each result.
 
-    ``goal`` gives the goal's bearings of a batch's frames (:meth:`Frames.goal_bearings`)."""
+    ``goal`` gives the goal's bearings of a batch's frames (:meth:`Frames.goal_bearings`).
+    ``observers`` are called with each width group's :class:`GroupWork` (P and Q) of a batch,
+    before the sinks get its result (the MCAP writer's records carry P and Q)."""
     accumulators: dict[str, SummaryAccumulator] = {}
     n_cfg = len(evaluator.configs)
-    observers = _group_observers(sinks)
 
     def observe(work: GroupWork) -> None:
         for observer in observers:
@@ -120,20 +123,13 @@ def replay_batches(
         outcome.summaries[topic] = acc.summaries()
 
 
-def _group_observers(sinks: Sequence[Sink]) -> list[Callable[[GroupWork], None]]:
-    """The ``observe_group`` methods of sinks that want each batch's P and Q: a sink given as a
-    writer's bound ``write`` whose writer has one (e.g. the MCAP writer). They are called with
-    each width group's :class:`GroupWork` before the sink gets the batch's result."""
-    found = (getattr(getattr(sink, "__self__", sink), "observe_group", None) for sink in sinks)
-    return [observer for observer in found if callable(observer)]
-
-
 def replay(
     path: str | Path,
     run: RunSpec,
     source: Source = DEFAULT_SOURCE,
     *,
     sinks: Sequence[Sink] = (),
+    observers: Sequence[Observer] = (),
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration of ``run``.
 
@@ -142,6 +138,7 @@ def replay(
         run: the configurations (e.g. from :meth:`pcavoid.spec.GridOptions.run`) and settings.
         source: which topics and window to read, and how (:class:`pcavoid.spec.Source`).
         sinks: called with each :class:`BatchResult` as it is computed (e.g. a table writer).
+        observers: called with each width group's :class:`GroupWork` (R, P, Q) of a batch.
 
     Raises:
         LogError: the log cannot be read, or has no (or several, and none chosen) scan topics;
@@ -150,7 +147,7 @@ def replay(
     evaluator = Evaluator(run.configs, run.settings)
     with open_frames(path, source, batch_frames=evaluator.batch_frames()) as frames:
         outcome = ReplayOutcome(Path(path), list(frames.streams))
-        for _ in replay_batches(frames, evaluator, outcome, sinks, frames.goal_bearings):
+        for _ in replay_batches(frames, evaluator, outcome, sinks, frames.goal_bearings, observers):
             pass
         outcome.problems.update(frames.problems.counts)
         outcome.notes.update(frames.problems.notes)

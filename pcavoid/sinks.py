@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from pcavoid.core.engine import BatchResult
+from pcavoid.core.engine import BatchResult, GroupWork
 from pcavoid.errors import ConfigError
 from pcavoid.spec import RunSpec
 
@@ -26,6 +26,13 @@ class Sink(Protocol):
     rows: int
 
     def write(self, result: BatchResult) -> None: ...
+
+
+def observers_of(sink: object) -> list[Callable[[GroupWork], None]]:
+    """``[sink.observe_group]`` for a sink that wants each batch's P and Q (the MCAP writer),
+    else none: pass them as the replay's ``observers``."""
+    observe = getattr(sink, "observe_group", None)
+    return [observe] if callable(observe) else []
 
 
 @dataclass(frozen=True)

@@ -152,6 +152,7 @@ def test_the_world_scene_draws_the_world(logged: Logged) -> None:
 
     with logged.paths[0].open("rb") as f:
         ((schema, _, message),) = list(make_reader(f).iter_messages(topics=["/world"]))
+    assert schema is not None
     pool = descriptor_pool.DescriptorPool()
     files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
     for fd in files.file:
