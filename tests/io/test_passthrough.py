@@ -282,3 +282,36 @@ def test_what_is_not_a_log_is_one_line_naming_it(tmp_path: Path) -> None:
     assert str(err.value).startswith(f"{junk}: ") and "\n" not in str(err.value)
     with pytest.raises(LogError, match="no such file"):
         list(source_messages(tmp_path / "missing.mcap"))
+
+
+def _long_mcap(path: Path, repeats: int) -> None:
+    """corridor.mcap's scans ``repeats`` times over, one after another in time."""
+    original = _mcap_records(SAMPLES / "corridor.mcap")
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        name, encoding, data, topic, msg_encoding = original[0][:5]
+        channel = writer.register_channel(topic, msg_encoding, writer.register_schema(name, encoding, data))
+        span = original[-1][6] - original[0][6] + 100_000_000
+        for r in range(repeats):
+            for rec in original:
+                t = rec[6] + r * span
+                writer.add_message(channel, log_time=t, publish_time=t, data=rec[9])
+        writer.finish()  # type: ignore[no-untyped-call]
+
+
+def test_memory_stays_flat_as_the_log_grows(tmp_path: Path) -> None:
+    import tracemalloc
+
+    peaks = []
+    for repeats in (5, 25):
+        log = tmp_path / f"long{repeats}.mcap"
+        _long_mcap(log, repeats)
+        tracemalloc.start()
+        try:
+            n = _copy(log, tmp_path / "copy.mcap")
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+        assert n == 200 * repeats
+    assert peaks[1] < 1.5 * peaks[0]  # five times the messages, not five times the memory
