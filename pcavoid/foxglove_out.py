@@ -143,11 +143,21 @@ def decision_topic(config: int) -> str:
 
 
 # -- numbers as JSON, a batch at a time ------------------------------------------------------------
+#
+# Every number is a fixed-width field (right-aligned: JSON allows spaces before a value), so that
+# a configuration's records of one batch all have one width and are filled as one uint8 array.
 
 _WIDTH: Final = 24  # sign, 17 digits with the point, "e", the exponent's sign and 3 digits
 _EXACT: Final = np.finfo(np.longdouble).nmant >= 63  # x86's 80-bit long double: the fast path
 _POW_BIAS: Final = 400
 _POW10: Final = np.power(np.longdouble(10), np.arange(-_POW_BIAS, _POW_BIAS, dtype=np.longdouble))
+R_DECIMALS: Final = 4  # the records' ranges ``r``: metres to 0.1 mm
+PQ_DECIMALS: Final = 9  # the records' ``p`` and ``q`` (in [0, 1]): to 1e-9
+HEADING_DECIMALS: Final = 3  # ``heading_deg``: to 0.001 degree
+_SPACE: Final = 32
+_NULL: Final = np.frombuffer(b"null", np.uint8)
+_OK: Final = np.frombuffer(b'     "ok"', np.uint8)
+_BLOCKED: Final = np.frombuffer(b'"blocked"', np.uint8)
 
 
 def _words(texts: list[str]) -> NDArray[np.uint32]:
@@ -162,16 +172,15 @@ _EXPONENT: Final = _words([f"{'-' if i < 0 else '+'}{abs(i):03d}" for i in range
 _NULL_WORDS: Final = _words(["null".rjust(_WIDTH)])
 
 
-def _finite(values: Sequence[float]) -> list[float | None]:
-    return [v if math.isfinite(v) else None for v in values]
-
-
 def _number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
-    """Each number of ``values`` (F, n) as a JSON number of :data:`_WIDTH` characters (uint8, shape
-    (F, n, width)), e.g. `` 1.2345678901234567e-005``: 17 significant digits, correctly rounded
-    (in 64-bit long double arithmetic, whose error is far below the last digit), so the text
-    reads back as the same double. NaN and infinities are a right-aligned ``null``."""
+    """Each number of ``values`` (any shape) as a JSON number of :data:`_WIDTH` characters (uint8,
+    shape (..., width)), e.g. `` 1.2345678901234567e-005``: 17 significant digits, correctly
+    rounded (in 64-bit long double arithmetic, whose error is far below the last digit), so the
+    text reads back as the same double. NaN and infinities are a right-aligned ``null``."""
     v = np.asarray(values, dtype=np.float64)
+    if not _EXACT:  # a platform without an extended long double: the slow, plain way
+        texts = [(repr(x) if math.isfinite(x) else "null").rjust(_WIDTH) for x in v.reshape(-1).tolist()]
+        return np.frombuffer("".join(texts).encode(), np.uint8).reshape(*v.shape, _WIDTH)
     finite = np.isfinite(v)
     a = np.abs(np.where(finite, v, 1.0))
     zero = a == 0
@@ -207,37 +216,113 @@ def _number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
     return out
 
 
-def _json_rows(values: NDArray[np.float64]) -> list[bytes]:
-    """Each row of ``values`` (F, n) as a JSON array of numbers (``null`` for NaN and infinities)."""
-    frames, n = values.shape
-    if not _EXACT or n == 0:  # a platform without an extended long double: the slow, plain way
-        return [json.dumps(_finite(row)).encode() for row in values.tolist()]
-    fields = _number_fields(values)
-    line = np.empty((frames, 1 + n * (_WIDTH + 1)), np.uint8)
+_PAIRS: Final = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), np.uint16)
+
+
+def _digits(n: NDArray[np.int64], count: int) -> NDArray[np.uint8]:
+    """The last ``count`` decimal digits of each of ``n`` (>= 0) as ASCII: uint8 (..., count)."""
+    pairs = np.empty((*n.shape, (count + 1) // 2), np.uint16)
+    rest: NDArray[Any] = n.astype(np.uint32) if count <= 9 else n  # 32-bit division: faster
+    for k in range(pairs.shape[-1] - 1, -1, -1):  # two digits at a time, from the right
+        rest, low = np.divmod(rest, 100)
+        pairs[..., k] = _PAIRS[low]
+    text: NDArray[np.uint8] = pairs.view(np.uint8)
+    return text[..., text.shape[-1] - count :]
+
+
+def _decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals: int) -> NDArray[np.uint8]:
+    """``scaled / 10**decimals`` as right-aligned JSON numbers with exactly ``decimals`` decimals
+    (an integer when 0), all of one width, e.g. `` 0.012345679``; ``null`` where ``null``."""
+    null = np.asarray(null, np.bool_)
+    n = np.abs(np.where(null, 0, scaled)).astype(np.int64)
+    neg = (scaled < 0) & ~null
+    unit = 10**decimals
+    whole = n // unit
+    kdig = len(str(int(whole.max(initial=0))))
+    nd = np.ones(n.shape, np.int64)  # digits of the integer part
+    for k in range(1, kdig):
+        nd += whole >= 10**k
+    sign = int(neg.any())
+    point = 1 if decimals else 0
+    width = max(4 if null.any() else 1, sign + kdig + point + decimals)
+    digits = _digits(n, kdig + decimals)
+    out = np.full((*n.shape, width), _SPACE, np.uint8)
+    end = width - decimals - point  # just after the integer part
+    out[..., end - kdig : end] = digits[..., :kdig]
+    if decimals:
+        out[..., end] = ord(".")
+        out[..., end + 1 :] = digits[..., kdig:]
+    if kdig > 1:  # leading zeros of the integer part as spaces
+        lead = out[..., end - kdig : end - 1]
+        lead[np.arange(kdig - 1) < (kdig - nd)[..., None]] = _SPACE
+    if sign:
+        at = [*np.nonzero(neg), end - nd[neg] - 1]
+        out[tuple(at)] = ord("-")
+    if null.any():
+        out[null, width - 4 :] = _NULL
+    return out
+
+
+def _fixed_fields(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
+    """Each number of ``values`` (any shape) rounded to ``decimals`` decimals, as right-aligned
+    JSON numbers of one width (uint8, shape (..., width)); NaN and infinities are ``null``. Numbers
+    too large for 64-bit fixed point are written exactly instead (:func:`_number_fields`)."""
+    v = np.asarray(values, np.float64)
+    finite = np.isfinite(v)
+    scaled = np.rint(np.where(finite, v, 0.0) * 10.0**decimals)
+    if np.abs(scaled).max(initial=0.0) >= 9e18:
+        return _number_fields(v)
+    return _decimal_fields(scaled.astype(np.int64), ~finite, decimals)
+
+
+def _int_fields(values: NDArray[np.int64], null: NDArray[np.bool_] | None = None) -> NDArray[np.uint8]:
+    """Integers as right-aligned JSON numbers of one width (``null`` where ``null``)."""
+    v = np.asarray(values, np.int64)
+    return _decimal_fields(v, np.zeros(v.shape, np.bool_) if null is None else null, 0)
+
+
+def _array_rows(fields: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """Fields (F, n, width) as one JSON array per row: uint8 (F, 1 + n * (width + 1))."""
+    frames, n, width = fields.shape
+    if n == 0:
+        return np.broadcast_to(np.frombuffer(b"[]", np.uint8), (frames, 2))
+    line = np.empty((frames, 1 + n * (width + 1)), np.uint8)
     line[:, 0] = ord("[")
-    cells = line[:, 1:].reshape(frames, n, _WIDTH + 1)
-    cells[..., :_WIDTH] = fields
-    cells[..., _WIDTH] = ord(",")
+    cells = line[:, 1:].reshape(frames, n, width + 1)
+    cells[..., :width] = fields
+    cells[..., width] = ord(",")
     line[:, -1] = ord("]")
-    blob, size = line.tobytes(), line.shape[1]
-    return [blob[i * size : (i + 1) * size] for i in range(frames)]
+    return line
 
 
-def _json_numbers(values: NDArray[np.float64]) -> list[bytes]:
-    """Each number of ``values`` (F,) as JSON (``null`` for NaN and infinities)."""
-    if not _EXACT:
-        return [b"%r" % v if math.isfinite(v) else b"null" for v in values.tolist()]
-    blob = _number_fields(values.reshape(-1, 1)).tobytes()
-    return [blob[i * _WIDTH : (i + 1) * _WIDTH] for i in range(len(values))]
+def _text(rows: NDArray[np.uint8]) -> list[str]:
+    """Rows of a uint8 array as text (for tests)."""
+    return [bytes(r).decode() for r in rows]
 
 
-# -- protobuf, from pieces ---------------------------------------------------------------------------
+class _Row:
+    """Fixed-width JSON records of one batch, built field by field: (F, width) uint8."""
+
+    def __init__(self, frames: int) -> None:
+        self.frames = frames
+        self.parts: list[NDArray[np.uint8]] = []
+
+    def text(self, data: bytes) -> None:
+        self.parts.append(np.broadcast_to(np.frombuffer(data, np.uint8), (self.frames, len(data))))
+
+    def field(self, rows: NDArray[np.uint8]) -> None:
+        self.parts.append(rows.reshape(self.frames, -1))
+
+    def build(self) -> NDArray[np.uint8]:
+        out = np.empty((self.frames, sum(p.shape[1] for p in self.parts)), np.uint8)
+        col = 0
+        for part in self.parts:
+            out[:, col : col + part.shape[1]] = part
+            col += part.shape[1]
+        return out
 
 
-def _varint(value: int) -> bytes:
-    if value < _SMALL:
-        return _SMALL_VARINTS[value]
-    return _encode_varint(value)
+# -- protobuf and MCAP records, a batch at a time ----------------------------------------------------
 
 
 def _encode_varint(value: int) -> bytes:
@@ -249,8 +334,19 @@ def _encode_varint(value: int) -> bytes:
     return bytes(out)
 
 
-_SMALL: Final = 1 << 14
-_SMALL_VARINTS: Final = [_encode_varint(i) for i in range(_SMALL)]
+def _varint(value: int) -> bytes:
+    return _encode_varint(value)
+
+
+def _varints(values: NDArray[Any]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """Each of ``values`` (uint64, or int64 taken modulo 2**64 as protobuf does) as a varint:
+    bytes (F, 10) and lengths (F,)."""
+    v = np.asarray(values).astype(np.uint64)
+    groups = v[:, None] >> (np.arange(10, dtype=np.uint64) * np.uint64(7))
+    more = groups[:, 1:] != 0
+    out = (groups & np.uint64(0x7F)).astype(np.uint8)
+    out[:, :9] |= more.astype(np.uint8) << 7
+    return out, 1 + more.sum(axis=1)
 
 
 def _key(number: int, wire: int) -> bytes:
@@ -259,17 +355,6 @@ def _key(number: int, wire: int) -> bytes:
 
 def _nested(number: int, payload: bytes) -> bytes:
     return _key(number, 2) + _varint(len(payload)) + payload
-
-
-def _timestamp(ns: int) -> bytes:
-    """A ``google.protobuf.Timestamp``'s fields (zeros left out, as protobuf leaves them out)."""
-    seconds, nanos = divmod(ns, 1_000_000_000)
-    out = b""
-    if seconds:
-        out += b"\x08" + _varint(seconds if seconds > 0 else seconds + (1 << 64))
-    if nanos:
-        out += b"\x10" + _varint(nanos)
-    return out
 
 
 def _stamp(msg_time: Any, ns: int) -> None:
@@ -283,6 +368,147 @@ def _yaw(quaternion: Any, yaw: float) -> None:
 
 def _number(cls: Any, field: str) -> int:
     return int(cls.DESCRIPTOR.fields_by_name[field].number)
+
+
+_SMALL_SEGMENT: Final = 64  # bytes: wider segments are copied row by row, narrower ones byte by byte
+
+
+class _Pieces:
+    """One message per frame of a batch, as a sequence of segments (protobuf fields concatenate):
+    each segment is constant bytes or one row per frame, present in some frames or all. The
+    frames' byte strings differ in length; :meth:`put` writes them into a 2-D array at a column
+    per frame."""
+
+    def __init__(self, frames: int) -> None:
+        self.frames = frames
+        self.segments: list[tuple[NDArray[np.uint8], NDArray[np.int64]]] = []  # data (F or 1, k), widths (F,)
+
+    def _widths(self, size: int, present: NDArray[np.bool_] | None) -> NDArray[np.int64]:
+        if present is None:
+            return np.full(self.frames, size, np.int64)
+        return np.where(present, size, 0).astype(np.int64)
+
+    def const(self, data: bytes, present: NDArray[np.bool_] | None = None) -> _Pieces:
+        if not data:
+            return self
+        widths = self._widths(len(data), present)
+        if self.segments and present is None:  # after constant bytes in every frame: one segment
+            last, last_widths = self.segments[-1]
+            if last.shape[0] == 1 and bool((last_widths == last.shape[1]).all()):
+                joined = np.concatenate([last[0], np.frombuffer(data, np.uint8)])[None, :]
+                self.segments[-1] = (joined, widths + last_widths)
+                return self
+        self.segments.append((np.frombuffer(data, np.uint8)[None, :], widths))
+        return self
+
+    def rows(self, data: NDArray[np.uint8], present: NDArray[np.bool_] | None = None) -> _Pieces:
+        self.segments.append((data, self._widths(data.shape[1], present)))
+        return self
+
+    def varint(self, values: NDArray[Any], present: NDArray[np.bool_] | None = None) -> _Pieces:
+        data, widths = _varints(values)
+        if present is not None:
+            widths = np.where(present, widths, 0)
+        self.segments.append((data, widths))
+        return self
+
+    def nested(self, key: bytes, inner: _Pieces, present: NDArray[np.bool_] | None = None) -> _Pieces:
+        """``inner`` as a length-delimited field (``key``, varint length, the bytes)."""
+        self.const(key, present).varint(inner.width(), present)
+        self.segments += [(d, w if present is None else np.where(present, w, 0)) for d, w in inner.segments]
+        return self
+
+    def extend(self, other: _Pieces) -> _Pieces:
+        self.segments += other.segments
+        return self
+
+    def width(self) -> NDArray[np.int64]:
+        total = np.zeros(self.frames, np.int64)
+        for _, widths in self.segments:
+            total += widths
+        return total
+
+    def shifted(self, step: int) -> _Pieces:
+        """Frame f holding frame f - ``step``'s bytes (step 1 or -1; none where that is outside)."""
+        out = _Pieces(self.frames)
+        for data, widths in self.segments:
+            moved = np.zeros_like(widths)
+            if step > 0:
+                moved[1:] = widths[:-1]
+            else:
+                moved[:-1] = widths[1:]
+            if data.shape[0] > 1:
+                data = np.roll(data, step, axis=0)
+            out.segments.append((data, moved))
+        return out
+
+    def first(self) -> _Pieces:
+        """The first frame's bytes alone."""
+        out = _Pieces(1)
+        out.segments = [(data[:1], widths[:1]) for data, widths in self.segments]
+        return out
+
+    def put(self, out: NDArray[np.uint8], end: NDArray[np.int64] | int) -> None:
+        """Writes each frame's bytes into its row of ``out`` (F, width), ending at column ``end``
+        (right-aligned). Segments at one column in every frame are copied as one block; the
+        others byte by byte, or for wide ones row by row."""
+        cols = np.broadcast_to(np.asarray(end, np.int64), (self.frames,)) - self.width()
+        flat = out.reshape(-1)  # a view: out is C-contiguous
+        starts = np.arange(self.frames, dtype=np.int64) * out.shape[1]
+        for data, widths in self.segments:
+            size = data.shape[1]
+            every = bool((widths == size).all())
+            at = int(cols[0]) if self.frames else 0
+            if every and bool((cols == at).all()):
+                out[:, at : at + size] = data
+            elif size > _SMALL_SEGMENT:  # wide: a row copy per distinct column
+                present = widths > 0
+                for start in np.unique(cols[present]).tolist():
+                    rows = np.nonzero(present & (cols == start))[0]
+                    out[rows, start : start + size] = data[rows] if data.shape[0] > 1 else data
+            elif every:  # in every frame: one scatter of whole rows
+                flat[(starts + cols)[:, None] + np.arange(size)] = data
+            else:
+                r, j = np.nonzero(np.arange(size)[None, :] < widths[:, None])
+                flat[starts[r] + cols[r] + j] = data[r, j] if data.shape[0] > 1 else data[0, j]
+            cols = cols + widths
+
+
+_MESSAGE_HEAD: Final = np.dtype(
+    [
+        ("op", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log", "<u8"),
+        ("publish", "<u8"),
+    ]
+)  # an MCAP Message record's head, packed: 31 bytes
+
+
+def _message_heads(
+    channel: int, log: NDArray[np.int64], publish: NDArray[np.int64], data_sizes: NDArray[np.int64]
+) -> NDArray[np.uint8]:
+    """The heads of a channel's MCAP Message records (opcode, record length, channel, sequence 0,
+    log and publish time): uint8 (F, 31)."""
+    heads = np.zeros(len(log), _MESSAGE_HEAD)
+    heads["op"] = Opcode.MESSAGE
+    heads["length"] = data_sizes + 22
+    heads["channel"] = channel
+    heads["log"] = log
+    heads["publish"] = publish
+    out: NDArray[np.uint8] = heads.view(np.uint8).reshape(len(log), _MESSAGE_HEAD.itemsize)
+    return out
+
+
+def _stamp_pieces(stamps: NDArray[np.int64]) -> _Pieces:
+    """Each frame's ``google.protobuf.Timestamp`` fields (zeros left out, as protobuf leaves them
+    out)."""
+    seconds, nanos = np.divmod(stamps, 1_000_000_000)
+    out = _Pieces(len(stamps))
+    out.const(b"\x08", seconds != 0).varint(seconds, seconds != 0)
+    out.const(b"\x10", nanos != 0).varint(nanos, nanos != 0)
+    return out
 
 
 class _ScenePieces:
@@ -310,6 +536,7 @@ class _ScenePieces:
         self.pose_head += _nested(1, b"") + _key(2, 2) + _varint(18)
         self.arrow_head = _key(_number(SceneEntity, "arrows"), 2)
         self.arrow_head += _varint(len(self.pose_head) + 18 + 9 + len(self.arrow_rest))
+        self.shaft_key = _key(_number(ArrowPrimitive, "shaft_length"), 1)
         sphere = SpherePrimitive()
         sphere.pose.position.SetInParent()
         sphere.pose.orientation.w = 1.0
@@ -320,48 +547,33 @@ class _ScenePieces:
 
     def messages(
         self,
-        stamps: list[bytes],
+        stamps: _Pieces,
         heading: NDArray[np.float64],
         r_chosen: NDArray[np.float64],
         sector: NDArray[np.intp],
         blocked: NDArray[np.bool_],
-    ) -> list[bytes]:
+    ) -> _Pieces:
         """One serialized ``SceneUpdate`` per frame (``stamps``: each frame's timestamp fields)."""
+        frames = len(heading)
         length = np.where(np.isfinite(r_chosen) & (r_chosen > 0), np.minimum(r_chosen, MAX_ARROW_M), 1.0)
-        doubles = np.empty((len(stamps), 3), "<f8")
+        doubles = np.empty((frames, 3), "<f8")
         doubles[:, 0] = np.sin(heading / 2)
         doubles[:, 1] = np.cos(heading / 2)
         doubles[:, 2] = np.maximum(length - 0.15, 0.05)
-        blob = doubles.tobytes()
-        z, w, shaft = b"\x19", b"\x21", _key(_number(ArrowPrimitive, "shaft_length"), 1)
-        head, rest, fixed, sphere, key = (
-            self.pose_head,
-            self.arrow_rest,
-            self.fixed,
-            self.sphere,
-            self.entity_key,
-        )
-        arrow_head = self.arrow_head
-        out = []
-        for f, (stamp, chosen, stop) in enumerate(
-            zip(stamps, (sector >= 0).tolist(), blocked.tolist(), strict=True)
-        ):
-            parts = [b"\x0a", _varint(len(stamp)), stamp, fixed] if stamp else [fixed]
-            if chosen:
-                o = 24 * f
-                parts += (arrow_head, head, z, blob[o : o + 8], w, blob[o + 8 : o + 16])
-                parts += (shaft, blob[o + 16 : o + 24], rest)
-            if stop:
-                parts.append(sphere)
-            entity = b"".join(parts)
-            out.append(b"".join((key, _varint(len(entity)), entity)))
-        return out
+        raw = doubles.view(np.uint8)
+        chosen = sector >= 0
+        entity = _Pieces(frames)
+        entity.nested(b"\x0a", stamps, stamps.width() > 0).const(self.fixed)
+        entity.const(self.arrow_head + self.pose_head + b"\x19", chosen).rows(raw[:, 0:8], chosen)
+        entity.const(b"\x21", chosen).rows(raw[:, 8:16], chosen)
+        entity.const(self.shaft_key, chosen).rows(raw[:, 16:24], chosen).const(self.arrow_rest, chosen)
+        entity.const(self.sphere, blocked)
+        return _Pieces(frames).nested(self.entity_key, entity)
 
 
 # -- the MCAP file ------------------------------------------------------------------------------------
 
 _MAGIC: Final = b"\x89MCAP0\r\n"
-_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log and publish times
 _INDEX_ENTRY: Final = np.dtype([("time", "<u8"), ("offset", "<u8")])
 
 
@@ -370,18 +582,97 @@ def _built(builder: RecordBuilder) -> bytes:
     return data
 
 
-class _Column:
-    """One channel's messages of one batch, in frame order."""
+class _Indexed:
+    """One channel's messages of one chunk: log times and offsets in the chunk's data."""
 
-    def __init__(self, channel: int, log: NDArray[np.int64], publish: NDArray[np.int64], data: list[bytes]):
-        head = _MESSAGE_HEAD.pack
-        op = Opcode.MESSAGE
-        self.channel, self.log = channel, log
-        self.records = [
-            head(op, len(d) + 22, channel, 0, t, p) + d
-            for t, p, d in zip(log.tolist(), publish.tolist(), data, strict=True)
-        ]
-        self.sizes = np.fromiter(map(len, self.records), np.int64, len(self.records))
+    def __init__(self, channel: int, log: NDArray[np.int64], offsets: NDArray[np.int64]) -> None:
+        self.channel, self.log, self.offsets = channel, log, offsets
+
+
+def _frames_layout(
+    log: NDArray[np.int64],
+    publish: NDArray[np.int64],
+    scan: tuple[int, _Pieces, NDArray[Any]] | None,
+    configs: Sequence[tuple[int, NDArray[np.uint8], int, _Pieces]],
+) -> tuple[NDArray[np.uint8], list[_Indexed]]:
+    """A batch's messages as a chunk's data, frame by frame: the scan, then per configuration its
+    decision record and its scene (``scan``: its channel, each message but its ranges, the
+    ranges (F, beams); ``configs``: decision channel, the records (F, W) uint8, scene channel,
+    the scenes' protobuf).
+
+    Every frame takes one row of one width, in which the big parts have fixed columns: the
+    scan's ranges (its last field) start the row, and each decision record's JSON (a
+    configuration's records have one width) follows at a fixed column. What lies between (a
+    record's head, the scene before it; after the last record: the last scene, the next frame's
+    scan up to its ranges) ends at a fixed column, and spaces after a record's JSON take up the
+    difference. The first frame's scan up to its ranges comes before the rows."""
+    frames = len(log)
+    head = _MESSAGE_HEAD.itemsize
+    scenes = [
+        _Pieces(frames).rows(_message_heads(ch, log, publish, scene.width())).extend(scene)
+        for _, _, ch, scene in configs
+    ]
+    between: list[_Pieces] = [_Pieces(frames), *scenes]  # each before a record's head; the last after all
+    lead = np.empty(0, np.uint8)
+    beams = 0
+    if scan is not None:
+        channel, pieces, ranges = scan
+        beams = 8 * ranges.shape[1]
+        start = _Pieces(frames).rows(_message_heads(channel, log, publish, pieces.width() + beams))
+        start.extend(pieces)
+        first = start.first()
+        lead = np.empty((1, int(first.width()[0])), np.uint8)
+        first.put(lead, lead.shape[1])
+        lead = lead[0]
+        last_scene = between[-1].width()
+        between[-1].extend(start.shifted(-1))
+    widths = [p.width() + (head if c < len(configs) else 0) for c, p in enumerate(between)]
+    ends, col = [], beams
+    for c, width in enumerate(widths):
+        col += int(width.max(initial=0))
+        ends.append(col)  # where what lies before record c (c < C) ends
+        if c < len(configs):
+            col += configs[c][1].shape[1]
+    row = ends[-1] = -(-col // 8) * 8  # whole doubles: the rows of ranges aligned (faster)
+    raw = np.empty(8 + len(lead) + frames * row, np.uint8)
+    skip = -(raw.ctypes.data + len(lead)) % 8
+    data = raw[skip : skip + len(lead) + frames * row]
+    data[: len(lead)] = lead
+    out = data[len(lead) :].reshape(frames, row)
+    if scan is not None:
+        try:
+            np.copyto(out[:, :beams].view("<f8"), scan[2])
+        except ValueError:  # a view of the rows as doubles is not possible here
+            out[:, :beams] = scan[2].astype("<f8").view(np.uint8).reshape(frames, beams)
+    base = len(lead) + np.arange(frames, dtype=np.int64) * row
+    indexes: list[_Indexed] = []
+    if scan is not None:
+        at = np.concatenate([[0], (base + row - widths[-1] + last_scene)[:-1]])
+        indexes.append(_Indexed(scan[0], log, at.astype(np.int64)))
+    for c, piece in enumerate(between):
+        if c < len(configs):
+            channel, records, _, _ = configs[c]
+            json_end = ends[c] + records.shape[1]
+            next_start = ends[c + 1] - widths[c + 1]
+            piece.rows(_message_heads(channel, log, publish, next_start - ends[c]))
+            out[:, ends[c] : json_end] = records
+            out[:, json_end : ends[c + 1]] = _SPACE
+        piece.put(out, ends[c])
+        if c > 0:
+            indexes.append(_Indexed(configs[c - 1][2], log, base + ends[c] - widths[c]))
+        if c < len(configs):
+            indexes.append(_Indexed(configs[c][0], log, base + ends[c] - head))
+    return data, indexes
+
+
+def _single(channel: int, log: int, data: bytes) -> tuple[NDArray[np.uint8], list[_Indexed]]:
+    """One message as a chunk's data."""
+    head = _message_heads(
+        channel, np.array([log], np.int64), np.array([log], np.int64), np.array([len(data)], np.int64)
+    )
+    return np.frombuffer(head.tobytes() + data, np.uint8), [
+        _Indexed(channel, np.array([log], np.int64), np.zeros(1, np.int64))
+    ]
 
 
 class _ChunkedMcap:
@@ -424,31 +715,25 @@ class _ChunkedMcap:
         record.write(builder)
         self._queued += _built(builder)
 
-    def chunk(self, columns: Sequence[_Column]) -> None:
-        """The batch's messages, frame by frame in the order of ``columns``, as one chunk."""
-        columns = [c for c in columns if c.records]
-        if not columns:
+    def chunk(self, data: NDArray[np.uint8], messages: Sequence[_Indexed]) -> None:
+        """One chunk: its data (message records) and where each channel's messages are in it."""
+        messages = [m for m in messages if len(m.log)]
+        if not messages:
             return
-        frames = len(columns[0].records)
-        records: list[bytes] = [b""] * (frames * len(columns))
-        for i, column in enumerate(columns):
-            records[i :: len(columns)] = column.records
-            self.counts[column.channel] += len(column.records)
-        sizes = np.stack([c.sizes for c in columns], axis=1).reshape(-1)
-        offsets = (np.cumsum(sizes) - sizes).reshape(frames, len(columns))
         indexes = []
-        for i, column in enumerate(columns):
-            entries = np.empty(frames, _INDEX_ENTRY)
-            entries["time"], entries["offset"] = column.log, offsets[:, i]
+        for m in sorted(messages, key=lambda m: m.channel):
+            self.counts[m.channel] += len(m.log)
+            entries = np.empty(len(m.log), _INDEX_ENTRY)
+            entries["time"], entries["offset"] = m.log, m.offsets
             body = entries.tobytes()
-            head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), column.channel, len(body))
-            indexes.append((column.channel, head + body))
-        start = int(min(int(c.log.min()) for c in columns))
-        end = int(max(int(c.log.max()) for c in columns))
+            head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), m.channel, len(body))
+            indexes.append((m.channel, head + body))
+        start = int(min(int(m.log.min()) for m in messages))
+        end = int(max(int(m.log.max()) for m in messages))
         self._start = start if self._start is None else min(self._start, start)
         self._end = max(self._end, end)
         queued, self._queued = self._queued, b""
-        self._submit(lambda: self._write_chunk(queued, b"".join(records), indexes, start, end))
+        self._submit(lambda: self._write_chunk(queued, data, indexes, start, end))
 
     def _submit(self, job: Callable[[], None]) -> None:
         self._pending.append(self._pool.submit(job))
@@ -460,11 +745,12 @@ class _ChunkedMcap:
         self._offset += len(data)
 
     def _write_chunk(
-        self, queued: bytes, data: bytes, indexes: list[tuple[int, bytes]], start: int, end: int
+        self, queued: bytes, data: NDArray[np.uint8], indexes: list[tuple[int, bytes]], start: int, end: int
     ) -> None:
         self._write(queued)
-        compressed = self._zstd.compress(data)
-        crc = zlib.crc32(data)
+        view = memoryview(data)  # type: ignore[arg-type]  # numpy arrays are buffers
+        compressed = self._zstd.compress(view)
+        crc = zlib.crc32(view)
         head = struct.pack(
             "<BQQQQI", Opcode.CHUNK, 8 * 3 + 4 + 4 + 4 + 8 + len(compressed), start, end, len(data), crc
         )
@@ -572,8 +858,8 @@ class FoxgloveWriter:
         self._channels: dict[str, int] = {}
         self._tf_frames: set[str] = set()
         self._slots = _slots(self.configs)
-        self._p: dict[tuple[int, int], list[bytes]] = {}  # (group, ab index) -> P rows as JSON
-        self._q: dict[tuple[int, int, int], list[bytes]] = {}  # (group, ab, kernel) -> Q rows
+        self._p: dict[tuple[int, int], NDArray[np.uint8]] = {}  # (group, ab index) -> P rows as JSON
+        self._q: dict[tuple[int, int, int], NDArray[np.uint8]] = {}  # (group, ab, kernel) -> Q rows
         decision = json.dumps(DECISION_SCHEMA).encode()
         self._decision_schema = self._mcap.schema(DECISION_SCHEMA_NAME, SchemaEncoding.JSONSchema, decision)
         self._scene_ch = [self._proto_channel(scene_topic(c), SceneUpdate) for c in range(len(self.configs))]
@@ -607,46 +893,44 @@ class FoxgloveWriter:
             if gi != work.index:
                 continue
             if (gi, ai) not in self._p:
-                self._p[gi, ai] = _json_rows(work.p[ai])
+                self._p[gi, ai] = _array_rows(_fixed_fields(work.p[ai], PQ_DECIMALS))
             if (gi, ai, ki) not in self._q:
-                self._q[gi, ai, ki] = _json_rows(work.q[ki, ai])
+                self._q[gi, ai, ki] = _array_rows(_fixed_fields(work.q[ki, ai], PQ_DECIMALS))
 
     def write(self, result: BatchResult) -> None:
         b = result.batch
         times = b.time_ns.astype(np.int64)
         stamps = b.stamp_ns.astype(np.int64)
-        stamp_fields = [_timestamp(s) for s in stamps.tolist()]
-        columns: list[_Column] = []
+        stamp_fields = _stamp_pieces(stamps)
         scan = b if isinstance(b, ScanBatch) else None
+        scan_column: tuple[int, _Pieces, NDArray[Any]] | None = None
         if scan is not None:
             tf = self._tf(scan)
             if tf is not None:
-                first = times[:1]
-                self._mcap.chunk(
-                    [_Column(self._proto_channel(TF_TOPIC, FrameTransforms), first, first, [tf])]
-                )
-            columns.append(
-                _Column(
-                    self._proto_channel(scan.topic, LaserScan), times, stamps, self._scans(scan, stamp_fields)
-                )
+                self._mcap.chunk(*_single(self._proto_channel(TF_TOPIC, FrameTransforms), int(times[0]), tf))
+            scan_column = (
+                self._proto_channel(scan.topic, LaserScan),
+                self._scans(scan, stamp_fields),
+                scan.ranges,
             )
         else:
             self.skipped_scans += len(times)
-        r_json: dict[int, list[bytes]] = {}  # R of each frame as JSON, once per width group
+        r_json: dict[int, NDArray[np.uint8]] = {}  # R of each frame as JSON, once per width group
+        columns = []
         for c in range(len(self.configs)):
             g, ai, ki = self._slots[c]
             if g not in r_json:
-                r_json[g] = _json_rows(result.ranges[g])
+                r_json[g] = _array_rows(_fixed_fields(result.ranges[g], R_DECIMALS))
             p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
             records = self._records(c, result, r_json[g], p, q)
-            columns.append(_Column(self._decision_ch[c], times, stamps, records))
             scenes = self._scenes[c].messages(
                 stamp_fields, result.heading[c], result.r_chosen[c], result.sector[c], result.blocked[c]
             )
-            columns.append(_Column(self._scene_ch[c], times, stamps, scenes))
+            columns.append((self._decision_ch[c], records, self._scene_ch[c], scenes))
         self._p.clear()
         self._q.clear()
-        self._mcap.chunk(columns)
+        if len(times):
+            self._mcap.chunk(*_frames_layout(times, stamps, scan_column, columns))
         self.rows += len(times) * len(self.configs)
 
     def _tf(self, scan: ScanBatch) -> bytes | None:
@@ -663,9 +947,10 @@ class FoxgloveWriter:
         data: bytes = msg.SerializeToString()
         return data
 
-    def _scans(self, scan: ScanBatch, stamp_fields: list[bytes]) -> list[bytes]:
-        """Each scan as ``foxglove.LaserScan``: the fields shared by the batch are serialized
-        once, and each frame's stamp and packed ranges appended (protobuf messages concatenate)."""
+    def _scans(self, scan: ScanBatch, stamp_fields: _Pieces) -> _Pieces:
+        """Each scan as ``foxglove.LaserScan`` up to its ranges (the last field, packed doubles:
+        :func:`_frames_layout` writes them): the fields shared by the batch are serialized once,
+        and each frame's stamp added (protobuf messages concatenate)."""
         beams = scan.ranges.shape[1]
         msg = LaserScan()
         msg.frame_id = scan.frame_id
@@ -676,64 +961,50 @@ class FoxgloveWriter:
         fixed = msg.SerializeToString()
         ranges_key = _key(LaserScan.RANGES_FIELD_NUMBER, 2) + _varint(8 * beams)
         ts_key = _key(_number(LaserScan, "timestamp"), 2)
-        rows = scan.ranges.astype("<f8").tobytes()
-        size = 8 * beams
-        return [
-            b"".join((ts_key, _varint(len(s)), s, fixed, ranges_key, rows[f * size : (f + 1) * size]))
-            for f, s in enumerate(stamp_fields)
-        ]
+        return _Pieces(len(scan.ranges)).nested(ts_key, stamp_fields).const(fixed + ranges_key)
 
     def _records(
-        self, c: int, result: BatchResult, r_json: list[bytes], p: list[bytes] | None, q: list[bytes] | None
-    ) -> list[bytes]:
-        """The batch's JSON decision records of configuration ``c``."""
+        self,
+        c: int,
+        result: BatchResult,
+        r_json: NDArray[np.uint8],
+        p: NDArray[np.uint8] | None,
+        q: NDArray[np.uint8] | None,
+    ) -> NDArray[np.uint8]:
+        """The batch's JSON decision records of configuration ``c``: (F, W) uint8, one width."""
         b = result.batch
+        frames = len(b.frame)
         sector = result.sector[c]
         none = sector < 0
-        # JSON as json.dumps writes it before (same keys, order and separators), numbers a batch at a time
-        q_max = _json_numbers(np.where(none, np.nan, result.q_max[c]))
-        margin = _json_numbers(np.where(none, np.nan, result.margin[c]))
-        r_m = _json_numbers(np.where(none, np.nan, result.r_chosen[c]))
-        heading = [b"%r" % round(h, 3) for h in np.degrees(result.heading[c]).tolist()]
-        head = self._heads[c] + json.dumps(b.topic).encode()
-        null = [b"null"] * len(sector)
-        p, q = p or null, q or null
-        status = [b'"blocked"' if x else b'"ok"' for x in result.blocked[c].tolist()]
-        fmt = (
-            b'%s, "frame": %d, "stamp_ns": %d, "sector": %s, "heading_deg": %s, "q_max": %s, "margin": %s,'
-            b' "r_m": %s, "status": %s, "r": %s, "p": %s, "q": %s}'
-        )
-        return [
-            fmt
-            % (
-                head,
-                frame,
-                stamp,
-                b"null" if s < 0 else b"%d" % s,
-                b"null" if s < 0 else h,
-                qm,
-                mg,
-                rm,
-                st,
-                r,
-                pp,
-                qq,
-            )
-            for frame, stamp, s, h, qm, mg, rm, st, r, pp, qq in zip(
-                b.frame.tolist(),
-                b.stamp_ns.tolist(),
-                sector.tolist(),
-                heading,
-                q_max,
-                margin,
-                r_m,
-                status,
-                r_json,
-                p,
-                q,
-                strict=True,
-            )
-        ]
+        heading = np.rint(np.degrees(result.heading[c]) * 10.0**HEADING_DECIMALS)
+        row = _Row(frames)
+        row.text(self._heads[c] + json.dumps(b.topic).encode() + b', "frame": ')
+        row.field(_int_fields(b.frame.astype(np.int64)))
+        row.text(b', "stamp_ns": ')
+        row.field(_int_fields(b.stamp_ns.astype(np.int64)))
+        row.text(b', "sector": ')
+        row.field(_int_fields(sector.astype(np.int64), none))
+        row.text(b', "heading_deg": ')
+        row.field(_decimal_fields(np.where(none, 0, heading).astype(np.int64), none, HEADING_DECIMALS))
+        for name, values in (
+            (b"q_max", result.q_max[c]),
+            (b"margin", result.margin[c]),
+            (b"r_m", result.r_chosen[c]),
+        ):
+            row.text(b', "%s": ' % name)
+            row.field(_number_fields(np.where(none, np.nan, values)))
+        row.text(b', "status": ')
+        row.field(np.where(result.blocked[c][:, None], _BLOCKED, _OK))
+        row.text(b', "r": ')
+        row.field(r_json)
+        for name, values in ((b"p", p), (b"q", q)):
+            row.text(b', "%s": ' % name)
+            if values is None:
+                row.text(b"null")
+            else:
+                row.field(values)
+        row.text(b"}")
+        return row.build()
 
     def finish(self) -> None:
         self._mcap.finish()
