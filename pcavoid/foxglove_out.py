@@ -338,15 +338,20 @@ def _varint(value: int) -> bytes:
     return _encode_varint(value)
 
 
-def _varints(values: NDArray[Any]) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
-    """Each of ``values`` (uint64, or int64 taken modulo 2**64 as protobuf does) as a varint:
-    bytes (F, 10) and lengths (F,)."""
+def _varints(values: NDArray[Any], size: int = 10) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """Each of ``values`` (uint64, or int64 taken modulo 2**64 as protobuf does) as a varint,
+    right-aligned in ``size`` bytes after spaces (at most 10): bytes (F, size) and lengths (F,)."""
     v = np.asarray(values).astype(np.uint64)
     groups = v[:, None] >> (np.arange(10, dtype=np.uint64) * np.uint64(7))
     more = groups[:, 1:] != 0
-    out = (groups & np.uint64(0x7F)).astype(np.uint8)
-    out[:, :9] |= more.astype(np.uint8) << 7
-    return out, 1 + more.sum(axis=1)
+    lengths = 1 + more.sum(axis=1)
+    size = min(size, int(lengths.max(initial=1)))
+    data = (groups & np.uint64(0x7F)).astype(np.uint8)
+    data[:, :9] |= more.astype(np.uint8) << 7
+    at = np.arange(size)[None, :] - (size - lengths)[:, None]  # the byte of the varint at each place
+    out = np.take_along_axis(data, np.maximum(at, 0), axis=1)
+    out[at < 0] = _SPACE
+    return out, lengths
 
 
 def _key(number: int, wire: int) -> bytes:
@@ -375,13 +380,15 @@ _SMALL_SEGMENT: Final = 64  # bytes: wider segments are copied row by row, narro
 
 class _Pieces:
     """One message per frame of a batch, as a sequence of segments (protobuf fields concatenate):
-    each segment is constant bytes or one row per frame, present in some frames or all. The
-    frames' byte strings differ in length; :meth:`put` writes them into a 2-D array at a column
-    per frame."""
+    each segment is constant bytes or one row per frame, in every frame or in some, of one width
+    or ragged (varints: right-aligned after spaces). The frames' byte strings differ in length;
+    :meth:`put` writes them right-aligned into the rows of a 2-D array."""
 
     def __init__(self, frames: int) -> None:
         self.frames = frames
-        self.segments: list[tuple[NDArray[np.uint8], NDArray[np.int64]]] = []  # data (F or 1, k), widths (F,)
+        #: data (F or 1, k), widths (F,): k or 0 (absent), or less where ``padded``: ragged data,
+        #: right-aligned after spaces
+        self.segments: list[tuple[NDArray[np.uint8], NDArray[np.int64], bool]] = []
 
     def _widths(self, size: int, present: NDArray[np.bool_] | None) -> NDArray[np.int64]:
         if present is None:
@@ -393,29 +400,33 @@ class _Pieces:
             return self
         widths = self._widths(len(data), present)
         if self.segments and present is None:  # after constant bytes in every frame: one segment
-            last, last_widths = self.segments[-1]
+            last, last_widths, _ = self.segments[-1]
             if last.shape[0] == 1 and bool((last_widths == last.shape[1]).all()):
                 joined = np.concatenate([last[0], np.frombuffer(data, np.uint8)])[None, :]
-                self.segments[-1] = (joined, widths + last_widths)
+                self.segments[-1] = (joined, widths + last_widths, False)
                 return self
-        self.segments.append((np.frombuffer(data, np.uint8)[None, :], widths))
+        self.segments.append((np.frombuffer(data, np.uint8)[None, :], widths, False))
         return self
 
     def rows(self, data: NDArray[np.uint8], present: NDArray[np.bool_] | None = None) -> _Pieces:
-        self.segments.append((data, self._widths(data.shape[1], present)))
+        self.segments.append((data, self._widths(data.shape[1], present), False))
         return self
 
     def varint(self, values: NDArray[Any], present: NDArray[np.bool_] | None = None) -> _Pieces:
         data, widths = _varints(values)
-        if present is not None:
-            widths = np.where(present, widths, 0)
-        self.segments.append((data, widths))
+        if present is None:
+            self.segments.append((data, widths, True))
+        else:  # absent: the data is still there
+            self.segments.append((data, np.where(present, widths, 0), False))
         return self
 
     def nested(self, key: bytes, inner: _Pieces, present: NDArray[np.bool_] | None = None) -> _Pieces:
         """``inner`` as a length-delimited field (``key``, varint length, the bytes)."""
         self.const(key, present).varint(inner.width(), present)
-        self.segments += [(d, w if present is None else np.where(present, w, 0)) for d, w in inner.segments]
+        self.segments += [
+            (d, w, padded) if present is None else (d, np.where(present, w, 0), False)
+            for d, w, padded in inner.segments
+        ]
         return self
 
     def extend(self, other: _Pieces) -> _Pieces:
@@ -424,14 +435,23 @@ class _Pieces:
 
     def width(self) -> NDArray[np.int64]:
         total = np.zeros(self.frames, np.int64)
-        for _, widths in self.segments:
+        for _, widths, _ in self.segments:
             total += widths
         return total
+
+    def compact(self) -> _Pieces:
+        """The same bytes as one ragged segment."""
+        width = self.width()
+        data = np.full((self.frames, int(width.max(initial=0))), _SPACE, np.uint8)
+        self.put(data, data.shape[1])
+        out = _Pieces(self.frames)
+        out.segments.append((data, width, True))
+        return out
 
     def shifted(self, step: int) -> _Pieces:
         """Frame f holding frame f - ``step``'s bytes (step 1 or -1; none where that is outside)."""
         out = _Pieces(self.frames)
-        for data, widths in self.segments:
+        for data, widths, padded in self.segments:
             moved = np.zeros_like(widths)
             if step > 0:
                 moved[1:] = widths[:-1]
@@ -439,39 +459,38 @@ class _Pieces:
                 moved[:-1] = widths[1:]
             if data.shape[0] > 1:
                 data = np.roll(data, step, axis=0)
-            out.segments.append((data, moved))
+            out.segments.append((data, moved, padded))
         return out
 
     def first(self) -> _Pieces:
         """The first frame's bytes alone."""
         out = _Pieces(1)
-        out.segments = [(data[:1], widths[:1]) for data, widths in self.segments]
+        out.segments = [(data[:1], widths[:1], padded) for data, widths, padded in self.segments]
         return out
 
     def put(self, out: NDArray[np.uint8], end: NDArray[np.int64] | int) -> None:
         """Writes each frame's bytes into its row of ``out`` (F, width), ending at column ``end``
-        (right-aligned). Segments at one column in every frame are copied as one block; the
-        others byte by byte, or for wide ones row by row."""
-        cols = np.broadcast_to(np.asarray(end, np.int64), (self.frames,)) - self.width()
+        (right-aligned), the last segment first. A segment ending at one column in every frame
+        is copied as one block: ragged data's spaces, and absent data, may land left of the
+        frame's bytes (where what is written later covers them, or spaces are harmless); the
+        others are copied byte by byte, or for wide ones row by row."""
+        ends = np.broadcast_to(np.asarray(end, np.int64), (self.frames,)).copy()
         flat = out.reshape(-1)  # a view: out is C-contiguous
         starts = np.arange(self.frames, dtype=np.int64) * out.shape[1]
-        for data, widths in self.segments:
+        for data, widths, padded in reversed(self.segments):
             size = data.shape[1]
-            every = bool((widths == size).all())
-            at = int(cols[0]) if self.frames else 0
-            if every and bool((cols == at).all()):
-                out[:, at : at + size] = data
-            elif size > _SMALL_SEGMENT:  # wide: a row copy per distinct column
-                present = widths > 0
-                for start in np.unique(cols[present]).tolist():
-                    rows = np.nonzero(present & (cols == start))[0]
-                    out[rows, start : start + size] = data[rows] if data.shape[0] > 1 else data
-            elif every:  # in every frame: one scatter of whole rows
-                flat[(starts + cols)[:, None] + np.arange(size)] = data
-            else:
-                r, j = np.nonzero(np.arange(size)[None, :] < widths[:, None])
-                flat[starts[r] + cols[r] + j] = data[r, j] if data.shape[0] > 1 else data[0, j]
-            cols = cols + widths
+            at = int(ends[0]) if self.frames else 0
+            whole = bool((widths == size).all())
+            if (whole or padded) and at >= size and bool((ends == at).all()):
+                out[:, at - size : at] = data
+            elif whole and size > _SMALL_SEGMENT:  # wide: a row copy per distinct column
+                for stop in np.unique(ends).tolist():
+                    rows = np.nonzero(ends == stop)[0]
+                    out[rows, stop - size : stop] = data[rows] if data.shape[0] > 1 else data
+            else:  # byte by byte: the data's last ``width`` bytes of each frame
+                r, j = np.nonzero(np.arange(size)[None, :] >= (size - widths)[:, None])
+                flat[starts[r] + ends[r] - size + j] = data[r, j] if data.shape[0] > 1 else data[0, j]
+            ends -= widths
 
 
 _MESSAGE_HEAD: Final = np.dtype(
@@ -502,13 +521,13 @@ def _message_heads(
 
 
 def _stamp_pieces(stamps: NDArray[np.int64]) -> _Pieces:
-    """Each frame's ``google.protobuf.Timestamp`` fields (zeros left out, as protobuf leaves them
-    out)."""
+    """Each frame's ``google.protobuf.Timestamp``'s fields (zeros left out, as protobuf leaves
+    them out), as one ragged segment."""
     seconds, nanos = np.divmod(stamps, 1_000_000_000)
-    out = _Pieces(len(stamps))
-    out.const(b"\x08", seconds != 0).varint(seconds, seconds != 0)
-    out.const(b"\x10", nanos != 0).varint(nanos, nanos != 0)
-    return out
+    fields = _Pieces(len(stamps))
+    fields.const(b"\x08", seconds != 0).varint(seconds, seconds != 0)
+    fields.const(b"\x10", nanos != 0).varint(nanos, nanos != 0)
+    return fields.compact()
 
 
 class _ScenePieces:
@@ -563,7 +582,7 @@ class _ScenePieces:
         raw = doubles.view(np.uint8)
         chosen = sector >= 0
         entity = _Pieces(frames)
-        entity.nested(b"\x0a", stamps, stamps.width() > 0).const(self.fixed)
+        entity.extend(stamps).const(self.fixed)  # stamps: the field (key, length, fields), or none
         entity.const(self.arrow_head + self.pose_head + b"\x19", chosen).rows(raw[:, 0:8], chosen)
         entity.const(b"\x21", chosen).rows(raw[:, 8:16], chosen)
         entity.const(self.shaft_key, chosen).rows(raw[:, 16:24], chosen).const(self.arrow_rest, chosen)
@@ -621,9 +640,9 @@ def _frames_layout(
         start = _Pieces(frames).rows(_message_heads(channel, log, publish, pieces.width() + beams))
         start.extend(pieces)
         first = start.first()
-        lead = np.empty((1, int(first.width()[0])), np.uint8)
-        first.put(lead, lead.shape[1])
-        lead = lead[0]
+        lead_row = np.empty((1, int(first.width()[0])), np.uint8)
+        first.put(lead_row, lead_row.shape[1])
+        lead = lead_row[0]
         last_scene = between[-1].width()
         between[-1].extend(start.shifted(-1))
     widths = [p.width() + (head if c < len(configs) else 0) for c, p in enumerate(between)]
@@ -655,13 +674,14 @@ def _frames_layout(
             json_end = ends[c] + records.shape[1]
             next_start = ends[c + 1] - widths[c + 1]
             piece.rows(_message_heads(channel, log, publish, next_start - ends[c]))
-            out[:, ends[c] : json_end] = records
             out[:, json_end : ends[c + 1]] = _SPACE
         piece.put(out, ends[c])
         if c > 0:
             indexes.append(_Indexed(configs[c - 1][2], log, base + ends[c] - widths[c]))
         if c < len(configs):
             indexes.append(_Indexed(configs[c][0], log, base + ends[c] - head))
+    for c, (_, records, _, _) in enumerate(configs):  # after the pieces: spaces they spilt are covered
+        out[:, ends[c] : ends[c] + records.shape[1]] = records
     return data, indexes
 
 
@@ -902,6 +922,7 @@ class FoxgloveWriter:
         times = b.time_ns.astype(np.int64)
         stamps = b.stamp_ns.astype(np.int64)
         stamp_fields = _stamp_pieces(stamps)
+        scene_stamps = _Pieces(len(stamps)).nested(b"\x0a", stamp_fields, stamp_fields.width() > 0).compact()
         scan = b if isinstance(b, ScanBatch) else None
         scan_column: tuple[int, _Pieces, NDArray[Any]] | None = None
         if scan is not None:
@@ -924,7 +945,7 @@ class FoxgloveWriter:
             p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
             records = self._records(c, result, r_json[g], p, q)
             scenes = self._scenes[c].messages(
-                stamp_fields, result.heading[c], result.r_chosen[c], result.sector[c], result.blocked[c]
+                scene_stamps, result.heading[c], result.r_chosen[c], result.sector[c], result.blocked[c]
             )
             columns.append((self._decision_ch[c], records, self._scene_ch[c], scenes))
         self._p.clear()
@@ -961,7 +982,8 @@ class FoxgloveWriter:
         fixed = msg.SerializeToString()
         ranges_key = _key(LaserScan.RANGES_FIELD_NUMBER, 2) + _varint(8 * beams)
         ts_key = _key(_number(LaserScan, "timestamp"), 2)
-        return _Pieces(len(scan.ranges)).nested(ts_key, stamp_fields).const(fixed + ranges_key)
+        stamp = _Pieces(len(scan.ranges)).nested(ts_key, stamp_fields).compact()
+        return stamp.const(fixed + ranges_key)
 
     def _records(
         self,
