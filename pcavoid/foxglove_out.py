@@ -493,7 +493,8 @@ class _Pieces:
             ends -= widths
 
 
-_MESSAGE_HEAD: Final = np.dtype(
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log and publish times
+_MESSAGE_DTYPE: Final = np.dtype(
     [
         ("op", "u1"),
         ("length", "<u8"),
@@ -510,13 +511,13 @@ def _message_heads(
 ) -> NDArray[np.uint8]:
     """The heads of a channel's MCAP Message records (opcode, record length, channel, sequence 0,
     log and publish time): uint8 (F, 31)."""
-    heads = np.zeros(len(log), _MESSAGE_HEAD)
+    heads = np.zeros(len(log), _MESSAGE_DTYPE)
     heads["op"] = Opcode.MESSAGE
     heads["length"] = data_sizes + 22
     heads["channel"] = channel
     heads["log"] = log
     heads["publish"] = publish
-    out: NDArray[np.uint8] = heads.view(np.uint8).reshape(len(log), _MESSAGE_HEAD.itemsize)
+    out: NDArray[np.uint8] = heads.view(np.uint8).reshape(len(log), _MESSAGE_DTYPE.itemsize)
     return out
 
 
@@ -626,7 +627,7 @@ def _frames_layout(
     scan up to its ranges) ends at a fixed column, and spaces after a record's JSON take up the
     difference. The first frame's scan up to its ranges comes before the rows."""
     frames = len(log)
-    head = _MESSAGE_HEAD.itemsize
+    head = _MESSAGE_DTYPE.itemsize
     scenes = [
         _Pieces(frames).rows(_message_heads(ch, log, publish, scene.width())).extend(scene)
         for _, _, ch, scene in configs
@@ -765,7 +766,12 @@ class _ChunkedMcap:
         self._offset += len(data)
 
     def _write_chunk(
-        self, queued: bytes, data: NDArray[np.uint8], indexes: list[tuple[int, bytes]], start: int, end: int
+        self,
+        queued: bytes,
+        data: bytes | NDArray[np.uint8],
+        indexes: list[tuple[int, bytes]],
+        start: int,
+        end: int,
     ) -> None:
         self._write(queued)
         view = memoryview(data)  # type: ignore[arg-type]  # numpy arrays are buffers
