@@ -133,12 +133,14 @@ class Decisions:
         run: the configurations and the settings they share.
         outcome: the replay's summary: per-topic figures, readings, losses (``outcome.problems``).
         rows_written: rows written to ``output``, when one was given.
+        copied: messages of the log copied into an ``.mcap`` output (``with_source``).
     """
 
     path: Path
     run: RunSpec
     outcome: ReplayOutcome
     rows_written: int = 0
+    copied: int = 0
     _kept: list[_Kept] = field(default_factory=list, repr=False)
     _batches: list[Any] = field(default_factory=list, repr=False)  # pyarrow RecordBatches
     _kept_rows: bool = field(default=True, repr=False)
@@ -388,6 +390,7 @@ def replay(
     source: Source | None = None,
     output: PathLike | IO[str] | None = None,
     keep: bool = True,
+    with_source: bool = False,
     max_configs: int = DEFAULT_MAX_CONFIGS,
     on_batch: Callable[[BatchResult], None] | None = None,
 ) -> Decisions:
@@ -409,6 +412,7 @@ def replay(
         output: also write the decisions there as they are computed, the format by suffix
             (``.csv``, ``.jsonl``, ``.parquet``, ``.mcap``), atomically; a text stream gets CSV.
         keep: keep the rows and R in memory (``False`` with ``output``: a log of any length).
+        with_source: with an ``.mcap`` output, copy the log's other topics into it too.
         max_configs: a larger grid is refused before anything runs.
         on_batch: called with each evaluated batch (progress, custom sinks).
 
@@ -425,7 +429,9 @@ def replay(
     src = _source(source, topic)
     keeper = _Keeper(run.configs) if keep else None
     sinks: list[Sink] = [s for s in (keeper, on_batch) if s is not None]
-    written = 0
+    written = copied = 0
+    if with_source and not isinstance(output, (str, os.PathLike)):
+        raise ConfigError("with_source copies the log into an .mcap output: give output='FILE.mcap'")
     if output is None:
         outcome = run_replay(log, run, src, sinks=sinks)
     elif isinstance(output, (str, os.PathLike)):
@@ -434,9 +440,10 @@ def replay(
         target = Path(output)
         if not target.parent.exists():
             raise ConfigError(f"{target}: the folder {target.parent} does not exist")
-        with open_sink(target, SinkContext(run, log)) as sink:
+        with open_sink(target, SinkContext(run, log, with_source)) as sink:
             outcome = run_replay(log, run, src, sinks=[sink.write, *sinks], observers=observers_of(sink))
         written = sink.rows
+        copied = int(getattr(sink, "copied", 0))
     else:
         from pcavoid.decision_table import DecisionWriter
 
@@ -444,9 +451,9 @@ def replay(
         outcome = run_replay(log, run, src, sinks=[writer.write, *sinks])
         written = writer.rows
     if keeper is None:
-        return Decisions(log, run, outcome, written, _kept_rows=False)
+        return Decisions(log, run, outcome, written, copied, _kept_rows=False)
     _warn(outcome.warnings())
-    return Decisions(log, run, outcome, written, keeper.kept, keeper.batches)
+    return Decisions(log, run, outcome, written, copied, keeper.kept, keeper.batches)
 
 
 def sweep(

@@ -39,7 +39,7 @@ import math
 import struct
 import zlib
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any, Final
@@ -410,9 +410,13 @@ class _ChunkedMcap:
         self._queue(record)
         return record.id
 
-    def channel(self, topic: str, encoding: str, schema: int) -> int:
+    def channel(self, topic: str, encoding: str, schema: int, metadata: dict[str, str] | None = None) -> int:
         record = Channel(
-            id=len(self.channels), topic=topic, message_encoding=encoding, schema_id=schema, metadata={}
+            id=len(self.channels),
+            topic=topic,
+            message_encoding=encoding,
+            schema_id=schema,
+            metadata=dict(metadata or {}),
         )
         self.channels.append(record)
         self.counts[record.id] = 0
@@ -561,12 +565,18 @@ class FoxgloveWriter:
     the MCAP's index and footer), or :meth:`abort` when it failed.
     """
 
-    def __init__(self, stream: IO[bytes], configs: Sequence[Config]) -> None:
+    def __init__(
+        self, stream: IO[bytes], configs: Sequence[Config], *, source_topics: Collection[str] = ()
+    ) -> None:
         from pcavoid import __version__
 
         self.configs = list(configs)
         self.rows = 0
         self.skipped_scans = 0  # frames of batches that are not laser scans: no scan re-logged
+        self.scan_topics: list[str] = []  # the topics re-logged as foxglove.LaserScan, in order
+        self.copied = 0  # messages of the source copied through (--with-source)
+        # a source copied through brings its own TF tree: /tf_static is then not written twice
+        self._own_tf = not ({"/tf", TF_TOPIC} & set(source_topics))
         self._mcap = _ChunkedMcap(stream, f"pcavoid {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -650,7 +660,9 @@ class FoxgloveWriter:
         self.rows += len(times) * len(self.configs)
 
     def _tf(self, scan: ScanBatch) -> bytes | None:
-        if scan.frame_id in self._tf_frames or scan.frame_id == BASE_FRAME:
+        if scan.topic not in self.scan_topics:
+            self.scan_topics.append(scan.topic)
+        if not self._own_tf or scan.frame_id in self._tf_frames or scan.frame_id == BASE_FRAME:
             return None
         self._tf_frames.add(scan.frame_id)
         msg = FrameTransforms()
@@ -763,14 +775,101 @@ def _slots(configs: Sequence[Config]) -> list[tuple[int, int, int]]:
     return slots
 
 
+#: Messages of a copied source are written in chunks of about this many bytes (uncompressed).
+SOURCE_CHUNK_BYTES: Final = 4 << 20
+
+
+class _SourceCopy:
+    """``--with-source``: the face of an ``mcap`` writer that :func:`pcavoid.io.passthrough.copy_into`
+    writes through, into the writer's chunks (a chunk per :data:`SOURCE_CHUNK_BYTES`)."""
+
+    def __init__(self, mcap: _ChunkedMcap) -> None:
+        self._mcap = mcap
+        self._pending: list[tuple[int, int, int, int, bytes]] = []
+        self._bytes = 0
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        return self._mcap.schema(name, encoding, data)
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str] | None = None
+    ) -> int:
+        return self._mcap.channel(topic, message_encoding, schema_id, metadata)
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes | memoryview, publish_time: int, sequence: int = 0
+    ) -> None:
+        self._pending.append((channel_id, sequence, log_time, publish_time, bytes(data)))
+        self._bytes += len(data) + 31
+        if self._bytes >= SOURCE_CHUNK_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._pending:
+            _message_chunk(self._mcap, self._pending)
+        self._pending, self._bytes = [], 0
+
+
+def _message_chunk(mcap: _ChunkedMcap, messages: Sequence[tuple[int, int, int, int, bytes]]) -> None:
+    """Messages ``(channel, sequence, log_time, publish_time, data)`` of any channels as one chunk,
+    with a message index per channel."""
+    head = _MESSAGE_HEAD.pack
+    records = [head(Opcode.MESSAGE, len(d) + 22, ch, seq, t, p) + d for ch, seq, t, p, d in messages]
+    sizes = np.fromiter(map(len, records), np.int64, len(records))
+    offsets = np.cumsum(sizes) - sizes
+    channels = np.fromiter((m[0] for m in messages), np.int64, len(messages))
+    times = np.fromiter((m[2] for m in messages), np.int64, len(messages))
+    indexes = []
+    for channel in dict.fromkeys(channels.tolist()):
+        mine = channels == channel
+        entries = np.empty(int(mine.sum()), _INDEX_ENTRY)
+        entries["time"], entries["offset"] = times[mine], offsets[mine]
+        body = entries.tobytes()
+        indexes.append(
+            (channel, struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel, len(body)) + body)
+        )
+        mcap.counts[channel] += int(mine.sum())
+    start, end = int(times.min()), int(times.max())
+    mcap._start = start if mcap._start is None else min(mcap._start, start)
+    mcap._end = max(mcap._end, end)
+    queued, mcap._queued = mcap._queued, b""
+    data = b"".join(records)
+    mcap._submit(lambda: mcap._write_chunk(queued, data, indexes, start, end))
+
+
+def copy_source(writer: FoxgloveWriter, log: Path) -> int:
+    """``--with-source``: every message of ``log`` but the scan topics re-logged (as
+    ``foxglove.LaserScan``), copied unchanged with its schema and channel; how many."""
+    from pcavoid.io.passthrough import copy_into, source_messages
+
+    target = _SourceCopy(writer._mcap)
+    n = copy_into(target, source_messages(log, skip_topics=writer.scan_topics))
+    target.flush()
+    return n
+
+
 @contextlib.contextmanager
 def open_foxglove(path: Path, context: SinkContext) -> Iterator[FoxgloveWriter]:
-    """The ``.mcap`` sink: a :class:`FoxgloveWriter` into ``path``, atomically."""
+    """The ``.mcap`` sink: a :class:`FoxgloveWriter` into ``path``, atomically, with
+    ``--with-source`` the log's other topics, and ``<stem>.layout.json`` beside it (a layout for
+    Foxglove and Lichtblick: :mod:`pcavoid.foxglove_layout`)."""
+    from pcavoid.foxglove_layout import write_layout
+
+    topics: list[str] = []
+    if context.with_source:
+        from pcavoid.io.passthrough import SourceLog
+
+        with SourceLog(context.log) as source:
+            topics = source.topics()
     with atomic_binary(path) as stream:
-        writer = FoxgloveWriter(stream, context.run.configs)
+        writer = FoxgloveWriter(stream, context.run.configs, source_topics=topics)
         try:
             yield writer
+            if context.with_source:
+                writer.copied = copy_source(writer, context.log)
         except BaseException:
             writer.abort()
             raise
         writer.finish()
+    extra = [t for t in ("/world",) if t in topics]  # a kept simulated run's world
+    write_layout(path, [*writer.scan_topics, *extra], [c.label for c in context.run.configs])

@@ -37,10 +37,12 @@ def observers_of(sink: object) -> list[Callable[[GroupWork], None]]:
 
 @dataclass(frozen=True)
 class SinkContext:
-    """What a writer may need besides the results: the run and the log replayed."""
+    """What a writer may need besides the results: the run and the log replayed, and whether
+    the log's other topics go into the output too (``--with-source``: MCAP only)."""
 
     run: RunSpec
     log: Path
+    with_source: bool = False
 
 
 #: suffix -> (what it is, opener): the opener makes the output at ``path`` atomically.
@@ -62,6 +64,8 @@ def open_sink(path: Path, context: SinkContext) -> ContextManager[Sink]:
     entry = SINKS.get(path.suffix.lower())
     if entry is None:
         raise ConfigError(f"{path}: output format is chosen by suffix; use {', '.join(suffixes())}")
+    if context.with_source and path.suffix.lower() != ".mcap":
+        raise ConfigError(f"{path}: --with-source copies the log into an MCAP output: use -o FILE.mcap")
     return entry[1](path, context)
 
 
