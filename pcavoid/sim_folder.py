@@ -675,7 +675,7 @@ def _page(
     logs: Sequence[Path],
     n_runs: int,
 ) -> str:
-    from pcavoid.report.report import CSS
+    from pcavoid.report.report import CSS, ICON
 
     meta = [("runs", str(n_runs)), ("configurations", str(len(configs)))]
     meta += [(str(k), str(v)) for k, v in settings_info.items()]
@@ -708,6 +708,7 @@ def _page(
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+{ICON}
 <title>pcavoid simulation</title>
 <style>{CSS}</style>
 </head>

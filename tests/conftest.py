@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import importlib
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +68,39 @@ def run_python(code: str, **kwargs: Any) -> subprocess.CompletedProcess[str]:
     """Run ``code`` in a fresh interpreter outside the checkout (so it imports the installed pcavoid)."""
     kwargs.setdefault("cwd", tempfile.gettempdir())
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, **kwargs)
+
+
+def npm_ci(
+    source: Path, files: Sequence[str], modules: Sequence[str], work: Path, timeout_s: float = 120
+) -> Path:
+    """A folder with ``files`` of ``source`` and the node_modules its package-lock.json pins.
+
+    ``source`` itself when its node_modules already holds every one of ``modules``; otherwise
+    ``npm ci`` into ``work``. Skips the test, with the reason, where node or npm is missing or
+    ``npm ci`` fails or times out (the npm registry unreachable).
+    """
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip(f"node and npm are needed for the check in {source.relative_to(REPO)} (not on PATH)")
+    if all((source / "node_modules" / m / "package.json").is_file() for m in modules):
+        return source
+    for name in ("package.json", "package-lock.json", *files):
+        shutil.copy(source / name, work / name)
+    try:
+        done = subprocess.run(
+            [npm, "ci", "--no-audit", "--no-fund", "--loglevel=error", "--fetch-retries=1"],
+            cwd=work,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env={**os.environ, "npm_config_update_notifier": "false"},
+        )
+    except subprocess.TimeoutExpired:
+        pytest.skip(f"npm ci did not finish in {timeout_s:g} s (is the npm registry reachable?)")
+    if done.returncode != 0:
+        said = [ln for ln in done.stderr.splitlines() if ln.strip() and "complete log" not in ln]
+        pytest.skip(f"npm ci failed (is the npm registry reachable?): {(said or ['no output'])[0]}")
+    return work
 
 
 SAMPLES = REPO / "sample_logs"

@@ -269,6 +269,10 @@ def _summary_table(outcome: ReplayOutcome, topic: str, configs: Sequence[Config]
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+# An empty icon: a page served over HTTP makes the browser ask the server's root for
+# /favicon.ico, and the 404 it gets is a console error (tests/report/test_browser.py).
+ICON = '<link rel="icon" href="data:,">'
+
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;
 padding:0 1em;color:#222}
@@ -306,6 +310,7 @@ def _page(log: Path, outcome: ReplayOutcome, settings: Settings, sections: list[
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+{ICON}
 <title>pcavoid report: {_e(log.name)}</title>
 <style>{CSS}</style>
 </head>
