@@ -1,5 +1,7 @@
 """Parquet output (issue 15): ``replay -o d.parquet`` and the sweep and simulate folders' tables hold
-the same rows and values as their CSVs, read back through pyarrow and compared with the csv module."""
+the same rows and values as their CSVs, read back through pyarrow and compared with the csv module,
+and read again through DuckDB, a reader that shares no code with the pyarrow that wrote them (those
+tests skip where duckdb is not installed)."""
 
 from __future__ import annotations
 
@@ -113,7 +115,12 @@ def test_a_replay_to_parquet_holds_the_csv_rows_typed(tmp_path: Path) -> None:
     assert sorted(os.listdir(tmp_path)) == ["d.csv", "d.parquet"]  # no temporary file left
 
 
-def test_blocked_frames_and_a_single_sector_are_nulls_where_the_csv_is_empty(tmp_path: Path) -> None:
+# a 180 deg sector covers the field of view: one sector, no runner-up, NaN margin
+HOLES_ARGS = ("--kernel", "greedy", "--kernel", "box", "--sector-width", "180,5", "--safety-distance", "3")
+
+
+def write_holes_log(path: Path) -> Path:
+    """40 corridor frames, every other one with no valid reading (no sector: nulls in the table)."""
     scans = list(corridor_run(40))
 
     def every_other_frame_all_zero() -> Iterator[Any]:
@@ -123,12 +130,14 @@ def test_blocked_frames_and_a_single_sector_are_nulls_where_the_csv_is_empty(tmp
                 r[:] = 0.0  # below range_min: no valid reading, every sector blocked, no sector
             yield s._replace(ranges=r)
 
-    log = tmp_path / "holes.mcap"
-    write_mcap(log, every_other_frame_all_zero())
-    # a 180 deg sector covers the field of view: one sector, no runner-up, NaN margin
-    args = ("--kernel", "greedy", "--kernel", "box", "--sector-width", "180,5", "--safety-distance", "3")
+    write_mcap(path, every_other_frame_all_zero())
+    return path
+
+
+def test_blocked_frames_and_a_single_sector_are_nulls_where_the_csv_is_empty(tmp_path: Path) -> None:
+    log = write_holes_log(tmp_path / "holes.mcap")
     for suffix in ("csv", "parquet"):
-        code, err = cli("replay", log, *args, "-o", tmp_path / f"d.{suffix}")
+        code, err = cli("replay", log, *HOLES_ARGS, "-o", tmp_path / f"d.{suffix}")
         assert code == 0, err
     assert assert_decisions_equal(tmp_path / "d.csv", tmp_path / "d.parquet") == 160
     table = pq.read_table(tmp_path / "d.parquet")
@@ -268,10 +277,25 @@ def assert_table_equal(csv_path: Path, parquet_path: Path, digits: int) -> list[
     return got
 
 
-def test_a_sweep_folder_holds_its_results_as_parquet(tmp_path: Path) -> None:
-    out = tmp_path / "sweep"
+@pytest.fixture(scope="module")
+def sweep_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sweep") / "sweep"
     code, err = cli("sweep", CORRIDOR, "--kernel", "greedy", "--kernel", "box", "--alpha", "1,2", "-o", out)
     assert code == 0, err
+    return out
+
+
+@pytest.fixture(scope="module")
+def simulate_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "sim"
+    args = ("--kernel", "greedy", "--kernel", "box", "--trials", "1", "--time-limit", "3")
+    code, err = cli("simulate", WORLDS + ":1-3", *args, "-o", out)
+    assert code == 0, err
+    return out
+
+
+def test_a_sweep_folder_holds_its_results_as_parquet(sweep_folder: Path) -> None:
+    out = sweep_folder
     got = assert_table_equal(out / "results.csv", out / "results.parquet", 6)
     assert len(got) == 8  # 4 configurations, the log and the pooled rows
     schema = pq.read_schema(out / "results.parquet")
@@ -283,11 +307,8 @@ def test_a_sweep_folder_holds_its_results_as_parquet(tmp_path: Path) -> None:
     assert "results.parquet" in manifest["files"]
 
 
-def test_a_simulate_folder_holds_its_runs_as_parquet(tmp_path: Path) -> None:
-    out = tmp_path / "sim"
-    args = ("--kernel", "greedy", "--kernel", "box", "--trials", "1", "--time-limit", "3")
-    code, err = cli("simulate", WORLDS + ":1-3", *args, "-o", out)
-    assert code == 0, err
+def test_a_simulate_folder_holds_its_runs_as_parquet(simulate_folder: Path) -> None:
+    out = simulate_folder
     got = assert_table_equal(out / "runs.csv", out / "runs.parquet", 9)
     assert len(got) == 6  # 3 worlds x 2 configurations x 1 seed
     schema = pq.read_schema(out / "runs.parquet")
@@ -300,3 +321,80 @@ def test_a_simulate_folder_holds_its_runs_as_parquet(tmp_path: Path) -> None:
     manifest = json.loads((out / "pcavoid-simulate.json").read_text())
     assert "runs.parquet" in manifest["files"]
     assert 'href="runs.parquet"' in (out / "index.html").read_text()
+
+
+# -- read by DuckDB, another Parquet reader than the pyarrow that wrote the files ----------------
+
+DUCKDB_DECISION_TYPES = {
+    "time_ns": "BIGINT",
+    "stamp_ns": "BIGINT",
+    "frame": "BIGINT",
+    "topic": "VARCHAR",
+    "config": "INTEGER",
+    "kernel": "VARCHAR",
+    "alpha": "DOUBLE",
+    "beta": "DOUBLE",
+    "sector_width_deg": "DOUBLE",
+    "sector": "INTEGER",
+    "heading_deg": "DOUBLE",
+    "q_max": "DOUBLE",
+    "margin": "DOUBLE",
+    "range_m": "DOUBLE",
+    "status": "VARCHAR",
+}
+
+
+def duckdb_rows(path: Path) -> tuple[list[str], list[str], list[tuple[Any, ...]]]:
+    """``select *`` of a Parquet file through DuckDB: column names, DuckDB types, rows."""
+    duckdb = pytest.importorskip("duckdb")
+    with duckdb.connect() as con:
+        rel = con.sql("select * from read_parquet(?)", params=[str(path)])
+        return list(rel.columns), [str(t) for t in rel.types], rel.fetchall()
+
+
+@pytest.mark.parametrize("log", ["corridor", "holes"])
+def test_duckdb_reads_a_replay_parquet_as_its_csv(tmp_path: Path, log: str) -> None:
+    duckdb = pytest.importorskip("duckdb")
+    source, args = (
+        (CORRIDOR, KERNELS) if log == "corridor" else (write_holes_log(tmp_path / "holes.mcap"), HOLES_ARGS)
+    )
+    for suffix in ("csv", "parquet"):
+        code, err = cli("replay", source, *args, "-o", tmp_path / f"d.{suffix}")
+        assert code == 0, err
+    columns, rows = read_csv(tmp_path / "d.csv")
+    names, types, got = duckdb_rows(tmp_path / "d.parquet")
+    assert names == columns
+    assert dict(zip(names, types, strict=True)) == DUCKDB_DECISION_TYPES
+    assert len(got) == len(rows) == (600 if log == "corridor" else 160)
+    for i, (want, have) in enumerate(zip(rows, got, strict=True)):
+        cells = {c: decision_cell(c, v) for c, v in zip(names, have, strict=True)}
+        assert cells == want, (i, want, have)
+    # the kernel column, and NULLs exactly where the CSV is empty, asked of DuckDB in SQL
+    with duckdb.connect() as con:
+        rel = con.read_parquet(str(tmp_path / "d.parquet"))
+        by_kernel = "select kernel, count(*) from d group by kernel order by min(config)"
+        kernels = rel.query("d", by_kernel).fetchall()
+        count_nulls = f"select {', '.join(f'count(*) - count({c})' for c in names)} from d"
+        (nulls,) = rel.query("d", count_nulls).fetchall()
+    per_kernel = {k: sum(r["kernel"] == k for r in rows) for k in dict.fromkeys(r["kernel"] for r in rows)}
+    assert kernels == list(per_kernel.items())
+    if log == "corridor":
+        assert list(per_kernel) == ["greedy", "gaussian:w=1,radius=4", "box:radius=4"]
+    empty = {c: sum(r[c] == "" for r in rows) for c in names}
+    assert dict(zip(names, nulls, strict=True)) == empty
+    if log == "holes":
+        assert empty["sector"] == 80 and empty["margin"] > 80 and empty["time_ns"] == 0
+
+
+@pytest.mark.parametrize(("folder", "table", "digits"), [("sweep", "results", 6), ("simulate", "runs", 9)])
+def test_duckdb_reads_a_folder_table_as_its_csv(
+    request: pytest.FixtureRequest, folder: str, table: str, digits: int
+) -> None:
+    pytest.importorskip("duckdb")
+    out: Path = request.getfixturevalue(f"{folder}_folder")
+    columns, rows = read_csv(out / f"{table}.csv")
+    names, _, got = duckdb_rows(out / f"{table}.parquet")
+    assert names == columns
+    assert len(got) == len(rows) > 0
+    for want, have in zip(rows, got, strict=True):
+        assert {c: table_cell(v, digits) for c, v in zip(names, have, strict=True)} == want
