@@ -58,7 +58,10 @@ async function checkPage(context, target) {
   const failed = [];
   const badResponses = [];
   page.on("console", (msg) => {
-    if (msg.type() === "error") consoleErrors.push(msg.text());
+    if (msg.type() === "error") {
+      const where = msg.location().url;
+      consoleErrors.push(where ? `${msg.text()} (${where})` : msg.text());
+    }
   });
   page.on("pageerror", (err) => consoleErrors.push(`uncaught: ${err.message}`));
   page.on("requestfailed", (req) => failed.push({ url: req.url(), error: req.failure()?.errorText ?? "" }));

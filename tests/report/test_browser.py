@@ -258,4 +258,5 @@ def test_a_broken_page_is_reported(checker: Path, tmp_path: Path) -> None:
         else:
             assert any(f.startswith("HTTP 404: ") and f.endswith("/bad/missing.png") for f in found), found
             # no icon link: the browser asks for /favicon.ico, and the 404 is a console error
-            assert sum(f.startswith("console error: Failed to load resource") for f in found) >= 2, found
+            icon = [f for f in found if f.startswith("console error: Failed to load") and "/favicon.ico" in f]
+            assert icon, found

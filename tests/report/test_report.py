@@ -91,7 +91,7 @@ class _Links(html.parser.HTMLParser):
 
     def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
         for key, value in attrs:
-            if key in ("src", "href") and value:
+            if key in ("src", "href") and value and not value.startswith("data:"):  # data: is no file
                 self.links.append(value)
 
 

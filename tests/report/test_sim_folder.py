@@ -76,7 +76,7 @@ class _Links(HTMLParser):
 
     def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
         for key, value in attrs:
-            if key in ("href", "src") and value is not None:
+            if key in ("href", "src") and value is not None and not value.startswith("data:"):  # no file
                 self.refs.append(value)
 
 
