@@ -45,7 +45,6 @@ from pathlib import Path
 from typing import IO, Any, Final
 
 import numpy as np
-import zstandard
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
@@ -70,6 +69,8 @@ from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult, Config, GroupWork
 from pcavoid.core.records import ScanBatch
+from pcavoid.io.decompress import zstd_compressor
+from pcavoid.io.magic import MCAP_MAGIC
 from pcavoid.output import atomic_binary
 from pcavoid.sinks import SinkContext
 
@@ -89,7 +90,9 @@ PALETTE: Final = (
 )
 BLOCKED_RGBA: Final = (0.9, 0.1, 0.1, 0.9)
 DECISION_SCHEMA_NAME: Final = "pcavoid.Decision"
-ZSTD_LEVEL: Final = 1  # the chunks' zstd level (the mcap writer's default is 3: about 2.5x slower)
+ZSTD_LEVEL: Final = (
+    -1
+)  # the chunks' zstd level (faster than 1 here, and as small: see the module's docstring)
 _NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
 _SECTOR_ARRAY: Final = {"type": ["array", "null"], "items": _NUMBER_OR_NULL}
 #: The JSON schema of ``/pcavoid/c<c>/decision`` (every record has every property).
@@ -259,6 +262,7 @@ def _decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals
         at = [*np.nonzero(neg), end - nd[neg] - 1]
         out[tuple(at)] = ord("-")
     if null.any():
+        out[null] = _SPACE  # the zero written there, its point and decimals
         out[null, width - 4 :] = _NULL
     return out
 
@@ -269,7 +273,8 @@ def _fixed_fields(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint
     too large for 64-bit fixed point are written exactly instead (:func:`_number_fields`)."""
     v = np.asarray(values, np.float64)
     finite = np.isfinite(v)
-    scaled = np.rint(np.where(finite, v, 0.0) * 10.0**decimals)
+    with np.errstate(over="ignore"):  # too large: written exactly, below
+        scaled = np.rint(np.where(finite, v, 0.0) * 10.0**decimals)
     if np.abs(scaled).max(initial=0.0) >= 9e18:
         return _number_fields(v)
     return _decimal_fields(scaled.astype(np.int64), ~finite, decimals)
@@ -483,9 +488,10 @@ class _Pieces:
             whole = bool((widths == size).all())
             if (whole or padded) and at >= size and bool((ends == at).all()):
                 out[:, at - size : at] = data
-            elif whole and size > _SMALL_SEGMENT:  # wide: a row copy per distinct column
-                for stop in np.unique(ends).tolist():
-                    rows = np.nonzero(ends == stop)[0]
+            elif bool((ends >= size).all()):  # a block per distinct column (a few: ragged stamps)
+                present = widths > 0
+                for stop in np.unique(ends[present]).tolist():
+                    rows = np.nonzero(present & (ends == stop))[0]
                     out[rows, stop - size : stop] = data[rows] if data.shape[0] > 1 else data
             else:  # byte by byte: the data's last ``width`` bytes of each frame
                 r, j = np.nonzero(np.arange(size)[None, :] >= (size - widths)[:, None])
@@ -593,7 +599,7 @@ class _ScenePieces:
 
 # -- the MCAP file ------------------------------------------------------------------------------------
 
-_MAGIC: Final = b"\x89MCAP0\r\n"
+_MAGIC: Final = MCAP_MAGIC
 _INDEX_ENTRY: Final = np.dtype([("time", "<u8"), ("offset", "<u8")])
 
 
@@ -703,7 +709,7 @@ class _ChunkedMcap:
         self._stream = stream
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-chunks")
         self._pending: deque[Future[None]] = deque()
-        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._compress = zstd_compressor(ZSTD_LEVEL)
         self.schemas: list[Schema] = []
         self.channels: list[Channel] = []
         self.counts: dict[int, int] = {}
@@ -779,7 +785,7 @@ class _ChunkedMcap:
     ) -> None:
         self._write(queued)
         view = memoryview(data)  # type: ignore[arg-type]  # numpy arrays are buffers
-        compressed = self._zstd.compress(view)
+        compressed = self._compress(view)
         crc = zlib.crc32(view)
         head = struct.pack(
             "<BQQQQI", Opcode.CHUNK, 8 * 3 + 4 + 4 + 4 + 8 + len(compressed), start, end, len(data), crc
@@ -952,6 +958,7 @@ class FoxgloveWriter:
             )
         else:
             self.skipped_scans += len(times)
+        fields = _batch_fields(result)
         r_json: dict[int, NDArray[np.uint8]] = {}  # R of each frame as JSON, once per width group
         columns = []
         for c in range(len(self.configs)):
@@ -959,7 +966,7 @@ class FoxgloveWriter:
             if g not in r_json:
                 r_json[g] = _array_rows(_fixed_fields(result.ranges[g], R_DECIMALS))
             p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
-            records = self._records(c, result, r_json[g], p, q)
+            records = self._records(c, result, fields, r_json[g], p, q)
             scenes = self._scenes[c].messages(
                 scene_stamps, result.heading[c], result.r_chosen[c], result.sector[c], result.blocked[c]
             )
@@ -1007,34 +1014,27 @@ class FoxgloveWriter:
         self,
         c: int,
         result: BatchResult,
+        fields: dict[str, NDArray[np.uint8]],
         r_json: NDArray[np.uint8],
         p: NDArray[np.uint8] | None,
         q: NDArray[np.uint8] | None,
     ) -> NDArray[np.uint8]:
-        """The batch's JSON decision records of configuration ``c``: (F, W) uint8, one width."""
-        b = result.batch
-        frames = len(b.frame)
-        sector = result.sector[c]
-        none = sector < 0
-        heading = np.rint(np.degrees(result.heading[c]) * 10.0**HEADING_DECIMALS)
-        row = _Row(frames)
-        row.text(self._heads[c] + json.dumps(b.topic).encode() + b', "frame": ')
-        row.field(_int_fields(b.frame.astype(np.int64)))
+        """The batch's JSON decision records of configuration ``c``: (F, W) uint8, one width
+        (``fields``: the batch's numbers as text, :func:`_batch_fields`)."""
+        row = _Row(len(result.batch.frame))
+        row.text(self._heads[c] + json.dumps(result.batch.topic).encode() + b', "frame": ')
+        row.field(fields["frame"])
         row.text(b', "stamp_ns": ')
-        row.field(_int_fields(b.stamp_ns.astype(np.int64)))
+        row.field(fields["stamp_ns"])
         row.text(b', "sector": ')
-        row.field(_int_fields(sector.astype(np.int64), none))
+        row.field(fields["sector"][c])
         row.text(b', "heading_deg": ')
-        row.field(_decimal_fields(np.where(none, 0, heading).astype(np.int64), none, HEADING_DECIMALS))
-        for name, values in (
-            (b"q_max", result.q_max[c]),
-            (b"margin", result.margin[c]),
-            (b"r_m", result.r_chosen[c]),
-        ):
-            row.text(b', "%s": ' % name)
-            row.field(_number_fields(np.where(none, np.nan, values)))
+        row.field(fields["heading_deg"][c])
+        for key in ("q_max", "margin", "r_m"):
+            row.text(b', "%s": ' % key.encode())
+            row.field(fields[key][c])
         row.text(b', "status": ')
-        row.field(np.where(result.blocked[c][:, None], _BLOCKED, _OK))
+        row.field(fields["status"][c])
         row.text(b', "r": ')
         row.field(r_json)
         for name, values in ((b"p", p), (b"q", q)):
@@ -1051,6 +1051,26 @@ class FoxgloveWriter:
 
     def abort(self) -> None:
         self._mcap.abort()
+
+
+def _batch_fields(result: BatchResult) -> dict[str, NDArray[np.uint8]]:
+    """The numbers of a batch's decision records as text fields, every configuration at once:
+    ``frame``, ``stamp_ns`` (F, w); ``sector``, ``heading_deg``, ``q_max``, ``margin`` (to
+    :data:`PQ_DECIMALS`, as ``q``), ``r_m`` (to :data:`R_DECIMALS`, as ``r``), ``status``
+    (C, F, w); ``null`` where no sector."""
+    b = result.batch
+    none = result.sector < 0
+    heading = np.rint(np.degrees(result.heading) * 10.0**HEADING_DECIMALS)
+    return {
+        "frame": _int_fields(b.frame.astype(np.int64)),
+        "stamp_ns": _int_fields(b.stamp_ns.astype(np.int64)),
+        "sector": _int_fields(result.sector.astype(np.int64), none),
+        "heading_deg": _decimal_fields(np.where(none, 0, heading).astype(np.int64), none, HEADING_DECIMALS),
+        "q_max": _fixed_fields(np.where(none, np.nan, result.q_max), PQ_DECIMALS),
+        "margin": _fixed_fields(np.where(none, np.nan, result.margin), PQ_DECIMALS),
+        "r_m": _fixed_fields(np.where(none, np.nan, result.r_chosen), R_DECIMALS),
+        "status": np.where(result.blocked[..., None], _BLOCKED, _OK),
+    }
 
 
 def _slots(configs: Sequence[Config]) -> list[tuple[int, int, int]]:

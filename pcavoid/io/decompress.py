@@ -3,9 +3,14 @@
 One contract: a compression name, the compressed bytes, the uncompressed size the chunk
 declares and a limit in; the uncompressed bytes, exactly that size, out, or a
 :class:`DecompressError` whose text is the reason (each reader words and counts it its own way).
+The one place that imports the compression libraries: the MCAP writer's zstd compressor is
+here too (:func:`zstd_compressor`).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.text import one_line
@@ -65,3 +70,12 @@ def decompress(
             f"decompresses to {len(out)}{'+' if len(out) == cap else ''} bytes, not the declared {size}"
         )
     return out
+
+
+def zstd_compressor(level: int) -> Callable[[Any], bytes]:
+    """A zstd compressor at ``level`` (negative: faster): a buffer in, one zstd frame (with its
+    content size) out; calls from one thread at a time (any thread)."""
+    import zstandard
+
+    compress: Callable[[Any], bytes] = zstandard.ZstdCompressor(level=level).compress
+    return compress

@@ -261,7 +261,9 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
         assert len(records) == len(expected[c]) == 200
         for record, (p, q) in zip(records, expected[c], strict=True):
             _validate(record, DECISION_SCHEMA)
-            assert record["p"] == p and record["q"] == q  # the same doubles: 17 digits
+            # P and Q to 9 decimals (PQ_DECIMALS); q_max and margin too, so q[sector] is q_max
+            assert record["p"] == pytest.approx(p, rel=0, abs=5.01e-10)
+            assert record["q"] == pytest.approx(q, rel=0, abs=5.01e-10)
             assert sum(record["q"]) == pytest.approx(1.0)
             assert sum(record["p"]) == pytest.approx(1.0)
             if record["status"] == "ok":
@@ -272,7 +274,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
 def test_numbers_decode_to_the_same_doubles() -> None:
     import numpy as np
 
-    from pcavoid.foxglove_out import _json_numbers, _json_rows
+    from pcavoid.foxglove_out import _array_rows, _number_fields, _text
 
     rng = np.random.default_rng(7)
     values = np.concatenate(
@@ -297,6 +299,36 @@ def test_numbers_decode_to_the_same_doubles() -> None:
         ]
     )
     expected = [v if np.isfinite(v) else None for v in values.tolist()]
-    assert json.loads(b"".join([b"[", b",".join(_json_numbers(values)), b"]"])) == expected
-    rows = _json_rows(values[: 50 * 64].reshape(50, 64))
+    assert json.loads("[" + ",".join(_text(_number_fields(values))) + "]") == expected
+    rows = _text(_array_rows(_number_fields(values[: 50 * 64].reshape(50, 64))))
     assert [x for row in rows for x in json.loads(row)] == expected[: 50 * 64]
+
+
+def test_fixed_point_numbers() -> None:
+    import numpy as np
+
+    from pcavoid.foxglove_out import _fixed_fields, _text
+
+    rng = np.random.default_rng(3)
+    values = np.concatenate(
+        [
+            rng.random(3000),
+            -rng.random(100) * 50,
+            rng.random(100) * 1e6,
+            [0.0, 1.0, -0.0, np.nan, np.inf, -np.inf],
+        ]
+    )
+    for decimals in (0, 3, 4, 9):
+        fields = _fixed_fields(values, decimals)
+        assert fields.shape[:-1] == values.shape
+        texts = _text(fields)
+        assert len({len(t) for t in texts}) == 1  # one width, right-aligned
+        got = json.loads("[" + ",".join(texts) + "]")
+        for text, x, y in zip(texts, values.tolist(), got, strict=True):
+            if not np.isfinite(x):
+                assert y is None and text.strip() == "null"
+            else:
+                assert abs(y - x) <= 0.5001 * 10.0**-decimals + 1e-15 * abs(x)
+                assert y == float(text) and ("." in text) == (decimals > 0)
+    huge = np.array([1e300, -2.5e19, 0.5])  # beyond 64-bit fixed point: exact (17 digits) instead
+    assert json.loads("[" + ",".join(_text(_fixed_fields(huge, 9))) + "]") == huge.tolist()
