@@ -300,6 +300,53 @@ def _array_rows(fields: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return line
 
 
+_GROUP3C: Final = _words([f"{i:03d}," for i in range(1000)])
+#: The first four bytes of a number in [0, 10) to 9 decimals (``0.12``), in [0, 100) to 4 (`` 7.1``).
+_LEAD_FIXED: Final = {
+    9: _words([f"{i // 100}.{i % 100:02d}" for i in range(1000)]),
+    4: _words([f"{i // 10:2d}.{i % 10}" for i in range(1000)]),
+}
+_NULL_FIXED: Final = {9: _words(["null,".rjust(12)]), 4: _words(["null,".rjust(8)])}
+
+
+def _json_arrays(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
+    """Each row of ``values`` (F, n) as a JSON array of its numbers rounded to ``decimals``
+    decimals (NaN and infinities ``null``): uint8 (F, width), one width; the same text as
+    ``_array_rows(_fixed_fields(values, decimals))`` but for where the spaces are. P and Q (in
+    [0, 10) to 9 decimals) and ranges (in [0, 100) to 4) take a fast path, three or two uint32
+    words per number from lookup tables."""
+    v = np.asarray(values, np.float64)
+    frames, n = v.shape
+    lead = _LEAD_FIXED.get(decimals)
+    finite = np.isfinite(v)
+    unit = 10**decimals
+    with np.errstate(over="ignore", invalid="ignore"):
+        scaled = np.rint(np.where(finite, v, 0.0) * float(unit))
+    top = 10 if decimals == 9 else 100
+    if lead is None or n == 0 or not (scaled.min() >= 0.0 and scaled.max() < top * unit):
+        return _array_rows(_fixed_fields(v, decimals))
+    whole, frac = np.divmod(scaled.astype(np.int64), unit)
+    frac32 = frac.astype(np.uint32)
+    words = np.empty((frames, 1 + n * (3 if decimals == 9 else 2)), np.uint32)
+    cells = words[:, 1:].reshape(frames, n, -1)
+    if decimals == 9:
+        high, low = np.divmod(frac32, np.uint32(10**7))
+        cells[..., 0] = lead[whole * 100 + high]
+        mid, last = np.divmod(low, np.uint32(1000))
+        cells[..., 1] = _GROUP4[mid]
+        cells[..., 2] = _GROUP3C[last]
+    else:
+        high, last = np.divmod(frac32, np.uint32(1000))
+        cells[..., 0] = lead[whole * 10 + high]
+        cells[..., 1] = _GROUP3C[last]
+    if not finite.all():
+        cells[~finite] = _NULL_FIXED[decimals]
+    out: NDArray[np.uint8] = words.view(np.uint8).reshape(frames, -1)[:, 3:]
+    out[:, 0] = ord("[")
+    out[:, -1] = ord("]")
+    return out
+
+
 def _text(rows: NDArray[np.uint8]) -> list[str]:
     """Rows of a uint8 array as text (for tests)."""
     return [bytes(r).decode() for r in rows]
@@ -491,8 +538,8 @@ class _Pieces:
             elif bool((ends >= size).all()):  # a block per distinct column (a few: ragged stamps)
                 present = widths > 0
                 for stop in np.unique(ends[present]).tolist():
-                    rows = np.nonzero(present & (ends == stop))[0]
-                    out[rows, stop - size : stop] = data[rows] if data.shape[0] > 1 else data
+                    rows = present & (ends == stop)
+                    np.copyto(out[:, stop - size : stop], data, where=rows[:, None])
             else:  # byte by byte: the data's last ``width`` bytes of each frame
                 r, j = np.nonzero(np.arange(size)[None, :] >= (size - widths)[:, None])
                 flat[starts[r] + ends[r] - size + j] = data[r, j] if data.shape[0] > 1 else data[0, j]
@@ -935,9 +982,9 @@ class FoxgloveWriter:
             if gi != work.index:
                 continue
             if (gi, ai) not in self._p:
-                self._p[gi, ai] = _array_rows(_fixed_fields(work.p[ai], PQ_DECIMALS))
+                self._p[gi, ai] = _json_arrays(work.p[ai], PQ_DECIMALS)
             if (gi, ai, ki) not in self._q:
-                self._q[gi, ai, ki] = _array_rows(_fixed_fields(work.q[ki, ai], PQ_DECIMALS))
+                self._q[gi, ai, ki] = _json_arrays(work.q[ki, ai], PQ_DECIMALS)
 
     def write(self, result: BatchResult) -> None:
         b = result.batch
@@ -964,7 +1011,7 @@ class FoxgloveWriter:
         for c in range(len(self.configs)):
             g, ai, ki = self._slots[c]
             if g not in r_json:
-                r_json[g] = _array_rows(_fixed_fields(result.ranges[g], R_DECIMALS))
+                r_json[g] = _json_arrays(result.ranges[g], R_DECIMALS)
             p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
             records = self._records(c, result, fields, r_json[g], p, q)
             scenes = self._scenes[c].messages(
