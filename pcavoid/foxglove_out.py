@@ -756,7 +756,7 @@ class _ChunkedMcap:
         self._stream = stream
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-chunks")
         self._pending: deque[Future[None]] = deque()
-        self._compress = zstd_compressor(ZSTD_LEVEL)
+        self._compress = zstd_compressor(ZSTD_LEVEL, checksum=True)
         self.schemas: list[Schema] = []
         self.channels: list[Channel] = []
         self.counts: dict[int, int] = {}
@@ -833,7 +833,7 @@ class _ChunkedMcap:
         self._write(queued)
         view = memoryview(data)  # type: ignore[arg-type]  # numpy arrays are buffers
         compressed = self._compress(view)
-        crc = zlib.crc32(view)
+        crc = 0  # none: the zstd frame's own checksum (xxHash64, faster) covers the same bytes
         head = struct.pack(
             "<BQQQQI", Opcode.CHUNK, 8 * 3 + 4 + 4 + 4 + 8 + len(compressed), start, end, len(data), crc
         )

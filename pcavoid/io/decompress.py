@@ -72,10 +72,12 @@ def decompress(
     return out
 
 
-def zstd_compressor(level: int) -> Callable[[Any], bytes]:
+def zstd_compressor(level: int, *, checksum: bool = False) -> Callable[[Any], bytes]:
     """A zstd compressor at ``level`` (negative: faster): a buffer in, one zstd frame (with its
-    content size) out; calls from one thread at a time (any thread)."""
+    content size, and with ``checksum`` the content's checksum, which decompressors check) out;
+    calls from one thread at a time (any thread)."""
     import zstandard
 
-    compress: Callable[[Any], bytes] = zstandard.ZstdCompressor(level=level).compress
+    compressor = zstandard.ZstdCompressor(level=level, write_checksum=checksum)
+    compress: Callable[[Any], bytes] = compressor.compress
     return compress
