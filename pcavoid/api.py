@@ -43,6 +43,7 @@ from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
 if TYPE_CHECKING:
     from pcavoid.replayer import ReplayOutcome
     from pcavoid.sweeper import LogResult, SweepOutcome, SweepPlan
+    from pcavoid.tasks import Execution, Progress, TaskStore
 
 __all__ = ["Decisions", "FrameArrays", "LogArrays", "PcavoidWarning", "replay", "sweep"]
 
@@ -471,7 +472,12 @@ def sweep(
     jobs: int = 1,
     max_configs: int = DEFAULT_MAX_CONFIGS,
     plan: SweepPlan | None = None,
+    scheduler: str | None = None,
+    retries: int = 2,
+    execution: Execution | None = None,
+    store: TaskStore | None = None,
     on_done: Callable[[LogResult], None] | None = None,
+    progress: Callable[[Progress], None] | None = None,
     warn: bool = True,
 ) -> SweepOutcome:
     """Evaluate every configuration of the grid on every frame of ``logs`` and rank them.
@@ -481,7 +487,10 @@ def sweep(
     (docs/metrics.md; default ``clearance_p5``), ``jobs`` the logs swept at once in separate
     processes. A whole :class:`~pcavoid.sweeper.SweepPlan` may be given as ``plan`` instead
     (the grid keywords are then not taken); ``on_done`` is called with each log's result as it
-    finishes. The result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas``
+    finishes. ``scheduler`` sends the logs to Dask (``tcp://host:8786``, ``local:N``), each log
+    retried ``retries`` times (or give a whole :class:`~pcavoid.tasks.Execution`); a
+    :class:`~pcavoid.tasks.TaskStore` keeps each log's result as it completes, for resuming.
+    The result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas``
     give ``results.csv``'s rows; a log that could not be swept is a :class:`PcavoidWarning`
     (and ``outcome.failed``).
 
@@ -494,18 +503,24 @@ def sweep(
     if isinstance(logs, (str, os.PathLike)):
         logs = [logs]
     names = [os.fspath(p) for p in logs]
+    if execution is None:
+        from pcavoid.tasks import Execution
+
+        execution = Execution(jobs=jobs, scheduler=scheduler, retries=retries)
+    elif jobs != 1 or scheduler is not None:
+        raise ConfigError("sweep: give either an execution or jobs and scheduler, not both")
     if plan is None:
         given = _grid(grid, kernels, alpha, beta, sector_width)
         given = GridOptions(seed=seed, rank_by=rank_by, topic=topic).over(given)
-        plan = SweepPlan.from_options(given, _source(source, None), jobs=jobs, max_configs=max_configs)
+        plan = SweepPlan.from_options(given, _source(source, None), max_configs=max_configs)
     else:
         named = (kernels, alpha, beta, sector_width, topic, grid, source, seed, rank_by)
-        if any(v is not None for v in named) or jobs != 1:
+        if any(v is not None for v in named):
             raise ConfigError("sweep: give either a plan or the grid's keywords, not both")
     paths = find_logs(names)
     if not paths:
         raise ConfigError("no logs found in " + ", ".join(names))
-    outcome = run_sweep(paths, plan, on_done=on_done)
+    outcome = run_sweep(paths, plan, on_done, execution=execution, store=store, progress=progress)
     if warn:
         _warn([*(f"{r.error}; skipped" for r in outcome.failed if r.error), *outcome.problems()])
     return outcome

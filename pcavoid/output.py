@@ -138,6 +138,9 @@ OUTPUT_NAMES: Final[dict[str, tuple[str, ...]]] = {
 
 _PARTIAL_PREFIX: Final = ".pcavoid-"
 _PARTIAL_SUFFIX: Final = ".partial"
+#: The hidden folder of an output folder where a sweep or study keeps its finished tasks until it
+#: completes (:mod:`pcavoid.tasks`; ``--resume``): pcavoid's own, never in the way of a run.
+WORK_FOLDER: Final = ".pcavoid-work"
 
 
 def output_patterns(marker: str, formats: Sequence[str]) -> list[str]:
@@ -166,7 +169,7 @@ def _read_earlier(path: Path, marker: str) -> _Earlier:
     if not path.is_dir():
         raise OSError(errno.ENOTDIR, "exists and is not a folder", str(path))
     try:
-        names = frozenset(os.listdir(path))
+        names = frozenset(os.listdir(path)) - {WORK_FOLDER}
     except OSError as err:
         raise _named(err, path) from err
     if marker not in names:

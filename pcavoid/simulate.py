@@ -1,18 +1,23 @@
 """Closed-loop studies: every world x configuration x seed, driven by the avoider.
 
-A world is the unit of work: its runs (configurations x seeds) step in lockstep in one
-process (:func:`pcavoid.sim.loop.simulate_world`), and worlds go to ``jobs`` worker processes.
-Runs are deterministic per (world, seed), so a study's results do not depend on ``jobs``.
+A world is the unit of work (a task): its runs (configurations x seeds) step in lockstep in
+one process (:func:`pcavoid.sim.loop.simulate_world`), and worlds go to ``jobs`` worker
+processes or to a Dask cluster (:mod:`pcavoid.tasks`), each finished world saved for
+``--resume``. Runs are deterministic per (world, seed), so a study's results do not depend on
+where or in which order its worlds run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pcavoid.errors import ConfigError
 from pcavoid.output import sim_log_name
@@ -20,6 +25,9 @@ from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
 from pcavoid.sim.world import World
 from pcavoid.spec import RunSpec
 from pcavoid.workers import run_parallel
+
+if TYPE_CHECKING:
+    from pcavoid.tasks import Execution, Progress, TaskFailed, TaskStore
 
 #: ``--keep-logs failed`` keeps at most this many failed runs' logs per configuration.
 MAX_FAILED_LOGS = 10
@@ -88,6 +96,12 @@ class SimOutcome:
     plan: SimPlan
     worlds: list[World]
     per_world: list[WorldRuns]
+    failed: list[tuple[str, str]] = field(default_factory=list)  # (world, why) of worlds not run
+
+    @property
+    def lost(self) -> bool:
+        """A world could not be simulated (the CLI exits 3)."""
+        return bool(self.failed)
 
     @property
     def results(self) -> list[RunResult]:
@@ -146,9 +160,20 @@ def record_kept(outcome: SimOutcome, folder: Path, kept: Sequence[RunResult]) ->
 
 
 def run_simulation(
-    worlds: Sequence[World], plan: SimPlan, on_done: Callable[[WorldRuns], None] | None = None
+    worlds: Sequence[World],
+    plan: SimPlan,
+    on_done: Callable[[WorldRuns], None] | None = None,
+    *,
+    execution: Execution | None = None,
+    store: TaskStore | None = None,
+    progress: Callable[[Progress], None] | None = None,
 ) -> SimOutcome:
-    """Simulate every world of ``worlds`` under ``plan`` (``plan.jobs`` worlds at a time)."""
+    """Simulate every world of ``worlds`` under ``plan``: as ``execution`` says (default
+    ``plan.jobs`` processes), each world retried; with a ``store``, each finished world is saved
+    and those of an interrupted study are taken back (:mod:`pcavoid.tasks`). A world that fails
+    every time is recorded in :attr:`SimOutcome.failed`."""
+    from pcavoid.tasks import Execution, TaskFailed, run_tasks
+
     if not worlds:
         raise ConfigError("no world to simulate")
     names = [w.name for w in worlds]
@@ -160,5 +185,47 @@ def run_simulation(
         other = files.setdefault(sim_log_name(name, 0, 0), name)
         if other != name:
             raise ConfigError(f"worlds {other!r} and {name!r} would name their run logs alike: rename one")
-    per_world = run_parallel(functools.partial(simulate_one, plan=plan), list(worlds), plan.jobs, on_done)
-    return SimOutcome(plan, list(worlds), per_world)
+    execution = execution or Execution(jobs=plan.jobs)
+    per_world: list[WorldRuns | None] = [None] * len(worlds)
+    failed: dict[int, str] = {}
+
+    def taken(i: int, result: WorldRuns | TaskFailed) -> None:
+        if isinstance(result, TaskFailed):
+            failed[i] = result.message
+            return
+        per_world[i] = result
+        if on_done is not None:
+            on_done(result)
+
+    keys = [world_key(w) for w in worlds] if store is not None else None
+    work = functools.partial(simulate_one, plan=plan)
+    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress)
+    done = [(w, r) for w, r in zip(worlds, per_world, strict=True) if r is not None]
+    lost = [(worlds[i].name, why) for i, why in sorted(failed.items())]
+    return SimOutcome(plan, [w for w, _ in done], [r for _, r in done], lost)
+
+
+def world_key(world: World) -> str:
+    """A world's task key: its name, index and contents (obstacles, start, goal)."""
+    from pcavoid.tasks import TaskStore
+
+    return TaskStore.key(world.name, world.index, world_digest(world))
+
+
+def world_digest(world: World) -> str:
+    ob = world.obstacles
+    h = hashlib.sha256()
+    for a in (ob.centers, ob.radii, ob.segments, world.reference_path):
+        h.update(a.tobytes())
+    h.update(repr((world.start, world.goal, world.goal_tolerance)).encode())
+    return h.hexdigest()
+
+
+def plan_fingerprint(plan: SimPlan, worlds: Sequence[World]) -> str:
+    """What makes a study's results what they are: the plan but for its ``jobs`` and kept logs
+    (the logs are written at the end, from the results), and the worlds."""
+    from pcavoid import __version__
+    from pcavoid.tasks import fingerprint
+
+    same = dataclasses.replace(plan, jobs=1, keep_logs=KeepLogs.NONE)
+    return fingerprint("simulate", __version__, same, [world_key(w) for w in worlds])

@@ -39,7 +39,7 @@ def write_log_list(folder: Path, outcome: SweepOutcome) -> Path:
         {
             "log": r.log,
             "topic": r.topic,
-            "ok": r.sums is not None,
+            "ok": r.ok,
             "error": r.error,
             "seconds": round(r.seconds, 3),
             "problems": r.problems,

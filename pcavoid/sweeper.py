@@ -7,13 +7,15 @@ Logs may run in parallel processes; a log that fails is reported and skipped.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import glob
+import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
@@ -21,6 +23,9 @@ from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.pipeline import open_frames
 from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
 from pcavoid.workers import run_parallel
+
+if TYPE_CHECKING:
+    from pcavoid.tasks import Execution, Progress, TaskStore
 
 #: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
 #: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
@@ -42,17 +47,42 @@ class LogResult:
     readings: int = 0  # in the field of view
     dropped_nan: int = 0  # invalid readings dropped (data, not losses)
     dropped_out_of_range: int = 0
+    values: list[dict[str, float]] | None = None  # per configuration, once the sums are pooled
+    frames: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and (self.sums is not None or self.values is not None)
+
+    def metric_values(self, config: int) -> dict[str, float]:
+        """The figures of configuration ``config`` on this log."""
+        if self.values is not None:
+            return dict(self.values[config])
+        assert self.sums is not None, "a failed log has no figures"
+        return self.sums.values(config)
+
+    def compact(self) -> LogResult:
+        """This result without its sums (once added into the total): the figures per
+        configuration and the frame count only, so that a sweep of many logs keeps little per log."""
+        if self.sums is None:
+            return self
+        values = [self.sums.values(c) for c in range(len(self.sums.frames))]
+        return dataclasses.replace(self, sums=None, values=values, frames=int(self.sums.frames[0]))
 
 
 def find_logs(inputs: Iterable[str]) -> list[Path]:
-    """Logs from files, globs and folders (searched for .mcap, .bag and ROS 2 bag folders)."""
+    """Logs from files, globs and folders (searched for .mcap, .bag and ROS 2 bag folders), and
+    ``@LIST`` files: one input per line (a log, a glob or a folder; blank lines and ``#``
+    comments skipped), relative to the list's folder. Each log once, in the order found."""
     found: list[Path] = []
+    seen: set[Path] = set()
 
     def add(p: Path) -> None:
-        if p not in found:
+        if p not in seen:
+            seen.add(p)
             found.append(p)
 
-    for text in inputs:
+    for text in _expand_lists(inputs):
         matches = (
             [Path(m) for m in sorted(glob.glob(text))] if any(ch in text for ch in "*?[") else [Path(text)]
         )
@@ -122,6 +152,35 @@ class SweepPlan:
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
 
 
+def _expand_lists(inputs: Iterable[str], depth: int = 0) -> Iterator[str]:
+    """The inputs with each ``@LIST`` replaced by its lines (lists may name lists, 8 deep)."""
+    for text in inputs:
+        if not text.startswith("@"):
+            yield text
+            continue
+        listed = Path(text[1:])
+        if depth >= 8:
+            raise ConfigError(f"{listed}: lists of logs nest more than 8 deep")
+        try:
+            lines = listed.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as err:
+            why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
+            raise ConfigError(f"{listed}: cannot read the list of logs ({why})") from None
+        entries = [ln.strip() for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+        base = listed.parent
+        resolved = [e if e.startswith("@") or Path(e).is_absolute() else str(base / e) for e in entries]
+        resolved = [
+            f"@{base / e[1:]}" if e.startswith("@") and not Path(e[1:]).is_absolute() else e for e in resolved
+        ]
+        yield from _expand_lists(resolved, depth + 1)
+
+
+def _relative_to(base: Path, entry: str) -> str:
+    """A list's entry (``@``-list or not) read relative to the list's folder."""
+    at, name = ("@", entry[1:]) if entry.startswith("@") else ("", entry)
+    return name if not at and Path(name).is_absolute() else at + str(base / name)
+
+
 def _check_metric(name: str) -> str:
     if name not in METRICS:
         raise ConfigError(f"--rank-by {name!r} is not a metric; metrics: {', '.join(METRICS)}")
@@ -178,11 +237,11 @@ class SweepOutcome:
 
     @property
     def swept(self) -> list[LogResult]:
-        return [r for r in self.results if r.sums is not None]
+        return [r for r in self.results if r.ok]
 
     @property
     def failed(self) -> list[LogResult]:
-        return [r for r in self.results if r.sums is None]
+        return [r for r in self.results if not r.ok]
 
     @property
     def frames(self) -> int:
@@ -202,7 +261,7 @@ class SweepOutcome:
         return bool(self.failed or any(r.problems for r in self.results))
 
     def rows(self) -> list[dict[str, object]]:
-        return result_rows(self.results, self.plan.run.configs, self.order)
+        return result_rows(self.results, self.plan.run.configs, self.order, self.total)
 
     def to_arrow(self) -> Any:
         """``results.csv``'s rows (per log, then pooled) as a ``pyarrow.Table``, typed as
@@ -225,25 +284,102 @@ def _line(log: str, kind: str, n: int) -> str:
 
 
 def run_sweep(
-    logs: Sequence[Path], plan: SweepPlan, on_done: Callable[[LogResult], None] | None = None
+    logs: Sequence[Path],
+    plan: SweepPlan,
+    on_done: Callable[[LogResult], None] | None = None,
+    *,
+    execution: Execution | None = None,
+    store: TaskStore | None = None,
+    progress: Callable[[Progress], None] | None = None,
 ) -> SweepOutcome:
     """Sweep ``logs``, pool the figures and rank the configurations.
+
+    The logs run as ``execution`` says (default: ``plan.jobs`` processes), each retried; a
+    ``store`` keeps each log's result as it completes and gives back those of an interrupted
+    sweep (:mod:`pcavoid.tasks`). Results are pooled in the logs' order whatever order they
+    complete in, so the figures are the serial ones, bit for bit.
 
     Raises:
         LogError: no log could be swept; or, with ``plan.source.strict``, a log failed or lost
             data.
     """
-    results = sweep(logs, plan, on_done)
+    from pcavoid.tasks import Execution, TaskFailed, run_tasks
+
+    execution = execution or Execution(jobs=plan.jobs)
+    pool = _OrderedPool(len(logs))
+
+    def taken(i: int, result: LogResult | TaskFailed) -> None:
+        if isinstance(result, TaskFailed):
+            result = LogResult(str(logs[i]), error=f"{logs[i]}: {result.message}")
+        if on_done is not None:
+            on_done(result)
+        pool.add(i, result)
+
+    keys = [log_key(p) for p in logs] if store is not None else None
+    work = functools.partial(sweep_log, plan=plan)
+    run_tasks(work, list(logs), execution, taken, failed=_error, store=store, keys=keys, progress=progress)
+    results = pool.results()
     if plan.source.strict:
         bad = [r for r in results if r.error or r.problems]
         if bad:
             first = bad[0]
             why = first.error or f"{first.log}: {next(iter(first.problems))}"
             raise LogError(f"{why} (refused: --strict)")
-    total = pooled(results)
-    if total is None:
+    if pool.total is None:
         raise LogError("no log could be swept: " + "; ".join(r.error or r.log for r in results))
-    return SweepOutcome(plan, results, total, ranking(total, plan.rank_by))
+    return SweepOutcome(plan, results, pool.total, ranking(pool.total, plan.rank_by))
+
+
+def _error(result: LogResult) -> str | None:
+    return result.error
+
+
+def log_key(path: str | Path) -> str:
+    """A log's task key: its absolute path, size and modification time (a changed log is swept
+    again on ``--resume``)."""
+    from pcavoid.tasks import TaskStore
+
+    try:
+        st = os.stat(path)
+        size, mtime = st.st_size, st.st_mtime_ns
+    except OSError:
+        size, mtime = -1, -1
+    return TaskStore.key(os.path.abspath(path), size, mtime)
+
+
+def plan_fingerprint(plan: SweepPlan) -> str:
+    """What makes a sweep's results what they are: the plan but for its ``jobs``."""
+    from pcavoid import __version__
+    from pcavoid.tasks import fingerprint
+
+    return fingerprint("sweep", __version__, dataclasses.replace(plan, jobs=1))
+
+
+class _OrderedPool:
+    """Each log's sums added into the total in the logs' order, as results come in any order;
+    a log's result keeps only its figures once added (:meth:`LogResult.compact`)."""
+
+    def __init__(self, n: int) -> None:
+        self._results: list[LogResult | None] = [None] * n
+        self._next = 0
+        self.total: MetricSums | None = None
+
+    def add(self, i: int, result: LogResult) -> None:
+        self._results[i] = result
+        while self._next < len(self._results):
+            r = self._results[self._next]
+            if r is None:
+                return
+            if r.sums is not None and r.error is None:
+                self.total = r.sums if self.total is None else self.total + r.sums
+            self._results[self._next] = r.compact()
+            self._next += 1
+
+    def results(self) -> list[LogResult]:
+        missing = [i for i, r in enumerate(self._results) if r is None]
+        if missing:
+            raise RuntimeError(f"{len(missing)} logs have no result")
+        return [r for r in self._results if r is not None]
 
 
 def pooled(results: Sequence[LogResult]) -> MetricSums | None:
@@ -277,19 +413,27 @@ RESULT_TYPES = (
 
 
 def result_rows(
-    results: Sequence[LogResult], configs: Sequence[Config], order: Sequence[int]
+    results: Sequence[LogResult],
+    configs: Sequence[Config],
+    order: Sequence[int],
+    total: MetricSums | None = None,
 ) -> list[dict[str, object]]:
     """One row per configuration per swept log, then one pooled row per configuration.
 
-    ``rank`` is the configuration's place in the pooled ranking ``order`` (1 = best).
+    ``rank`` is the configuration's place in the pooled ranking ``order`` (1 = best); ``total``
+    the pooled sums (added up from ``results`` when not given).
     """
     rank = {c: i + 1 for i, c in enumerate(order)}
     rows: list[dict[str, object]] = []
-    total = pooled(results)
-    blocks = [(r.log, r.topic, r.sums) for r in results if r.sums is not None]
+    if total is None:
+        total = pooled(results)
+    blocks: list[tuple[str, str, Callable[[int], dict[str, float]]]] = [
+        (r.log, r.topic, r.metric_values) for r in results if r.ok
+    ]
     if total is not None:
-        blocks.append((POOLED, ",".join(sorted({r.topic for r in results if r.sums is not None})), total))
-    for log, topic, sums in blocks:
+        topics = ",".join(sorted({r.topic for r in results if r.ok}))
+        blocks.append((POOLED, topics, total.values))
+    for log, topic, values in blocks:
         for c, cfg in enumerate(configs):
             row: dict[str, object] = {
                 "log": log,
@@ -301,7 +445,7 @@ def result_rows(
                 "sector_width_deg": cfg.sector_width_deg,
                 "rank": rank.get(c),
             }
-            row.update(sums.values(c))
-            row["frames"] = int(sums.frames[c])
+            row.update(values(c))
+            row["frames"] = int(row["frames"])  # type: ignore[call-overload]
             rows.append(row)
     return rows

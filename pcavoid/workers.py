@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from typing import TypeVar
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import TYPE_CHECKING, TypeVar
 
 from pcavoid.signals import deferred, starting_workers, worker_init
 
+if TYPE_CHECKING:
+    from pcavoid.tasks import Progress
+
 T = TypeVar("T")
 R = TypeVar("R")
+#: Tasks in flight per worker process (the rest wait here, not in the pool's queue).
+IN_FLIGHT_PER_JOB = 2
 
 
 def run_parallel(
@@ -43,6 +48,41 @@ def run_parallel(
         raise
     pool.shutdown()
     return results
+
+
+def iter_parallel(
+    work: Callable[[T], R], items: Sequence[tuple[int, T]], jobs: int, progress: Progress | None = None
+) -> Iterator[tuple[int, R]]:
+    """``(index, work(item))`` for every ``(index, item)``, ``jobs`` at a time in separate
+    processes, as each completes; at most :data:`IN_FLIGHT_PER_JOB` x ``jobs`` submitted at a
+    time (memory stays flat over any number of items). ``progress.running`` follows. Ctrl-C,
+    SIGTERM or an error stops the workers at once."""
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+    pending: dict[Future[R], int] = {}
+    queue = iter(items)
+    try:
+        with starting_workers():  # the workers start here: signals wait for worker_init
+            for index, item in queue:
+                pending[pool.submit(work, item)] = index
+                if len(pending) >= IN_FLIGHT_PER_JOB * jobs:
+                    break
+        while pending:
+            if progress is not None:
+                progress.running = min(len(pending), jobs)
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                index = pending.pop(future)
+                for next_index, item in queue:
+                    pending[pool.submit(work, item)] = next_index
+                    break
+                yield index, future.result()
+    except BaseException:
+        with deferred():
+            _stop_workers(pool)
+        raise
+    if progress is not None:
+        progress.running = 0
+    pool.shutdown()
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:

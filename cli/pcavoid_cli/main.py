@@ -6,11 +6,12 @@ text (a test checks).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -21,6 +22,7 @@ from pcavoid.errors import ConfigError, PcavoidError, TopicError
 from pcavoid.signals import raise_on_signals, signal_of
 from pcavoid.text import printable
 from pcavoid_cli.options import (
+    execution_options,
     format_option,
     grid_options,
     mount_options,
@@ -31,6 +33,7 @@ from pcavoid_cli.options import (
 if TYPE_CHECKING:
     from pcavoid.replayer import ReplayOutcome
     from pcavoid.spec import GridOptions, Source
+    from pcavoid.tasks import Execution, Progress, TaskStore
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -281,6 +284,49 @@ def _say(kind: str, text: str) -> None:
     click.echo(f"{kind}: {printable(text)}", err=True)
 
 
+@contextlib.contextmanager
+def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable[[Progress], None]]:
+    """A sweep's or study's progress: a bar on a terminal (done, failed, running, ETA), the Dask
+    dashboard's address when there is one; on Ctrl-C, what ``--resume`` will find."""
+    bar: Any = None
+    shown: list[str] = []
+    state: list[Progress] = []
+
+    def update(p: Progress) -> None:
+        nonlocal bar
+        if not state:
+            state.append(p)
+        if p.resumed and "resumed" not in shown:
+            shown.append("resumed")
+            click.echo(f"resuming: {p.resumed} of {p.total} {what} were done", err=True)
+        if p.dashboard and "dashboard" not in shown:
+            shown.append("dashboard")
+            click.echo(f"Dask dashboard: {p.dashboard}", err=True)
+        if not sys.stderr.isatty():
+            return
+        if bar is None:
+            bar = click.progressbar(
+                length=p.total, label=what, file=sys.stderr, item_show_func=lambda _: p.line()
+            )
+            bar.__enter__()
+        bar.update(p.finished - bar.pos, p)
+
+    try:
+        yield update
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+            bar = None
+        kept = len(store.keys_on_disk())
+        if kept:
+            hint = "the same command with --resume completes the run"
+            _say("note", f"{kept} finished {what} are kept in {store.folder}: {hint}")
+        raise
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+
+
 def _progress(total: int | None, label: str) -> Any:
     """A progress bar on stderr when stderr is a terminal; otherwise nothing at all."""
     import contextlib
@@ -372,9 +418,7 @@ def report(
 @click.option(
     "--top", type=click.IntRange(min=1), default=10, show_default=True, help="Rows of the printed ranking."
 )
-@click.option(
-    "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Logs in parallel processes."
-)
+@execution_options
 @results_folder_option
 @format_option
 @debug_option
@@ -387,13 +431,15 @@ def sweep(
     seed: int | None,
     rank_by: str | None,
     top: int,
-    jobs: int,
+    execution: Execution,
+    resume: bool,
     output: Path,
     fmt: str,
 ) -> None:
     """Evaluate every configuration of a grid on every frame of LOGS and rank them.
 
-    LOGS are files, globs or folders (searched for .mcap, .bag and ROS 2 bag folders). The grid
+    LOGS are files, globs, folders (searched for .mcap, .bag and ROS 2 bag folders) or @LIST
+    files (one log, glob or folder per line; relative to the list's folder). The grid
     comes from the options (every combination of --kernel, --alpha, --beta, --sector-width)
     and/or --grid FILE; options given on the command line override the file. Writes
     results.csv, results.jsonl, heat maps and a trade-off plot into OUTPUT.
@@ -401,17 +447,18 @@ def sweep(
     import dataclasses
 
     from pcavoid.api import sweep as run_sweep
-    from pcavoid.output import atomic_report_dir
+    from pcavoid.output import WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_ranking
     from pcavoid.sweep_folder import write_sweep
-    from pcavoid.sweeper import SweepPlan, find_logs
+    from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint
+    from pcavoid.tasks import TaskStore
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None)
     if grid_file is not None:
         from pcavoid.grid import load_grid
 
         given = given.over(load_grid(grid_file, max_configs=max_configs))
-    plan = SweepPlan.from_options(given, source, jobs=jobs, max_configs=max_configs, where=grid_file)
+    plan = SweepPlan.from_options(given, source, max_configs=max_configs, where=grid_file)
     paths = find_logs(logs)
     if not paths:
         raise click.UsageError("no logs found in " + ", ".join(logs))
@@ -420,12 +467,21 @@ def sweep(
     def done(r: Any) -> None:
         if r.error:
             _say("warning", f"{r.error}; skipped")
-        elif sys.stderr.isatty():
-            click.echo(f"  {printable(r.log)}: {int(r.sums.frames[0])} frames in {r.seconds:.1f} s", err=True)
 
     with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
-        outcome = run_sweep([str(p) for p in paths], plan=plan, on_done=done, warn=False)
+        store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep")
+        with tasks_progress(len(paths), "logs", store) as progress:
+            outcome = run_sweep(
+                [str(p) for p in paths],
+                plan=plan,
+                execution=execution,
+                store=store,
+                on_done=done,
+                progress=progress,
+                warn=False,
+            )
         write_sweep(tmp, outcome, fmt)
+    store.remove()
     click.echo(render_ranking(outcome, top))
     click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)
     for line in [*outcome.problems(), *outcome.notes()]:  # notes lose nothing: they do not make exit 3

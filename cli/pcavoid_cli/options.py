@@ -459,3 +459,47 @@ format_option = click.option(
     show_default=True,
     help="Image format of the figures.",
 )
+
+
+def execution_options(f: F) -> F:
+    """``--jobs``, ``--scheduler``, ``--retries`` and ``--resume`` (sweep and simulate), as one
+    ``execution`` (:class:`pcavoid.tasks.Execution`) and ``resume`` argument."""
+
+    @functools.wraps(f)
+    def wrapper(*args: Any, jobs: int, scheduler: str | None, retries: int, **kwargs: Any) -> Any:
+        from pcavoid.tasks import Execution
+
+        return f(*args, execution=Execution(jobs=jobs, scheduler=scheduler, retries=retries), **kwargs)
+
+    options = [
+        click.option(
+            "--jobs",
+            type=click.IntRange(min=1),
+            default=1,
+            show_default=True,
+            help="Tasks in parallel processes of this machine.",
+        ),
+        click.option(
+            "--scheduler",
+            metavar="ADDRESS",
+            default=None,
+            help="Run the tasks on Dask instead: tcp://HOST:8786 (a running `dask scheduler`), or"
+            ' local:N (a LocalCluster of N one-thread workers). Needs pip install "pcavoid[dask]",'
+            " and the same pcavoid on every worker.",
+        ),
+        click.option(
+            "--retries",
+            type=click.IntRange(min=0),
+            default=2,
+            show_default=True,
+            help="Run a failing task again this many times before recording its error.",
+        ),
+        click.option(
+            "--resume",
+            is_flag=True,
+            help="Complete an interrupted run into the same -o folder: finished tasks are kept.",
+        ),
+    ]
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper  # type: ignore[return-value]

@@ -10,11 +10,13 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid_cli.main import EXIT_CODES_HELP, debug_option, handle_errors, main
-from pcavoid_cli.options import format_option, grid_options, results_folder_option
+from pcavoid.text import printable
+from pcavoid_cli.main import EXIT_CODES_HELP, EXIT_LOST, debug_option, handle_errors, main, tasks_progress
+from pcavoid_cli.options import execution_options, format_option, grid_options, results_folder_option
 
 if TYPE_CHECKING:
     from pcavoid.spec import GridOptions
+    from pcavoid.tasks import Execution
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -81,9 +83,7 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
 @_rate("crosstalk")
 @click.option("--trials", type=click.IntRange(1, 1000), default=3, show_default=True, help="Seeds per world.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The first seed.")
-@click.option(
-    "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Worlds in parallel processes."
-)
+@execution_options
 @_positive("--v-max", 2.0, "m/s", "Top speed")
 @_positive("--w-max", math.pi, "rad/s", "Top turn rate")
 @_positive("--k-w", 2.0, "1/s", "Turn gain: w = k_w * heading")
@@ -130,7 +130,8 @@ def simulate(
     crosstalk: float,
     trials: int,
     seed: int,
-    jobs: int,
+    execution: Execution,
+    resume: bool,
     v_max: float,
     w_max: float,
     k_w: float,
@@ -152,8 +153,9 @@ def simulate(
     configurations are every combination of --kernel, --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
+    from pcavoid.errors import LogError
     from pcavoid.io.worlds import load_worlds, parse_pose
-    from pcavoid.output import SIMULATE_MARKER, atomic_report_dir
+    from pcavoid.output import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_simulation
     from pcavoid.sim.geometry import Footprint
     from pcavoid.sim.loop import SimSettings
@@ -161,7 +163,8 @@ def simulate(
     from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
     from pcavoid.sim.summary import summarize
     from pcavoid.sim_folder import write_study
-    from pcavoid.simulate import KeepLogs, SimPlan, record_kept, run_simulation
+    from pcavoid.simulate import KeepLogs, SimPlan, plan_fingerprint, record_kept, run_simulation
+    from pcavoid.tasks import TaskStore
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
@@ -189,7 +192,12 @@ def simulate(
 
         grid = dataclasses.replace(grid, robot_width=2 * sim.robot.footprint.half_width)
     plan = SimPlan(
-        grid.run(max_configs), sim, trials=trials, seed=seed, jobs=jobs, keep_logs=KeepLogs(keep_logs)
+        grid.run(max_configs),
+        sim,
+        trials=trials,
+        seed=seed,
+        jobs=execution.jobs,
+        keep_logs=KeepLogs(keep_logs),
     )
     n_runs = len(loaded) * len(plan.run.configs) * trials
     click.echo(
@@ -198,7 +206,13 @@ def simulate(
         err=True,
     )
     with atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp:
-        outcome = _run(loaded, plan, run_simulation)
+        store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan, loaded), resume=resume, what="study")
+        with tasks_progress(len(loaded), "worlds", store) as progress:
+            outcome = run_simulation(loaded, plan, execution=execution, store=store, progress=progress)
+        if not outcome.per_world:
+            raise LogError(
+                "no world could be simulated: " + "; ".join(f"{w}: {why}" for w, why in outcome.failed)
+            )
         summary = summarize(outcome.results, plan.run.configs)
         kept = outcome.kept()
         logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept)]
@@ -208,11 +222,16 @@ def simulate(
         f"wrote {len(files)} files and {len(logs)} run logs to {output}; open {output / 'index.html'}",
         err=True,
     )
+    store.remove()
     untold = outcome.failed_without_log(kept)
     if untold:
         click.echo(
             f"note: {untold} more failed runs have no log (--keep-logs all keeps every run's)", err=True
         )
+    for world, why in outcome.failed:
+        click.echo(printable(f"warning: world {world} was not simulated: {why}"), err=True)
+    if outcome.lost:
+        sys.exit(EXIT_LOST)
 
 
 def _footprint(text: str, footprint: Any) -> Any:
@@ -227,11 +246,3 @@ def _footprint(text: str, footprint: Any) -> Any:
         raise ConfigError(
             f"--footprint {text!r}: expected LENGTHxWIDTH or a radius in metres ({err})"
         ) from err
-
-
-def _run(worlds: list[Any], plan: Any, run: Any) -> Any:
-    """The study, with a progress bar on a terminal (worlds done, runs, ETA)."""
-    if not sys.stderr.isatty():
-        return run(worlds, plan)
-    with click.progressbar(length=len(worlds), label="worlds", file=sys.stderr, show_eta=True) as bar:
-        return run(worlds, plan, on_done=lambda _w: bar.update(1))

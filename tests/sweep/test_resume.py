@@ -1,0 +1,209 @@
+"""Tasks: retried, pooled in order whatever order they finish in, saved as they finish, and
+resumed after Ctrl-C to the very results of an uninterrupted run (``--resume``)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import pickle
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pcavoid.core import config_grid, parse_kernel
+from pcavoid.errors import ConfigError
+from pcavoid.io.writers import write_mcap
+from pcavoid.output import WORK_FOLDER
+from pcavoid.spec import RunSpec
+from pcavoid.sweeper import SweepPlan, find_logs, run_sweep
+from pcavoid.synth import corridor_run
+from pcavoid.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
+from tests.conftest import REPO
+from tests.hostile import pcavoid_command, run_cli
+
+TIMED = ("compute_s", "compute_frames")
+
+
+def _logs(folder: Path, n: int, frames: int = 40) -> list[Path]:
+    folder.mkdir(exist_ok=True)
+    paths = []
+    for i in range(n):
+        p = folder / f"log{i:02d}.mcap"
+        write_mcap(p, corridor_run(frames, seed=i))
+        paths.append(p)
+    return paths
+
+
+class Flaky:
+    """Fails its first ``fails`` calls per item (counted in a file: works across processes)."""
+
+    def __init__(self, folder: Path, fails: int) -> None:
+        self.folder, self.fails = folder, fails
+
+    def __call__(self, item: int) -> int:
+        tally = self.folder / f"calls{item}"
+        calls = int(tally.read_text()) + 1 if tally.exists() else 1
+        tally.write_text(str(calls))
+        if calls <= self.fails:
+            raise OSError(f"item {item}: attempt {calls} failed")
+        return item * 10
+
+
+def test_a_failing_task_is_retried_then_recorded(tmp_path: Path) -> None:
+    assert Retrying(Flaky(tmp_path, 2), retries=2)(3) == 30
+    assert (tmp_path / "calls3").read_text() == "3"
+    failed = Retrying(Flaky(tmp_path, 5), retries=2)(4)
+    assert failed == TaskFailed("OSError: item 4: attempt 3 failed")
+    # a result that says it failed is run again too
+    calls: list[int] = []
+
+    def work(i: int) -> str:
+        calls.append(i)
+        return "bad" if len(calls) < 2 else "good"
+
+    assert Retrying(work, 2, failed=lambda r: None if r == "good" else r)(1) == "good"
+    assert calls == [1, 1]
+
+    # bad input is the command's error at once, not retried
+    def refuse(i: int) -> int:
+        calls.append(i)
+        raise ConfigError("world w: bad start")
+
+    calls.clear()
+    with pytest.raises(ConfigError, match="bad start"):
+        run_tasks(refuse, [1], Execution(retries=2), lambda i, r: None)
+    assert calls == [1]
+
+
+def test_results_are_pooled_in_the_logs_order_bit_for_bit(tmp_path: Path) -> None:
+    logs = _logs(tmp_path, 6)
+    configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], [1.0, 2.0])
+    plan = SweepPlan(RunSpec(configs))
+    one = run_sweep(logs, plan)
+    two = run_sweep(logs, plan, execution=Execution(jobs=2))
+    for f in dataclasses.fields(one.total):
+        if f.name not in TIMED:
+            assert np.array_equal(getattr(one.total, f.name), getattr(two.total, f.name)), f.name
+    assert [r.log for r in two.results] == [str(p) for p in logs]
+    assert all(r.sums is None and r.values is not None for r in two.results)  # kept small
+    assert [r.metric_values(1)["clearance_p5"] for r in one.results] == [
+        r.metric_values(1)["clearance_p5"] for r in two.results
+    ]
+
+
+def test_a_store_keeps_results_and_refuses_another_plan(tmp_path: Path) -> None:
+    folder = tmp_path / WORK_FOLDER
+    store = TaskStore(folder, "plan-a")
+    assert not folder.exists()  # nothing saved, nothing made
+    store.save(TaskStore.key("x"), {"n": np.arange(3)})
+    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("x"))["n"].tolist() == [0, 1, 2]
+    with pytest.raises(ConfigError, match="--resume to complete it"):
+        TaskStore(folder, "plan-a")
+    with pytest.raises(ConfigError, match="had other options"):
+        TaskStore(folder, "plan-b", resume=True)
+    (folder / f"{TaskStore.key('y')}.pkl").write_bytes(b"\x80\x04\x95 not a pickle")
+    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("y")) is None  # run again
+    # a pickle that names anything but pcavoid's records, numpy and builtins is not loaded
+    (folder / f"{TaskStore.key('z')}.pkl").write_bytes(pickle.dumps(subprocess.run))
+    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("z")) is None
+
+
+def test_lists_of_logs(tmp_path: Path) -> None:
+    logs = _logs(tmp_path / "data", 3)
+    (tmp_path / "lists").mkdir()
+    (tmp_path / "lists" / "more.txt").write_text(f"{logs[2]}\n")
+    (tmp_path / "lists" / "all.txt").write_text(
+        "# the fleet's logs\n../data/log00.mcap\n\n  ../data/log0[01].mcap  \n@more.txt\n"
+    )
+    assert find_logs([f"@{tmp_path / 'lists' / 'all.txt'}"]) == [
+        tmp_path / "lists" / ".." / "data" / "log00.mcap",
+        tmp_path / "lists" / ".." / "data" / "log01.mcap",
+        logs[2],
+    ]
+    with pytest.raises(ConfigError, match="cannot read the list of logs"):
+        find_logs([f"@{tmp_path / 'nothing.txt'}"])
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k != "compute_us"} for row in csv.DictReader(f)]
+
+
+def _interrupt_when_saved(
+    args: list[str], cwd: Path, store: Path, at_least: int
+) -> subprocess.CompletedProcess[str]:
+    """Run ``pcavoid ARGS``; Ctrl-C it once ``store`` holds ``at_least`` results."""
+    proc = subprocess.Popen(
+        [*pcavoid_command(), *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        end = time.monotonic() + 120
+        while time.monotonic() < end and proc.poll() is None:
+            if store.is_dir() and len(list(store.glob("*.pkl"))) >= at_least:
+                proc.send_signal(signal.SIGINT)
+                break
+            time.sleep(0.02)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_sweep_cut_off_by_ctrl_c_resumes_to_the_same_results(tmp_path: Path, jobs: str) -> None:
+    logs = _logs(tmp_path / "data", 24, frames=300)
+    grid = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2", "--jobs", jobs]
+    whole = run_cli(["sweep", str(tmp_path / "data"), *grid, "-o", "whole"], tmp_path, timeout=300)
+    assert whole.code == 0, whole.stderr
+    out = tmp_path / "cut"
+    store = out / WORK_FOLDER
+    cut = _interrupt_when_saved(["sweep", str(tmp_path / "data"), *grid, "-o", "cut"], tmp_path, store, 3)
+    assert cut.returncode == 130, cut.stderr
+    assert "--resume completes the run" in cut.stderr
+    done = len(list(store.glob("*.pkl")))
+    assert 3 <= done < len(logs)
+    assert not (out / "results.csv").exists()
+    again = run_cli(["sweep", str(tmp_path / "data"), *grid, "-o", "cut"], tmp_path)
+    assert again.code == 2 and "--resume" in again.stderr and "Traceback" not in again.stderr
+    other = run_cli(["sweep", str(tmp_path / "data"), "--kernel", "box", "-o", "cut", "--resume"], tmp_path)
+    assert other.code == 2 and "other options" in other.stderr
+    resumed = run_cli(
+        ["sweep", str(tmp_path / "data"), *grid, "-o", "cut", "--resume"], tmp_path, timeout=300
+    )
+    assert resumed.code == 0, resumed.stderr
+    assert f"resuming: {done} of {len(logs)} logs were done" in resumed.stderr
+    assert _rows(out / "results.csv") == _rows(tmp_path / "whole" / "results.csv")
+    assert not store.exists()
+
+
+def test_a_study_cut_off_resumes_to_the_same_runs(tmp_path: Path) -> None:
+    worlds = f"{REPO / 'sample_logs' / 'worlds.json'}"
+    args = [
+        "simulate",
+        worlds,
+        "--trials",
+        "2",
+        "--kernel",
+        "greedy",
+        "--kernel",
+        "gaussian",
+        "--keep-logs",
+        "none",
+    ]
+    whole = run_cli([*args, "-o", "whole"], tmp_path, timeout=300)
+    assert whole.code == 0, whole.stderr
+    store = tmp_path / "cut" / WORK_FOLDER
+    cut = _interrupt_when_saved([*args, "-o", "cut"], tmp_path, store, 1)
+    assert cut.returncode == 130, cut.stderr
+    kept = len(list(store.glob("*.pkl")))
+    resumed = run_cli([*args, "-o", "cut", "--resume"], tmp_path, timeout=300)
+    assert resumed.code == 0, resumed.stderr
+    assert f"resuming: {kept} of 4 worlds were done" in resumed.stderr
+    whole_runs = (tmp_path / "whole" / "runs.csv").read_text()
+    assert (tmp_path / "cut" / "runs.csv").read_text() == whole_runs
+    assert not store.exists()
