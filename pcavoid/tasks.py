@@ -41,6 +41,19 @@ STORE_FILE: Final = "store.json"
 DEFAULT_RETRIES: Final = 2
 
 
+#: A failed task's message is cut to this many characters.
+MAX_MESSAGE: Final = 300
+
+
+def one_line(err: BaseException) -> str:
+    """``Type: message`` of an exception in one line, however many the message has (cut to
+    :data:`MAX_MESSAGE` characters)."""
+    text = " ".join(str(err).split())
+    if len(text) > MAX_MESSAGE:
+        text = text[: MAX_MESSAGE - 3] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
 @dataclass(frozen=True)
 class TaskFailed:
     """A task that failed after its retries (or whose workers kept dying): why, in one line.
@@ -69,7 +82,7 @@ class Retrying(Generic[T, R]):
             except ConfigError as err:  # bad input: not retried, the command's own error
                 return TaskFailed(str(err), refused=True)
             except Exception as err:  # a task's failure: recorded, not the command's
-                outcome = TaskFailed(f"{type(err).__name__}: {err}".splitlines()[0])
+                outcome = TaskFailed(one_line(err))
                 continue
             if self.failed is None or self.failed(outcome) is None:
                 return outcome

@@ -154,10 +154,12 @@ def _interrupt_when_saved(
     return subprocess.CompletedProcess(args, proc.returncode, out, err)
 
 
-@pytest.mark.parametrize("jobs", ["1", "2"])
-def test_a_sweep_cut_off_by_ctrl_c_resumes_to_the_same_results(tmp_path: Path, jobs: str) -> None:
+@pytest.mark.parametrize("where", [["--jobs", "1"], ["--jobs", "2"], ["--scheduler", "local:2"]])
+def test_a_sweep_cut_off_by_ctrl_c_resumes_to_the_same_results(tmp_path: Path, where: list[str]) -> None:
+    if where[0] == "--scheduler":
+        pytest.importorskip("distributed", reason="the dask extra: pip install '.[dask]'")
     logs = _logs(tmp_path / "data", 24, frames=300)
-    grid = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2", "--jobs", jobs]
+    grid = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2", *where]
     whole = run_cli(["sweep", str(tmp_path / "data"), *grid, "-o", "whole"], tmp_path, timeout=300)
     assert whole.code == 0, whole.stderr
     out = tmp_path / "cut"
@@ -165,6 +167,7 @@ def test_a_sweep_cut_off_by_ctrl_c_resumes_to_the_same_results(tmp_path: Path, j
     cut = _interrupt_when_saved(["sweep", str(tmp_path / "data"), *grid, "-o", "cut"], tmp_path, store, 3)
     assert cut.returncode == 130, cut.stderr
     assert "--resume completes the run" in cut.stderr
+    assert "Traceback" not in cut.stderr
     done = len(list(store.glob("*.pkl")))
     assert 3 <= done < len(logs)
     assert not (out / "results.csv").exists()
