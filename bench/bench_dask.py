@@ -123,9 +123,8 @@ def main() -> int:
     )
     med = {name: statistics.median(ts) for name, ts in times.items()}
     for name, ts in times.items():
-        print(
-            f"  {name:20s} {med[name]:6.2f} s ({min(ts):.2f}-{max(ts):.2f})  {args.logs / med[name]:6.1f} logs/s"
-        )
+        spread = f"({min(ts):.2f}-{max(ts):.2f})"
+        print(f"  {name:20s} {med[name]:6.2f} s {spread}  {args.logs / med[name]:6.1f} logs/s")
     ratio = med["--jobs 2"] / med["--scheduler local:2"]
     print(f"  Dask throughput / process pool throughput: {ratio:.2f} (target: at least 0.9)")
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import itertools
 import logging
+import math
 import re
 import time
 import types
@@ -45,6 +46,8 @@ CONNECT_TIMEOUT_S: Final = 10.0
 IN_FLIGHT_PER_WORKER: Final = 3
 #: In flight at least this many, even with no worker yet (tasks wait at the scheduler for one).
 MIN_IN_FLIGHT: Final = 4
+#: Seconds between two questions to the scheduler of what runs (for the progress line).
+RUNNING_EVERY_S: Final = 0.5
 #: Seconds to wait for the client and a started cluster to close.
 CLOSE_TIMEOUT_S: Final = 5.0
 #: The packages whose versions must agree between the client and the workers: pcavoid runs the
@@ -203,6 +206,7 @@ class DaskPool:
         self._threads: dict[str, int] = {}
         self._workers_at = 0.0
         self._dashboard: str | None = None
+        self._running, self._running_at = 0, -math.inf
 
     # -- connecting -------------------------------------------------------------------------
     def __enter__(self) -> DaskPool:
@@ -318,14 +322,19 @@ class DaskPool:
         return len(self._pending)
 
     def running(self) -> int:
-        """Tasks of this pool that the scheduler has on a worker now."""
+        """Tasks of this pool that the scheduler has on a worker now (asked at most every
+        :data:`RUNNING_EVERY_S`: the question is a round trip to the scheduler)."""
         if not self._pending:
             return 0
-        processing = self.client.processing()  # a worker holds up to ~1.1 tasks per thread
-        return sum(
-            min(len(keys), self._threads.get(w, 1), sum(k in self._pending for k in keys))
-            for w, keys in processing.items()
-        )
+        now = time.monotonic()
+        if now - self._running_at >= RUNNING_EVERY_S:
+            processing = self.client.processing()  # a worker holds up to ~1.1 tasks per thread
+            self._running = sum(
+                min(len(keys), self._threads.get(w, 1), sum(k in self._pending for k in keys))
+                for w, keys in processing.items()
+            )
+            self._running_at = now
+        return min(self._running, len(self._pending))
 
     def _limit(self) -> int:
         if time.monotonic() - self._workers_at > 1.0:  # workers come and go: look again each second
@@ -351,7 +360,7 @@ class DaskPool:
         client = self.client
         name, token = _name_of(work), uuid.uuid4().hex[:8]
         source = iter(items)
-        done = as_completed()
+        done = as_completed(with_results=True, raise_errors=False)  # results fetched as they finish
         index_of: dict[str, int] = {}
         mine: set[str] = set()
 
@@ -369,14 +378,14 @@ class DaskPool:
 
         try:
             submit_more()
-            for future in done:
+            for future, value in done:
                 key = str(future.key)
                 index = index_of.pop(key)
                 result: R | TaskFailed
                 if future.status == "finished":
-                    result = future.result()
+                    result = value
                 elif future.status == "error":
-                    result = TaskFailed(_one_line(future.exception()))
+                    result = TaskFailed(_one_line(value[1] if isinstance(value, tuple) else value))
                 else:
                     raise ClusterError(f"--scheduler {self.address}: the scheduler lost task {key}")
                 future.release()
