@@ -103,6 +103,29 @@ class MetricSums:
         fields = {k: getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__}
         return MetricSums(**fields)
 
+    def __getstate__(self) -> dict[str, object]:
+        """Pickled with its histograms as their nonzero bins when most bins are empty (a log's
+        clearance histogram has 20,001 bins per configuration, a few hundred of them filled): a
+        log's partial crosses a process pool or a Dask cluster, and sits in ``--resume``'s store,
+        at about a fortieth of its size. Unpickled to the same arrays."""
+        state = dict(self.__dict__)
+        for name in _SPARSE_FIELDS:
+            hist = state[name]
+            at = np.flatnonzero(hist)
+            if 2 * at.size < hist.size:
+                state[name] = (hist.shape, at, hist.reshape(-1)[at])
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        for name in _SPARSE_FIELDS:
+            packed = state[name]
+            if isinstance(packed, tuple):
+                shape, at, counts = packed
+                hist = np.zeros(shape, dtype=np.int64)
+                hist.reshape(-1)[at] = counts
+                state[name] = hist
+        self.__dict__.update(state)
+
     def values(self, i: int) -> dict[str, float]:
         """The figures of configuration ``i`` (NaN where there is nothing to measure)."""
 
@@ -122,6 +145,9 @@ class MetricSums:
             "compute_us": ratio(float(self.compute_s[i]) * 1e6, float(self.compute_frames)),
         }
 
+
+#: The histograms of :class:`MetricSums`, pickled sparse.
+_SPARSE_FIELDS: Final = ("clearance_hist", "jitter_hist")
 
 #: Each metric and whether larger is better (for ranking).
 METRICS: Final = {

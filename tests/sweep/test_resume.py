@@ -210,3 +210,26 @@ def test_a_study_cut_off_resumes_to_the_same_runs(tmp_path: Path) -> None:
     whole_runs = (tmp_path / "whole" / "runs.csv").read_text()
     assert (tmp_path / "cut" / "runs.csv").read_text() == whole_runs
     assert not store.exists()
+
+
+def test_a_logs_partial_travels_small_and_unchanged(tmp_path: Path) -> None:
+    [log] = _logs(tmp_path, 1, frames=200)
+    plan = SweepPlan(RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], [1.0, 2.0])))
+    run = run_sweep([log], plan)
+    sums = run.total
+    dense = sum(getattr(sums, f.name).nbytes for f in dataclasses.fields(sums) if f.name.endswith("_hist"))
+    blob = pickle.dumps(sums)
+    assert len(blob) < dense / 20  # the histograms' empty bins are not sent
+    back = pickle.loads(blob)
+    for f in dataclasses.fields(sums):
+        a, b = getattr(sums, f.name), getattr(back, f.name)
+        assert np.array_equal(a, b) and getattr(a, "dtype", None) == getattr(b, "dtype", None), f.name
+    assert back.clearance_hist.flags.writeable and back.clearance_hist.shape == sums.clearance_hist.shape
+    # a full histogram stays dense, and comes back the same
+    sums.jitter_hist[:] = 1
+    assert np.array_equal(pickle.loads(pickle.dumps(sums)).jitter_hist, sums.jitter_hist)
+    # the store's restricted unpickler takes it
+    store = TaskStore(tmp_path / WORK_FOLDER, "p")
+    store.save(TaskStore.key("a"), sums)
+    again = TaskStore(tmp_path / WORK_FOLDER, "p", resume=True).load(TaskStore.key("a"))
+    assert np.array_equal(again.clearance_hist, sums.clearance_hist)
