@@ -76,24 +76,66 @@ def schema(types: Sequence[tuple[str, str]]) -> Any:
     return pa.schema([pa.field(name, _arrow_type(kind)) for name, kind in types])
 
 
+# Arrays are made from their buffers, not with ``pyarrow.array``: its first call imports pandas
+# where pandas is installed (to check whether it was handed a pandas object), which took 0.3 to
+# 0.4 s, longer than writing a 50,000-frame replay's table.
+
+
+def _numbers(values: NDArray[Any], kind: str, valid: NDArray[np.bool_] | None = None) -> Any:
+    """A numeric ``pyarrow`` array of ``values`` (cast to ``kind``), null where not ``valid``."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+    data = np.ascontiguousarray(values, dtype=np.dtype(kind))
+    if valid is None or bool(valid.all()):
+        return pa.Array.from_buffers(_arrow_type(kind), len(data), [None, pa.py_buffer(data)], null_count=0)
+    bits = np.packbits(np.asarray(valid, np.bool_), bitorder="little")
+    nulls = int(len(data) - np.count_nonzero(valid))
+    return pa.Array.from_buffers(
+        _arrow_type(kind), len(data), [pa.py_buffer(bits), pa.py_buffer(data)], null_count=nulls
+    )
+
+
+def _strings(words: Sequence[str]) -> Any:
+    """A ``pyarrow`` string array of ``words`` (no nulls)."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+    encoded = [w.encode() for w in words]
+    offsets = np.zeros(len(encoded) + 1, np.int32)
+    np.cumsum([len(w) for w in encoded], out=offsets[1:])
+    return pa.Array.from_buffers(
+        pa.string(),
+        len(encoded),
+        [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))],
+        null_count=0,
+    )
+
+
+def _dictionary(indices: NDArray[Any], values: Any) -> Any:
+    """A dictionary array (int32 indices into the string array ``values``; no nulls)."""
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
+    data = np.ascontiguousarray(indices, dtype=np.int32)
+    return pa.DictionaryArray.from_buffers(
+        _arrow_type("dictionary"), len(data), [None, pa.py_buffer(data)], values, null_count=0
+    )
+
+
 class DecisionColumns:
     """Turns each :class:`BatchResult` into the decision table's rows as one
     ``pyarrow.RecordBatch`` of :data:`DECISION_TYPES` (the Parquet file's rows; the Python API's
     :meth:`pcavoid.api.Decisions.to_arrow`)."""
 
     def __init__(self, configs: Sequence[Config]) -> None:
-        import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
-
         self.configs = list(configs)
         self.schema = schema(DECISION_TYPES)
         labels = [c.kernel.label for c in self.configs]
         names = list(dict.fromkeys(labels))
-        self._kernels = pa.array(names, pa.string())
+        self._kernels = _strings(names)
         self._kernel_index = np.array([names.index(x) for x in labels], dtype=np.int32)
         self._alpha = np.array([c.alpha for c in self.configs], dtype=np.float64)
         self._beta = np.array([c.beta for c in self.configs], dtype=np.float64)
         self._width = np.array([c.sector_width_deg for c in self.configs], dtype=np.float64)
-        self._status = pa.array(["ok", "blocked"], pa.string())
+        self._status = _strings(["ok", "blocked"])
 
     def record_batch(self, result: BatchResult) -> Any:
         """The rows of one batch, frame-major as the CSV: row ``f * C + c`` is frame ``f`` under
@@ -104,34 +146,35 @@ class DecisionColumns:
         n_cfg = len(self.configs)
         frames = len(b)
         none = (result.sector < 0).T.ravel()
+        some = ~none
 
         def per_row(values: NDArray[Any]) -> NDArray[Any]:
             return np.ascontiguousarray(values.T).ravel()
 
-        def floats(values: NDArray[Any], mask: NDArray[Any]) -> Any:
-            return pa.array(per_row(values).astype(np.float64, copy=False), pa.float64(), mask=mask)
+        def floats(values: NDArray[Any], valid: NDArray[np.bool_] | None = None) -> Any:
+            return _numbers(per_row(values), "float64", some if valid is None else valid)
 
-        def dictionary(indices: NDArray[Any], values: Any) -> Any:
-            return pa.DictionaryArray.from_arrays(pa.array(indices, pa.int32()), values)
+        def repeated(values: NDArray[Any], kind: str) -> Any:
+            return _numbers(np.repeat(values, n_cfg), kind)
 
         margin = per_row(result.margin)
         n = frames * n_cfg
         columns = [
-            pa.array(np.repeat(b.time_ns.astype(np.int64, copy=False), n_cfg), pa.int64()),
-            pa.array(np.repeat(b.stamp_ns.astype(np.int64, copy=False), n_cfg), pa.int64()),
-            pa.array(np.repeat(b.frame.astype(np.int64, copy=False), n_cfg), pa.int64()),
-            dictionary(np.zeros(n, dtype=np.int32), pa.array([b.topic], pa.string())),
-            pa.array(np.tile(np.arange(n_cfg, dtype=np.int32), frames), pa.int32()),
-            dictionary(np.tile(self._kernel_index, frames), self._kernels),
-            pa.array(np.tile(self._alpha, frames), pa.float64()),
-            pa.array(np.tile(self._beta, frames), pa.float64()),
-            pa.array(np.tile(self._width, frames), pa.float64()),
-            pa.array(per_row(result.sector).astype(np.int32), pa.int32(), mask=none),
-            floats(np.degrees(result.heading), none),
-            floats(result.q_max, none),
-            pa.array(margin.astype(np.float64, copy=False), pa.float64(), mask=none | np.isnan(margin)),
-            floats(result.r_chosen, none),
-            dictionary(per_row(result.blocked).astype(np.int32), self._status),
+            repeated(b.time_ns, "int64"),
+            repeated(b.stamp_ns, "int64"),
+            repeated(b.frame, "int64"),
+            _dictionary(np.zeros(n, dtype=np.int32), _strings([b.topic])),
+            _numbers(np.tile(np.arange(n_cfg, dtype=np.int32), frames), "int32"),
+            _dictionary(np.tile(self._kernel_index, frames), self._kernels),
+            _numbers(np.tile(self._alpha, frames), "float64"),
+            _numbers(np.tile(self._beta, frames), "float64"),
+            _numbers(np.tile(self._width, frames), "float64"),
+            _numbers(per_row(result.sector), "int32", some),
+            floats(np.degrees(result.heading)),
+            floats(result.q_max),
+            _numbers(margin, "float64", some & ~np.isnan(margin)),
+            floats(result.r_chosen),
+            _dictionary(per_row(result.blocked).astype(np.int32), self._status),
         ]
         return pa.RecordBatch.from_arrays(columns, schema=self.schema)
 

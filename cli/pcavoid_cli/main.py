@@ -287,7 +287,7 @@ def _say(kind: str, text: str) -> None:
 @contextlib.contextmanager
 def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable[[Progress], None]]:
     """A sweep's or study's progress: a bar on a terminal (done, failed, running, ETA), the Dask
-    dashboard's address when there is one; on Ctrl-C, what ``--resume`` will find."""
+    dashboard's address when there is one; on Ctrl-C or an error, what ``--resume`` will find."""
     bar: Any = None
     shown: list[str] = []
     state: list[Progress] = []
@@ -313,7 +313,7 @@ def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable
 
     try:
         yield update
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C, or an error (a full disk): what is done is kept for --resume
         if bar is not None:
             bar.__exit__(None, None, None)
             bar = None
@@ -480,7 +480,7 @@ def sweep(
                 progress=progress,
                 warn=False,
             )
-        write_sweep(tmp, outcome, fmt)
+            write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
     store.remove()
     click.echo(render_ranking(outcome, top))
     click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)

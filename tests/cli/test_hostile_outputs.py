@@ -30,6 +30,7 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.io.writers import write_mcap
+from pcavoid.output import WORK_FOLDER
 from pcavoid.synth import corridor_run
 from tests.conftest import SAMPLES
 
@@ -461,7 +462,17 @@ def test_a_full_disk_in_a_sweep_names_its_folder(
     monkeypatch.setattr(sweep_module, "write_results", full)
     code, err = cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", out)
     assert code == 1 and err.splitlines()[-1] == f"Error: {out}: No space left on device"
-    assert snapshot(tmp_path) == before and hidden(tmp_path) == []
+    # the earlier results as they were; the finished logs kept, for --resume, in the store alone
+    store = f"sw/{WORK_FOLDER}/"
+    assert {k: v for k, v in snapshot(tmp_path).items() if not k.startswith(store)} == before
+    assert [h for h in hidden(tmp_path) if not h.startswith(store.rstrip("/"))] == []
+    assert "--resume completes the run" in err
+
+    monkeypatch.undo()
+    code, err = cli("sweep", CORRIDOR, "--kernel", "greedy", "-o", out, "--resume")
+    assert code == 0, err
+    assert "resuming: 1 of 1 logs were done" in err
+    assert hidden(tmp_path) == [] and (out / "results.csv").read_text() != "half"
 
 
 # -- missing glyphs -------------------------------------------------------------------------------
