@@ -4,7 +4,8 @@
 
 On the benchmark log of ``bench_replay.make_log`` (simulated 720-beam scans, written once under
 ``bench/out/``), times ``pcavoid replay LOG --kernel greedy --kernel gaussian`` as subprocesses,
-interleaved and repeated: without output, and with ``-o d.csv``, ``-o d.parquet``, ``-o d.mcap``.
+interleaved and repeated: without output, and with ``-o d.csv``, ``-o d.parquet``, ``-o d.mcap``,
+each from the same state (:func:`settle`: a first write, not an overwrite).
 Prints the medians (and ranges), the MCAP's cost over the replay's own time,
 ``(mcap - none) / none`` (the target: at most 2), and Parquet against CSV. Not a unit test.
 """
@@ -12,6 +13,7 @@ Prints the medians (and ranges), the MCAP's cost over the replay's own time,
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import subprocess
@@ -32,6 +34,15 @@ def pcavoid_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "pcavoid_cli.launch"]
 
 
+def settle(target: Path) -> None:
+    """Each run starts from the same state: the previous output removed (deleting a 180 MB file,
+    which a rename over it does, took 0.05 to 0.35 s here) and the kernel's dirty pages written
+    out (the previous run's writeback otherwise competes with this run for the CPU)."""
+    target.unlink(missing_ok=True)
+    os.sync()
+    time.sleep(0.2)
+
+
 def timed(command: list[str]) -> float:
     t = time.perf_counter()
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -50,7 +61,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeats):
             for name in OUTPUTS:
-                extra = [] if name == "none" else ["-o", str(Path(tmp) / f"d.{name}")]
+                target = Path(tmp) / f"d.{name}"
+                extra = [] if name == "none" else ["-o", str(target)]
+                settle(target)
                 times[name].append(timed(base + extra))
         sizes = {name: (Path(tmp) / f"d.{name}").stat().st_size for name in OUTPUTS[1:]}
     med = {name: statistics.median(ts) for name, ts in times.items()}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Final
 
@@ -188,7 +189,10 @@ class DecisionColumns:
 class ParquetDecisionWriter:
     """A replay sink writing the decision table to an open binary file, row group by row group.
 
-    Call :meth:`close` when the replay is done (it writes the last row group and the footer).
+    Each row group is encoded, compressed and written by a worker thread (pyarrow releases the
+    GIL) while the replay gathers the next one: one row group is written while the next is
+    gathered, so memory stays flat. Call :meth:`close` when the replay is done (it writes the
+    last row group and the footer).
     """
 
     def __init__(
@@ -203,6 +207,8 @@ class ParquetDecisionWriter:
         self.schema = self.columns.schema
         self._pending: list[Any] = []
         self._pending_rows = 0
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="parquet-row-groups")
+        self._writing: Future[None] | None = None
         try:
             self._writer = pq.ParquetWriter(
                 stream, self.schema, compression=COMPRESSION, use_dictionary=["topic", "kernel", "status"]
@@ -221,20 +227,30 @@ class ParquetDecisionWriter:
             self._flush()
 
     def _flush(self) -> None:
-
         if not self._pending:
             return
         table = self.columns.table(self._pending)
         self._pending = []
         self._pending_rows = 0
-        try:
-            self._writer.write_table(table, row_group_size=max(table.num_rows, 1))
-        except OSError as err:
-            raise _named(err, self.target) from err
+        self._wait()
+        self._writing = self._pool.submit(
+            self._writer.write_table, table, row_group_size=max(table.num_rows, 1)
+        )
+
+    def _wait(self) -> None:
+        """Until the row group being written is written (its error raised here)."""
+        writing, self._writing = self._writing, None
+        if writing is not None:
+            try:
+                writing.result()
+            except OSError as err:
+                raise _named(err, self.target) from err
 
     def close(self) -> None:
         """Write what is left and the file's footer."""
         self._flush()
+        self._wait()
+        self._pool.shutdown()
         try:
             self._writer.close()
         except OSError as err:
@@ -243,6 +259,7 @@ class ParquetDecisionWriter:
     def abandon(self) -> None:
         """Stop without finishing (the file is being removed): close quietly."""
         self._pending = []
+        self._pool.shutdown(wait=True, cancel_futures=True)
         with contextlib.suppress(Exception):
             self._writer.close()
 
