@@ -20,15 +20,23 @@ log's own ``time_ns``):
 
 Protobuf with the precompiled Foxglove schemas (each schema's data a serialized
 ``FileDescriptorSet`` with its dependencies, as Foxglove decodes it), JSON with its JSON schema.
+Numbers in the JSON records are fixed point: ``p``, ``q``, ``q_max`` and ``margin`` (all in
+[0, 1]) to :data:`PQ_DECIMALS` decimals, ``r`` and ``r_m`` (metres) to :data:`R_DECIMALS`,
+``heading_deg`` to :data:`HEADING_DECIMALS` (a number too large for 64-bit fixed point is
+written exactly, 17 significant digits); the scan's ranges and the scene's poses are the
+doubles themselves (protobuf).
+
 Speed: the file is written here, not message by message through the ``mcap`` writer. Each batch
-becomes one zstd chunk: its messages are serialized from precomputed protobuf pieces (protobuf
-fields concatenate) and numbers are formatted a whole batch at a time (:func:`_number_fields`,
-17 significant digits, so every number decodes to the double it was); the chunk is compressed
-and written by a worker thread while the next batch is evaluated. Each chunk is followed by its
-message indexes; the summary repeats the schemas and channels and holds the statistics and the
-chunk indexes, as the ``mcap`` writer's do. One batch is held at a time (at most two more
-waiting to be compressed: memory stays flat), in a hidden temporary file beside the target
-that is renamed over it only when the replay succeeds.
+becomes one zstd chunk (level :data:`ZSTD_LEVEL`): its messages are serialized from precomputed
+protobuf pieces (protobuf fields concatenate), numbers are formatted a whole batch at a time
+from lookup tables (:func:`_json_arrays`, :func:`_fixed_fields`), and the chunk is compressed
+and written by a worker thread while the next batch is evaluated. A chunk's MCAP CRC is 0 (not
+checked, as the format allows); the zstd frame's own checksum (xxHash64, checked by every zstd
+decompressor) covers the same bytes at less cost. Each chunk is followed by its message
+indexes; the summary repeats the schemas and channels and holds the statistics and the chunk
+indexes, as the ``mcap`` writer's do. One batch is held at a time (at most two more waiting to
+be compressed: memory stays flat), in a hidden temporary file beside the target that is renamed
+over it only when the replay succeeds.
 """
 
 from __future__ import annotations
@@ -90,9 +98,10 @@ PALETTE: Final = (
 )
 BLOCKED_RGBA: Final = (0.9, 0.1, 0.1, 0.9)
 DECISION_SCHEMA_NAME: Final = "pcavoid.Decision"
-ZSTD_LEVEL: Final = (
-    -1
-)  # the chunks' zstd level (faster than 1 here, and as small: see the module's docstring)
+#: The chunks' zstd level: faster than 1 here and as small; -3 to -5 compress faster (1.5 to 1.7
+#: times) but the file grows by a third to a half and the replay is no faster, its own thread
+#: then being the slower one (docs/decisions.md).
+ZSTD_LEVEL: Final = -1
 _NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
 _SECTOR_ARRAY: Final = {"type": ["array", "null"], "items": _NUMBER_OR_NULL}
 #: The JSON schema of ``/pcavoid/c<c>/decision`` (every record has every property).
