@@ -98,10 +98,10 @@ PALETTE: Final = (
 )
 BLOCKED_RGBA: Final = (0.9, 0.1, 0.1, 0.9)
 DECISION_SCHEMA_NAME: Final = "pcavoid.Decision"
-#: The chunks' zstd level: faster than 1 here and as small; -3 to -5 compress faster (1.5 to 1.7
-#: times) but the file grows by a third to a half and the replay is no faster, its own thread
-#: then being the slower one (docs/decisions.md).
-ZSTD_LEVEL: Final = -1
+#: The chunks' zstd level: -2 compresses faster than 1 or -1 here and the file is 2 % larger
+#: (183 MB against 179 MB on the benchmark log); -3 to -5 compress 1.3 to 1.7 times faster but
+#: the file grows by a third to a half, and the command is no faster (docs/decisions.md).
+ZSTD_LEVEL: Final = -2
 _NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
 _SECTOR_ARRAY: Final = {"type": ["array", "null"], "items": _NUMBER_OR_NULL}
 #: The JSON schema of ``/pcavoid/c<c>/decision`` (every record has every property).
@@ -676,7 +676,7 @@ def _frames_layout(
     publish: NDArray[np.int64],
     scan: tuple[int, _Pieces, NDArray[Any]] | None,
     configs: Sequence[tuple[int, NDArray[np.uint8], int, _Pieces]],
-) -> tuple[NDArray[np.uint8], list[_Indexed]]:
+) -> tuple[NDArray[np.uint8], list[_Indexed], Callable[[], None] | None]:
     """A batch's messages as a chunk's data, frame by frame: the scan, then per configuration its
     decision record and its scene (``scan``: its channel, each message but its ranges, the
     ranges (F, beams); ``configs``: decision channel, the records (F, W) uint8, scene channel,
@@ -687,7 +687,9 @@ def _frames_layout(
     configuration's records have one width) follows at a fixed column. What lies between (a
     record's head, the scene before it; after the last record: the last scene, the next frame's
     scan up to its ranges) ends at a fixed column, and spaces after a record's JSON take up the
-    difference. The first frame's scan up to its ranges comes before the rows."""
+    difference. The first frame's scan up to its ranges comes before the rows. The ranges
+    themselves are left to the returned ``fill``, which the writer's thread calls before it
+    compresses the chunk."""
     frames = len(log)
     head = _MESSAGE_DTYPE.itemsize
     scenes = [
@@ -721,11 +723,16 @@ def _frames_layout(
     data = raw[skip : skip + len(lead) + frames * row]
     data[: len(lead)] = lead
     out = data[len(lead) :].reshape(frames, row)
+    fill = None
     if scan is not None:
-        try:
-            np.copyto(out[:, :beams].view("<f8"), scan[2])
-        except ValueError:  # a view of the rows as doubles is not possible here
-            out[:, :beams] = scan[2].astype("<f8").view(np.uint8).reshape(frames, beams)
+        ranges_at, ranges = out[:, :beams], scan[2]
+
+        def fill() -> None:  # the scans' ranges, the bulk of the bytes: on the writer's thread
+            try:
+                np.copyto(ranges_at.view("<f8"), ranges)
+            except ValueError:  # a view of the rows as doubles is not possible here
+                ranges_at[:] = ranges.astype("<f8").view(np.uint8).reshape(frames, beams)
+
     base = len(lead) + np.arange(frames, dtype=np.int64) * row
     indexes: list[_Indexed] = []
     if scan is not None:
@@ -745,7 +752,7 @@ def _frames_layout(
             indexes.append(_Indexed(configs[c][0], log, base + ends[c] - head))
     for c, (_, records, _, _) in enumerate(configs):  # after the pieces: spaces they spilt are covered
         out[:, ends[c] : ends[c] + records.shape[1]] = records
-    return data, indexes
+    return data, indexes, fill
 
 
 def _single(channel: int, log: int, data: bytes) -> tuple[NDArray[np.uint8], list[_Indexed]]:
@@ -802,8 +809,11 @@ class _ChunkedMcap:
         record.write(builder)
         self._queued += _built(builder)
 
-    def chunk(self, data: NDArray[np.uint8], messages: Sequence[_Indexed]) -> None:
-        """One chunk: its data (message records) and where each channel's messages are in it."""
+    def chunk(
+        self, data: NDArray[np.uint8], messages: Sequence[_Indexed], fill: Callable[[], None] | None = None
+    ) -> None:
+        """One chunk: its data (message records) and where each channel's messages are in it;
+        ``fill``, if given, completes the data on the writer's thread."""
         messages = [m for m in messages if len(m.log)]
         if not messages:
             return
@@ -820,7 +830,7 @@ class _ChunkedMcap:
         self._start = start if self._start is None else min(self._start, start)
         self._end = max(self._end, end)
         queued, self._queued = self._queued, b""
-        self._submit(lambda: self._write_chunk(queued, data, indexes, start, end))
+        self._submit(lambda: self._write_chunk(queued, data, indexes, start, end, fill))
 
     def _submit(self, job: Callable[[], None]) -> None:
         self._pending.append(self._pool.submit(job))
@@ -838,8 +848,11 @@ class _ChunkedMcap:
         indexes: list[tuple[int, bytes]],
         start: int,
         end: int,
+        fill: Callable[[], None] | None = None,
     ) -> None:
         self._write(queued)
+        if fill is not None:
+            fill()
         view = memoryview(data)  # type: ignore[arg-type]  # numpy arrays are buffers
         compressed = self._compress(view)
         crc = 0  # none: the zstd frame's own checksum (xxHash64, faster) covers the same bytes
