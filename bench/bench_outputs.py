@@ -7,7 +7,9 @@ On the benchmark log of ``bench_replay.make_log`` (simulated 720-beam scans, wri
 interleaved and repeated: without output, and with ``-o d.csv``, ``-o d.parquet``, ``-o d.mcap``,
 each from the same state (:func:`settle`: a first write, not an overwrite).
 Prints the medians (and ranges), the MCAP's cost over the replay's own time,
-``(mcap - none) / none`` (the target: at most 2), and Parquet against CSV. Not a unit test.
+``(mcap - none) / none`` (the target: at most 2), and Parquet against CSV, each also as the
+median of the rounds' own ratios (a round's runs ran next to each other, under the same load:
+this machine's speed drifts by a third within minutes). Not a unit test.
 """
 
 from __future__ import annotations
@@ -73,11 +75,19 @@ def main() -> None:
         print(
             f"  {name:8s} {med[name]:.3f} s  (range {min(times[name]):.3f} to {max(times[name]):.3f}){size}"
         )
+    # paired: the runs of one round ran next to each other, under the same load on the machine
+    mcap_cost = [(m - n) / n for m, n in zip(times["mcap"], times["none"], strict=True)]
+    parquet_csv = [p / c for p, c in zip(times["parquet"], times["csv"], strict=True)]
     print(
         f"MCAP's cost over the replay: (mcap - none) / none = {(med['mcap'] - med['none']) / med['none']:.2f}"
-        " (target <= 2)"
+        f" of the medians, {statistics.median(mcap_cost):.2f} the median of the rounds'"
+        f" ({min(mcap_cost):.2f} to {max(mcap_cost):.2f}; target <= 2)"
     )
-    print(f"Parquet against CSV: {med['parquet'] / med['csv']:.2f}x the time (target <= 1)")
+    print(
+        f"Parquet against CSV: {med['parquet'] / med['csv']:.2f}x the time of the medians,"
+        f" {statistics.median(parquet_csv):.2f}x the median of the rounds'"
+        f" ({min(parquet_csv):.2f} to {max(parquet_csv):.2f}; target <= 1)"
+    )
 
 
 if __name__ == "__main__":
