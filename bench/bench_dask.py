@@ -7,11 +7,12 @@ Needs the dask extra (``pip install ".[dask]"``). Parts:
 1. whole commands, start-up included, interleaved and repeated: ``pcavoid sweep @LIST`` of
    ``--logs`` small logs (simulated 360-beam corridor runs of ``--frames`` frames, written once
    under ``bench/out/dask_logs/``; two kernels x two alphas) with ``--jobs 2`` and with
-   ``--scheduler local:2``; the results must be equal row for row; prints both throughputs
-   (logs/s) and their ratio (the target: Dask at least 0.9 times the pool's);
+   ``--scheduler local:2`` (without its dashboard, as the command runs when stderr is not a
+   terminal, and with ``--dashboard``); the results must be equal row for row; prints the
+   throughputs (logs/s) and their ratios (the target: Dask at least 0.9 times the pool's);
 2. the scheduler's cost, in this process through :class:`pcavoid.dask_pool.DaskPool`: the time
-   to start ``local:2`` and check its versions, and the wall time per task of ``--tasks`` empty
-   tasks (the scheduler's round trip, all it adds to a task);
+   to start ``local:2`` and check its versions, and per task of ``--tasks`` empty tasks the wall
+   time and the CPU time of the client and the scheduler (:func:`scheduler_cost`);
 3. from 1 and 2, an estimate on paper of 10,000 logs on 20 workers.
 
 Not a unit test: run it by hand.
@@ -86,19 +87,24 @@ def empty(x: int) -> int:
     return x
 
 
-def scheduler_cost(tasks: int) -> tuple[float, float]:
-    """Seconds to start ``local:2`` (versions checked), and wall seconds per empty task."""
+def scheduler_cost(tasks: int, dashboard: bool) -> tuple[float, float, float]:
+    """Seconds to start ``local:2`` (versions checked; with or without its dashboard), and per
+    empty task: the wall time through :meth:`DaskPool.map_unordered` (its window of tasks in
+    flight: each finished task's round trip before the next is sent), and the CPU time of this
+    process, which runs the client and the ``LocalCluster``'s scheduler (what one scheduler pays
+    for every task, whatever the number of workers)."""
     from pcavoid.dask_pool import DaskPool
 
     t = time.perf_counter()
-    with DaskPool("local:2", retries=0) as pool:
+    with DaskPool("local:2", retries=0, dashboard=dashboard) as pool:
         start = time.perf_counter() - t
         list(pool.map_unordered(empty, [(i, i) for i in range(50)]))  # warm: the function is sent once
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         done = sum(1 for _ in pool.map_unordered(empty, [(i, i) for i in range(tasks)]))
         per_task = (time.perf_counter() - t) / tasks
+        cpu_per_task = (time.process_time() - cpu) / tasks
     assert done == tasks
-    return start, per_task
+    return start, per_task, cpu_per_task
 
 
 def main() -> int:
@@ -109,13 +115,17 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, default=2000)
     args = ap.parse_args()
     listing = make_logs(args.logs, args.frames)
-    cases = {"--jobs 2": ["--jobs", "2"], "--scheduler local:2": ["--scheduler", "local:2"]}
+    cases = {
+        "--jobs 2": ["--jobs", "2"],
+        "--scheduler local:2": ["--scheduler", "local:2"],
+        "  with --dashboard": ["--scheduler", "local:2", "--dashboard"],
+    }
     times: dict[str, list[float]] = {name: [] for name in cases}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
-            for name, where in cases.items():
-                times[name].append(sweep(listing, where, Path(tmp) / f"{r}{where[0]}"))
-        a, b = (rows(Path(tmp) / f"0{where[0]}" / "results.csv") for where in cases.values())
+            for i, (name, where) in enumerate(cases.items()):
+                times[name].append(sweep(listing, where, Path(tmp) / f"{r}-{i}"))
+        a, b = (rows(Path(tmp) / f"0-{i}" / "results.csv") for i in (0, 1))
         assert a == b and len(a) == (args.logs + 1) * 4, "the two sweeps differ"
     print(
         f"pcavoid sweep @LIST of {args.logs} logs x {args.frames} frames x 360 beams (2 kernels x 2 alphas),"
@@ -125,23 +135,33 @@ def main() -> int:
     for name, ts in times.items():
         spread = f"({min(ts):.2f}-{max(ts):.2f})"
         print(f"  {name:20s} {med[name]:6.2f} s {spread}  {args.logs / med[name]:6.1f} logs/s")
-    ratio = med["--jobs 2"] / med["--scheduler local:2"]
-    print(f"  Dask throughput / process pool throughput: {ratio:.2f} (target: at least 0.9)")
+    pool = times["--jobs 2"]
+    for name in list(cases)[1:]:
+        ratio = med["--jobs 2"] / med[name]
+        paired = statistics.median(j / d for j, d in zip(pool, times[name], strict=True))
+        print(
+            f"  Dask ({name.strip()}) throughput / process pool throughput: {ratio:.2f} of the medians,"
+            f" {paired:.2f} the median of the rounds' (target: at least 0.9)"
+        )
 
-    start, per_task = scheduler_cost(args.tasks)
-    print(f"DaskPool('local:2'): {start:.2f} s to start and check versions")
-    print(f"  {args.tasks} empty tasks: {per_task * 1e3:.2f} ms per task (the scheduler's round trip)")
+    for dashboard in (False, True):
+        start, per_task, cpu_per_task = scheduler_cost(args.tasks, dashboard)
+        print(
+            f"DaskPool('local:2', dashboard={dashboard}): {start:.2f} s to start and check versions;"
+            f" {args.tasks} empty tasks: {per_task * 1e3:.2f} ms wall per task through map_unordered,"
+            f" {cpu_per_task * 1e3:.2f} ms CPU per task of the client and scheduler"
+        )
 
     # On paper: each log's compute, from the pool's run (2 workers busy), plus the scheduler's
-    # per-task cost, which one scheduler pays for every task in turn.
+    # per-task CPU, which one scheduler pays for every task in turn.
     per_log = med["--jobs 2"] * 2 / args.logs  # worker-seconds per log, start-up spread over them
     compute = FLEET_LOGS * per_log / FLEET_WORKERS
-    scheduling = FLEET_LOGS * per_task
+    scheduling = FLEET_LOGS * cpu_per_task
     print(
         f"estimate, {FLEET_LOGS} such logs on {FLEET_WORKERS} workers: {per_log:.3f} worker-s per log ->"
         f" {compute:.0f} s of compute, the scheduler busy {scheduling:.0f} s of it"
         f" ({scheduling / compute:.0%}; overlapped with the workers), plus {start:.1f} s to start:"
-        f" about {compute + start:.0f} s"
+        f" about {max(compute, scheduling) + start:.0f} s"
     )
     return 0
 

@@ -50,6 +50,15 @@ MIN_IN_FLIGHT: Final = 4
 RUNNING_EVERY_S: Final = 0.5
 #: Seconds to wait for the client and a started cluster to close.
 CLOSE_TIMEOUT_S: Final = 5.0
+#: Dask's settings for the workers of ``local:N`` (a nanny hands them to its worker, restarts
+#: too). Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every worker it spawns, which turns off glibc's
+#: adaptive mmap threshold: every large numpy temporary is then mapped and unmapped again, and a
+#: sweep's worker spent a third of its time in the kernel (sys 5.2 to 6.1 s against 1.9 s for
+#: 200 logs; docs/decisions.md). The statistical profiler samples each worker's stack every 10 ms.
+LOCAL_WORKER_CONFIG: Final[dict[str, Any]] = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # None: not set
+    "distributed.worker.profile.enabled": False,
+}
 #: The packages whose versions must agree between the client and the workers: pcavoid runs the
 #: tasks; the others carry them (a task pickled by one cloudpickle or Python is read by another).
 CHECKED: Final = ("pcavoid", "python", "dask", "distributed", "cloudpickle")
@@ -185,6 +194,8 @@ class DaskPool:
             installed).
         retries: times a task that raises is run again before it yields :class:`TaskFailed`.
         connect_timeout: seconds to wait for the scheduler.
+        dashboard: for ``local:N``, serve Dask's dashboard (importing bokeh and starting it took
+            about 0.9 s here); a running scheduler serves its own, or none.
 
     Raises (on entering):
         ConfigError: the address is not usable (``local:x``, an unknown scheme).
@@ -192,10 +203,18 @@ class DaskPool:
             pcavoid (or Python, dask, distributed, cloudpickle) is not this machine's.
     """
 
-    def __init__(self, address: str, *, retries: int = 2, connect_timeout: float = CONNECT_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        address: str,
+        *,
+        retries: int = 2,
+        connect_timeout: float = CONNECT_TIMEOUT_S,
+        dashboard: bool = True,
+    ) -> None:
         if retries < 0:
             raise ConfigError(f"--retries must be >= 0, got {retries}")
         self.address = address.strip()
+        self.dashboard_wanted = dashboard
         self.retries = retries
         self.connect_timeout = connect_timeout
         self._target = parse_address(address)
@@ -232,12 +251,15 @@ class DaskPool:
                 # Signals wait while the workers start; the cluster's event-loop thread, started
                 # here, keeps them blocked, so they reach the main thread alone, and the worker
                 # processes it spawns (restarts too) unblock them in dask_setup.
-                with starting_workers():
+                import dask
+
+                with starting_workers(), dask.config.set(LOCAL_WORKER_CONFIG):
                     self._cluster = LocalCluster(
                         n_workers=self._target.workers,
                         threads_per_worker=1,
                         processes=True,
-                        dashboard_address=":0",  # a free port (its HTTP server starts even without bokeh)
+                        # a free port (its HTTP server starts even without bokeh), or none
+                        dashboard_address=":0" if self.dashboard_wanted else None,
                         silence_logs=logging.ERROR,
                         preload=[__name__],  # dask_setup: Ctrl-C is for this process, not the workers
                     )
@@ -301,6 +323,8 @@ class DaskPool:
         return self._dashboard
 
     def _find_dashboard(self) -> str | None:
+        if self._cluster is not None and not self.dashboard_wanted:
+            return None  # started here without one (its scheduler, in this process, can't tell)
         client = self.client
         if "dashboard" not in client.scheduler_info(n_workers=0).get("services", {}):
             return None

@@ -92,11 +92,14 @@ class Retrying(Generic[T, R]):
 @dataclass(frozen=True)
 class Execution:
     """Where tasks run: ``jobs`` processes of this machine (1: in this process), or the Dask
-    scheduler at ``scheduler`` (``tcp://host:8786``, ``local:N``); each retried ``retries`` times."""
+    scheduler at ``scheduler`` (``tcp://host:8786``, ``local:N``, with its dashboard when
+    ``dashboard``); each retried ``retries`` times."""
 
     jobs: int = 1
     scheduler: str | None = None
     retries: int = DEFAULT_RETRIES
+    #: ``local:N``: serve Dask's dashboard (about 0.9 s more to start)
+    dashboard: bool = True
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
@@ -303,7 +306,8 @@ def run_tasks(
     if execution.scheduler is not None:
         from pcavoid.dask_pool import DaskPool
 
-        with DaskPool(execution.scheduler, retries=0) as pool:  # retried in the task (Retrying)
+        pool = DaskPool(execution.scheduler, retries=0, dashboard=execution.dashboard)  # retried in the task
+        with pool:
             state.dashboard = pool.dashboard
             for i, result in pool.map_unordered(task, todo):
                 state.running = pool.running()

@@ -462,14 +462,20 @@ format_option = click.option(
 
 
 def execution_options(f: F) -> F:
-    """``--jobs``, ``--scheduler``, ``--retries`` and ``--resume`` (sweep and simulate), as one
-    ``execution`` (:class:`pcavoid.tasks.Execution`) and ``resume`` argument."""
+    """``--jobs``, ``--scheduler``, ``--dashboard``, ``--retries`` and ``--resume`` (sweep and
+    simulate), as one ``execution`` (:class:`pcavoid.tasks.Execution`) and ``resume`` argument."""
 
     @functools.wraps(f)
-    def wrapper(*args: Any, jobs: int, scheduler: str | None, retries: int, **kwargs: Any) -> Any:
+    def wrapper(
+        *args: Any, jobs: int, scheduler: str | None, retries: int, dashboard: bool | None, **kwargs: Any
+    ) -> Any:
+        import sys
+
         from pcavoid.tasks import Execution
 
-        return f(*args, execution=Execution(jobs=jobs, scheduler=scheduler, retries=retries), **kwargs)
+        shown = sys.stderr.isatty() if dashboard is None else dashboard
+        execution = Execution(jobs=jobs, scheduler=scheduler, retries=retries, dashboard=shown)
+        return f(*args, execution=execution, **kwargs)
 
     options = [
         click.option(
@@ -486,6 +492,12 @@ def execution_options(f: F) -> F:
             help="Run the tasks on Dask instead: tcp://HOST:8786 (a running `dask scheduler`), or"
             ' local:N (a LocalCluster of N one-thread workers). Needs pip install "pcavoid[dask]",'
             " and the same pcavoid on every worker.",
+        ),
+        click.option(
+            "--dashboard/--no-dashboard",
+            default=None,
+            help="With --scheduler local:N: serve Dask's dashboard and print its address (about"
+            " 1 s more to start). Default: when stderr is a terminal.",
         ),
         click.option(
             "--retries",

@@ -36,7 +36,11 @@ def test_a_sweep_on_a_local_cluster_equals_the_serial_sweep(tmp_path: Path) -> N
     grid = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2"]
     serial = run_cli(["sweep", str(data), *grid, "--jobs", "1", "-o", "serial"], tmp_path, timeout=300)
     assert serial.code == 0, serial.stderr
-    dask = run_cli(["sweep", str(data), *grid, "--scheduler", "local:2", "-o", "dask"], tmp_path, timeout=300)
+    dask = run_cli(
+        ["sweep", str(data), *grid, "--scheduler", "local:2", "--dashboard", "-o", "dask"],
+        tmp_path,
+        timeout=300,
+    )
     assert dask.code == 0, dask.stderr
     assert "Dask dashboard: http://127.0.0.1:" in dask.stderr
     assert "Traceback" not in dask.stderr
@@ -53,6 +57,7 @@ def test_a_study_on_a_local_cluster_equals_the_serial_study(tmp_path: Path) -> N
     assert serial.code == 0, serial.stderr
     dask = run_cli([*args, "--scheduler", "local:2", "-o", "dask"], tmp_path, timeout=300)
     assert dask.code == 0, dask.stderr
+    assert "Dask dashboard" not in dask.stderr  # stderr is not a terminal: no dashboard unless asked
     assert (tmp_path / "dask" / "runs.csv").read_text() == (tmp_path / "serial" / "runs.csv").read_text()
     assert (tmp_path / "dask" / "summary.csv").read_text() == (
         tmp_path / "serial" / "summary.csv"

@@ -149,6 +149,28 @@ def set_version(version: str | None) -> None:
 
 
 # -- tests ---------------------------------------------------------------------------------------------
+def _worker_settings() -> tuple[str | None, bool]:
+    import dask
+
+    profiled = bool(dask.config.get("distributed.worker.profile.enabled"))
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), profiled
+
+
+def test_local_workers_keep_glibcs_malloc_and_run_no_profiler(local2: DaskPool) -> None:
+    # Dask's MALLOC_TRIM_THRESHOLD_ made a sweep's workers spend a third of their time unmapping
+    # numpy's temporaries; the profiler samples every 10 ms (pcavoid.dask_pool.LOCAL_WORKER_CONFIG)
+    settings = local2.client.run(_worker_settings)
+    assert len(settings) == 2
+    assert all(profiled is False for _, profiled in settings.values())
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:  # an earlier LocalCluster here may have set it
+        assert all(trim is None for trim, _ in settings.values())
+
+
+def test_a_local_cluster_without_its_dashboard() -> None:
+    with DaskPool("local:1", dashboard=False) as pool:
+        assert pool.dashboard is None and pool.workers == 1
+
+
 def test_sweep_and_simulate_on_a_local_cluster_equal_serial(local2: DaskPool) -> None:
     assert local2.workers == 2
     assert (local2.dashboard or "").startswith("http://127.0.0.1:")  # bokeh is in the test extra
