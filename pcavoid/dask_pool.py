@@ -390,12 +390,19 @@ class DaskPool:
 
         def submit_more() -> None:
             limit = self._limit()
-            for index, item in itertools.islice(source, max(0, limit - len(self._pending))):
-                key = f"{name}-{index}-{token}"
-                if key in index_of:
+            room = limit - len(self._pending)
+            if self._pending and room < limit // 2:
+                return  # topped up in batches: one message to the scheduler for several tasks
+            batch = list(itertools.islice(source, max(0, room)))
+            if not batch:
+                return
+            keys = [f"{name}-{index}-{token}" for index, _ in batch]
+            for (index, _), key in zip(batch, keys, strict=True):
+                if key in index_of or keys.count(key) > 1:
                     raise ValueError(f"index {index} is given twice")
-                future = client.submit(work, item, key=key, retries=self.retries)
                 index_of[key] = index
+            futures = client.map(work, [item for _, item in batch], key=keys, retries=self.retries)
+            for key, future in zip(keys, futures, strict=True):
                 self._pending[key] = future
                 mine.add(key)
                 done.add(future)
