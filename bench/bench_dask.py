@@ -144,7 +144,7 @@ def main() -> int:
             f" {paired:.2f} the median of the rounds' (target: at least 0.9)"
         )
 
-    for dashboard in (False, True):
+    for dashboard in (True, False):  # the estimate below: without it, as the command runs unattended
         start, per_task, cpu_per_task = scheduler_cost(args.tasks, dashboard)
         print(
             f"DaskPool('local:2', dashboard={dashboard}): {start:.2f} s to start and check versions;"

@@ -50,15 +50,18 @@ MIN_IN_FLIGHT: Final = 4
 RUNNING_EVERY_S: Final = 0.5
 #: Seconds to wait for the client and a started cluster to close.
 CLOSE_TIMEOUT_S: Final = 5.0
-#: Dask's settings for the workers of ``local:N`` (a nanny hands them to its worker, restarts
-#: too). Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every worker it spawns, which turns off glibc's
-#: adaptive mmap threshold: every large numpy temporary is then mapped and unmapped again, and a
-#: sweep's worker spent a third of its time in the kernel (sys 5.2 to 6.1 s against 1.9 s for
-#: 200 logs; docs/decisions.md). The statistical profiler samples each worker's stack every 10 ms.
-LOCAL_WORKER_CONFIG: Final[dict[str, Any]] = {
+#: Dask's settings for the workers of ``local:N``. Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every
+#: worker it spawns, which turns off glibc's adaptive mmap threshold: every large numpy temporary
+#: is then mapped and unmapped again, and a sweep's workers spent a third of their time in the
+#: kernel (sys 5.2 to 6.1 s against 1.9 s for 200 logs; docs/decisions.md). A nanny copies the
+#: environment it spawns with when it is made, so this one is set around the cluster's start.
+LOCAL_SPAWN_CONFIG: Final[dict[str, Any]] = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # None: not set
-    "distributed.worker.profile.enabled": False,
 }
+#: Settings each nanny hands to its worker, restarts too (the statistical profiler samples each
+#: worker's stack every 10 ms). Given per nanny: a nanny's copy of the global settings is
+#: shallow, so a setting of a ``dask.config.set`` block is undone for workers started later.
+LOCAL_WORKER_CONFIG: Final[dict[str, Any]] = {"distributed.worker.profile.enabled": False}
 #: The packages whose versions must agree between the client and the workers: pcavoid runs the
 #: tasks; the others carry them (a task pickled by one cloudpickle or Python is read by another).
 CHECKED: Final = ("pcavoid", "python", "dask", "distributed", "cloudpickle")
@@ -253,7 +256,7 @@ class DaskPool:
                 # processes it spawns (restarts too) unblock them in dask_setup.
                 import dask
 
-                with starting_workers(), dask.config.set(LOCAL_WORKER_CONFIG):
+                with starting_workers(), dask.config.set(LOCAL_SPAWN_CONFIG):
                     self._cluster = LocalCluster(
                         n_workers=self._target.workers,
                         threads_per_worker=1,
@@ -262,6 +265,7 @@ class DaskPool:
                         dashboard_address=":0" if self.dashboard_wanted else None,
                         silence_logs=logging.ERROR,
                         preload=[__name__],  # dask_setup: Ctrl-C is for this process, not the workers
+                        config=LOCAL_WORKER_CONFIG,
                     )
             except Exception as err:
                 raise ClusterError(
@@ -391,8 +395,9 @@ class DaskPool:
         def submit_more() -> None:
             limit = self._limit()
             room = limit - len(self._pending)
-            if self._pending and room < limit // 2:
+            if mine and room < limit // 2:
                 return  # topped up in batches: one message to the scheduler for several tasks
+            room = max(room, 0 if mine else 1)  # another call's tasks fill the window: one of ours
             batch = list(itertools.islice(source, max(0, room)))
             if not batch:
                 return

@@ -287,7 +287,8 @@ def _say(kind: str, text: str) -> None:
 @contextlib.contextmanager
 def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable[[Progress], None]]:
     """A sweep's or study's progress: a bar on a terminal (done, failed, running, ETA), the Dask
-    dashboard's address when there is one; on Ctrl-C or an error, what ``--resume`` will find."""
+    dashboard's address when there is one; on Ctrl-C or an OSError (a full disk), what ``--resume``
+    will find."""
     bar: Any = None
     shown: list[str] = []
     state: list[Progress] = []
@@ -313,12 +314,12 @@ def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable
 
     try:
         yield update
-    except BaseException:  # Ctrl-C, or an error (a full disk): what is done is kept for --resume
+    except BaseException as err:  # Ctrl-C, or a full disk: what is done is kept for --resume
         if bar is not None:
             bar.__exit__(None, None, None)
             bar = None
         kept = len(store.keys_on_disk())
-        if kept:
+        if kept and isinstance(err, KeyboardInterrupt | OSError):  # not an error that comes back
             hint = "the same command with --resume completes the run"
             _say("note", f"{kept} finished {what} are kept in {store.folder}: {hint}")
         raise

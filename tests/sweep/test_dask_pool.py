@@ -162,8 +162,12 @@ def test_local_workers_keep_glibcs_malloc_and_run_no_profiler(local2: DaskPool) 
     settings = local2.client.run(_worker_settings)
     assert len(settings) == 2
     assert all(profiled is False for _, profiled in settings.values())
-    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:  # an earlier LocalCluster here may have set it
-        assert all(trim is None for trim, _ in settings.values())
+    cluster = local2._cluster
+    assert cluster is not None
+    nannies = list(cluster.workers.values())
+    assert len(nannies) == 2  # what each nanny spawns its worker with (the tests' own environment aside)
+    assert all("MALLOC_TRIM_THRESHOLD_" not in n.pre_spawn_env for n in nannies)
+    assert all("OMP_NUM_THREADS" in n.pre_spawn_env for n in nannies)  # Dask's others kept
 
 
 def test_a_local_cluster_without_its_dashboard() -> None:
@@ -246,7 +250,9 @@ def test_a_killed_worker_is_replaced_and_the_run_completes() -> None:
                 os.kill(killed, signal.SIGKILL)
         assert killed is not None
         after = client.run(os.getpid)
+        settings = client.run(_worker_settings)
     assert killed not in after.values() and len(after) == 2  # the nanny started a new worker
+    assert all(profiled is False for _, profiled in settings.values())  # the new one has pcavoid's settings
     assert_same_runs(in_order(iter(got.items()), len(items)), serial)
 
 

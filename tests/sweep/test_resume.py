@@ -233,3 +233,15 @@ def test_a_logs_partial_travels_small_and_unchanged(tmp_path: Path) -> None:
     store.save(TaskStore.key("a"), sums)
     again = TaskStore(tmp_path / WORK_FOLDER, "p", resume=True).load(TaskStore.key("a"))
     assert np.array_equal(again.clearance_hist, sums.clearance_hist)
+
+
+def test_an_error_that_comes_back_does_not_send_the_user_to_resume(tmp_path: Path) -> None:
+    # --strict refuses a damaged log after the good one is saved: resuming would refuse it again
+    good = REPO / "sample_logs" / "corridor.mcap"
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(good.read_bytes()[:150_000])  # ends inside a chunk
+    args = ["sweep", str(good), str(damaged), "--kernel", "greedy", "--strict", "-o", "sw"]
+    first = run_cli(args, tmp_path, timeout=120)
+    assert first.code == 1 and "(refused: --strict)" in first.stderr.splitlines()[-1]
+    assert "--resume" not in first.stderr
+    assert (tmp_path / "sw" / WORK_FOLDER).is_dir()  # the good log's result is kept all the same
