@@ -72,7 +72,6 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
 from pcavoid.core.engine import BatchResult, Config, GroupWork
@@ -659,6 +658,28 @@ _MAGIC: Final = MCAP_MAGIC
 _INDEX_ENTRY: Final = np.dtype([("time", "<u8"), ("offset", "<u8")])
 
 
+def _file_descriptor_set(cls: Any) -> bytes:
+    """A protobuf message class's ``FileDescriptorSet`` (its file and every dependency, each once,
+    dependencies first), serialized: a Protobuf schema's data, as Foxglove decodes it. What
+    ``mcap_protobuf.schema.build_file_descriptor_set`` makes, without importing ``mcap.writer``
+    (and ``importlib.metadata`` with it: 30 ms of every ``-o d.mcap``)."""
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+
+    out = FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(file: Any) -> None:
+        for dep in file.dependencies:
+            if dep.name not in seen:
+                seen.add(dep.name)
+                add(dep)
+        file.CopyToProto(out.file.add())
+
+    add(cls.DESCRIPTOR.file)
+    data: bytes = out.SerializeToString()
+    return data
+
+
 def _built(builder: RecordBuilder) -> bytes:
     data: bytes = builder.end()  # type: ignore[no-untyped-call]
     return data
@@ -990,7 +1011,7 @@ class FoxgloveWriter:
             name = cls.DESCRIPTOR.full_name
             schema = self._schemas.get(name)
             if schema is None:
-                data = build_file_descriptor_set(cls).SerializeToString()
+                data = _file_descriptor_set(cls)
                 schema = self._mcap.schema(name, SchemaEncoding.Protobuf, data)
                 self._schemas[name] = schema
             channel = self._mcap.channel(topic, MessageEncoding.Protobuf, schema)

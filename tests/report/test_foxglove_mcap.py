@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -332,3 +333,18 @@ def test_fixed_point_numbers() -> None:
                 assert y == float(text) and ("." in text) == (decimals > 0)
     huge = np.array([1e300, -2.5e19, 0.5])  # beyond 64-bit fixed point: exact (17 digits) instead
     assert json.loads("[" + ",".join(_text(_fixed_fields(huge, 9))) + "]") == huge.tolist()
+
+
+def test_the_schemas_are_mcap_protobufs_and_the_writer_loads_no_mcap_writer() -> None:
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    from pcavoid.foxglove_out import _file_descriptor_set
+
+    for cls in (LaserScan, FrameTransforms, SceneUpdate):
+        assert _file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString()
+    code = "import sys, pcavoid.foxglove_out; print('mcap.writer' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # 30 ms of every -o d.mcap
