@@ -53,8 +53,8 @@ CLOSE_TIMEOUT_S: Final = 5.0
 #: Dask's settings for the workers of ``local:N``. Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every
 #: worker it spawns, which turns off glibc's adaptive mmap threshold: every large numpy temporary
 #: is then mapped and unmapped again, and a sweep's workers spent a third of their time in the
-#: kernel (sys 5.2 to 6.1 s against 1.9 s for 200 logs; docs/decisions.md). A nanny copies the
-#: environment it spawns with when it is made, so this one is set around the cluster's start.
+#: kernel (sys 5.2 to 6.1 s against 1.9 to 2.3 s for 200 logs; docs/decisions.md). A nanny
+#: copies the environment it spawns with when it is made, so this one is set around the start.
 LOCAL_SPAWN_CONFIG: Final[dict[str, Any]] = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # None: not set
 }
@@ -398,12 +398,12 @@ class DaskPool:
             if mine and room < limit // 2:
                 return  # topped up in batches: one message to the scheduler for several tasks
             room = max(room, 0 if mine else 1)  # another call's tasks fill the window: one of ours
-            batch = list(itertools.islice(source, max(0, room)))
+            batch = list(itertools.islice(source, room))
             if not batch:
                 return
             keys = [f"{name}-{index}-{token}" for index, _ in batch]
             for (index, _), key in zip(batch, keys, strict=True):
-                if key in index_of or keys.count(key) > 1:
+                if key in index_of:
                     raise ValueError(f"index {index} is given twice")
                 index_of[key] = index
             futures = client.map(work, [item for _, item in batch], key=keys, retries=self.retries)

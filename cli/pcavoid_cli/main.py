@@ -314,12 +314,12 @@ def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable
 
     try:
         yield update
-    except BaseException as err:  # Ctrl-C, or a full disk: what is done is kept for --resume
+    except (KeyboardInterrupt, OSError):  # Ctrl-C, a full disk: not errors that come back on --resume
         if bar is not None:
             bar.__exit__(None, None, None)
             bar = None
         kept = len(store.keys_on_disk())
-        if kept and isinstance(err, KeyboardInterrupt | OSError):  # not an error that comes back
+        if kept:
             hint = "the same command with --resume completes the run"
             _say("note", f"{kept} finished {what} are kept in {store.folder}: {hint}")
         raise
