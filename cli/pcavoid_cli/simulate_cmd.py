@@ -153,13 +153,12 @@ def simulate(
     configurations are every combination of --kernel, --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
+    from pcavoid.core.robot import Controller, Footprint, Robot
     from pcavoid.errors import LogError
     from pcavoid.io.worlds import load_worlds, parse_pose
     from pcavoid.output import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_simulation
-    from pcavoid.sim.geometry import Footprint
     from pcavoid.sim.loop import SimSettings
-    from pcavoid.sim.robot import Controller, Robot
     from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
     from pcavoid.sim.summary import summarize
     from pcavoid.sim_folder import write_study

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from pcavoid.core.robot import Footprint, circle_contact, segment_contact
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
@@ -365,79 +367,6 @@ def _cone_segments(
     best_cos[better] = cos_v[better]
 
 
-@dataclass(frozen=True)
-class Footprint:
-    """The robot's outline about its centre: a rectangle (``length`` along x, ``width`` along
-    y, centred) or, with ``radius``, a circle."""
-
-    length: float = 0.42
-    width: float = 0.33
-    radius: float | None = None
-
-    def __post_init__(self) -> None:
-        sizes = [self.radius] if self.radius is not None else [self.length, self.width]
-        if not all(math.isfinite(s) and s > 0 for s in sizes):
-            raise ValueError(f"footprint sizes must be positive, got {sizes}")
-
-    @property
-    def bounding_radius(self) -> float:
-        if self.radius is not None:
-            return self.radius
-        return math.hypot(self.length / 2, self.width / 2)
-
-    @property
-    def half_width(self) -> float:
-        return self.radius if self.radius is not None else self.width / 2
-
-
-def _circle_pairs(
-    centers: FloatArray, radii: FloatArray, poses: FloatArray, footprint: Footprint
-) -> tuple[BoolArray, FloatArray]:
-    """Contact of the footprint at ``poses`` (N, 3) with circles (N, 2), (N,), pair by pair,
-    and the footprint's point nearest each circle (world frame)."""
-    rel = centers - poses[:, :2]
-    if footprint.radius is not None:
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        scale = np.where(dist > 0, footprint.radius / np.maximum(dist, 1e-300), 0.0)
-        return dist - radii <= footprint.radius, poses[:, :2] + rel * scale[:, None]
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    lx = c * rel[:, 0] + s * rel[:, 1]  # the centre in the robot frame
-    ly = -s * rel[:, 0] + c * rel[:, 1]
-    qx = np.clip(lx, -footprint.length / 2, footprint.length / 2)
-    qy = np.clip(ly, -footprint.width / 2, footprint.width / 2)
-    point = poses[:, :2] + np.column_stack([c * qx - s * qy, s * qx + c * qy])
-    return np.hypot(lx - qx, ly - qy) <= radii, point
-
-
-def _segment_pairs(
-    a: FloatArray, b: FloatArray, poses: FloatArray, footprint: Footprint
-) -> tuple[BoolArray, FloatArray]:
-    """Contact of the footprint at ``poses`` (N, 3) with segments ``a`` -> ``b`` (N, 2), pair
-    by pair, and a point of the segment inside the footprint (world frame)."""
-    e = b - a
-    if footprint.radius is not None:
-        u = np.clip(((poses[:, :2] - a) * e).sum(-1) / np.maximum((e**2).sum(-1), 1e-300), 0.0, 1.0)
-        q = a + u[:, None] * e
-        return np.hypot(*(q - poses[:, :2]).T) <= footprint.radius, q
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    ra, rb = a - poses[:, :2], b - poses[:, :2]
-    ax, ay = c * ra[:, 0] + s * ra[:, 1], -s * ra[:, 0] + c * ra[:, 1]
-    bx, by = c * rb[:, 0] + s * rb[:, 1], -s * rb[:, 0] + c * rb[:, 1]
-    hx, hy = footprint.length / 2, footprint.width / 2
-    # Liang-Barsky clipping of the segment against the rectangle: it touches when a part is left
-    t0, t1 = np.zeros_like(ax), np.ones_like(ax)
-    dx, dy = bx - ax, by - ay
-    for p, q in ((-dx, ax + hx), (dx, hx - ax), (-dy, ay + hy), (dy, hy - ay)):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = q / p
-        parallel = p == 0
-        t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
-        t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
-        t1 = np.where(parallel & (q < 0), -1.0, t1)  # parallel and outside
-    mid = np.clip((t0 + t1) / 2, 0.0, 1.0)
-    return t0 <= t1, a + mid[:, None] * e
-
-
 def touches(obstacles: Obstacles, poses: FloatArray, footprint: Footprint) -> BoolArray:
     """Whether the footprint at each pose (P, 3) touches (or overlaps) an obstacle: exact."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
@@ -481,10 +410,10 @@ def first_contact(
         pose = along[robot].reshape(-1, 3)  # (pairs * K, 3)
         rep = np.repeat(item, k)
         if kind == "circle":
-            hit, point = _circle_pairs(obstacles.centers[rep], obstacles.radii[rep], pose, footprint)
+            hit, point = circle_contact(obstacles.centers[rep], obstacles.radii[rep], pose, footprint)
         else:
             seg = obstacles.segments[rep]
-            hit, point = _segment_pairs(seg[:, 0], seg[:, 1], pose, footprint)
+            hit, point = segment_contact(seg[:, 0], seg[:, 1], pose, footprint)
         hit = hit.reshape(-1, k)
         point = point.reshape(-1, k, 2)
         np.logical_or.at(contact, robot, hit)

@@ -19,11 +19,11 @@ from pcavoid.core.decision import decide
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.goal import goal_clearance, goal_tie_key
 from pcavoid.core.records import Batch, ConeBatch, ScanBatch
+from pcavoid.core.robot import Controller, Robot, arc, limit, substeps
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import KernelBank, kernel_bank
 from pcavoid.errors import ConfigError
 from pcavoid.sim.geometry import BoolArray, FloatArray, first_contact, touches
-from pcavoid.sim.robot import Controller, Robot, arc, limit, substeps
 from pcavoid.sim.sensors import Laser, Noise, Sensor, SonarRing, reading_keys, run_key
 from pcavoid.sim.world import World, barn_score
 

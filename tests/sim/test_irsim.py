@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pcavoid.sim.geometry import FloatArray, Footprint, Obstacles, cast_rays, first_contact, touches
+from pcavoid.core.robot import Footprint
+from pcavoid.sim.geometry import FloatArray, Obstacles, cast_rays, first_contact, touches
 from pcavoid.sim.sensors import Laser
 
 RADIUS = 0.075  # BARN's cylinders

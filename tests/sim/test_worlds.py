@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from pcavoid.core.robot import Footprint
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.worlds import (
     OccupancyMap,
@@ -19,7 +20,7 @@ from pcavoid.io.worlds import (
     read_map,
     read_pgm,
 )
-from pcavoid.sim.geometry import Footprint, cast_rays, touches
+from pcavoid.sim.geometry import cast_rays, touches
 from pcavoid.sim.world import World
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "barn"
