@@ -19,9 +19,10 @@ from typing import TYPE_CHECKING, Any
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
+from pcavoid.core.robot import Controller, Robot
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.pipeline import open_frames
-from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
+from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RobotOptions, RunSpec, Source
 from pcavoid.workers import run_parallel
 
 if TYPE_CHECKING:
@@ -111,7 +112,8 @@ class SweepPlan:
     Args:
         run: the configurations and settings.
         source: how each log is read (a sweep reads one scan topic, or one ring, per log).
-        options: the metrics' choices (robot width, spike seed).
+        options: the metrics' choices (the robot and its controller, the corridor width, the
+            spike seed).
         rank_by: the metric to rank by (:data:`pcavoid.core.metrics.METRICS`).
         jobs: logs swept at once, in separate processes.
     """
@@ -139,16 +141,23 @@ class SweepPlan:
         jobs: int = 1,
         max_configs: int = DEFAULT_MAX_CONFIGS,
         where: Path | None = None,
+        robot: Robot | None = None,
+        controller: Controller | None = None,
     ) -> SweepPlan:
-        """A plan from merged grid options (the command line over a grid file named ``where``)."""
+        """A plan from merged grid options (the command line over a grid file named ``where``):
+        the robot is ``grid.robot`` over ``robot`` and ``controller`` (default the Jackal), and
+        the corridors are as wide as its outline unless ``grid.robot_width`` says otherwise."""
         topics = [t for t in source.topics if t]  # an empty --topic is none, as in a grid file
         source = source.with_topics(topics or ([grid.topic] if grid.topic else []))
-        width = grid.robot_width
-        if width is None and source.footprint is not None:  # the corridor as wide as the robot
-            width = source.footprint.corridor_width
-        given = {"robot_width": width, "seed": grid.seed}
-        options = MetricOptions(**{k: v for k, v in given.items() if v is not None})  # type: ignore[arg-type]
+        given = grid.robot or RobotOptions()
+        options = MetricOptions(
+            robot=given.robot(robot),
+            controller=given.controller(controller),
+            robot_width=grid.robot_width,
+            seed=grid.seed or 0,
+        )
         rank_by = _check_metric(grid.rank_by or DEFAULT_RANK)  # before the grid is made: a typo costs nothing
+        grid = dataclasses.replace(grid, robot_width=options.corridor_width)  # the reduction's too
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
 
 
@@ -204,7 +213,7 @@ def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
         ) as frames:
             measure = MetricAccumulator(evaluator, plan.options)
             for batch in frames:
-                measure.add(batch)
+                measure.add(batch, frames.goal_bearings(batch))
             measure.time_configs()
             result.sums = measure.sums
             result.problems = dict(frames.problems.counts)

@@ -35,7 +35,9 @@ from numpy.typing import NDArray
 
 from pcavoid.core.corridors import Corridors, chosen_and_best
 from pcavoid.core.engine import BatchResult, Evaluator
-from pcavoid.core.records import Batch
+from pcavoid.core.records import Batch, Points
+from pcavoid.core.robot import Controller, Robot
+from pcavoid.core.rollout import TTC_MAX_S, commands, rollout
 from pcavoid.core.spikes import SpikeInjection
 from pcavoid.errors import ConfigError
 
@@ -44,6 +46,9 @@ FloatArray = NDArray[np.float64]
 #: Clearance histograms: 1 cm bins up to this many metres (a longer clearance counts in the last).
 CLEARANCE_BINS_M: Final = 0.01
 CLEARANCE_MAX_M: Final = 200.0
+#: Time-to-contact histograms: 10 ms bins up to the rollout's cap.
+TTC_BIN_S: Final = 0.01
+TTC_BINS: Final = round(TTC_MAX_S / TTC_BIN_S) + 1
 
 
 def _hist_quantile(hist: NDArray[np.int64], q: float, bin_width: float) -> float:
@@ -72,6 +77,9 @@ class MetricSums:
     jitter_hist: NDArray[np.int64]  # |delta heading| in 0.5 deg bins up to 360
     spike_eligible: NDArray[np.int64]
     spike_jumps: NDArray[np.int64]
+    rollout_contacts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    ttc_sum: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ttc_hist: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, TTC_BINS), dtype=np.int64))
     compute_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     compute_frames: int = 0
 
@@ -96,6 +104,9 @@ class MetricSums:
             jitter_hist=np.zeros((n_configs, 721), dtype=np.int64),
             spike_eligible=i(),
             spike_jumps=i(),
+            rollout_contacts=i(),
+            ttc_sum=f(),
+            ttc_hist=np.zeros((n_configs, TTC_BINS), dtype=np.int64),
             compute_s=f(),
         )
 
@@ -142,12 +153,15 @@ class MetricSums:
             "switch_rate": ratio(float(self.switches[i]), float(self.pairs[i])),
             "spike_rate": ratio(float(self.spike_jumps[i]), float(self.spike_eligible[i])),
             "blocked_rate": ratio(float(self.blocked[i]), float(self.frames[i])),
+            "contact_rate": ratio(float(self.rollout_contacts[i]), float(self.frames[i])),
+            "ttc_mean_s": ratio(float(self.ttc_sum[i]), float(self.frames[i])),
+            "ttc_p5_s": _hist_quantile(self.ttc_hist[i], 0.05, TTC_BIN_S),
             "compute_us": ratio(float(self.compute_s[i]) * 1e6, float(self.compute_frames)),
         }
 
 
 #: The histograms of :class:`MetricSums`, pickled sparse.
-_SPARSE_FIELDS: Final = ("clearance_hist", "jitter_hist")
+_SPARSE_FIELDS: Final = ("clearance_hist", "jitter_hist", "ttc_hist")
 
 #: Each metric and whether larger is better (for ranking).
 METRICS: Final = {
@@ -159,8 +173,17 @@ METRICS: Final = {
     "switch_rate": False,
     "spike_rate": False,
     "blocked_rate": False,
+    "contact_rate": False,
+    "ttc_mean_s": True,
+    "ttc_p5_s": True,
     "compute_us": False,
 }
+
+#: How far ranking by each metric has been validated against closed-loop success (``pcavoid
+#: simulate``): metric name -> one plain sentence, HTML-safe, shown on the sweep's page beside
+#: the ranking (escaped all the same). A metric without an entry is "not validated against the
+#: closed loop".
+RANK_VALIDATION: Final[dict[str, str]] = {}
 
 
 def histogram_add(
@@ -202,18 +225,31 @@ class MetricOptions:
     """Choices of the measurement beyond the configurations and settings.
 
     Args:
-        robot_width: corridor width for the clearance metrics, metres.
+        robot: the robot's outline and limits (BARN's Jackal by default), for the rollout
+            metrics (:mod:`pcavoid.core.rollout`) and the corridor width.
+        controller: the section-7 controller the rollout drives with.
+        robot_width: corridor width for the clearance metrics, metres (default: the outline's
+            width, ``2 * robot.footprint.half_width``).
         seed: seed of the spike injection (same seed, same spikes).
         timing_frames: frames timed one at a time per configuration for ``compute_us``.
     """
 
-    robot_width: float = 0.5
+    robot: Robot = field(default_factory=Robot)
+    controller: Controller = field(default_factory=Controller)
+    robot_width: float | None = None
     seed: int = 0
     timing_frames: int = 4
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.robot_width) and self.robot_width > 0):
+        if self.robot_width is not None and not (math.isfinite(self.robot_width) and self.robot_width > 0):
             raise ConfigError(f"robot_width must be a positive number of metres, got {self.robot_width}")
+
+    @property
+    def corridor_width(self) -> float:
+        """The clearance metrics' corridor: ``robot_width``, else as wide as the outline."""
+        if self.robot_width is not None:
+            return self.robot_width
+        return 2 * self.robot.footprint.half_width
 
 
 class MetricAccumulator:
@@ -234,12 +270,13 @@ class MetricAccumulator:
         self.timing: Batch | None = None
         self.readings = self.dropped_nan = self.dropped_out_of_range = 0
 
-    def add(self, batch: Batch) -> None:
-        """Evaluate every configuration on ``batch`` and add its frames to the figures."""
+    def add(self, batch: Batch, goal: FloatArray | None = None) -> None:
+        """Evaluate every configuration on ``batch`` and add its frames to the figures; with the
+        ``goal``'s bearings (F,), decided about the goal as the closed loop decides."""
         if len(batch) == 0:
             return
-        spikes = SpikeInjection(self.ev, batch, self.opt.seed)
-        res = self.ev.evaluate(batch, decisions_only=True, greedy=False, observe=spikes.observe)
+        spikes = SpikeInjection(self.ev, batch, self.opt.seed, goal)
+        res = self.ev.evaluate(batch, decisions_only=True, greedy=False, observe=spikes.observe, goal=goal)
         self.readings += res.readings
         self.dropped_nan += res.dropped_nan
         self.dropped_out_of_range += res.dropped_out_of_range
@@ -250,20 +287,22 @@ class MetricAccumulator:
         s.frames += len(batch)
         s.blocked += res.blocked.sum(axis=1)
         s.with_heading += ok.sum(axis=1)
-        self._add_clearance(res, ok)
+        points = batch.points(self.ev.settings.binning)
+        self._add_clearance(res, ok, points)
+        self._add_rollout(res, points)
         self._add_jitter(res, ok)
         eligible, jumps = spikes.per_config()
         s.spike_eligible += eligible.sum(axis=1)
         s.spike_jumps += (eligible & jumps).sum(axis=1)
 
-    def _add_clearance(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
+    def _add_clearance(self, res: BatchResult, ok: NDArray[np.bool_], points: Points) -> None:
         """Corridor clearance along each chosen heading, and its regret, from the raw readings."""
         batch, s = res.batch, self.sums
         horizon = batch.horizon(self.ev.settings.binning)
         # every reading as a point (a cone: an arc across it), the field of view or not
-        angles, ranges, obstacle = batch.points(self.ev.settings.binning)
+        angles, ranges, obstacle = points
         v = np.where(obstacle, ranges, 0.0).astype(np.float32)
-        corridors = Corridors.of_rays(angles, v, obstacle, self.opt.robot_width / 2, horizon)
+        corridors = Corridors.of_rays(angles, v, obstacle, self.opt.corridor_width / 2, horizon)
         chosen = np.zeros(res.sector.shape)
         regret = np.zeros(res.sector.shape)
         for gi, grid in enumerate(self.ev.grids()):
@@ -275,6 +314,24 @@ class MetricAccumulator:
         s.clearance_sum += np.where(ok, chosen, 0.0).sum(axis=1)
         s.regret_sum += np.where(ok, regret, 0.0).sum(axis=1)
         histogram_add(s.clearance_hist, chosen, ok, CLEARANCE_BINS_M)
+
+    def _add_rollout(self, res: BatchResult, points: Points) -> None:
+        """The section-7 rollout of every decision in its frozen frame (:mod:`pcavoid.core.rollout`)."""
+        s, opt = self.sums, self.opt
+        left = np.zeros(res.sector.shape, dtype=bool)
+        for gi, grid in enumerate(self.ev.grids()):
+            centers = grid.centers + grid.reference
+            r = res.ranges[gi]
+            side = r[:, centers > 0].sum(axis=1) >= r[:, centers < 0].sum(axis=1)  # (F,)
+            left[self.group_of == gi] = side
+        v, w = commands(res.heading, res.r_chosen, res.blocked, left, opt.robot, opt.controller)
+        angles, ranges, obstacle = points
+        dist = np.where(obstacle, ranges, 0.0).astype(np.float64)
+        x, y = dist * np.cos(angles), dist * np.sin(angles)
+        done = rollout(x, y, obstacle, v, w, opt.robot, opt.controller)
+        s.rollout_contacts += done.contact.sum(axis=1)
+        s.ttc_sum += done.ttc.sum(axis=1)
+        histogram_add(s.ttc_hist, done.ttc, np.ones(done.ttc.shape, dtype=bool), TTC_BIN_S)
 
     def _add_jitter(self, res: BatchResult, ok: NDArray[np.bool_]) -> None:
         """Heading changes between consecutive frames that both have a heading (across batches)."""

@@ -45,53 +45,49 @@ class Footprint:
     def half_width(self) -> float:
         return self.radius if self.radius is not None else self.width / 2
 
-
-def circle_contact(
-    centers: FloatArray, radii: FloatArray, poses: FloatArray, footprint: Footprint
-) -> tuple[BoolArray, FloatArray]:
-    """Contact of the footprint at ``poses`` (N, 3) with circles (N, 2), (N,), pair by pair,
-    and the footprint's point nearest each circle (world frame)."""
-    rel = centers - poses[:, :2]
-    if footprint.radius is not None:
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        scale = np.where(dist > 0, footprint.radius / np.maximum(dist, 1e-300), 0.0)
-        return dist - radii <= footprint.radius, poses[:, :2] + rel * scale[:, None]
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    lx = c * rel[:, 0] + s * rel[:, 1]  # the centre in the robot frame
-    ly = -s * rel[:, 0] + c * rel[:, 1]
-    qx = np.clip(lx, -footprint.length / 2, footprint.length / 2)
-    qy = np.clip(ly, -footprint.width / 2, footprint.width / 2)
-    point = poses[:, :2] + np.column_stack([c * qx - s * qy, s * qx + c * qy])
-    return np.hypot(lx - qx, ly - qy) <= radii, point
+    @classmethod
+    def parse(cls, value: object, what: str = "--footprint") -> Footprint:
+        """The outline as the user writes it (:func:`outline_sizes`)."""
+        return cls(**outline_sizes(value, what))
 
 
-def segment_contact(
-    a: FloatArray, b: FloatArray, poses: FloatArray, footprint: Footprint
-) -> tuple[BoolArray, FloatArray]:
-    """Contact of the footprint at ``poses`` (N, 3) with segments ``a`` -> ``b`` (N, 2), pair
-    by pair, and a point of the segment inside the footprint (world frame)."""
-    e = b - a
-    if footprint.radius is not None:
-        u = np.clip(((poses[:, :2] - a) * e).sum(-1) / np.maximum((e**2).sum(-1), 1e-300), 0.0, 1.0)
-        q = a + u[:, None] * e
-        return np.hypot(*(q - poses[:, :2]).T) <= footprint.radius, q
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    ra, rb = a - poses[:, :2], b - poses[:, :2]
-    ax, ay = c * ra[:, 0] + s * ra[:, 1], -s * ra[:, 0] + c * ra[:, 1]
-    bx, by = c * rb[:, 0] + s * rb[:, 1], -s * rb[:, 0] + c * rb[:, 1]
-    hx, hy = footprint.length / 2, footprint.width / 2
-    # Liang-Barsky clipping of the segment against the rectangle: it touches when a part is left
-    t0, t1 = np.zeros_like(ax), np.ones_like(ax)
-    dx, dy = bx - ax, by - ay
-    for p, q in ((-dx, ax + hx), (dx, hx - ax), (-dy, ay + hy), (dy, hy - ay)):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = q / p
-        parallel = p == 0
-        t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
-        t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
-        t1 = np.where(parallel & (q < 0), -1.0, t1)  # parallel and outside
-    mid = np.clip((t0 + t1) / 2, 0.0, 1.0)
-    return t0 <= t1, a + mid[:, None] * e
+def outline_sizes(value: object, what: str) -> dict[str, float]:
+    """An outline as the user writes it, as ``length``/``width`` or ``radius`` keywords (of
+    :class:`Footprint` and of :class:`pcavoid.core.fused.Body`): ``"LENGTHxWIDTH"`` or a radius
+    (text or a number), or a mapping ``{length, width}`` or ``{radius}``, in metres. A bad one
+    is a :class:`ConfigError` naming ``what`` (the option or the key)."""
+    forms = "LENGTHxWIDTH or a radius, in metres"
+    if isinstance(value, dict):
+        keys = set(map(str, value))
+        if keys not in ({"length", "width"}, {"radius"}):
+            raise ConfigError(f"{what}: expected {{length: L, width: W}} or {{radius: R}} in metres")
+        return {str(k): _size(v, f"{what}.{k}") for k, v in value.items()}
+    if isinstance(value, str):
+        parts = value.strip().lower().split("x")
+        names = ("length", "width") if len(parts) == 2 else ("radius",)
+        try:
+            sizes = dict(zip(names, map(float, parts), strict=True))
+        except ValueError:
+            sizes = {}
+        if not sizes or not all(math.isfinite(v) and v > 0 for v in sizes.values()):
+            raise ConfigError(f"{what} {_brief(value)}: expected {forms} (positive numbers)")
+        return sizes
+    return {"radius": _size(value, what)}
+
+
+def _size(value: object, what: str) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (math.isfinite(value) and value > 0)
+    ):
+        raise ConfigError(f"{what}: expected a positive number of metres, got {_brief(value)}")
+    return float(value)
+
+
+def _brief(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 @dataclass(frozen=True)
@@ -184,3 +180,51 @@ def substeps(robot: Robot, dt: float, resolution: float) -> int:
     for every run, whatever it is doing: a run's checks do not depend on the others."""
     reach = (robot.v_max + robot.w_max * robot.footprint.bounding_radius) * dt
     return max(1, math.ceil(reach / resolution - 1e-9))
+
+
+def circle_contact(
+    centers: FloatArray, radii: FloatArray, poses: FloatArray, footprint: Footprint
+) -> tuple[BoolArray, FloatArray]:
+    """Contact of the footprint at ``poses`` (N, 3) with circles (N, 2), (N,), pair by pair,
+    and the footprint's point nearest each circle (world frame)."""
+    rel = centers - poses[:, :2]
+    if footprint.radius is not None:
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        scale = np.where(dist > 0, footprint.radius / np.maximum(dist, 1e-300), 0.0)
+        return dist - radii <= footprint.radius, poses[:, :2] + rel * scale[:, None]
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    lx = c * rel[:, 0] + s * rel[:, 1]  # the centre in the robot frame
+    ly = -s * rel[:, 0] + c * rel[:, 1]
+    qx = np.clip(lx, -footprint.length / 2, footprint.length / 2)
+    qy = np.clip(ly, -footprint.width / 2, footprint.width / 2)
+    point = poses[:, :2] + np.column_stack([c * qx - s * qy, s * qx + c * qy])
+    return np.hypot(lx - qx, ly - qy) <= radii, point
+
+
+def segment_contact(
+    a: FloatArray, b: FloatArray, poses: FloatArray, footprint: Footprint
+) -> tuple[BoolArray, FloatArray]:
+    """Contact of the footprint at ``poses`` (N, 3) with segments ``a`` -> ``b`` (N, 2), pair
+    by pair, and a point of the segment inside the footprint (world frame)."""
+    e = b - a
+    if footprint.radius is not None:
+        u = np.clip(((poses[:, :2] - a) * e).sum(-1) / np.maximum((e**2).sum(-1), 1e-300), 0.0, 1.0)
+        q = a + u[:, None] * e
+        return np.hypot(*(q - poses[:, :2]).T) <= footprint.radius, q
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    ra, rb = a - poses[:, :2], b - poses[:, :2]
+    ax, ay = c * ra[:, 0] + s * ra[:, 1], -s * ra[:, 0] + c * ra[:, 1]
+    bx, by = c * rb[:, 0] + s * rb[:, 1], -s * rb[:, 0] + c * rb[:, 1]
+    hx, hy = footprint.length / 2, footprint.width / 2
+    # Liang-Barsky clipping of the segment against the rectangle: it touches when a part is left
+    t0, t1 = np.zeros_like(ax), np.ones_like(ax)
+    dx, dy = bx - ax, by - ay
+    for p, q in ((-dx, ax + hx), (dx, hx - ax), (-dy, ay + hy), (dy, hy - ay)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = q / p
+        parallel = p == 0
+        t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
+        t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
+        t1 = np.where(parallel & (q < 0), -1.0, t1)  # parallel and outside
+    mid = np.clip((t0 + t1) / 2, 0.0, 1.0)
+    return t0 <= t1, a + mid[:, None] * e
