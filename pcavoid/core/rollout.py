@@ -41,7 +41,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 #: Times to contact are capped here (seconds): beyond it nothing is in the way that matters.
-TTC_MAX_S: Final = 10.0
+TTC_MAX_S: Final = 3.0
 #: Below this ratio |w| / |v| (1/m: a radius of 10 km) an arc is driven as a straight line.
 STRAIGHT_CURVATURE: Final = 1e-4
 
@@ -194,6 +194,49 @@ def stop_time(v: FloatArray, w: FloatArray, robot: Robot, controller: Controller
     return out
 
 
+def _swept_band(
+    v: FloatArray, w: FloatArray, footprint: Footprint
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Where a point must be for the motion (v, w) to reach it: ``(rho, d_min, d_max)`` per
+    rollout, the centre of rotation ``(0, rho)`` and the distances from it between which the
+    footprint sweeps (``rho`` inf for a straight drive: then ``d_max`` is the half width)."""
+    straight = np.abs(w) <= STRAIGHT_CURVATURE * np.abs(v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.where(straight, np.inf, v / np.where(straight, 1.0, w))
+    if footprint.radius is not None:
+        r = footprint.radius
+        lo, hi = np.maximum(0.0, np.abs(rho) - r), np.abs(rho) + r
+        half = r
+    else:
+        a, b = footprint.length / 2, footprint.width / 2
+        lo = np.maximum(0.0, np.abs(rho) - b)
+        hi = np.hypot(a, np.abs(rho) + b)
+        half = b
+    lo = np.where(straight, 0.0, lo)
+    hi = np.where(straight, half, hi)
+    return rho, lo, hi
+
+
+#: (rollout, point) cells the candidate search holds at once.
+ROLLOUT_CELLS: Final = 1 << 20
+#: Slack of the float32 candidate search (metres): far more than its round-off, so that it
+#: never leaves out a point that the exact test would count.
+SEARCH_SLACK_M: Final = 1e-3
+
+
+def _unique_commands(
+    v: FloatArray, w: FloatArray
+) -> tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.intp]]:
+    """The distinct (frame, v, w) of (C, F) commands: their frames, speeds, and each entry's
+    index into them (C * F,)."""
+    c, f = v.shape
+    cmd, cmd_of = np.unique(v.ravel() + 1j * w.ravel(), return_inverse=True)
+    key = np.broadcast_to(np.arange(f, dtype=np.int64), (c, f)).ravel() * cmd.size + cmd_of.reshape(-1)
+    uniq, inverse = np.unique(key, return_inverse=True)
+    u_cmd = cmd[uniq % cmd.size]
+    return (uniq // cmd.size).astype(np.intp), u_cmd.real.copy(), u_cmd.imag.copy(), inverse.reshape(-1)
+
+
 def rollout(
     x: FloatArray,
     y: FloatArray,
@@ -206,28 +249,38 @@ def rollout(
     """Drive every command ``v``, ``w`` (C, F) in its frame's frozen points ``x``, ``y``,
     ``obstacle`` (F, P), robot frame.
 
-    Each distinct (frame, command) is driven once; a point is tested only if the arc can reach
-    it within :data:`TTC_MAX_S` (nearer than the footprint's reach plus the distance driven).
+    Each distinct (frame, command) is driven once. A point is tested exactly only if the
+    footprint's sweep can reach it: within reach of the distance driven in :data:`TTC_MAX_S`,
+    and inside the ring about the centre of rotation that the footprint sweeps (the band as
+    wide as the robot along a straight drive); no other point can be touched. That search runs
+    in float32 with :data:`SEARCH_SLACK_M` to spare; the test itself in float64.
     """
     c, f = v.shape
-    frame = np.broadcast_to(np.arange(f), (c, f)).ravel()
-    key = np.stack([frame.astype(np.float64), v.ravel(), w.ravel()], axis=1)
-    uniq, inverse = np.unique(key, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    uf = uniq[:, 0].astype(np.intp)
-    uv, uw = uniq[:, 1], uniq[:, 2]
-    dist = np.hypot(x, y)  # (F, P)
-    reach = robot.footprint.bounding_radius + np.abs(uv) * TTC_MAX_S  # (U,)
-    rows, cols = np.nonzero(obstacle[uf] & (dist[uf] <= reach[:, None]))
-    t = arc_contact_time(
-        x[uf[rows], cols].astype(np.float64),
-        y[uf[rows], cols].astype(np.float64),
-        uv[rows],
-        uw[rows],
-        robot.footprint,
-    )
-    first = np.full(uniq.shape[0], np.inf)
-    np.minimum.at(first, rows, t)
+    uf, uv, uw, inverse = _unique_commands(v, w)
+    fp = robot.footprint
+    rho, lo, hi = _swept_band(uv, uw, fp)
+    reach = fp.bounding_radius + np.abs(uv) * TTC_MAX_S + SEARCH_SLACK_M  # (U,)
+    first = np.full(uf.size, np.inf)
+    x32, y32 = x.astype(np.float32), y.astype(np.float32)
+    r2 = np.where(obstacle, x32 * x32 + y32 * y32, np.float32(np.inf))  # not an obstacle: out of reach
+    turning = np.isfinite(rho)
+    lo2 = (np.maximum(lo - SEARCH_SLACK_M, 0.0) ** 2).astype(np.float32)
+    hi2 = ((hi + SEARCH_SLACK_M) ** 2).astype(np.float32)
+    step = max(1, ROLLOUT_CELLS // max(1, x.shape[1]))
+    for part in (np.flatnonzero(turning), np.flatnonzero(~turning)):
+        for s0 in range(0, part.size, step):
+            idx = part[s0 : s0 + step]
+            fr = uf[idx]
+            near = r2[fr] <= (reach[idx] ** 2).astype(np.float32)[:, None]
+            if turning[idx[0]]:
+                dy = y32[fr] - rho[idx].astype(np.float32)[:, None]
+                d2 = x32[fr] * x32[fr] + dy * dy
+                near &= (d2 >= lo2[idx][:, None]) & (d2 <= hi2[idx][:, None])
+            else:
+                near &= np.abs(y32[fr]) <= (hi[idx] + SEARCH_SLACK_M).astype(np.float32)[:, None]
+            rows, cols = np.nonzero(near)
+            t = arc_contact_time(x[fr[rows], cols], y[fr[rows], cols], uv[idx[rows]], uw[idx[rows]], fp)
+            np.minimum.at(first, idx[rows], t)
     ttc_u = np.minimum(first, TTC_MAX_S)
     contact_u = first <= stop_time(uv, uw, robot, controller)
     return RolloutResult(

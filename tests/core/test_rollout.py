@@ -153,3 +153,28 @@ def test_the_sweep_counts_contacts_and_times_to_contact() -> None:
         assert vals["ttc_mean_s"] == pytest.approx(ttc, abs=1e-6)
         expected = ttc <= float(stop_time(v[c, :1], w[c, :1], Robot(), Controller())[0])
         assert vals["contact_rate"] == (1.0 if expected else 0.0)
+
+
+@pytest.mark.parametrize("fp", [JACKAL, DISC], ids=["rectangle", "disc"])
+def test_the_candidate_search_leaves_out_no_point(fp: Footprint) -> None:
+    """rollout() tests only the points the sweep can reach: its times are those of testing
+    every point of the frame (the brute force), for commands of every kind."""
+    rng = np.random.default_rng(3)
+    f, p, c = 40, 90, 6
+    ang = np.linspace(-2.4, 2.4, p)
+    r = rng.uniform(0.1, 7.0, (f, p))
+    x, y = r * np.cos(ang), r * np.sin(ang)
+    obstacle = rng.random((f, p)) < 0.8
+    h = rng.choice(np.radians([-60.0, -2.5, 0.0, 2.5, 30.0]), (c, f))
+    v = np.where(rng.random((c, f)) < 0.2, 0.0, 2.0 * np.cos(h))
+    w = np.where(v == 0, np.pi, 2.0 * h)
+    robot = Robot(footprint=fp)
+    done = rollout(x, y, obstacle, v, w, robot, Controller())
+    for ci in range(c):
+        for fi in range(f):
+            keep = obstacle[fi]
+            t = arc_contact_time(
+                x[fi, keep], y[fi, keep], np.full(keep.sum(), v[ci, fi]), np.full(keep.sum(), w[ci, fi]), fp
+            )
+            assert done.ttc[ci, fi] == min(float(t.min(initial=math.inf)), TTC_MAX_S)
+    assert (done.ttc < TTC_MAX_S).mean() > 0.3
