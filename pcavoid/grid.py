@@ -10,6 +10,7 @@ Schema (every key optional; see docs/metrics.md, "Grid files"):
     beta: [0, 1, 2]
     sector_width: [5, 10]   # degrees; each must divide fov
     fov: 180                # degrees
+    alignment: forward      # abs | forward (eq. 1's |cos| or max(0, cos)); default: by fov
     horizon: 8              # metres; omit for each scan's range_max
     edge: truncate          # truncate | renormalize | wrap
     reduction: min          # min | mean | median | corridor
@@ -29,6 +30,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from pcavoid.core.clearance import Alignment
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
 from pcavoid.core.metrics import METRICS
@@ -45,6 +47,7 @@ KEYS = {
     "beta",
     "sector_width",
     "fov",
+    "alignment",
     "horizon",
     "edge",
     "reduction",
@@ -57,6 +60,7 @@ KEYS = {
     "topic",
 }
 CHOICES = {
+    "alignment": ("abs", "forward"),
     "edge": ("truncate", "renormalize", "wrap"),
     "reduction": ("min", "mean", "median", "corridor"),
     "unknown": ("blocked", "free"),
@@ -150,6 +154,7 @@ def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Gr
         beta=_list(p, data, "beta"),
         sector_width=_list(p, data, "sector_width"),
         fov=_scalar(p, data, "fov"),
+        alignment=Alignment(_choice(p, data, "alignment")) if "alignment" in data else None,
         horizon=_scalar(p, data, "horizon"),
         edge=Edge(_choice(p, data, "edge")) if "edge" in data else None,
         reduction=Reduction(_choice(p, data, "reduction")) if "reduction" in data else None,

@@ -10,7 +10,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, BinaryIO, Final
@@ -217,14 +217,22 @@ def _in_the_way(path: Path, marker: str, earlier: _Earlier, new: Sequence[str]) 
 
 
 @contextlib.contextmanager
-def atomic_folder(path: Path, marker: str, fmt: str = "png", *, any_folder: bool = False) -> Iterator[Path]:
+def atomic_folder(
+    path: Path,
+    marker: str,
+    fmt: str = "png",
+    *,
+    any_folder: bool = False,
+    info: Mapping[str, object] | None = None,
+) -> Iterator[Path]:
     """Build a command's files in a temporary folder inside ``path``; swap them in on success.
 
     Only files that pcavoid wrote there before (listed in ``marker``, its manifest) are replaced
     or deleted; anything else in the folder is kept. A new file whose name is taken by a file
     pcavoid did not write makes the run refuse, before and again after the work, with nothing
     touched. The folder itself is never renamed, so a run from inside it (``-o .``) is safe.
-    Without ``any_folder``, a folder that holds files but no manifest is refused.
+    Without ``any_folder``, a folder that holds files but no manifest is refused. ``info``: more
+    keys for the manifest (what the run used, e.g. a sweep's ``alignment``).
 
     On success the manifest is written last, listing the new files with ``"complete": true``;
     during the swap it says ``"complete": false`` and lists old and new files, so a swap cut
@@ -253,7 +261,7 @@ def atomic_folder(path: Path, marker: str, fmt: str = "png", *, any_folder: bool
         try:
             yield tmp
             new = sorted(p.name for p in tmp.iterdir() if p.name != marker)
-            _write_json(tmp / marker, {"complete": True, "tool": "pcavoid", "files": new})
+            _write_json(tmp / marker, {**(info or {}), "complete": True, "tool": "pcavoid", "files": new})
         except OSError as err:
             raise _output_error(err, tmp, path) from err
         with deferred():
@@ -366,9 +374,11 @@ def _remove_folders(made: Sequence[Path]) -> None:
 
 
 @contextlib.contextmanager
-def atomic_report_dir(path: Path, marker: str = REPORT_MARKER, fmt: str = "png") -> Iterator[Path]:
+def atomic_report_dir(
+    path: Path, marker: str = REPORT_MARKER, fmt: str = "png", info: Mapping[str, object] | None = None
+) -> Iterator[Path]:
     """:func:`atomic_folder` for a report or sweep folder (a folder of someone else's is refused)."""
-    with atomic_folder(path, marker, fmt) as tmp:
+    with atomic_folder(path, marker, fmt, info=info) as tmp:
         yield tmp
 
 

@@ -10,7 +10,8 @@ import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from pcavoid.core.engine import Config
+from pcavoid.core.clearance import Alignment
+from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import format_number
 from pcavoid.replayer import ReplayOutcome
 from pcavoid.spec import RunSpec
@@ -18,7 +19,7 @@ from pcavoid.text import printable
 
 if TYPE_CHECKING:  # the sweep module is loaded by the sweep command only
     from pcavoid.sim.summary import SimSummary
-    from pcavoid.sweeper import SweepOutcome
+    from pcavoid.sweeper import SweepOutcome, SweepPlan
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
@@ -34,6 +35,22 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence
         return "  ".join(out).rstrip()
 
     return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
+
+
+def alignment_label(used: Alignment, *, goal: bool = False, long: bool = False) -> str:
+    """The alignment term eq. 1 used: ``abs`` or ``forward``, with ``, about the goal`` when it
+    was measured from a goal's bearing; ``long`` adds the formula (the HTML pages)."""
+    text = used.value
+    if long:
+        text += ": |cos theta|^beta (the paper's)" if used is Alignment.ABS else ": max(0, cos theta)^beta"
+    return text + (", about the goal" if goal else "")
+
+
+def open_loop_alignment(settings: Settings, goal: bool = False) -> Alignment:
+    """What a replay, report or sweep used: :meth:`Settings.eq1_alignment`, but ``forward``
+    whenever a ``--goal-topic`` gave the goal (whatever ``--alignment`` says: as logged runs
+    of ``pcavoid simulate`` decided by default)."""
+    return Alignment.FORWARD if goal else settings.eq1_alignment()
 
 
 def _f(x: float, fmt: str) -> str:
@@ -77,16 +94,18 @@ def summary_rows(
     return SUMMARY_HEADERS, rows
 
 
-def render_summary(outcome: ReplayOutcome, run: RunSpec) -> str:
-    """One block per topic: a row per configuration with frames, blocked, |heading|, switches."""
+def render_summary(outcome: ReplayOutcome, run: RunSpec, *, goal: bool = False) -> str:
+    """One block per topic: a row per configuration with frames, blocked, |heading|, switches
+    (``goal``: eq. 1's alignment was measured from a ``--goal-topic``)."""
     configs, settings = run.configs, run.settings
     unknown = settings.binning.unknown.value
+    alignment = alignment_label(open_loop_alignment(settings, goal), goal=goal)
     blocks = []
     for topic in outcome.topics:
         headers, rows = summary_rows(outcome, topic, configs)
         head = (
             f"{printable(outcome.path)}  topic {printable(topic)}  fov {settings.fov_deg:g} deg  "
-            f"edge {settings.edge.value}  unknown sectors {unknown}"
+            f"alignment {alignment}  edge {settings.edge.value}  unknown sectors {unknown}"
         )
         if not rows:
             blocks.append(f"{head}\n(no frames in the window)")
@@ -138,9 +157,16 @@ def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
     heading = (
         f"ranked by {metric} ({'higher' if METRICS[metric] else 'lower'} is better), "
         f"{outcome.frames} frames from {len(outcome.swept)} log(s); "
-        f"top {len(shown)} of {len(outcome.plan.run.configs)}"
+        f"top {len(shown)} of {len(outcome.plan.run.configs)}; "
+        f"alignment {sweep_alignment(outcome.plan)}"
     )
     return heading + "\n" + table(headers, body, [c != 2 for c in range(len(headers))])
+
+
+def sweep_alignment(plan: SweepPlan) -> str:
+    """The alignment a sweep's configurations shared (:func:`alignment_label`)."""
+    goal = plan.source.goal_topic is not None
+    return alignment_label(open_loop_alignment(plan.run.settings, goal), goal=goal)
 
 
 def _rank(value: object) -> int:

@@ -757,6 +757,7 @@ def study_info(outcome: SimOutcome) -> dict[str, object]:
         "controller": repr(sim.controller),
         "time_limit_s": sim.time_limit,
         "fov_deg": settings.fov_deg,
+        "alignment": f"{settings.eq1_alignment(goal=True).value}, about the goal",
         "edge": settings.edge.value,
         "reduction": settings.binning.reduction.value,
         "unknown_sectors": settings.binning.unknown.value,

@@ -509,6 +509,7 @@ def record_runs(
             "config_index": str(c),
             "seed": str(seed),
             "sensor": type(sim.sensor).__name__,
+            "alignment": settings.eq1_alignment(goal=True).value,  # eq. 1's, about the goal
         }
         with RunLog(path, world, sim.sensor, cfg, metadata=meta) as log:
             (result,) = simulate_world(world, [cfg], [seed], settings, sim, recorder=log)

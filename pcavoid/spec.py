@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pcavoid.core.clearance import Alignment
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings, check_grid_size, config_grid
 from pcavoid.core.fused import Footprint
 from pcavoid.core.kernels import Kernel, parse_kernel
@@ -60,6 +61,7 @@ class GridOptions:
     beta: tuple[float, ...] | None = None
     sector_width: tuple[float, ...] | None = None
     fov: float | None = None
+    alignment: Alignment | None = None  # eq. 1's, for every configuration: Settings.eq1_alignment
     horizon: float | None = None
     edge: Edge | None = None
     reduction: Reduction | None = None
@@ -105,6 +107,7 @@ class GridOptions:
             edge=self.edge or Edge.TRUNCATE,
             binning=policy,
             safety_distance=self.safety_distance or 0.0,
+            alignment=self.alignment,
         )
         for w in widths:
             if settings.edge is Edge.WRAP and not settings.grid(w).is_full_circle:

@@ -255,7 +255,7 @@ def replay(
         max_configs=max_configs,
         with_source=with_source,
     )
-    click.echo(render_summary(done.outcome, done.run), err=to_stdout)
+    click.echo(render_summary(done.outcome, done.run, goal=source.goal_topic is not None), err=to_stdout)
     if output is not None and not to_stdout:
         click.echo(f"wrote {done.rows_written} rows to {output}", err=True)
         if output.suffix.lower() == ".mcap":
@@ -449,7 +449,7 @@ def sweep(
 
     from pcavoid.api import sweep as run_sweep
     from pcavoid.output import WORK_FOLDER, atomic_report_dir
-    from pcavoid.render import render_ranking
+    from pcavoid.render import render_ranking, sweep_alignment
     from pcavoid.sweep_folder import write_sweep
     from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint
     from pcavoid.tasks import TaskStore
@@ -469,7 +469,8 @@ def sweep(
         if r.error:
             _say("warning", f"{r.error}; skipped")
 
-    with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt) as tmp:
+    used = {"alignment": sweep_alignment(plan), "fov_deg": plan.run.settings.fov_deg}
+    with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt, info=used) as tmp:
         store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep")
         with tasks_progress(len(paths), "logs", store) as progress:
             outcome = run_sweep(

@@ -128,6 +128,7 @@ def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
     """The grid options of the command line: those ``given``, ``None`` for the rest (the
     library's defaults equal the options' defaults: a test checks)."""
     from pcavoid.core import NoReturn, Reduction, Unknown, parse_kernel
+    from pcavoid.core.clearance import Alignment
     from pcavoid.core.smoothing import Edge
     from pcavoid.spec import GridOptions
 
@@ -141,6 +142,7 @@ def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
         beta=tuple(values["beta"]) if has("beta") else None,
         sector_width=tuple(values["widths"]) if has("widths") else None,
         fov=values["fov"] if has("fov") else None,
+        alignment=Alignment(values["alignment"]) if values["alignment"] else None,
         horizon=values["horizon"],
         edge=Edge(values["edge"]) if has("edge") else None,
         reduction=Reduction(values["reduction"]) if has("reduction") else None,
@@ -189,6 +191,14 @@ GRID_OPTIONS: list[Decorator] = [
         show_default=True,
         callback=_fov,
         help="Field of view about the heading, degrees (at most 360).",
+    ),
+    click.option(
+        "--alignment",
+        type=click.Choice(["abs", "forward"]),
+        default=None,
+        help="Eq. 1's alignment term: abs, the paper's |cos theta|^beta, or forward, max(0, cos theta)^beta "
+        "(the same up to 180 deg) [default: abs up to --fov 180, forward wider; simulate: forward, about "
+        "the goal].",
     ),
     click.option(
         "--horizon",

@@ -201,7 +201,7 @@ def simulate(
     n_runs = len(loaded) * len(plan.run.configs) * trials
     click.echo(
         f"simulating {len(loaded)} world(s) x {len(plan.run.configs)} configuration(s) x {trials} seed(s)"
-        f" = {n_runs} runs",
+        f" = {n_runs} runs; alignment {plan.run.settings.eq1_alignment(goal=True).value}, about the goal",
         err=True,
     )
     with atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp:

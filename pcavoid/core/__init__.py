@@ -3,7 +3,7 @@
 Nothing in this package imports an I/O, plotting or CLI library.
 """
 
-from pcavoid.core.clearance import clearance
+from pcavoid.core.clearance import Alignment, clearance
 from pcavoid.core.decision import Decisions, decide
 from pcavoid.core.engine import (
     DEFAULT_MAX_CONFIGS,
@@ -24,6 +24,7 @@ from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 __all__ = [
     "DEFAULT_MAX_CONFIGS",
     "KERNELS",
+    "Alignment",
     "BatchResult",
     "BinningPolicy",
     "Config",

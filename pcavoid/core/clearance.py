@@ -2,10 +2,43 @@
 
 from __future__ import annotations
 
+from enum import Enum
+
 import numpy as np
 from numpy.typing import NDArray
 
+from pcavoid.errors import ConfigError
+
 FloatArray = NDArray[np.float64]
+
+
+class Alignment(str, Enum):
+    """Eq. 1's alignment term (ALGORITHM.md section 2).
+
+    ``abs`` is the paper's ``|cos theta|^beta``; ``forward`` is ``max(0, cos theta)^beta``. Within
+    a field of view of 180 deg or less every centre has ``cos theta >= 0`` and the two are the
+    same numbers; over a wider view ``abs`` weighs a sector behind the robot as much as the one
+    ahead, ``forward`` gives it nothing (beta > 0).
+    """
+
+    ABS = "abs"
+    FORWARD = "forward"
+
+
+def parse_alignment(value: object) -> Alignment | None:
+    """``value`` as an :class:`Alignment` (``None`` stays: "the default"); :class:`ConfigError`
+    if it is neither ``abs`` nor ``forward``."""
+    if value is None:
+        return None
+    if value not in tuple(Alignment):
+        raise ConfigError(f"alignment must be abs or forward, got {value!r}")
+    return Alignment(value)
+
+
+def default_alignment(fov_deg: float) -> Alignment:
+    """The alignment a run uses unless told: the paper's ``abs`` up to 180 deg (where the two
+    agree), ``forward`` over a wider view (docs/decisions.md, "Eq. 1 over a full view")."""
+    return Alignment.FORWARD if fov_deg > 180 else Alignment.ABS
 
 
 def peak_isolation(p: FloatArray, *, circular: bool = False) -> FloatArray:
@@ -29,7 +62,17 @@ def peak_isolation(p: FloatArray, *, circular: bool = False) -> FloatArray:
 def abs_cos(centers: FloatArray) -> FloatArray:
     """``|cos theta_i|`` as eq. 1 has it, shape (n,): mirrored sectors get equal values, and
     ``cos(+-90 deg)`` (6e-17 in floating point) is 0."""
-    cos = np.abs(np.cos(np.abs(np.asarray(centers, dtype=np.float64))))  # |theta| first: mirrors
+    return alignment_cos(centers, Alignment.ABS)
+
+
+def alignment_cos(centers: FloatArray, alignment: Alignment = Alignment.ABS) -> FloatArray:
+    """Eq. 1's cosine, shape (n,), before the power ``beta``: ``|cos theta_i|`` (``abs``) or
+    ``max(0, cos theta_i)`` (``forward``). Mirrored sectors get equal values; a cosine below
+    1e-12 in magnitude (``cos(+-90 deg)`` is 6e-17 in floating point) is 0. Where
+    ``cos theta_i >= 0`` (a view of 180 deg or less) both give the very same numbers."""
+    cos = np.cos(np.abs(np.asarray(centers, dtype=np.float64)))  # |theta| first: mirrors
+    if Alignment(alignment) is Alignment.ABS:
+        cos = np.abs(cos)
     cos[cos < 1e-12] = 0.0
     return cos
 
@@ -39,6 +82,8 @@ def clearance(
     centers: FloatArray,
     alpha: FloatArray | float = 1.0,
     beta: FloatArray | float = 1.0,
+    *,
+    alignment: Alignment = Alignment.ABS,
 ) -> FloatArray:
     """``P_i = R_i^alpha |cos theta_i|^beta / sum_j R_j^alpha |cos theta_j|^beta``.
 
@@ -47,6 +92,8 @@ def clearance(
         centers: sector centres theta, radians, shape (n,).
         alpha, beta: scalars, or arrays of shape (A,) to evaluate A parameter pairs at once; the
             result then gets a leading axis of length A.
+        alignment: the paper's ``|cos theta|`` (``abs``) or ``max(0, cos theta)`` (``forward``):
+            :func:`alignment_cos`.
 
     Returns:
         P with shape (n,)-suffixed as above. Each row sums to 1, or is all zero when every sector
@@ -60,7 +107,7 @@ def clearance(
         raise ValueError(
             f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
         )
-    cos = abs_cos(centers)
+    cos = alignment_cos(centers, alignment)
     # P does not change when R is scaled, so scale by the largest R first: R^alpha cannot
     # overflow for any alpha, and a frame is blocked only when no sector has clearance.
     scale = r.max(axis=-1, keepdims=True) if r.size else r

@@ -17,7 +17,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.clearance import clearance, peak_isolation
+from pcavoid.core.clearance import Alignment, clearance, default_alignment, parse_alignment, peak_isolation
 from pcavoid.core.decision import NO_SECTOR, Decisions, decide
 from pcavoid.core.goal import goal_clearance, goal_tie_key
 from pcavoid.core.kernels import Kernel
@@ -70,6 +70,7 @@ class Settings:
         binning: beams-to-sectors policy (horizon, reduction, unknown sectors, no-return values).
         safety_distance: a chosen sector closer than this is ``blocked``, metres (default 0).
         reference_deg: reference direction in the robot frame, degrees (default 0: ahead).
+        alignment: eq. 1's alignment term, ``abs`` or ``forward`` (default: :meth:`eq1_alignment`).
     """
 
     fov_deg: float = 180.0
@@ -77,8 +78,10 @@ class Settings:
     binning: BinningPolicy = field(default_factory=BinningPolicy)
     safety_distance: float = 0.0
     reference_deg: float = 0.0
+    alignment: Alignment | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "alignment", parse_alignment(self.alignment))
         if not (math.isfinite(self.safety_distance) and self.safety_distance >= 0):
             raise ConfigError(
                 f"safety distance must be a finite number of metres >= 0, got {self.safety_distance}"
@@ -88,6 +91,10 @@ class Settings:
 
     def grid(self, sector_width_deg: float) -> SectorGrid:
         return SectorGrid.from_degrees(self.fov_deg, sector_width_deg, self.reference_deg)
+
+    def eq1_alignment(self, goal: bool = False) -> Alignment:
+        """As given, else forward about a goal (section 7), else by the fov: :func:`default_alignment`."""
+        return self.alignment or (Alignment.FORWARD if goal else default_alignment(self.fov_deg))
 
 
 def config_grid(
@@ -372,7 +379,7 @@ class Evaluator:
                     for a, b in zip(alphas, betas, strict=True)
                 ]
             )
-        return clearance(r, centers, alphas, betas)
+        return clearance(r, centers, alphas, betas, alignment=self.settings.eq1_alignment())
 
     def _kernel_decisions(
         self,
@@ -432,13 +439,13 @@ class Evaluator:
     def detail(self, batch: Batch, row: int, config_index: int) -> FrameDetail:
         """R, P, Q and the decision of frame ``row`` of ``batch`` under one configuration."""
         cfg = self.configs[config_index]
-        gi, _, ki = self._where[config_index]
+        gi, ai, ki = self._where[config_index]
         group = self._groups[gi]
         binned = batch.take([row]).sector_ranges([group.grid], self.settings.binning)
         r, known = binned.ranges[0], binned.known[0]
-        # alpha and beta as arrays, as in evaluate(): numpy computes x**2 of a scalar exponent
-        # differently (x*x), and the report must show the very P and Q that replay decided on.
-        p = clearance(r[0], group.grid.centers, np.array([cfg.alpha]), np.array([cfg.beta]))[0]
+        # P as evaluate() computes it: numpy computes x**2 of a scalar exponent differently
+        # (x*x), and the report must show the very P and Q that replay decided on.
+        p = self._clearance(gi, r, [ai])[0, 0]
         q = self._bank(gi).smooth(p)[ki]
         dec = decide(q, group.grid.centers, group.grid.reference, r[0], self.settings.safety_distance)
         return FrameDetail(cfg, group.grid, r[0], known[0], p, q, dec)

@@ -3,7 +3,9 @@
 The sectors stay about the robot's heading (what its sensors see); only the alignment is
 ``max(0, cos(theta_i - g))^beta`` for the goal's bearing ``g`` in the robot frame, so that P
 pulls towards the goal and never rewards facing away from it. Ties then go to the sector
-closest to the goal, then to the lower index.
+closest to the goal, then to the lower index. ``pcavoid simulate --alignment abs`` measures the
+paper's ``|cos(theta_i - g)|^beta`` instead (:class:`~pcavoid.core.clearance.Alignment`); a replay
+with ``--goal-topic`` always takes ``max(0, cos)``.
 """
 
 from __future__ import annotations
@@ -11,18 +13,25 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from pcavoid.core.clearance import Alignment
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 
-def goal_alignment(centers: FloatArray, goal: FloatArray, beta: FloatArray | float) -> FloatArray:
-    """``max(0, cos(theta_i - g))^beta``, shape (F, n), for goal bearings ``goal`` (F,).
+def goal_alignment(
+    centers: FloatArray, goal: FloatArray, beta: FloatArray | float, alignment: Alignment = Alignment.FORWARD
+) -> FloatArray:
+    """``max(0, cos(theta_i - g))^beta`` (or ``|cos(theta_i - g)|^beta`` with ``abs``), shape
+    (F, n), for goal bearings ``goal`` (F,).
 
     ``cos`` below 1e-12 is 0 (a sector at right angles to the goal has no alignment), and
     ``0^0`` is 1 (``beta = 0`` ignores the goal), as numpy's power has it.
     """
     diff = np.asarray(centers, dtype=np.float64)[None, :] - np.asarray(goal, dtype=np.float64)[:, None]
     cos = np.cos(diff)
+    if Alignment(alignment) is Alignment.ABS:
+        cos = np.abs(cos)
     cos[cos < 1e-12] = 0.0
     b = np.asarray(beta, dtype=np.float64)
     out: FloatArray = np.power(cos, b[:, None] if b.ndim == 1 else b)
@@ -35,17 +44,18 @@ def goal_clearance(
     goal: FloatArray,
     alpha: FloatArray | float = 1.0,
     beta: FloatArray | float = 1.0,
+    alignment: Alignment = Alignment.FORWARD,
 ) -> FloatArray:
     """P (F, n) of eq. 1 with the goal's alignment: ``R_i^alpha max(0, cos(theta_i - g))^beta``
-    normalised per row; a row of zeros where no sector has both clearance and alignment
-    (``blocked``). ``alpha``/``beta`` are scalars or one value per row (F,)."""
+    (:func:`goal_alignment`) normalised per row; a row of zeros where no sector has both
+    clearance and alignment (``blocked``). ``alpha``/``beta`` are scalars or one value per row (F,)."""
     r = np.asarray(ranges, dtype=np.float64)
     a = np.asarray(alpha, dtype=np.float64)
     scale = r.max(axis=-1, keepdims=True) if r.size else r
     rel = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
     with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
         weight: FloatArray = np.power(rel, a[:, None] if a.ndim == 1 else a)
-        weight *= goal_alignment(centers, goal, beta)
+        weight *= goal_alignment(centers, goal, beta, alignment)
     weight[~(rel > 0)] = 0.0
     total = weight.sum(axis=-1, keepdims=True)
     p: FloatArray = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)

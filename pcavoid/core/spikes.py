@@ -9,7 +9,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.clearance import abs_cos
+from pcavoid.core.clearance import alignment_cos
 from pcavoid.core.engine import Evaluator, GroupWork
 from pcavoid.core.records import Batch
 
@@ -47,12 +47,14 @@ class SpikeInjection:
     chosen anyway; it *jumps* when the decision on the spiked R is ``at``.
 
     Raising one ``R[at]`` raises P in that sector alone, up to a positive factor (the
-    normalisation), so the spiked Q of each configuration is its evaluated Q plus a multiple of
-    row ``at`` of the kernel matrix, up to that factor, which no argmax sees. Where that sum
-    says by more than :data:`SPIKE_BAND` whether ``at`` wins, it is the answer that evaluating
-    the spiked R in full gives (every term is positive, so round-off is relative); where it does
-    not, or a kernel has negative weights, the configurations of those kernels and (alpha, beta)
-    pairs are evaluated in full on the spiked R (all frames: the same arithmetic as before).
+    normalisation; eq. 1's alignment is the evaluation's, ``abs`` or ``forward``, so a sector
+    that it gives no alignment keeps P = 0), so the spiked Q of each configuration is its
+    evaluated Q plus a multiple of row ``at`` of the kernel matrix, up to that factor, which no
+    argmax sees. Where that sum says by more than :data:`SPIKE_BAND` whether ``at`` wins, it is
+    the answer that evaluating the spiked R in full gives (every term is positive, so round-off
+    is relative); where it does not, or a kernel has negative weights, the configurations of
+    those kernels and (alpha, beta) pairs are evaluated in full on the spiked R (all frames: the
+    same arithmetic as before).
     A robust filter (``erosion``, ``median``, ``trimmed``) is no sum of rows: its configurations
     are always evaluated in full.
     """
@@ -103,7 +105,8 @@ class SpikeInjection:
             return ~unsure, unsure
         rows = np.arange(at.size)
         p, r = work.p, work.ranges
-        align = np.power(abs_cos(work.grid.centers), work.betas[:, None])  # (A, n): |cos|^beta
+        cos = alignment_cos(work.grid.centers, self.ev.settings.eq1_alignment())  # as evaluated
+        align = np.power(cos, work.betas[:, None])  # (A, n): eq. 1's |cos|^beta or max(0, cos)^beta
         ref = p.argmax(axis=-1)  # (A, F): a sector with P > 0 relates P to the weights of eq. 1
         p_ref = np.take_along_axis(p, ref[..., None], axis=-1)[..., 0]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pcavoid.core.engine import BatchResult, Config, Evaluator, Settings
-from pcavoid.render import summary_rows
+from pcavoid.render import alignment_label, open_loop_alignment, summary_rows
 from pcavoid.replayer import ReplayOutcome, replay
 from pcavoid.report.collect import FramePicker, Pick, Timeline
 from pcavoid.report.figures import new_figure, save
@@ -124,7 +124,8 @@ def build_report(
     kernels_fig = _draw_kernels(out_dir / f"kernels.{fmt}", configs)
     res.files.append(kernels_fig)
     index = out_dir / "index.html"
-    index.write_text(_page(log, outcome, settings, sections, kernels_fig), encoding="utf-8")
+    goal = source.goal_topic is not None
+    index.write_text(_page(log, outcome, settings, sections, kernels_fig, goal), encoding="utf-8")
     res.files.append(index)
     return res
 
@@ -286,7 +287,14 @@ code{background:#f4f4f4;padding:0 .2em}
 """
 
 
-def _page(log: Path, outcome: ReplayOutcome, settings: Settings, sections: list[str], kernels: Path) -> str:
+def _page(
+    log: Path,
+    outcome: ReplayOutcome,
+    settings: Settings,
+    sections: list[str],
+    kernels: Path,
+    goal: bool = False,
+) -> str:
     b = settings.binning
     horizon = "each scan's range_max" if b.horizon is None else f"{b.horizon:g} m"
     meta = [
@@ -295,6 +303,7 @@ def _page(log: Path, outcome: ReplayOutcome, settings: Settings, sections: list[
         ("frames", f"{outcome.frames}"),
         ("readings", outcome.readings_line().removeprefix("readings: ")),
         ("field of view", f"{settings.fov_deg:g} deg, edge mode {settings.edge.value}"),
+        ("eq. 1 alignment", alignment_label(open_loop_alignment(settings, goal), goal=goal, long=True)),
         ("sectors", f"reduction {b.reduction.value}, horizon {horizon}, unknown sectors {b.unknown.value}"),
         ("no-return readings", ", ".join(sorted(v.value for v in b.no_return)) or "+inf only (REP 117)"),
         ("safety distance", f"{settings.safety_distance:g} m"),

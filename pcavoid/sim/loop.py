@@ -200,6 +200,7 @@ def simulate_world(
     # in place towards more clearance instead of freezing (docs/decisions.md, "The closed loop")
     safety = max(settings.safety_distance, sim.controller.d_stop)
     check_start(world, sim)
+    alignment = settings.eq1_alignment(goal=True)  # about the goal: forward unless told abs
     n_runs = len(configs) * len(seeds)
     cfg_of = np.repeat(np.arange(len(configs)), len(seeds))
     seed_of = np.tile(np.asarray(seeds, dtype=np.int64), len(configs))
@@ -247,7 +248,7 @@ def simulate_world(
                 continue
             r = binned.ranges[av.group][rows]
             centers = av.grid.centers + av.grid.reference  # robot frame
-            prob = goal_clearance(r, centers, g[rows], av.config.alpha, av.config.beta)
+            prob = goal_clearance(r, centers, g[rows], av.config.alpha, av.config.beta, alignment)
             q = av.bank.smooth(prob, normalize=False)[0]
             dec = decide(
                 q,
