@@ -423,12 +423,15 @@ class Evaluator:
         ranges: FloatArray,
         kernels: Sequence[int] | None = None,
         pairs: Sequence[int] | None = None,
+        goal: FloatArray | None = None,
     ) -> NDArray[np.intp]:
         """Chosen sectors (K, A, F) of width group ``gi`` for given sector ranges (F, n): of all
-        its kernels and (alpha, beta) pairs, or of those indices (the same decisions)."""
+        its kernels and (alpha, beta) pairs, or of those indices (the same decisions), about the
+        ``goal`` bearings (F,) when given, as :meth:`evaluate` decides with them."""
         r = np.asarray(ranges, dtype=np.float64)
-        p = self._clearance(gi, r, pairs)
-        return self._kernel_decisions(gi, r, p, False, kernels)[1].sector
+        p = self._clearance(gi, r, pairs, goal=goal)
+        tie = None if goal is None else goal_tie_key(self._groups[gi].grid.centers, goal)
+        return self._kernel_decisions(gi, r, p, False, kernels, tie_key=tie)[1].sector
 
     def sectors_from_ranges(self, ranges: Sequence[FloatArray]) -> NDArray[np.intp]:
         """Chosen sectors (C, F) of every configuration for given sector ranges, one (F, n) array

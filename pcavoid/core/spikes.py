@@ -59,8 +59,9 @@ class SpikeInjection:
     are always evaluated in full.
     """
 
-    def __init__(self, evaluator: Evaluator, batch: Batch, seed: int) -> None:
+    def __init__(self, evaluator: Evaluator, batch: Batch, seed: int, goal: FloatArray | None = None) -> None:
         self.ev = evaluator
+        self.goal = goal  # (F,): decided about a goal; then every spiked decision is evaluated in full
         self.value = min(batch.max_range, batch.horizon(evaluator.settings.binning))
         grids = evaluator.grids()
         self.at = [spike_sectors(seed + 7919 * gi, batch.frame, g.n) for gi, g in enumerate(grids)]
@@ -74,14 +75,19 @@ class SpikeInjection:
         rows = np.arange(at.size)
         dec = work.decisions
         eligible = (work.ranges[rows, at] < self.value) & ~dec.blocked & (dec.sector != at)
-        jumps, unsure = self._by_one_row(work, at)
+        if self.goal is None:
+            jumps, unsure = self._by_one_row(work, at)
+        else:  # eq. 1 about the goal differs per frame: no shortcut
+            unsure = np.ones(work.q.shape[:-1], dtype=bool)
+            jumps = ~unsure
         unsure &= eligible
         if unsure.any():  # the kernels and (alpha, beta) pairs of the close calls, in full
             kernels = np.flatnonzero(unsure.any(axis=(1, 2)))
             pairs = np.flatnonzero(unsure.any(axis=(0, 2)))
             spiked = work.ranges.copy()
             spiked[rows, at] = self.value
-            full = self.ev.group_sectors(work.index, spiked, kernels.tolist(), pairs.tolist()) == at
+            chosen = self.ev.group_sectors(work.index, spiked, kernels.tolist(), pairs.tolist(), self.goal)
+            full = chosen == at
             jumps[np.ix_(kernels, pairs)] = full
             self.full_groups += 1
         self.eligible[work.index] = eligible
