@@ -41,6 +41,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
 
 if TYPE_CHECKING:
+    from pcavoid.core.robot import Controller, Robot
     from pcavoid.replayer import ReplayOutcome
     from pcavoid.sweeper import LogResult, SweepOutcome, SweepPlan
     from pcavoid.tasks import Execution, Progress, TaskStore
@@ -469,6 +470,8 @@ def sweep(
     source: Source | None = None,
     seed: int | None = None,
     rank_by: str | None = None,
+    robot: Robot | None = None,
+    controller: Controller | None = None,
     jobs: int = 1,
     max_configs: int = DEFAULT_MAX_CONFIGS,
     plan: SweepPlan | None = None,
@@ -484,15 +487,18 @@ def sweep(
 
     ``logs`` are files, globs or folders (searched for .mcap, .bag and ROS 2 bag folders). The
     grid is given as for :func:`replay`; ``seed`` is the spike injection's, ``rank_by`` a metric
-    (docs/metrics.md; default ``clearance_p5``), ``jobs`` the logs swept at once in separate
-    processes. A whole :class:`~pcavoid.sweeper.SweepPlan` may be given as ``plan`` instead
-    (the grid keywords are then not taken); ``on_done`` is called with each log's result as it
-    finishes. ``scheduler`` sends the logs to Dask (``tcp://host:8786``, ``local:N``), each log
-    retried ``retries`` times (or give a whole :class:`~pcavoid.tasks.Execution`); a
-    :class:`~pcavoid.tasks.TaskStore` keeps each log's result as it completes, for resuming.
-    The result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas``
-    give ``results.csv``'s rows; a log that could not be swept is a :class:`PcavoidWarning`
-    (and ``outcome.failed``).
+    (docs/metrics.md; default ``clearance_p5``), ``robot`` and ``controller`` the robot measured
+    with (:class:`pcavoid.core.robot.Robot`, ``Controller``; default BARN's Jackal, whose
+    outline is the clearance corridor's width; a grid's robot keys override their fields),
+    ``jobs`` the logs swept at once in separate processes. A whole
+    :class:`~pcavoid.sweeper.SweepPlan` may be given as ``plan`` instead (the grid keywords are
+    then not taken); ``on_done`` is called with each log's result as it finishes. ``scheduler``
+    sends the logs to Dask (``tcp://host:8786``, ``local:N``), each log retried ``retries``
+    times (or give a whole :class:`~pcavoid.tasks.Execution`); a
+    :class:`~pcavoid.tasks.TaskStore` keeps each log's result as it completes, for resuming. The
+    result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas`` give
+    ``results.csv``'s rows; a log that could not be swept is a :class:`PcavoidWarning` (and
+    ``outcome.failed``).
 
     Raises:
         pcavoid.ConfigError: a bad option, or no log found; pcavoid.LogError: no log could be
@@ -512,9 +518,11 @@ def sweep(
     if plan is None:
         given = _grid(grid, kernels, alpha, beta, sector_width)
         given = GridOptions(seed=seed, rank_by=rank_by, topic=topic).over(given)
-        plan = SweepPlan.from_options(given, _source(source, None), max_configs=max_configs)
+        plan = SweepPlan.from_options(
+            given, _source(source, None), max_configs=max_configs, robot=robot, controller=controller
+        )
     else:
-        named = (kernels, alpha, beta, sector_width, topic, grid, source, seed, rank_by)
+        named = (kernels, alpha, beta, sector_width, topic, grid, source, seed, rank_by, robot, controller)
         if any(v is not None for v in named):
             raise ConfigError("sweep: give either a plan or the grid's keywords, not both")
     paths = find_logs(names)

@@ -17,7 +17,15 @@ Schema (every key optional; see docs/metrics.md, "Grid files"):
     unknown: blocked        # blocked | free
     no_return: [nan]        # nan and/or zero
     safety_distance: 0      # metres
-    robot_width: 0.5        # metres, for the clearance metrics and the corridor reduction
+    robot_width: 0.33       # metres, for the clearance metrics and the corridor reduction
+                            # (omit: as wide as the footprint)
+    footprint: 0.42x0.33    # the robot's outline: LENGTHxWIDTH or a radius, or
+                            # {length: 0.42, width: 0.33} or {radius: 0.3} (metres)
+    v_max: 2                # m/s, the robot's top speed
+    w_max: 3.1416           # rad/s, its top turn rate
+    k_w: 2                  # 1/s, the controller's turn gain (w = k_w * heading)
+    d_stop: 0.3             # metres: it stops when the chosen sector is this near
+    d_slow: 2               # metres over which it slows down to a stop
     seed: 0                 # spike injection seed
     rank_by: clearance_p5   # a metric name
     topic: /scan
@@ -34,13 +42,16 @@ from pcavoid.core.clearance import Alignment
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
 from pcavoid.core.metrics import METRICS
+from pcavoid.core.robot import Footprint
 from pcavoid.core.sectors import NoReturn, Reduction, Unknown
 from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
 from pcavoid.io.yamlfile import read_yaml
 from pcavoid.io.yamlparse import brief
-from pcavoid.spec import GridOptions
+from pcavoid.spec import GridOptions, RobotOptions
 
+#: The robot's keys (:class:`pcavoid.spec.RobotOptions`), as ``--footprint``, ``--v-max`` ...
+ROBOT_KEYS = ("footprint", "v_max", "w_max", "k_w", "d_stop", "d_slow")
 KEYS = {
     "kernels",
     "alpha",
@@ -55,6 +66,7 @@ KEYS = {
     "no_return",
     "safety_distance",
     "robot_width",
+    *ROBOT_KEYS,
     "seed",
     "rank_by",
     "topic",
@@ -162,6 +174,7 @@ def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Gr
         no_return=_no_return(p, data["no_return"]) if "no_return" in data else None,
         safety_distance=_scalar(p, data, "safety_distance"),
         robot_width=_scalar(p, data, "robot_width"),
+        robot=_robot(p, data),
         seed=_seed(p, data["seed"]) if "seed" in data else None,
         rank_by=_text(p, data, "rank_by"),
         topic=_text(p, data, "topic"),
@@ -175,6 +188,18 @@ def _list(p: Path, data: dict[Any, Any], key: str) -> tuple[float, ...] | None:
 def _scalar(p: Path, data: dict[Any, Any], key: str) -> float | None:
     """A number >= 0; ``None`` (or null in the file) is "not given"."""
     return _number(p, key, data[key], minimum=0) if data.get(key) is not None else None
+
+
+def _robot(p: Path, data: dict[Any, Any]) -> RobotOptions | None:
+    """The robot's keys (``footprint`` in any form of :func:`pcavoid.core.robot.outline_sizes`)."""
+    if not any(data.get(k) is not None for k in ROBOT_KEYS):
+        return None
+    fp = data.get("footprint")
+    limits = {k: _scalar(p, data, k) for k in ROBOT_KEYS[1:]}
+    try:
+        return RobotOptions(footprint=Footprint.parse(fp, "footprint") if fp is not None else None, **limits)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from None
 
 
 def _choice(p: Path, data: dict[Any, Any], key: str) -> str:

@@ -255,7 +255,7 @@ def _fused_frames(
         mounts,
         clock=source.clock,
         stale=source.stale,
-        footprint=source.footprint,
+        body=source.body,
         min_range=source.min_range,
         z_band=source.z_band,
         source=str(path),

@@ -5,6 +5,8 @@
   :meth:`GridOptions.over` lays one over another (the command line over a file), and
   :meth:`GridOptions.run` fills in the defaults and checks the whole.
 - :class:`RunSpec` is what the evaluation needs: the configurations and the shared settings.
+- :class:`RobotOptions` is the robot the user drives (sweep and simulate): its outline, limits
+  and controller, each ``None`` where not given (BARN's Jackal by default).
 - :class:`Source` is how a log is read: which topics, which window, how strictly, with which
   mounts and which PointCloud2 height band.
 
@@ -18,12 +20,14 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pcavoid.core.clearance import Alignment
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings, check_grid_size, config_grid
-from pcavoid.core.fused import Footprint
+from pcavoid.core.fused import Body
 from pcavoid.core.kernels import Kernel, parse_kernel
 from pcavoid.core.records import Mount
+from pcavoid.core.robot import Controller, Footprint, Robot
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, Unknown
 from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
@@ -48,12 +52,56 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
+class RobotOptions:
+    """The robot's outline (``footprint``), limits (``v_max`` m/s, ``w_max`` rad/s) and
+    controller (``k_w`` 1/s, ``d_stop`` m, ``d_slow`` m), each ``None`` where not given:
+    :meth:`robot` and :meth:`controller` fill in BARN's Jackal (0.42 m x 0.33 m, 2 m/s, pi
+    rad/s; k_w 2, d_stop 0.3, d_slow 2). Checked when made: a bad value names its key."""
+
+    footprint: Footprint | None = None
+    v_max: float | None = None
+    w_max: float | None = None
+    k_w: float | None = None
+    d_stop: float | None = None
+    d_slow: float | None = None
+
+    def __post_init__(self) -> None:
+        for name, top in (("v_max", 50.0), ("w_max", 50.0), ("k_w", math.inf), ("d_slow", math.inf)):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and 0 < value <= top):
+                limit = f" and at most {top:g}" if math.isfinite(top) else ""
+                raise ConfigError(f"{name}: must be a positive number{limit}, got {value:g}")
+        if self.d_stop is not None and not (math.isfinite(self.d_stop) and self.d_stop >= 0):
+            raise ConfigError(f"d_stop: must be a number of metres >= 0, got {self.d_stop:g}")
+
+    def over(self, base: RobotOptions | None) -> RobotOptions:
+        """These options where given, ``base``'s elsewhere."""
+        if base is None:
+            return self
+        mine = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return dataclasses.replace(base, **{k: v for k, v in mine.items() if v is not None})
+
+    def _given(self, names: Sequence[str]) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+
+    def robot(self, base: Robot | None = None) -> Robot:
+        """The robot: ``base`` (default the Jackal) with the outline and limits given here."""
+        return dataclasses.replace(base or Robot(), **self._given(("footprint", "v_max", "w_max")))
+
+    def controller(self, base: Controller | None = None) -> Controller:
+        """The controller: ``base`` (default section 7's) with the gains given here."""
+        return dataclasses.replace(base or Controller(), **self._given(("k_w", "d_stop", "d_slow")))
+
+
+@dataclass(frozen=True)
 class GridOptions:
     """A parameter grid and the run's settings, each ``None`` where not given.
 
     The lists (kernels, alpha, beta, sector_width) span the grid: every combination is a
-    configuration. ``seed``, ``rank_by`` and ``topic`` are a sweep's; ``robot_width`` is the
-    corridor of the corridor reduction and of the sweep's clearance metrics.
+    configuration. ``seed``, ``rank_by`` and ``topic`` are a sweep's; ``robot`` is the robot
+    a sweep measures with (its rollout, and by default the corridor); ``robot_width`` is the
+    corridor of the corridor reduction and of the sweep's clearance metrics (default: as wide
+    as the robot's outline, 0.33 m for the Jackal).
     """
 
     kernels: tuple[Kernel, ...] | None = None
@@ -69,6 +117,7 @@ class GridOptions:
     no_return: frozenset[NoReturn] | None = None
     safety_distance: float | None = None
     robot_width: float | None = None
+    robot: RobotOptions | None = None
     seed: int | None = None
     rank_by: str | None = None
     topic: str | None = None
@@ -76,7 +125,17 @@ class GridOptions:
     def over(self, base: GridOptions) -> GridOptions:
         """These options where given, ``base``'s elsewhere (the command line over a grid file)."""
         mine = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return dataclasses.replace(base, **{k: v for k, v in mine.items() if v is not None})
+        merged = dataclasses.replace(base, **{k: v for k, v in mine.items() if v is not None})
+        if self.robot is not None:  # key by key, as the other options
+            merged = dataclasses.replace(merged, robot=self.robot.over(base.robot))
+        return merged
+
+    @property
+    def corridor_width(self) -> float:
+        """``robot_width``, else as wide as the robot's outline (the Jackal's 0.33 m)."""
+        if self.robot_width is not None:
+            return self.robot_width
+        return 2 * (self.robot or RobotOptions()).robot().footprint.half_width
 
     def run(self, max_configs: int = DEFAULT_MAX_CONFIGS, where: Path | None = None) -> RunSpec:
         """The configurations and settings, with the defaults where nothing was given.
@@ -100,7 +159,7 @@ class GridOptions:
             reduction=self.reduction or Reduction.MIN,
             unknown=self.unknown or Unknown.BLOCKED,
             no_return=self.no_return or frozenset(),
-            **({} if self.robot_width is None else {"corridor_width": self.robot_width}),
+            corridor_width=self.corridor_width,
         )
         settings = Settings(
             fov_deg=180.0 if self.fov is None else self.fov,
@@ -139,10 +198,10 @@ class Source:
         fuse: one frame from every source (or every source in ``topics``) about the base
             frame's origin, ticking with ``clock`` (default: the fastest sensor); a source older
             than ``stale`` of its periods is left out of a frame (:mod:`pcavoid.io.fusion`).
-        footprint, min_range: readings inside the footprint, or nearer their sensor than
-            ``min_range`` metres, are the robot's own body: dropped and counted (fuses).
+        body, min_range: readings inside the robot's body (``--body``), or nearer their
+            sensor than ``min_range`` metres, are its own returns: dropped and counted (fuses).
         reference_point: the point of the base frame (x, y, metres) that fused sectors, R and
-            P are taken about (default its origin; the footprint stays about the origin).
+            P are taken about (default its origin; the body stays about the origin).
         tf_topics: TF topics to read instead of ``/tf`` and ``/tf_static`` (a namespaced tree,
             e.g. ``/robot/tf``: its ``_static`` sibling comes with it).
     """
@@ -159,7 +218,7 @@ class Source:
     fuse: bool = False
     clock: str | None = None
     stale: float = 1.5
-    footprint: Footprint | None = None
+    body: Body | None = None
     min_range: float = 0.0
     tf_topics: tuple[str, ...] = ()
     reference_point: tuple[float, float] = (0.0, 0.0)
@@ -187,7 +246,7 @@ class Source:
         """Whether frames are fused (``fuse``, a self-filter that needs the base frame, or a
         reference point other than the origin)."""
         moved = self.reference_point != (0.0, 0.0)
-        return self.fuse or self.footprint is not None or self.min_range > 0 or moved
+        return self.fuse or self.body is not None or self.min_range > 0 or moved
 
     @property
     def windowed(self) -> bool:

@@ -29,10 +29,11 @@ from pcavoid_cli.options import (
     results_folder_option,
     source_options,
 )
+from pcavoid_cli.robot_options import no_robot_option, robot_options
 
 if TYPE_CHECKING:
     from pcavoid.replayer import ReplayOutcome
-    from pcavoid.spec import GridOptions, Source
+    from pcavoid.spec import GridOptions, RobotOptions, Source
     from pcavoid.tasks import Execution, Progress, TaskStore
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -212,7 +213,9 @@ def log_command(f: F) -> F:
     """A command over one LOG that replays it: the grid and source options, errors handled."""
     command = main.command(epilog=EXIT_CODES_HELP)
     return command(
-        click.argument("log", type=click.Path(path_type=Path))(handle_errors(grid_options(source_options(f))))
+        click.argument("log", type=click.Path(path_type=Path))(
+            handle_errors(grid_options(source_options(no_robot_option(f))))
+        )
     )  # type: ignore[return-value]
 
 
@@ -413,6 +416,7 @@ def report(
 @handle_errors
 @grid_options
 @source_options
+@robot_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
 @click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
@@ -428,6 +432,7 @@ def sweep(
     grid: GridOptions,
     max_configs: int,
     source: Source,
+    robot: RobotOptions,
     grid_file: Path | None,
     seed: int | None,
     rank_by: str | None,
@@ -454,7 +459,7 @@ def sweep(
     from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint
     from pcavoid.tasks import TaskStore
 
-    given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None)
+    given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None, robot=robot)
     if grid_file is not None:
         from pcavoid.grid import load_grid
 

@@ -2,10 +2,12 @@
 
 - :func:`grid_options`: ``--kernel``, ``--alpha``, ... as a :class:`pcavoid.spec.GridOptions`
   (``grid``), holding only what the command line gave, and ``--max-configs``;
-- :func:`source_options`: ``--topic``, ``--start``/``--end``, ``--strict``, the mounts and
-  ``--z-min``/``--z-max`` as a :class:`pcavoid.spec.Source` (``source``);
+- :func:`source_options`: ``--topic``, ``--start``/``--end``, ``--strict``, the mounts,
+  ``--z-min``/``--z-max``, fusion and the self-filter (``--body``, ``--min-range``) as a
+  :class:`pcavoid.spec.Source` (``source``);
   :func:`mount_options` is the mounts and ``--max-beams`` alone (``info``);
-- :data:`format_option`: ``--format`` of the drawing commands.
+- :data:`format_option`: ``--format`` of the drawing commands;
+- the robot's options (``--footprint``, ``--v-max``, ...) are :mod:`pcavoid_cli.robot_options`.
 
 The library (numpy) is imported when a command runs, not when ``--help`` is shown.
 """
@@ -23,7 +25,7 @@ import click
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
 
 if TYPE_CHECKING:
-    from pcavoid.core.fused import Footprint
+    from pcavoid.core.fused import Body
     from pcavoid.spec import GridOptions, Source
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -223,8 +225,8 @@ GRID_OPTIONS: list[Decorator] = [
         type=float,
         default=None,
         callback=distance("the robot width", zero=False),
-        help="Robot width, m: the corridor of --reduction corridor [0.33] and of the sweep's clearance "
-        "metrics [0.5].",
+        help="Corridor width, m, of --reduction corridor and of the sweep's clearance metrics [as wide as "
+        "the robot: sweep's and simulate's --footprint, 0.33 for the Jackal; 0.33 in replay and report].",
     ),
     _choice(
         "--unknown", ["blocked", "free"], "A sector with no valid reading: blocked (R=0) or free (R=horizon)."
@@ -342,10 +344,12 @@ WINDOW_OPTIONS: list[Decorator] = [
         help="With --fuse: a source's latest reading older than this many of its periods is left out.",
     ),
     click.option(
-        "--footprint",
+        "--body",
         default=None,
-        help="The robot's outline about the base frame: LENGTHxWIDTH (m) or a radius (m); readings inside "
-        "it are its own body: dropped and counted (fuses the sources).",
+        metavar="LENGTHxWIDTH|RADIUS",
+        callback=lambda ctx, param, value: _body(ctx, param, value),
+        help="The robot's body about the base frame, m: LENGTHxWIDTH or a radius; readings inside it are its "
+        "own returns: dropped and counted (fuses) [the --layout's body].",
     ),
     click.option(
         "--reference-point",
@@ -393,7 +397,7 @@ def source_from_values(values: dict[str, Any]) -> Source:
         fuse=bool(values.get("fuse", False)),
         clock=values.get("clock") or None,
         stale=float(values.get("stale", 1.5)),
-        footprint=parse_footprint(values.get("footprint")) or _layout_footprint(layout),
+        body=values.get("body") or _layout_body(layout),
         min_range=float(values.get("min_range") or 0.0),
         reference_point=_point(values.get("reference_point")),
     )
@@ -411,34 +415,20 @@ def _point(text: str | None) -> tuple[float, float]:
     return (x, y)
 
 
-def _layout_footprint(layout: Path | None) -> Footprint | None:
+def _layout_body(layout: Path | None) -> Body | None:
     if layout is None:
         return None
-    from pcavoid.io.layout import load_footprint
+    from pcavoid.io.layout import load_body
 
-    return load_footprint(layout)
+    return load_body(layout)
 
 
-def parse_footprint(text: str | None) -> Footprint | None:
-    """``LENGTHxWIDTH`` or a radius, in metres (``None``: no footprint)."""
-    from pcavoid.core.fused import Footprint
-    from pcavoid.errors import ConfigError
+def _body(ctx: click.Context, param: click.Parameter, value: str | None) -> Body | None:
+    """``--body``, read as the robot's outline is (:func:`pcavoid_cli.robot_options.outline`)."""
+    from pcavoid_cli.robot_options import outline
 
-    if not text:
-        return None
-    try:
-        if "x" in text.lower():
-            length, width = (float(v) for v in text.lower().split("x"))
-            fp = Footprint(length=length, width=width)
-            sizes = [length, width]
-        else:
-            fp = Footprint(radius=float(text))
-            sizes = [float(text)]
-    except ValueError as err:
-        raise ConfigError(f"--footprint {text!r}: expected LENGTHxWIDTH or a radius in metres") from err
-    if not all(math.isfinite(v) and v > 0 for v in sizes):
-        raise ConfigError(f"--footprint {text!r}: sizes must be positive distances in metres")
-    return fp
+    body: Body | None = outline("body")(ctx, param, value)
+    return body
 
 
 def source_options(f: F) -> F:

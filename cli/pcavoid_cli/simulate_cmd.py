@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -13,9 +12,10 @@ import click
 from pcavoid.text import printable
 from pcavoid_cli.main import EXIT_CODES_HELP, EXIT_LOST, debug_option, handle_errors, main, tasks_progress
 from pcavoid_cli.options import execution_options, format_option, grid_options, results_folder_option
+from pcavoid_cli.robot_options import robot_options
 
 if TYPE_CHECKING:
-    from pcavoid.spec import GridOptions
+    from pcavoid.spec import GridOptions, RobotOptions
     from pcavoid.tasks import Execution
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -84,24 +84,8 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
 @click.option("--trials", type=click.IntRange(1, 1000), default=3, show_default=True, help="Seeds per world.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The first seed.")
 @execution_options
-@_positive("--v-max", 2.0, "m/s", "Top speed")
-@_positive("--w-max", math.pi, "rad/s", "Top turn rate")
-@_positive("--k-w", 2.0, "1/s", "Turn gain: w = k_w * heading")
-@click.option(
-    "--d-stop",
-    type=click.FloatRange(min=0.0),
-    default=0.3,
-    show_default=True,
-    help="Range of the chosen sector at which the robot stops, m.",
-)
-@_positive("--d-slow", 2.0, "m", "Range over which it slows down to a stop")
+@robot_options
 @_positive("--time-limit", 100.0, "s", "A run that has not arrived by then is a timeout")
-@click.option(
-    "--footprint",
-    default="0.42x0.33",
-    show_default=True,
-    help="The robot's outline: LENGTHxWIDTH (a rectangle, m) or a radius (a circle, m).",
-)
 @click.option("--start", "start_pose", default=None, help="Start x,y,yaw (m, m, rad) for a map world.")
 @click.option("--goal", "goal_point", default=None, help="Goal x,y (m) for a map world.")
 @click.option(
@@ -132,13 +116,8 @@ def simulate(
     seed: int,
     execution: Execution,
     resume: bool,
-    v_max: float,
-    w_max: float,
-    k_w: float,
-    d_stop: float,
-    d_slow: float,
+    robot: RobotOptions,
     time_limit: float,
-    footprint: str,
     start_pose: str | None,
     goal_point: str | None,
     keep_logs: str,
@@ -153,7 +132,8 @@ def simulate(
     configurations are every combination of --kernel, --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
-    from pcavoid.core.robot import Controller, Footprint, Robot
+    import dataclasses
+
     from pcavoid.errors import LogError
     from pcavoid.io.worlds import load_worlds, parse_pose
     from pcavoid.output import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
@@ -182,14 +162,11 @@ def simulate(
     sim = SimSettings(
         sensor=Laser(beams=beams) if sensor == "laser" else SonarRing(count=sonars, cone_deg=cone),
         noise=noise,
-        robot=Robot(footprint=_footprint(footprint, Footprint), v_max=v_max, w_max=w_max),
-        controller=Controller(k_w=k_w, d_stop=d_stop, d_slow=d_slow),
+        robot=robot.robot(),
+        controller=robot.controller(),
         time_limit=time_limit,
     )
-    if grid.robot_width is None:  # the corridor reduction, if chosen, is as wide as the robot
-        import dataclasses
-
-        grid = dataclasses.replace(grid, robot_width=2 * sim.robot.footprint.half_width)
+    grid = dataclasses.replace(grid, robot=robot)  # the corridor reduction, if chosen, is as wide as it
     plan = SimPlan(
         grid.run(max_configs),
         sim,
@@ -231,17 +208,3 @@ def simulate(
         click.echo(printable(f"warning: world {world} was not simulated: {why}"), err=True)
     if outcome.lost:
         sys.exit(EXIT_LOST)
-
-
-def _footprint(text: str, footprint: Any) -> Any:
-    from pcavoid.errors import ConfigError
-
-    try:
-        if "x" in text:
-            length, width = (float(v) for v in text.lower().split("x"))
-            return footprint(length=length, width=width)
-        return footprint(radius=float(text))
-    except ValueError as err:
-        raise ConfigError(
-            f"--footprint {text!r}: expected LENGTHxWIDTH or a radius in metres ({err})"
-        ) from err

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.records import Binned, Points, _freeze, corridor_binned
+from pcavoid.core.robot import outline_sizes
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
 from pcavoid.errors import ConfigError
 
@@ -25,13 +26,20 @@ FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class Footprint:
-    """The robot's outline about the base frame's origin: a ``length`` x ``width`` rectangle
-    (x forward), or a circle of ``radius``."""
+class Body:
+    """The robot's body about the base frame's origin, for the self-filter (``--body``): a
+    ``length`` x ``width`` rectangle (x forward), or a circle of ``radius``. Readings inside it
+    are the robot's own returns. (The outline the robot drives with, for collisions and the
+    corridor, is :class:`pcavoid.core.robot.Footprint`.)"""
 
     length: float = 0.0
     width: float = 0.0
     radius: float | None = None
+
+    @classmethod
+    def parse(cls, value: object, what: str = "--body") -> Body:
+        """``LENGTHxWIDTH`` or a radius, or ``{length, width}`` / ``{radius}`` (metres)."""
+        return cls(**outline_sizes(value, what))
 
     def contains(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.bool_]:
         if self.radius is not None:
@@ -39,10 +47,6 @@ class Footprint:
             return out
         inside: NDArray[np.bool_] = (np.abs(x) <= self.length / 2) & (np.abs(y) <= self.width / 2)
         return inside
-
-    @property
-    def corridor_width(self) -> float:
-        return 2 * self.radius if self.radius is not None else self.width
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ made of every source's latest reading that is not older than ``stale`` times its
 median of its recent intervals). Older ones are stale and sources not heard from yet are
 silent: both are counted and reported (their sectors are then what the others see, or unknown).
 
-Readings inside the robot's footprint, or nearer their sensor than ``min_range``, are the
-robot's own body: they are dropped and counted, before any sector sees them.
+Readings inside the robot's body (``--body``), or nearer their sensor than ``min_range``, are
+the robot's own returns: they are dropped and counted, before any sector sees them.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.fused import Footprint, FusedBatch
+from pcavoid.core.fused import Body, FusedBatch
 from pcavoid.core.records import Mount
 from pcavoid.core.sectors import beam_angles
 from pcavoid.errors import DecodeError, LogError, TopicError
@@ -85,7 +85,7 @@ class FusionFramer:
         *,
         clock: str | None = None,
         stale: float = 1.5,
-        footprint: Footprint | None = None,
+        body: Body | None = None,
         min_range: float = 0.0,
         z_band: tuple[float, float] = (-math.inf, math.inf),
         source: str = "",
@@ -101,7 +101,7 @@ class FusionFramer:
         self.problems = problems
         self.mounts = {normalize_frame_id(k): v for k, v in mounts.items()}
         self.stale = stale
-        self.footprint = footprint
+        self.body = body
         self.min_range = min_range
         self.path = source
         self.base_frame = normalize_frame_id(base_frame)
@@ -272,9 +272,9 @@ class FusionFramer:
     def _self_filter(
         self, phi: NDArray[np.float64], raw: NDArray[np.float32], mount: Mount
     ) -> NDArray[np.bool_]:
-        """False for the robot's own returns: echoes inside the footprint or below min_range."""
+        """False for the robot's own returns: echoes inside the body or below min_range."""
         keep = np.ones(raw.shape, dtype=bool)
-        if self.footprint is None and self.min_range <= 0:
+        if self.body is None and self.min_range <= 0:
             return keep
         d = raw.astype(np.float64)
         echo = np.isfinite(d) & (d > 0)
@@ -283,11 +283,11 @@ class FusionFramer:
         near = np.isneginf(d)
         if self.min_range > 0:
             own |= near
-        if self.footprint is not None:
+        if self.body is not None:
             at = np.where(echo, d, 0.0)
-            inside = self.footprint.contains(mount.x + at * np.cos(phi), mount.y + at * np.sin(phi))
+            inside = self.body.contains(mount.x + at * np.cos(phi), mount.y + at * np.sin(phi))
             own |= echo & inside
-            if bool(self.footprint.contains(np.array([mount.x]), np.array([mount.y]))[0]):
+            if bool(self.body.contains(np.array([mount.x]), np.array([mount.y]))[0]):
                 own |= near
         self.dropped_self += int(np.count_nonzero(own))
         keep[own] = False
@@ -370,7 +370,7 @@ class FusionFramer:
     def _report(self) -> None:
         if self.dropped_self:
             self.problems.note(
-                "readings inside the robot's footprint or below --min-range (dropped)", self.dropped_self
+                "readings inside the robot's --body or below --min-range (dropped)", self.dropped_self
             )
         for src in self.sources.values():
             if src.stale:

@@ -1,7 +1,7 @@
 """Sensor layout files: where each sensor frame sits on the robot, when the log has no TF.
 
     base_frame: base_link
-    footprint: {length: 0.7, width: 0.5}          # or {radius: 0.3}: the robot's own body
+    body: {length: 0.7, width: 0.5}               # or {radius: 0.3}, or 0.7x0.5: the robot's body
     sensors:
       base_laser: {yaw_deg: 180}                # mounted facing backwards
       front_laser: {yaw_deg: 0, roll_deg: 180}  # mounted upside down: its angles run the other way
@@ -10,7 +10,9 @@
 ``yaw_deg`` turns the sensor about the vertical axis (positive = left); ``roll_deg`` is 0 or
 180 (a planar sensor rolled by pi sees its scan mirrored). ``x`` and ``y`` (metres) place the
 sensor in the base frame: fused frames (``--fuse``) take bearings about the robot's centre;
-unfused ones about the sensor. ``footprint`` is ``--footprint``'s default (docs/decisions.md).
+unfused ones about the sensor. ``body`` is ``--body``'s default: readings inside it are the
+robot's own returns (docs/decisions.md, "Self-filter"). ``footprint:`` is read as its old
+spelling (it meant the body here); a layout with both is refused.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pcavoid.core.fused import Footprint
+from pcavoid.core.fused import Body
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.names import normalize_frame_id
@@ -27,6 +29,8 @@ from pcavoid.io.yamlfile import read_yaml
 from pcavoid.io.yamlparse import brief, clip, line_of
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
+#: The body's key, and its old spelling (``footprint:``, which meant the body in a layout).
+BODY_KEYS = ("body", "footprint")
 
 
 def load_layout(path: str | Path) -> dict[str, Mount]:
@@ -40,11 +44,9 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
     data = read_yaml(p)
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping with 'sensors' (and optionally 'base_frame')")
-    unknown = sorted(set(map(str, data)) - {"base_frame", "sensors", "footprint"})
+    unknown = sorted(set(map(str, data)) - {"base_frame", "sensors", *BODY_KEYS})
     if unknown:
-        raise ConfigError(
-            f"{p}: unknown key {brief(unknown[0])} (known keys: base_frame, footprint, sensors)"
-        )
+        raise ConfigError(f"{p}: unknown key {brief(unknown[0])} (known keys: base_frame, body, sensors)")
     sensors = data.get("sensors")
     if not isinstance(sensors, dict) or not sensors:
         raise ConfigError(f"{p}: sensors: expected a mapping of frame ids to mounts")
@@ -88,18 +90,19 @@ def load_layout(path: str | Path) -> dict[str, Mount]:
     return mounts
 
 
-def load_footprint(path: str | Path) -> Footprint | None:
-    """The layout's ``footprint`` ({length, width} or {radius}, metres), if it has one."""
+def load_body(path: str | Path) -> Body | None:
+    """The layout's ``body`` (``footprint``, its old spelling): {length, width} or {radius} in
+    metres, or ``LENGTHxWIDTH`` or a radius; ``None`` if it has none."""
     p = Path(path)
     data = read_yaml(p)
-    entry = data.get("footprint") if isinstance(data, dict) else None
-    if entry is None:
+    if not isinstance(data, dict):
         return None
-    if not isinstance(entry, dict) or set(map(str, entry)) not in ({"length", "width"}, {"radius"}):
-        raise ConfigError(f"{p}: footprint: expected {{length: L, width: W}} or {{radius: R}} in metres")
-    values = {}
-    for name, v in entry.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"{p}: footprint.{clip(str(name))}: expected a positive number, got {brief(v)}")
-        values[str(name)] = float(v)
-    return Footprint(**values)
+    given = [k for k in BODY_KEYS if data.get(k) is not None]
+    if not given:
+        return None
+    if len(given) > 1:
+        raise ConfigError(f"{p}: body and footprint (its old spelling) are both given: keep body")
+    try:
+        return Body.parse(data[given[0]], given[0])
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from None

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pcavoid.core.engine import Config, Evaluator, Settings
-from pcavoid.core.fused import Footprint, FusedBatch
+from pcavoid.core.fused import Body, FusedBatch
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
@@ -141,19 +141,19 @@ def test_a_scanner_behind_the_centre_sees_an_obstacle_ahead_at_its_bearing(tmp_p
     assert r[nearest] == pytest.approx(math.hypot(2.0, 1.0) - 0.05, abs=0.02)
 
 
-def test_readings_inside_the_footprint_are_dropped_and_counted(tmp_path: Path) -> None:
+def test_readings_inside_the_body_are_dropped_and_counted(tmp_path: Path) -> None:
     body = Obstacles(np.array([[0.0, 0.25]]), np.array([0.05]))  # part of the robot, left of the centre
     world = Obstacles(np.vstack([body.centers]), body.radii, WALL.segments)
     log = _write(tmp_path / "self.mcap", {"c": (0.2, 0.0, 0.0)}, world)
     without = _ranges(log, Source(fuse=True))[-1]
-    with_fp = _ranges(log, Source(footprint=Footprint(length=0.8, width=0.7)))[-1]
+    with_fp = _ranges(log, Source(body=Body(length=0.8, width=0.7)))[-1]
     assert without.min() < 0.4  # the body blocks sectors
     assert with_fp.min() > 2.9  # only the wall is left
-    with open_frames(log, Source(footprint=Footprint(length=0.8, width=0.7))) as frames:
+    with open_frames(log, Source(body=Body(length=0.8, width=0.7))) as frames:
         for _ in frames:
             pass
         notes = dict(frames.problems.notes)
-    [(kind, n)] = [(k, v) for k, v in notes.items() if "footprint" in k]
+    [(kind, n)] = [(k, v) for k, v in notes.items() if "--body" in k]
     assert n > 0 and "dropped" in kind
 
 
@@ -207,9 +207,9 @@ def test_the_sample_amr_fuses_its_scanners_and_sonars() -> None:
     ev = Evaluator([Config(parse_kernel("gaussian"))], Settings(fov_deg=360.0))
     r = ev.evaluate(batches[-1]).ranges[0][5:]  # (the first ticks come before every sensor spoke)
     assert r.shape[1] == 72 and (r > 0).any()
-    # the chassis in view: without a footprint some sector reads the body (inside 0.7 m x 0.5 m)
+    # the chassis in view: without --body some sector reads the body (inside 0.7 m x 0.5 m)
     assert float(r.min()) < 0.35
-    with open_frames(log, Source(footprint=Footprint(length=0.7, width=0.5))) as frames:
+    with open_frames(log, Source(body=Body(length=0.7, width=0.5))) as frames:
         last = list(frames)[-1]
     clean = ev.evaluate(last).ranges[0][5:]
     assert float(clean.min()) > 1.0  # the corridor's walls and posts only
@@ -249,27 +249,53 @@ def test_a_fused_sonar_without_mounts_is_refused_as_the_ring_is() -> None:
         replay(real_log("ros1/tiago_sonar.bag"), run, Source(fuse=True))
 
 
-def test_a_sweeps_corridor_is_as_wide_as_the_footprint() -> None:
+def test_a_sweeps_corridor_is_as_wide_as_the_robot_not_its_body() -> None:
+    from pcavoid.core.robot import Footprint, Robot
+    from pcavoid.spec import RobotOptions
     from pcavoid.sweeper import SweepPlan
 
-    plan = SweepPlan.from_options(GridOptions(), Source(footprint=Footprint(length=0.9, width=0.62)))
-    assert plan.options.robot_width == pytest.approx(0.62)
-    plan = SweepPlan.from_options(GridOptions(robot_width=0.4), Source(footprint=Footprint(radius=0.5)))
-    assert plan.options.robot_width == pytest.approx(0.4)  # --robot-width wins
-    assert SweepPlan.from_options(GridOptions(), Source()).options.robot_width == pytest.approx(0.5)
+    plan = SweepPlan.from_options(GridOptions(), Source(body=Body(length=0.9, width=0.62)))
+    assert plan.options.robot == Robot() and plan.options.corridor_width == pytest.approx(0.33)  # the Jackal
+    robot = RobotOptions(footprint=Footprint(length=0.9, width=0.62))
+    plan = SweepPlan.from_options(GridOptions(robot=robot), Source())
+    assert plan.options.robot.footprint == Footprint(length=0.9, width=0.62)
+    assert plan.options.corridor_width == pytest.approx(0.62)
+    assert plan.run.settings.binning.corridor_width == pytest.approx(0.62)  # --reduction corridor's too
+    wide = GridOptions(robot_width=0.4, robot=RobotOptions(footprint=Footprint(radius=0.5)))
+    plan = SweepPlan.from_options(wide, Source())
+    assert plan.options.corridor_width == pytest.approx(0.4)  # --robot-width wins
+    assert plan.run.settings.binning.corridor_width == pytest.approx(0.4)
+    plan = SweepPlan.from_options(GridOptions(robot=RobotOptions(footprint=Footprint(radius=0.5))))
+    assert plan.options.corridor_width == pytest.approx(1.0)  # a circle: its diameter
 
 
-def test_a_layouts_footprint_is_the_default_footprint(tmp_path: Path) -> None:
+def test_a_layouts_body_is_the_default_body_and_footprint_its_old_spelling(tmp_path: Path) -> None:
     from pcavoid.errors import ConfigError
-    from pcavoid.io.layout import load_footprint
+    from pcavoid.io.layout import load_body, load_layout
 
-    good = tmp_path / "layout.yaml"
-    good.write_text("footprint: {length: 0.7, width: 0.5}\nsensors:\n  laser: {yaw_deg: 0, x: 0.2}\n")
-    assert load_footprint(good) == Footprint(length=0.7, width=0.5)
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("footprint: {radius: 0}\nsensors:\n  laser: {yaw_deg: 0}\n")
-    with pytest.raises(ConfigError, match=r"bad\.yaml: footprint\.radius"):
-        load_footprint(bad)
+    sensors = "sensors:\n  laser: {yaw_deg: 0, x: 0.2}\n"
+    for text, body in [
+        ("body: {length: 0.7, width: 0.5}\n", Body(length=0.7, width=0.5)),
+        ("body: 0.7x0.5\n", Body(length=0.7, width=0.5)),
+        ("body: {radius: 0.4}\n", Body(radius=0.4)),
+        ("footprint: {length: 0.7, width: 0.5}\n", Body(length=0.7, width=0.5)),  # the old spelling
+        ("", None),
+    ]:
+        good = tmp_path / "layout.yaml"
+        good.write_text(text + sensors)
+        assert load_body(good) == body, text
+        assert list(load_layout(good)) == ["laser"]
+    for text, match in [
+        ("body: {radius: 0}\n", r"bad\.yaml: body\.radius: expected a positive number"),
+        ("footprint: {radius: -1}\n", r"bad\.yaml: footprint\.radius"),
+        ("body: wide\n", r"bad\.yaml: body 'wide': expected LENGTHxWIDTH or a radius"),
+        ("body: {length: 1}\n", r"bad\.yaml: body: expected \{length: L, width: W\} or \{radius: R\}"),
+        ("body: 0.5\nfootprint: 0.5\n", r"bad\.yaml: body and footprint \(its old spelling\) are both given"),
+    ]:
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(text + sensors)
+        with pytest.raises(ConfigError, match=match):
+            load_body(bad)
 
 
 def _panning_log(path: Path, *, tf_until_s: float = 10.0, prefix: str = "") -> Path:
@@ -396,7 +422,7 @@ def test_the_self_filter_drops_too_close_readings_of_a_sensor_inside_the_body(tm
     from pcavoid.io.fusion import FusionFramer
     from pcavoid.io.reader import ReadProblems
 
-    framer = FusionFramer([], [], ReadProblems(), {}, footprint=Footprint(length=0.8, width=0.6))
+    framer = FusionFramer([], [], ReadProblems(), {}, body=Body(length=0.8, width=0.6))
     raw = np.array([np.inf, -np.inf, 0.05, 2.0, np.nan], dtype=np.float32)
     keep = framer._self_filter(np.zeros(5), raw, Mount(x=0.3, y=0.0))
     # -inf at a sensor inside the body: the body; 0.05 m ahead of it (0.35 m): the body; 2 m: not
@@ -409,14 +435,10 @@ def test_a_report_and_a_sweep_of_fused_frames(tmp_path: Path) -> None:
     from tests.hostile import run_cli
 
     log = str(SAMPLES / "amr.mcap")
-    rep = run_cli(
-        ["report", log, "--fuse", "--footprint", "0.7x0.5", "--kernel", "greedy", "-o", "rep"], tmp_path
-    )
+    rep = run_cli(["report", log, "--fuse", "--body", "0.7x0.5", "--kernel", "greedy", "-o", "rep"], tmp_path)
     assert rep.code == 0, rep.stderr
     assert (tmp_path / "rep" / "index.html").is_file()
-    sw = run_cli(
-        ["sweep", log, "--fuse", "--footprint", "0.7x0.5", "--kernel", "greedy", "-o", "sw"], tmp_path
-    )
+    sw = run_cli(["sweep", log, "--fuse", "--body", "0.7x0.5", "--kernel", "greedy", "-o", "sw"], tmp_path)
     assert sw.code == 0, sw.stderr
     assert (tmp_path / "sw" / "results.csv").is_file()
 

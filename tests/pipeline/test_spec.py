@@ -55,7 +55,9 @@ def test_the_command_line_lays_over_a_grid_file(tmp_path: Path) -> None:
     assert merged.alpha == (5.0,) and merged.beta == (0.0, 3.0)
     assert merged.fov == 270.0 and merged.seed == 4 and merged.rank_by == "spike_rate"
     plan = SweepPlan.from_options(merged, where=path)
-    assert plan.source.topics == ("/front",) and plan.options.seed == 4 and plan.options.robot_width == 0.5
+    assert plan.source.topics == ("/front",) and plan.options.seed == 4
+    assert plan.options.robot_width is None  # as wide as the robot: the Jackal's 0.33 m
+    assert plan.options.corridor_width == pytest.approx(0.33)
     assert [c.alpha for c in plan.run.configs] == [5.0] * 4 and plan.run.settings.fov_deg == 270.0
     named = SweepPlan.from_options(merged, Source(topics=("/rear",)))
     assert named.source.topics == ("/rear",)  # a --topic beats the file's
