@@ -114,6 +114,7 @@ OUTPUT_NAMES: Final[dict[str, tuple[str, ...]]] = {
         "frame_*_top.{fmt}",
     ),
     SWEEP_MARKER: (
+        "index.html",
         "results.csv",
         "results.jsonl",
         "results.parquet",

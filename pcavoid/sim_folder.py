@@ -11,19 +11,18 @@ matplotlib is imported only where a figure is drawn; the plot functions take the
 
 from __future__ import annotations
 
-import html
 import json
 import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Final
-from urllib.parse import quote
 
 import numpy as np
 
 from pcavoid.core.engine import Config
 from pcavoid.output import sim_log_name
+from pcavoid.report.html_page import definitions, esc, img, link, page, table
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import (
     MIN_WORLDS_FOR_VERDICT,
@@ -571,21 +570,6 @@ def draw_trajectories(
 # -- the page -------------------------------------------------------------------------------------
 
 
-def _e(text: object) -> str:
-    return html.escape(str(text), quote=True)
-
-
-def _href(path: Path) -> str:
-    return _e(quote(PurePosixPath(path.as_posix()).as_posix()))
-
-
-def _img(path: Path, alt: str, caption: str = "") -> str:
-    if path.suffix == ".pdf":
-        return f'<p><a href="{_href(Path(path.name))}">{_e(caption or alt)} (PDF)</a></p>'
-    cap = f"<figcaption>{_e(caption)}</figcaption>" if caption else ""
-    return f'<figure><img src="{_href(Path(path.name))}" alt="{_e(alt)}">{cap}</figure>'
-
-
 def _num(value: float, digits: int = 3) -> str:
     return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
 
@@ -595,12 +579,6 @@ def _interval(e: Estimate | tuple[float, float, float], digits: int = 3) -> str:
     if not math.isfinite(v):
         return "-"
     return f"{v:.{digits}f} [{_num(lo, digits)}, {_num(hi, digits)}]"
-
-
-def _table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    head = "".join(f"<th>{_e(h)}</th>" for h in headers)
-    body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
 def _summary_table(summary: SimSummary) -> str:
@@ -632,7 +610,7 @@ def _summary_table(summary: SimSummary) -> str:
         "time (s)",
         "path (m)",
     ]
-    return _table(headers, rows)
+    return table(headers, rows)
 
 
 def _comparison_table(comparisons: Sequence[Comparison]) -> str:
@@ -663,7 +641,7 @@ def _comparison_table(comparisons: Sequence[Comparison]) -> str:
         "verdict",
         "note",
     ]
-    return _table(headers, rows)
+    return table(headers, rows)
 
 
 def _page(
@@ -675,11 +653,8 @@ def _page(
     logs: Sequence[Path],
     n_runs: int,
 ) -> str:
-    from pcavoid.report.report import CSS, ICON
-
     meta = [("runs", str(n_runs)), ("configurations", str(len(configs)))]
     meta += [(str(k), str(v)) for k, v in settings_info.items()]
-    dl = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in meta)
     base = summary.configs[summary.baseline].label if summary.configs else "-"
     which = (
         "every pair of configurations"
@@ -690,39 +665,28 @@ def _page(
         1 for c in summary.comparisons for v in (c.success_verdict, c.score_verdict) if v.endswith("better")
     )
     traj = (
-        "".join(_img(p, f"trajectories in {w.name}", f"{w.name} (world {w.index})") for w, p in trajectories)
+        "".join(img(p, f"trajectories in {w.name}", f"{w.name} (world {w.index})") for w, p in trajectories)
         or "<p>No world to draw.</p>"
     )
     files = ["runs.csv", "runs.jsonl", "runs.parquet", "summary.csv", "summary.json", "comparisons.csv"]
-    links = "".join(f'<li><a href="{_href(Path(f))}">{_e(f)}</a></li>' for f in files)
+    links = "".join(f"<li>{link(f)}</li>" for f in files)
     if logs:
-        log_list = "".join(f'<li><a href="{_href(p)}">{_e(p.as_posix())}</a></li>' for p in logs)
+        log_list = "".join(f"<li>{link(p)}</li>" for p in logs)
         logs_html = (
             f"<h2>Run logs</h2><p>{len(logs)} kept (MCAP; pcavoid info, replay and report read them).</p>"
         )
         logs_html += f"<ul>{log_list}</ul>"
     else:
         logs_html = "<h2>Run logs</h2><p>None kept.</p>"
-    return f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-{ICON}
-<title>pcavoid simulation</title>
-<style>{CSS}</style>
-</head>
-<body>
-<h1>pcavoid simulation</h1>
-<dl>{dl}</dl>
+    body = f"""{definitions(meta)}
 <h2>Outcomes per configuration</h2>
 {_summary_table(summary)}
 <p class=caption>Rates over runs with Wilson 95 % intervals; the mean BARN score is the mean over worlds
 of each world's mean over its seeds, with a percentile bootstrap 95 % interval over worlds
 ({summary.resamples} resamples, seed {summary.seed}). Time and path: successful runs only.</p>
-{_img(rates, "rates and scores per configuration")}
+{img(rates, "rates and scores per configuration")}
 <h2>Paired comparisons</h2>
-<p>{_e(which.capitalize())}, on the same worlds and seeds; differences are A - B with a paired bootstrap
+<p>{esc(which.capitalize())}, on the same worlds and seeds; differences are A - B with a paired bootstrap
 95 % interval over worlds. A verdict says which is better when the interval excludes 0, and
 "not supported" otherwise or with fewer than {MIN_WORLDS_FOR_VERDICT} worlds. {supported} of
 {2 * len(summary.comparisons)} differences are supported; the intervals are each at 95 %, not corrected
@@ -736,10 +700,8 @@ configuration (the first seed).</p>
 <ul>{links}</ul>
 {logs_html}
 <p><small>Made by pcavoid. The simulation follows ALGORITHM.md section 7; every further choice is in
-docs/decisions.md.</small></p>
-</body>
-</html>
-"""
+docs/decisions.md.</small></p>"""
+    return page("pcavoid simulation", body)
 
 
 def study_info(outcome: SimOutcome) -> dict[str, object]:

@@ -1,4 +1,5 @@
-"""The sweep folder: ``results.csv``, ``.jsonl`` and ``.parquet``, the plots and ``sweep-logs.json``.
+"""The sweep folder: ``results.csv``, ``.jsonl`` and ``.parquet``, the plots, ``sweep-logs.json`` and
+``index.html``.
 
 :func:`write_sweep` writes a finished :class:`~pcavoid.sweeper.SweepOutcome` into a folder (the
 command gives it the temporary folder of :func:`pcavoid.output.atomic_report_dir`, so a sweep
@@ -21,15 +22,20 @@ LOGS_FILE = "sweep-logs.json"
 
 
 def write_sweep(folder: Path, outcome: SweepOutcome, fmt: str = "png") -> list[Path]:
-    """Write the results tables, the plots (in ``fmt``) and the log list into ``folder``."""
+    """Write the results tables, the plots (in ``fmt``), the log list and ``index.html`` (the page
+    of :mod:`pcavoid.report.sweep_page`) into ``folder``; the files written."""
+    from pcavoid.report.sweep_page import write_sweep_page
     from pcavoid.report.sweep_plots import draw_sweep_plots
 
-    written = write_results(folder, outcome.rows())
+    rows = outcome.rows()
+    written = write_results(folder, rows)
     configs = outcome.plan.run.configs
     per_config = [outcome.total.values(i) for i in range(len(configs))]
     metric = outcome.plan.rank_by
-    draw_sweep_plots(folder, configs, per_config, metric, METRICS[metric], fmt)
+    plots = draw_sweep_plots(folder, configs, per_config, metric, METRICS[metric], fmt)
+    written += plots
     written.append(write_log_list(folder, outcome))
+    written.append(write_sweep_page(folder, outcome, rows, plots))
     return written
 
 

@@ -448,7 +448,8 @@ def sweep(
     files (one log, glob or folder per line; relative to the list's folder). The grid
     comes from the options (every combination of --kernel, --alpha, --beta, --sector-width)
     and/or --grid FILE; options given on the command line override the file. Writes
-    results.csv, results.jsonl, heat maps and a trade-off plot into OUTPUT.
+    results.csv, results.jsonl, heat maps, a trade-off plot and index.html (the page of it all:
+    open OUTPUT/index.html in a browser) into OUTPUT.
     """
     import dataclasses
 
@@ -487,10 +488,10 @@ def sweep(
                 progress=progress,
                 warn=False,
             )
-            write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
+            written = write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
     store.remove()
     click.echo(render_ranking(outcome, top))
-    click.echo(f"wrote {output / 'results.csv'} and plots in {output}", err=True)
+    click.echo(f"wrote {len(written)} files to {output}; open {output / 'index.html'}", err=True)
     for line in [*outcome.problems(), *outcome.notes()]:  # notes lose nothing: they do not make exit 3
         _say("warning", line)
     if outcome.lost:

@@ -6,7 +6,6 @@ each selected frame, P/Q panels per configuration and a top view of the scan; on
 
 from __future__ import annotations
 
-import html
 import math
 import textwrap
 from collections.abc import Callable, Sequence
@@ -20,6 +19,7 @@ from pcavoid.render import alignment_label, open_loop_alignment, summary_rows
 from pcavoid.replayer import ReplayOutcome, replay
 from pcavoid.report.collect import FramePicker, Pick, Timeline
 from pcavoid.report.figures import new_figure, save
+from pcavoid.report.html_page import definitions, esc, img, page, table
 from pcavoid.report.plots import color, plot_kernels, plot_p_and_q, plot_polar_scan, plot_timeline, safe
 from pcavoid.spec import DEFAULT_SOURCE, RunSpec, Source
 from pcavoid.timespec import format_time
@@ -85,7 +85,7 @@ def build_report(
     for topic in outcome.topics:
         st = states.get(topic)
         if st is None or st.first_ns is None:
-            sections.append(f"<h2>Topic {_e(topic)}</h2><p>No frames in the window.</p>")
+            sections.append(f"<h2>Topic {esc(topic)}</h2><p>No frames in the window.</p>")
             continue
         slug = _slug(topic, len(sections))
         summaries = outcome.summaries.get(topic) or []
@@ -99,11 +99,11 @@ def build_report(
         timeline = _draw_timeline(out_dir / f"timeline_{slug}.{fmt}", log, topic, st, labels, settings)
         res.files.append(timeline)
         parts = [
-            f"<h2>Topic {_e(topic)}</h2>",
+            f"<h2>Topic {esc(topic)}</h2>",
             _summary_table(outcome, topic, configs),
-            _img(timeline, f"heading timeline of {topic}"),
+            img(timeline, f"heading timeline of {topic}"),
             f"<p class=caption>Chosen heading of each configuration over the log"
-            f"{_e(_decimation_note(st.timeline))}.</p>",
+            f"{esc(_decimation_note(st.timeline))}.</p>",
         ]
         for pick in st.picker.selected():
             if on_draw:
@@ -112,11 +112,11 @@ def build_report(
             res.files += [pq, polar]
             when = format_time(pick.time_ns)
             parts.append(
-                f"<h3>Frame {pick.frame} at {_e(when)}</h3>"
-                f"<p>Selected: {_e(pick.reason)}. Sensor frame: <code>{_e(pick.batch.frame_id)}</code>"
-                f", {_e(pick.batch.size_label)}.</p>"
-                + _img(pq, f"P and Q of frame {pick.frame}")
-                + _img(polar, f"top view of frame {pick.frame}")
+                f"<h3>Frame {pick.frame} at {esc(when)}</h3>"
+                f"<p>Selected: {esc(pick.reason)}. Sensor frame: <code>{esc(pick.batch.frame_id)}</code>"
+                f", {esc(pick.batch.size_label)}.</p>"
+                + img(pq, f"P and Q of frame {pick.frame}")
+                + img(polar, f"top view of frame {pick.frame}")
             )
         sections.append("\n".join(parts))
     if on_draw:
@@ -130,20 +130,9 @@ def build_report(
     return res
 
 
-def _e(text: object) -> str:
-    return html.escape(str(text), quote=True)
-
-
 def _slug(topic: str, i: int) -> str:
     clean = "".join(ch if ch.isalnum() else "_" for ch in topic.strip("/"))[:40].strip("_")
     return f"{i}_{clean or 'topic'}"
-
-
-def _img(path: Path, alt: str) -> str:
-    name = _e(path.name)
-    if path.suffix == ".pdf":
-        return f'<p><a href="{name}">{_e(alt)} (PDF)</a></p>'
-    return f'<figure><img src="{name}" alt="{_e(alt)}"></figure>'
 
 
 def _decimation_note(t: Timeline) -> str:
@@ -265,26 +254,7 @@ def _draw_kernels(path: Path, configs: Sequence[Config]) -> Path:
 
 def _summary_table(outcome: ReplayOutcome, topic: str, configs: Sequence[Config]) -> str:
     headers, rows = summary_rows(outcome, topic, configs)
-    head = "".join(f"<th>{_e(h)}</th>" for h in headers)
-    body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-
-# An empty icon: a page served over HTTP makes the browser ask the server's root for
-# /favicon.ico, and the 404 it gets is a console error (tests/report/test_browser.py).
-ICON = '<link rel="icon" href="data:,">'
-
-CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1100px;
-padding:0 1em;color:#222}
-h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
-td:nth-child(2),th:nth-child(2){text-align:left;font-family:monospace}
-img{max-width:100%;height:auto;border:1px solid #eee}figure{margin:1em 0}
-figcaption,.caption{font-size:.85em;color:#555}.warn{color:#a40}
-dl{display:grid;grid-template-columns:max-content auto;gap:.2em 1em}dt{font-weight:600}dd{margin:0}
-code{background:#f4f4f4;padding:0 .2em}
-"""
+    return table(headers, rows)
 
 
 def _page(
@@ -308,30 +278,16 @@ def _page(
         ("no-return readings", ", ".join(sorted(v.value for v in b.no_return)) or "+inf only (REP 117)"),
         ("safety distance", f"{settings.safety_distance:g} m"),
     ]
-    dl = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in meta)
     note = outcome.readings_note()
-    warnings = "".join(f'<li class="warn">{_e(w)}</li>' for w in outcome.warnings())
-    warnings += f"<li>{_e(note)}</li>" if note else ""
+    warnings = "".join(f'<li class="warn">{esc(w)}</li>' for w in outcome.warnings())
+    warnings += f"<li>{esc(note)}</li>" if note else ""
     heading = "Warnings" if outcome.warnings() else "Notes"
     warn_html = f"<h2>{heading}</h2><ul>{warnings}</ul>" if warnings else ""
-    return f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-{ICON}
-<title>pcavoid report: {_e(log.name)}</title>
-<style>{CSS}</style>
-</head>
-<body>
-<h1>pcavoid report: {_e(log.name)}</h1>
-<dl>{dl}</dl>
+    body = f"""{definitions(meta)}
 {warn_html}
 {"".join(sections)}
 <h2>Kernels</h2>
-{_img(kernels, "the kernels of this report")}
+{img(kernels, "the kernels of this report")}
 <p><small>Made by pcavoid. The algorithm follows ALGORITHM.md; every further choice is in docs/decisions.md.
-</small></p>
-</body>
-</html>
-"""
+</small></p>"""
+    return page(f"pcavoid report: {log.name}", body)

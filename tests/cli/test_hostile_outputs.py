@@ -120,6 +120,7 @@ def test_a_second_sweep_keeps_the_users_files(tmp_path: Path) -> None:
     assert "heatmap_1.png" not in files and not (out / "heatmap_1.png").exists()
     assert set(files) == {
         "heatmap_0.png",
+        "index.html",
         "results.csv",
         "results.jsonl",
         "results.parquet",

@@ -1,4 +1,4 @@
-"""The HTML pages pcavoid writes (``report -o DIR`` and ``simulate -o DIR``: DIR/index.html), opened
+"""The HTML pages pcavoid writes (``report``, ``sweep`` and ``simulate -o DIR``: DIR/index.html), opened
 in a real browser: Debian's headless Chromium driven by playwright-core (tests/browser/check_pages.js).
 
 Every page is opened twice: from ``file://``, as ``open DIR/index.html`` does (what the commands
@@ -43,6 +43,13 @@ CHECK_TIMEOUT_S = 180
 PAGES: dict[str, tuple[str, ...]] = {
     "report": ("report", str(SAMPLES / "corridor.mcap"), "--kernel", "greedy", "--kernel", "gaussian"),
     "report-svg": ("report", str(SAMPLES / "sonar_ring.bag"), "--kernel", "box", "--format", "svg"),
+    "sweep": (
+        "sweep",
+        str(SAMPLES / "corridor.mcap"),
+        str(SAMPLES / "paper_profile.mcap"),
+        *("--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2"),
+    ),
+    "sweep-pdf": ("sweep", str(SAMPLES / "corridor.mcap"), "--kernel", "box", "--format", "pdf"),
     "sim": (
         "simulate",
         f"{SAMPLES / 'worlds.json'}:1-3",
@@ -179,9 +186,14 @@ def test_a_page_loads_whole_in_chromium(
         assert [h for h in linked if h.endswith(".mcap")] == logs
         if name == "sim":
             assert len(logs) == 6  # --keep-logs all: 3 worlds x 2 configurations x 1 seed
-        if scheme == "http":
-            assert {link["kind"] for link in page["links"]} == {"http"}
-            assert all(link["detail"] == "HTTP 200" for link in page["links"])
+    if name.startswith("sweep"):
+        assert {"results.csv", "results.jsonl", "results.parquet", "sweep-logs.json"} <= set(linked)
+        assert "Ranked by <code>clearance_p5</code>" in html
+        if name == "sweep":
+            assert len(shown) == 3  # a heat map per kernel and the trade-off plot
+    if scheme == "http" and not name.startswith("report"):
+        assert {link["kind"] for link in page["links"]} == {"http"}
+        assert all(link["detail"] == "HTTP 200" for link in page["links"])
 
 
 def _png(width: int, height: int) -> bytes:
