@@ -171,6 +171,16 @@ def sweep_policy(
     return {k: data[k] for k in data.files}
 
 
+def trimmed(stacked: dict[str, NDArray[Any]]) -> dict[str, NDArray[Any]]:
+    """The histograms without their empty tail (their quantiles stay the same; pooling is faster)."""
+    out = dict(stacked)
+    for k, a in out.items():
+        if k.endswith("_hist"):
+            used = np.flatnonzero(a.any(axis=(0, 1)))
+            out[k] = a[:, :, : (used[-1] + 1 if used.size else 1)]
+    return out
+
+
 def pooled(stacked: dict[str, NDArray[Any]], weights: NDArray[np.int64]) -> MetricSums:
     """The sums over worlds drawn ``weights`` times each."""
     fields: dict[str, Any] = {}
@@ -190,7 +200,7 @@ def candidates(sums: MetricSums) -> dict[str, NDArray[np.float64]]:
             continue
         v = np.array([values[i][m] for i in range(n)])
         out[m] = v if higher else -v
-    for m in ("clearance_p5", "contact_rate", "ttc_p5_s", "ttc_mean_s"):
+    for m in ("clearance_p5", "contact_rate", "path_contact_rate", "ttc_p5_s"):
         order = ranking(sums, m)
         pos = np.empty(n)
         pos[order] = np.arange(n)
@@ -268,6 +278,7 @@ def main(argv: list[str] | None = None) -> None:
     sweeps = {name: sweep_policy(out, name, logs[name], worlds, args.jobs) for name in POLICIES}
     first = next(iter(sweeps.values()))
     sweeps["mixture"] = {k: np.sum([s[k] for s in sweeps.values()], axis=0) for k in first}
+    sweeps = {name: trimmed(s) for name, s in sweeps.items()}
     halves = {"design": np.arange(0, len(worlds), 2), "check": np.arange(1, len(worlds), 2)}
     report: dict[str, Any] = {"grid": [c.label for c in GRID], "halves": {}}
     lines = []

@@ -487,7 +487,7 @@ def sweep(
 
     ``logs`` are files, globs or folders (searched for .mcap, .bag and ROS 2 bag folders). The
     grid is given as for :func:`replay`; ``seed`` is the spike injection's, ``rank_by`` a metric
-    (docs/metrics.md; default ``clearance_p5``), ``robot`` and ``controller`` the robot measured
+    (docs/metrics.md; default ``path_contact_rate``), ``robot`` and ``controller`` the robot measured
     with (:class:`pcavoid.core.robot.Robot`, ``Controller``; default BARN's Jackal, whose
     outline is the clearance corridor's width; a grid's robot keys override their fields),
     ``jobs`` the logs swept at once in separate processes. A whole

@@ -27,7 +27,7 @@ Schema (every key optional; see docs/metrics.md, "Grid files"):
     d_stop: 0.3             # metres: it stops when the chosen sector is this near
     d_slow: 2               # metres over which it slows down to a stop
     seed: 0                 # spike injection seed
-    rank_by: clearance_p5   # a metric name
+    rank_by: path_contact_rate   # a metric name
     topic: /scan
 """
 

@@ -116,6 +116,9 @@ def render_summary(outcome: ReplayOutcome, run: RunSpec, *, goal: bool = False) 
 
 #: The figures of the printed ranking after the ranking metric: (column header, metric).
 RANKING_COLUMNS = (
+    ("path", "path_contact_rate"),
+    ("contact", "contact_rate"),
+    ("ttc_p5", "ttc_p5_s"),
     ("clear", "clearance_mean"),
     ("clear_p5", "clearance_p5"),
     ("regret", "regret_mean"),
@@ -134,13 +137,14 @@ def _g3(value: object) -> str:
 
 def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
     """The sweep's ranking for the terminal: a heading line, then its ``top`` configurations."""
-    from pcavoid.core.metrics import METRICS
+    from pcavoid.core.metrics import METRICS, RANK_VALIDATION_BRIEF
     from pcavoid.sweeper import POOLED
 
     metric = outcome.plan.rank_by
+    columns = [(h, c) for h, c in RANKING_COLUMNS if c != metric]
     pooled = sorted((r for r in outcome.rows() if r["log"] == POOLED), key=lambda r: _rank(r["rank"]))
     shown = pooled[:top]
-    headers = ["rank", "#", "kernel", "alpha", "beta", "width", metric, *(h for h, _ in RANKING_COLUMNS)]
+    headers = ["rank", "#", "kernel", "alpha", "beta", "width", metric, *(h for h, _ in columns)]
     body = [
         [
             str(r["rank"]),
@@ -150,7 +154,7 @@ def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
             f"{r['beta']:g}",
             f"{r['sector_width_deg']:g}",
             _g3(r[metric]),
-            *(_g3(r[c]) for _, c in RANKING_COLUMNS),
+            *(_g3(r[c]) for _, c in columns),
         ]
         for r in shown
     ]
@@ -158,7 +162,8 @@ def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
         f"ranked by {metric} ({'higher' if METRICS[metric] else 'lower'} is better), "
         f"{outcome.frames} frames from {len(outcome.swept)} log(s); "
         f"top {len(shown)} of {len(outcome.plan.run.configs)}; "
-        f"alignment {sweep_alignment(outcome.plan)}"
+        f"alignment {sweep_alignment(outcome.plan)}\n"
+        f"{metric}: {RANK_VALIDATION_BRIEF.get(metric, 'not validated against the closed loop')}"
     )
     return heading + "\n" + table(headers, body, [c != 2 for c in range(len(headers))])
 

@@ -28,10 +28,12 @@ from pcavoid.workers import run_parallel
 if TYPE_CHECKING:
     from pcavoid.tasks import Execution, Progress, TaskStore
 
-#: The default ranking: the 5th percentile of corridor clearance, i.e. how much room the robot
-#: had in its tightest moments (higher is better); ties go to the lower spike rate, then the
-#: lower mean regret, then the lower mean jitter.
-DEFAULT_RANK = "clearance_p5"
+#: The default ranking: the share of frames whose commanded path, driven at the robot's top
+#: speed, touches an obstacle before the robot could stop (lower is better); ties go to the
+#: lower spike rate, then the lower mean regret, then the lower mean jitter. Chosen on the
+#: design half of bench/bench_agreement.py for its agreement with closed-loop success
+#: (docs/metrics.md, "Agreement with the closed loop").
+DEFAULT_RANK = "path_contact_rate"
 
 
 @dataclass
@@ -270,7 +272,7 @@ class SweepOutcome:
         return bool(self.failed or any(r.problems for r in self.results))
 
     def rows(self) -> list[dict[str, object]]:
-        return result_rows(self.results, self.plan.run.configs, self.order, self.total)
+        return result_rows(self.results, self.plan.run.configs, self.order, self.total, self.plan.rank_by)
 
     def to_arrow(self) -> Any:
         """``results.csv``'s rows (per log, then pooled) as a ``pyarrow.Table``, typed as
@@ -403,7 +405,7 @@ def pooled(results: Sequence[LogResult]) -> MetricSums | None:
 
 
 POOLED = "(pooled)"
-ID_COLUMNS = ("log", "topic", "config", "kernel", "alpha", "beta", "sector_width_deg", "rank")
+ID_COLUMNS = ("log", "topic", "config", "kernel", "alpha", "beta", "sector_width_deg", "rank", "rank_by")
 VALUE_COLUMNS = ("frames", *METRICS)
 
 #: The column types of ``results.parquet`` (kinds of :func:`pcavoid.parquet_out.schema`).
@@ -416,6 +418,7 @@ RESULT_TYPES = (
     ("beta", "float64"),
     ("sector_width_deg", "float64"),
     ("rank", "int32"),
+    ("rank_by", "dictionary"),
     ("frames", "int64"),
     *((m, "float64") for m in METRICS),
 )
@@ -426,11 +429,13 @@ def result_rows(
     configs: Sequence[Config],
     order: Sequence[int],
     total: MetricSums | None = None,
+    rank_by: str = DEFAULT_RANK,
 ) -> list[dict[str, object]]:
     """One row per configuration per swept log, then one pooled row per configuration.
 
-    ``rank`` is the configuration's place in the pooled ranking ``order`` (1 = best); ``total``
-    the pooled sums (added up from ``results`` when not given).
+    ``rank`` is the configuration's place in the pooled ranking ``order`` (1 = best) by the
+    metric ``rank_by`` (named in every row); ``total`` the pooled sums (added up from
+    ``results`` when not given).
     """
     rank = {c: i + 1 for i, c in enumerate(order)}
     rows: list[dict[str, object]] = []
@@ -453,6 +458,7 @@ def result_rows(
                 "beta": cfg.beta,
                 "sector_width_deg": cfg.sector_width_deg,
                 "rank": rank.get(c),
+                "rank_by": rank_by,
             }
             row.update(values(c))
             row["frames"] = int(row["frames"])  # type: ignore[call-overload]

@@ -419,7 +419,7 @@ def report(
 @robot_options
 @click.option("--grid", "grid_file", type=click.Path(path_type=Path, dir_okay=False), help="YAML grid file.")
 @click.option("--seed", type=int, default=None, help="Seed of the spike injection [0].")
-@click.option("--rank-by", default=None, help="Metric to rank by [clearance_p5]; see docs/metrics.md.")
+@click.option("--rank-by", default=None, help="Metric to rank by [path_contact_rate]; see docs/metrics.md.")
 @click.option(
     "--top", type=click.IntRange(min=1), default=10, show_default=True, help="Rows of the printed ranking."
 )
@@ -454,6 +454,7 @@ def sweep(
     import dataclasses
 
     from pcavoid.api import sweep as run_sweep
+    from pcavoid.core.metrics import RANK_VALIDATION
     from pcavoid.output import WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_ranking, sweep_alignment
     from pcavoid.sweep_folder import write_sweep
@@ -475,7 +476,12 @@ def sweep(
         if r.error:
             _say("warning", f"{r.error}; skipped")
 
-    used = {"alignment": sweep_alignment(plan), "fov_deg": plan.run.settings.fov_deg}
+    used = {
+        "alignment": sweep_alignment(plan),
+        "fov_deg": plan.run.settings.fov_deg,
+        "rank_by": plan.rank_by,
+        "rank_validation": RANK_VALIDATION.get(plan.rank_by),
+    }
     with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt, info=used) as tmp:
         store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep")
         with tasks_progress(len(paths), "logs", store) as progress:

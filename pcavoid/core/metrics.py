@@ -78,6 +78,7 @@ class MetricSums:
     spike_eligible: NDArray[np.int64]
     spike_jumps: NDArray[np.int64]
     rollout_contacts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    full_contacts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     ttc_sum: FloatArray = field(default_factory=lambda: np.zeros(0))
     ttc_hist: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, TTC_BINS), dtype=np.int64))
     compute_s: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -105,6 +106,7 @@ class MetricSums:
             spike_eligible=i(),
             spike_jumps=i(),
             rollout_contacts=i(),
+            full_contacts=i(),
             ttc_sum=f(),
             ttc_hist=np.zeros((n_configs, TTC_BINS), dtype=np.int64),
             compute_s=f(),
@@ -154,6 +156,7 @@ class MetricSums:
             "spike_rate": ratio(float(self.spike_jumps[i]), float(self.spike_eligible[i])),
             "blocked_rate": ratio(float(self.blocked[i]), float(self.frames[i])),
             "contact_rate": ratio(float(self.rollout_contacts[i]), float(self.frames[i])),
+            "path_contact_rate": ratio(float(self.full_contacts[i]), float(self.frames[i])),
             "ttc_mean_s": ratio(float(self.ttc_sum[i]), float(self.frames[i])),
             "ttc_p5_s": _hist_quantile(self.ttc_hist[i], 0.05, TTC_BIN_S),
             "compute_us": ratio(float(self.compute_s[i]) * 1e6, float(self.compute_frames)),
@@ -174,6 +177,7 @@ METRICS: Final = {
     "spike_rate": False,
     "blocked_rate": False,
     "contact_rate": False,
+    "path_contact_rate": False,
     "ttc_mean_s": True,
     "ttc_p5_s": True,
     "compute_us": False,
@@ -183,7 +187,26 @@ METRICS: Final = {
 #: simulate``): metric name -> one plain sentence, HTML-safe, shown on the sweep's page beside
 #: the ranking (escaped all the same). A metric without an entry is "not validated against the
 #: closed loop".
-RANK_VALIDATION: Final[dict[str, str]] = {}
+RANK_VALIDATION: Final[dict[str, str]] = {
+    "path_contact_rate": (
+        "Validated against pcavoid's closed loop (bench/bench_agreement.py, docs/metrics.md): on the 125 "
+        "held-out BARN worlds (odd positions of the 250 shipped; the even half chose this ranking), with "
+        "BARN's Jackal (0.42 m x 0.33 m, 2 m/s, pi rad/s), BARN's laser (720 beams over 270 deg, 0.01 m "
+        "noise, 1 % dropouts), a 180 deg view and 32 configurations spanning kernels, alpha, beta and "
+        "sector width, the Spearman correlation of this ranking with closed-loop success was +0.91 "
+        "[+0.82, +0.93] on greedy's run logs, +0.89 [+0.83, +0.95] on gaussian's, +0.94 [+0.87, +0.96] on "
+        "triangular's and +0.92 [+0.85, +0.95] on their mixture (bootstrap 95 % intervals over worlds; "
+        "two independent oracles agree to +0.998), and its first configuration was the loop's best each "
+        "time. Other robots, sensors and worlds are not validated."
+    ),
+}
+#: The same, in a few words for the terminal's ranking table.
+RANK_VALIDATION_BRIEF: Final[dict[str, str]] = {
+    "path_contact_rate": (
+        "validated on held-out BARN worlds with the Jackal and a laser: Spearman +0.89 to +0.94 with "
+        "closed-loop success (docs/metrics.md); not validated elsewhere"
+    ),
+}
 
 
 def histogram_add(
@@ -330,6 +353,7 @@ class MetricAccumulator:
         x, y = dist * np.cos(angles), dist * np.sin(angles)
         done = rollout(x, y, obstacle, v, w, opt.robot, opt.controller)
         s.rollout_contacts += done.contact.sum(axis=1)
+        s.full_contacts += done.contact_full.sum(axis=1)
         s.ttc_sum += done.ttc.sum(axis=1)
         histogram_add(s.ttc_hist, done.ttc, np.ones(done.ttc.shape, dtype=bool), TTC_BIN_S)
 

@@ -161,6 +161,7 @@ class RolloutResult:
     w: FloatArray
     ttc: FloatArray
     contact: BoolArray
+    contact_full: BoolArray  # the same path driven at the robot's top speed touches before it stops
 
 
 def commands(
@@ -259,7 +260,10 @@ def rollout(
     uf, uv, uw, inverse = _unique_commands(v, w)
     fp = robot.footprint
     rho, lo, hi = _swept_band(uv, uw, fp)
-    reach = fp.bounding_radius + np.abs(uv) * TTC_MAX_S + SEARCH_SLACK_M  # (U,)
+    scale = _full_speed(uv, uw, robot)
+    full_stop = stop_time(uv * scale, uw * scale, robot, controller)
+    far = np.maximum(np.abs(uv) * TTC_MAX_S, np.abs(uv) * scale * full_stop)
+    reach = fp.bounding_radius + far + SEARCH_SLACK_M  # (U,)
     first = np.full(uf.size, np.inf)
     x32, y32 = x.astype(np.float32), y.astype(np.float32)
     r2 = np.where(obstacle, x32 * x32 + y32 * y32, np.float32(np.inf))  # not an obstacle: out of reach
@@ -271,21 +275,32 @@ def rollout(
         for s0 in range(0, part.size, step):
             idx = part[s0 : s0 + step]
             fr = uf[idx]
-            near = r2[fr] <= (reach[idx] ** 2).astype(np.float32)[:, None]
-            if turning[idx[0]]:
-                dy = y32[fr] - rho[idx].astype(np.float32)[:, None]
-                d2 = x32[fr] * x32[fr] + dy * dy
+            dist2, py = r2[fr], y32[fr]  # (u, P)
+            near = dist2 <= (reach[idx] ** 2).astype(np.float32)[:, None]
+            if turning[idx[0]]:  # |p - (0, rho)|^2 = |p|^2 - 2 rho y + rho^2
+                r = rho[idx].astype(np.float32)[:, None]
+                d2 = dist2 - py * (2 * r) + r * r
                 near &= (d2 >= lo2[idx][:, None]) & (d2 <= hi2[idx][:, None])
             else:
-                near &= np.abs(y32[fr]) <= (hi[idx] + SEARCH_SLACK_M).astype(np.float32)[:, None]
+                near &= np.abs(py) <= (hi[idx] + SEARCH_SLACK_M).astype(np.float32)[:, None]
             rows, cols = np.nonzero(near)
             t = arc_contact_time(x[fr[rows], cols], y[fr[rows], cols], uv[idx[rows]], uw[idx[rows]], fp)
             np.minimum.at(first, idx[rows], t)
     ttc_u = np.minimum(first, TTC_MAX_S)
     contact_u = first <= stop_time(uv, uw, robot, controller)
+    full_u = first / scale <= full_stop
     return RolloutResult(
         v=v,
         w=w,
         ttc=ttc_u[inverse].reshape(c, f),
         contact=contact_u[inverse].reshape(c, f),
+        contact_full=full_u[inverse].reshape(c, f),
     )
+
+
+def _full_speed(v: FloatArray, w: FloatArray, robot: Robot) -> FloatArray:
+    """How much faster the command could drive its path before a limit binds (1 for none)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.minimum(robot.v_max / np.abs(v), robot.w_max / np.abs(w))
+    out: FloatArray = np.where(np.isfinite(k) & (k > 0), k, 1.0)
+    return out

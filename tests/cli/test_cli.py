@@ -314,7 +314,7 @@ def test_the_readme_shows_what_sweep_prints(tmp_path: Path, monkeypatch: pytest.
     readme = (repo / "README.md").read_text()
     kernels = ["greedy", "gaussian", "rational", "triangular", "box:radius=2"]
     args = ["sweep", "sample_logs/corridor.mcap", *[x for k in kernels for x in ("--kernel", k)]]
-    _, out, _ = run(*args, "--rank-by", "spike_rate", "-o", tmp_path / "s")
+    _, out, _ = run(*args, "-o", tmp_path / "s")
     for line in out.splitlines():
         assert line in readme, line
 

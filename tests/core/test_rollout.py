@@ -165,7 +165,7 @@ def test_the_candidate_search_leaves_out_no_point(fp: Footprint) -> None:
     r = rng.uniform(0.1, 7.0, (f, p))
     x, y = r * np.cos(ang), r * np.sin(ang)
     obstacle = rng.random((f, p)) < 0.8
-    h = rng.choice(np.radians([-60.0, -2.5, 0.0, 2.5, 30.0]), (c, f))
+    h = rng.choice(np.radians([-60.0, -2.5, 0.0, 0.01, 2.5, 30.0]), (c, f))  # 0.01 deg: a 5.7 km radius
     v = np.where(rng.random((c, f)) < 0.2, 0.0, 2.0 * np.cos(h))
     w = np.where(v == 0, np.pi, 2.0 * h)
     robot = Robot(footprint=fp)
@@ -178,3 +178,50 @@ def test_the_candidate_search_leaves_out_no_point(fp: Footprint) -> None:
             )
             assert done.ttc[ci, fi] == min(float(t.min(initial=math.inf)), TTC_MAX_S)
     assert (done.ttc < TTC_MAX_S).mean() > 0.3
+
+
+def test_decisions_about_a_goal_drive_other_rollouts() -> None:
+    """The sweep decides about a logged goal as the closed loop does (``add(batch, goal)``): in a
+    ring of obstacles 1 m out, a goal 60 deg to the left makes the robot turn on a tight arc that
+    never reaches the ring (the 3 s cap), while without it the robot drives ahead into it."""
+    ones = np.ones(181, np.float32)
+    scans = [Scan("/scan", k, k, "laser", -math.pi / 2, math.pi / 180, 0.05, 30.0, ones) for k in range(4)]
+    (batch,) = batch_scans(scans, max_frames=4)
+    configs = [Config(parse_kernel("greedy"))]
+    toward = MetricAccumulator(Evaluator(configs, Settings()), MetricOptions())
+    toward.add(batch, np.full(4, math.radians(60.0)))
+    ahead = MetricAccumulator(Evaluator(configs, Settings()), MetricOptions())
+    ahead.add(batch)
+    assert toward.sums.values(0)["ttc_mean_s"] == pytest.approx(TTC_MAX_S)
+    # ahead: the sector at -2.5 deg (a tie with +2.5 goes to the lower index, the right)
+    h = -math.radians(2.5)
+    v, w = 2.0 * (1.0 - 0.3) / 2.0 * math.cos(h), 2.0 * h
+    ang = np.radians(np.linspace(-90, 90, 181))
+    t = arc_contact_time(np.cos(ang), np.sin(ang), np.full(181, v), np.full(181, w), JACKAL)
+    assert ahead.sums.values(0)["ttc_mean_s"] == pytest.approx(float(t.min()), abs=1e-6)
+    assert float(t.min()) < 1.5
+
+
+def test_the_path_at_top_speed_credits_no_slowness() -> None:
+    """A slow command 0.5 m short of an obstacle stops in time (``contact``), but the same path
+    at the robot's top speed does not (``contact_full``): 1.2 m to stop from 2 m/s."""
+    robot, ctl = Robot(), Controller()
+    x = np.array([[0.21 + 0.5], [0.21 + 1.3]])
+    y = np.zeros_like(x)
+    obstacle = np.ones_like(x, dtype=bool)
+    v = np.array([[0.4, 0.4]])
+    w = np.zeros_like(v)
+    done = rollout(x, y, obstacle, v, w, robot, ctl)
+    assert done.contact.tolist() == [[False, False]]
+    assert done.contact_full.tolist() == [[True, False]]
+    # a turn in place is at its top rate already when blocked (w_max): both agree
+    spin = rollout(
+        np.array([[0.0]]),
+        np.array([[0.2]]),
+        np.ones((1, 1), bool),
+        np.zeros((1, 1)),
+        np.full((1, 1), np.pi),
+        robot,
+        ctl,
+    )
+    assert spin.contact.tolist() == spin.contact_full.tolist() == [[True]]

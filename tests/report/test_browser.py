@@ -188,7 +188,7 @@ def test_a_page_loads_whole_in_chromium(
             assert len(logs) == 6  # --keep-logs all: 3 worlds x 2 configurations x 1 seed
     if name.startswith("sweep"):
         assert {"results.csv", "results.jsonl", "results.parquet", "sweep-logs.json"} <= set(linked)
-        assert "Ranked by <code>clearance_p5</code>" in html
+        assert "Ranked by <code>path_contact_rate</code>" in html
         if name == "sweep":
             assert len(shown) == 3  # a heat map per kernel and the trade-off plot
     if scheme == "http" and not name.startswith("report"):

@@ -100,10 +100,10 @@ def test_the_page_ranks_names_the_metric_and_escapes_the_logs_names(tmp_path: Pa
 
 
 def test_the_validation_text_is_shown_escaped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    said = "Ranking by clearance_p5 agreed with closed-loop success on 3 of 4 <b>studies</b> & more."
-    monkeypatch.setitem(metrics.RANK_VALIDATION, "clearance_p5", said)
+    said = "Ranking by path_contact_rate agreed with closed-loop success on 3 of 4 <b>studies</b> & more."
+    monkeypatch.setitem(metrics.RANK_VALIDATION, "path_contact_rate", said)
     _, page, _ = _sweep(tmp_path)
-    assert "Ranked by <code>clearance_p5</code> (higher is better)" in page
+    assert "Ranked by <code>path_contact_rate</code> (lower is better)" in page
     assert "on 3 of 4 &lt;b&gt;studies&lt;/b&gt; &amp; more." in page
     assert "not validated against the closed loop" not in page
 
@@ -132,7 +132,9 @@ def test_a_sweep_of_the_sample_logs_shows_them_all(tmp_path: Path) -> None:
     assert "<dt>logs</dt><dd>2: 2 swept, 0 failed</dd>" in page
     for log in logs:
         assert page.count(f"<td>{log}</td>") == 2 + 1  # both configurations and the logs table
-    assert "ranking by clearance_p5 is not validated against the closed loop." in page
+    # the default ranking says how far it was validated (docs/metrics.md)
+    assert metrics.RANK_VALIDATION["path_contact_rate"] in page
+    assert "not validated against the closed loop" not in page
 
 
 def _refs(page: str) -> list[str]:

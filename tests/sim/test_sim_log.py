@@ -395,3 +395,34 @@ def test_record_runs_refuses_a_configuration_it_was_not_given(tmp_path: Path) ->
     with pytest.raises(ConfigError, match="configuration 3 is not one of the 3 given"):
         record_runs(world, CONFIGS, [(3, 0)], SETTINGS, sim, tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_sweep_with_the_logged_goal_measures_the_runs_own_decisions(logged: Logged, tmp_path: Path) -> None:
+    """``sweep --goal-topic /goal_pose`` decides about the goal as the run did: its jitter (mean
+    |heading change| between consecutive frames with a heading) is that of the decisions the run
+    logged. ``--safety-distance`` at the controller's ``d_stop`` blocks what the loop blocks."""
+    for (c, _seed), path in zip(logged.wanted, logged.paths, strict=True):
+        cfg = CONFIGS[c]
+        args = ["--kernel", cfg.kernel.label, "--alpha", f"{cfg.alpha:g}", "--beta", f"{cfg.beta:g}"]
+        out = tmp_path / f"sweep{c}"
+        _cli(
+            tmp_path,
+            "sweep",
+            path,
+            *args,
+            "--goal-topic",
+            "/goal_pose",
+            "--safety-distance",
+            "0.3",
+            "-o",
+            out,
+        )
+        with (out / "results.csv").open(newline="") as f:
+            pooled = [r for r in csv.DictReader(f) if r["log"] == "(pooled)"]
+        made = [json.loads(m.data) for m in read_topic(path, "/pcavoid/decision")]
+        heading = [None if d["blocked"] else d["heading_deg"] for d in made]
+        deltas = [abs(b - a) for a, b in zip(heading, heading[1:]) if a is not None and b is not None]
+        assert float(pooled[0]["jitter_mean_deg"]) == pytest.approx(sum(deltas) / len(deltas), abs=1e-3)
+        assert float(pooled[0]["blocked_rate"]) == pytest.approx(heading.count(None) / len(heading))
+        assert pooled[0]["rank_by"] == "path_contact_rate"
+        assert 0.0 <= float(pooled[0]["path_contact_rate"]) <= 1.0

@@ -123,7 +123,7 @@ def test_rows_are_the_grid_times_the_logs_plus_pooled(tmp_path: Path) -> None:
     for name in ("heatmap_0.png", "heatmap_1.png", "heatmap_2.png", "tradeoff.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     assert json.loads((out / "pcavoid-sweep.json").read_text())["complete"] is True
-    assert "ranked by clearance_p5" in result.stdout
+    assert "ranked by path_contact_rate" in result.stdout
 
 
 def test_grid_file_schema(tmp_path: Path) -> None:
