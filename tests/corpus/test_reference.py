@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from pcavoid.core import BinningPolicy, Config, Edge, Evaluator, Settings, Unknown, parse_kernel
+from pcavoid.core.clearance import Alignment
 from pcavoid.core.records import Scan, ScanBatch
 
 RMIN, RMAX = 0.05, 12.0
@@ -27,8 +28,10 @@ def reference(
     edge: str,
     horizon: float | None,
     unknown_free: bool,
+    alignment: str = "abs",
 ) -> tuple[int, list[float]]:
-    """(chosen sector or -1, Q), computed the slow way straight from the text of the spec."""
+    """(chosen sector or -1, Q), computed the slow way straight from the text of the spec
+    (``alignment``: eq. 1's ``|cos theta|`` or its forward reading ``max(0, cos theta)``)."""
     fov, width = math.radians(fov_deg), math.radians(width_deg)
     n = round(fov_deg / width_deg)
     hz = RMAX if horizon is None else horizon
@@ -53,7 +56,9 @@ def reference(
         buckets[i].append(min(v, hz))
     big_r = [min(b) if b else (hz if unknown_free else 0.0) for b in buckets]
     theta = [-fov / 2 + (i + 0.5) * width for i in range(n)]
-    w = [big_r[i] ** alpha * abs(math.cos(theta[i])) ** beta if big_r[i] > 0 else 0.0 for i in range(n)]
+    cos = [math.cos(t) if alignment == "forward" else abs(math.cos(t)) for t in theta]
+    cos = [c if c > 1e-12 else 0.0 for c in cos]  # cos(90 deg) is 6e-17 in floating point: 0
+    w = [big_r[i] ** alpha * cos[i] ** beta if big_r[i] > 0 else 0.0 for i in range(n)]
     total = sum(w)
     if total == 0:
         return -1, [0.0] * n
@@ -114,6 +119,7 @@ ranges_st = st.lists(
     edge=st.sampled_from(["truncate", "renormalize", "wrap"]),
     horizon=st.sampled_from([None, 3.0]),
     unknown_free=st.booleans(),
+    alignment=st.sampled_from(["abs", "forward"]),
 )
 def test_evaluator_matches_the_reference(
     ranges: list[float],
@@ -127,6 +133,7 @@ def test_evaluator_matches_the_reference(
     edge: str,
     horizon: float | None,
     unknown_free: bool,
+    alignment: str,
 ) -> None:
     fov_deg, width_deg = view
     if edge == "wrap" and fov_deg != 360:
@@ -135,7 +142,7 @@ def test_evaluator_matches_the_reference(
     amin = float(np.float32(angle_min))
     inc = float(np.float32(inc))
     expected, q_ref = reference(
-        ranges, amin, inc, fov_deg, width_deg, spec, alpha, beta, edge, horizon, unknown_free
+        ranges, amin, inc, fov_deg, width_deg, spec, alpha, beta, edge, horizon, unknown_free, alignment
     )
     if expected >= 0:  # a near-tie that round-off may resolve either way is not a disagreement
         top = sorted(q_ref)
@@ -143,7 +150,7 @@ def test_evaluator_matches_the_reference(
     policy = BinningPolicy(horizon=horizon, unknown=Unknown.FREE if unknown_free else Unknown.BLOCKED)
     ev = Evaluator(
         [Config(parse_kernel(spec), alpha, beta, float(width_deg))],
-        Settings(fov_deg=float(fov_deg), edge=Edge(edge), binning=policy),
+        Settings(fov_deg=float(fov_deg), edge=Edge(edge), binning=policy, alignment=Alignment(alignment)),
     )
     scan = Scan("/s", 0, 0, "laser", amin, inc, RMIN, RMAX, np.array(ranges, dtype=np.float32))
     (result,) = ev.run([scan])

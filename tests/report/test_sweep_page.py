@@ -4,6 +4,7 @@ metric column, the plots, the settings and the logs; names from the logs escaped
 from __future__ import annotations
 
 import csv
+import html
 import json
 import re
 from html.parser import HTMLParser
@@ -133,7 +134,7 @@ def test_a_sweep_of_the_sample_logs_shows_them_all(tmp_path: Path) -> None:
     for log in logs:
         assert page.count(f"<td>{log}</td>") == 2 + 1  # both configurations and the logs table
     # the default ranking says how far it was validated (docs/metrics.md)
-    assert metrics.RANK_VALIDATION["path_contact_rate"] in page
+    assert html.escape(metrics.RANK_VALIDATION["path_contact_rate"]) in page
     assert "not validated against the closed loop" not in page
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import itertools
 import json
 import math
 from collections import defaultdict
@@ -421,7 +422,7 @@ def test_a_sweep_with_the_logged_goal_measures_the_runs_own_decisions(logged: Lo
             pooled = [r for r in csv.DictReader(f) if r["log"] == "(pooled)"]
         made = [json.loads(m.data) for m in read_topic(path, "/pcavoid/decision")]
         heading = [None if d["blocked"] else d["heading_deg"] for d in made]
-        deltas = [abs(b - a) for a, b in zip(heading, heading[1:]) if a is not None and b is not None]
+        deltas = [abs(b - a) for a, b in itertools.pairwise(heading) if a is not None and b is not None]
         assert float(pooled[0]["jitter_mean_deg"]) == pytest.approx(sum(deltas) / len(deltas), abs=1e-3)
         assert float(pooled[0]["blocked_rate"]) == pytest.approx(heading.count(None) / len(heading))
         assert pooled[0]["rank_by"] == "path_contact_rate"
