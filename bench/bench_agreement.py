@@ -1,6 +1,6 @@
 """Does the sweep's ranking predict the closed loop? The agreement benchmark of docs/metrics.md.
 
-    python bench/bench_agreement.py [--out bench/out/agreement] [--jobs 2] [--draws 1000]
+    python bench/bench_agreement.py [--out bench/out/agreement] [--jobs 2] [--draws 1000] [--check]
 
 The oracle is pcavoid's own simulator, with fixed settings: BARN's 250 shipped worlds, the
 Jackal, BARN's laser, a 180 deg view, ``--noise 0.01 --dropout 0.01``, three seeds per world
@@ -20,10 +20,13 @@ Jackal, BARN's laser, a 180 deg view, ``--noise 0.01 --dropout 0.01``, three see
    intervals over worlds (worlds resampled with replacement; the metric's sums and the
    success both pooled over the resample). Worlds are split interleaved: the **design half**
    (even positions in the shipped list) is where rankings are chosen, the **check half** (odd)
-   is reported. The oracle's ceiling: the Spearman correlation of success on seeds 0-2 with
-   success on seeds 3-5 (the agreement two independent oracles reach).
+   is reported, and only with ``--check`` (so that designing never shows it). The oracle's
+   ceiling: the Spearman correlation of success on seeds 0-2 with success on seeds 3-5 (two
+   oracles that differ in their seeds only; the uncertainty over worlds is the bootstrap's).
+   Intervals are bootstrap percentiles, which can sit slightly below a point estimate when
+   the pooled rates are skewed.
 
-Not a unit test; it takes about half an hour on 2 cores, most of it simulating.
+Not a unit test; it takes about 20 minutes on 2 cores (11 of them simulating).
 """
 
 from __future__ import annotations
@@ -199,7 +202,8 @@ def candidates(sums: MetricSums) -> dict[str, NDArray[np.float64]]:
         if m == "compute_us":
             continue
         v = np.array([values[i][m] for i in range(n)])
-        out[m] = v if higher else -v
+        v = v if higher else -v
+        out[m] = np.nan_to_num(v, nan=-1e300)  # not measurable: worst, as the sweep ranks it
     for m in ("clearance_p5", "contact_rate", "path_contact_rate", "ttc_p5_s"):
         order = ranking(sums, m)
         pos = np.empty(n)
@@ -269,6 +273,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--worlds", default="barn", help="the worlds (a smaller set to try the script)")
+    ap.add_argument(
+        "--check", action="store_true", help="also evaluate the check half (report it; choose nothing by it)"
+    )
     ap.add_argument("--draws", type=int, default=1000, help="bootstrap resamples")
     args = ap.parse_args(argv)
     out: Path = args.out
@@ -279,7 +286,9 @@ def main(argv: list[str] | None = None) -> None:
     first = next(iter(sweeps.values()))
     sweeps["mixture"] = {k: np.sum([s[k] for s in sweeps.values()], axis=0) for k in first}
     sweeps = {name: trimmed(s) for name, s in sweeps.items()}
-    halves = {"design": np.arange(0, len(worlds), 2), "check": np.arange(1, len(worlds), 2)}
+    halves = {"design": np.arange(0, len(worlds), 2)}
+    if args.check:  # the held-out half: reported, never used to choose
+        halves["check"] = np.arange(1, len(worlds), 2)
     report: dict[str, Any] = {"grid": [c.label for c in GRID], "halves": {}}
     lines = []
     for hname, half in halves.items():

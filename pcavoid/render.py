@@ -47,10 +47,10 @@ def alignment_label(used: Alignment, *, goal: bool = False, long: bool = False) 
 
 
 def open_loop_alignment(settings: Settings, goal: bool = False) -> Alignment:
-    """What a replay, report or sweep used: :meth:`Settings.eq1_alignment`, but ``forward``
-    whenever a ``--goal-topic`` gave the goal (whatever ``--alignment`` says: as logged runs
-    of ``pcavoid simulate`` decided by default)."""
-    return Alignment.FORWARD if goal else settings.eq1_alignment()
+    """What a replay, report or sweep used: :meth:`Settings.eq1_alignment` (about a
+    ``--goal-topic``'s goal: ``forward`` unless ``--alignment`` says otherwise, as ``pcavoid
+    simulate`` decides)."""
+    return settings.eq1_alignment(goal=goal)
 
 
 def _f(x: float, fmt: str) -> str:
@@ -137,8 +137,8 @@ def _g3(value: object) -> str:
 
 def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
     """The sweep's ranking for the terminal: a heading line, then its ``top`` configurations."""
-    from pcavoid.core.metrics import METRICS, RANK_VALIDATION_BRIEF
-    from pcavoid.sweeper import POOLED
+    from pcavoid.core.metrics import METRICS
+    from pcavoid.sweeper import POOLED, rank_validation
 
     metric = outcome.plan.rank_by
     columns = [(h, c) for h, c in RANKING_COLUMNS if c != metric]
@@ -163,7 +163,7 @@ def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
         f"{outcome.frames} frames from {len(outcome.swept)} log(s); "
         f"top {len(shown)} of {len(outcome.plan.run.configs)}; "
         f"alignment {sweep_alignment(outcome.plan)}\n"
-        f"{metric}: {RANK_VALIDATION_BRIEF.get(metric, 'not validated against the closed loop')}"
+        f"{metric}: {rank_validation(outcome.plan, brief=True) or 'not validated against the closed loop'}"
     )
     return heading + "\n" + table(headers, body, [c != 2 for c in range(len(headers))])
 

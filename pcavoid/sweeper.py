@@ -36,6 +36,15 @@ if TYPE_CHECKING:
 DEFAULT_RANK = "path_contact_rate"
 
 
+#: The note of a log whose frames hold echoes inside the robot's outline (the robot's own body,
+#: or an unfused scanner's points measured from the scanner, not the robot's centre).
+INSIDE_NOTE = (
+    "frames with echoes inside the robot's --footprint: the rollout metrics count each as a contact"
+    " for every configuration (drop the robot's own returns with --body or --min-range; --fuse"
+    " measures from the robot's centre)"
+)
+
+
 @dataclass
 class LogResult:
     """One log's sweep: its figures per configuration, or why it failed."""
@@ -192,6 +201,34 @@ def _relative_to(base: Path, entry: str) -> str:
     return name if not at and Path(name).is_absolute() else at + str(base / name)
 
 
+def rank_validation(plan: SweepPlan, *, brief: bool = False) -> str | None:
+    """How far ranking by ``plan.rank_by`` has been validated against the closed loop
+    (:data:`pcavoid.core.metrics.RANK_VALIDATION`), with a caveat where this sweep's robot,
+    controller or field of view is not the validated one; ``None``: not validated."""
+    from pcavoid.core.metrics import RANK_VALIDATION, RANK_VALIDATION_BRIEF
+    from pcavoid.core.robot import Controller, Robot
+
+    text = (RANK_VALIDATION_BRIEF if brief else RANK_VALIDATION).get(plan.rank_by)
+    if text is None:
+        return None
+    differs = [
+        what
+        for what, same in (
+            ("robot", plan.options.robot == Robot()),
+            ("controller", plan.options.controller == Controller()),
+            (f"field of view ({plan.run.settings.fov_deg:g} deg)", plan.run.settings.fov_deg == 180),
+        )
+        if not same
+    ]
+    if differs:
+        verb = "differs" if len(differs) == 1 else "differ"
+        caveat = (
+            f"this sweep's {' and '.join(differs)} {verb} from that setup: its ranking is not validated here"
+        )
+        text = f"{text[:-1]}. But {caveat}." if text.endswith(".") else f"{text}; but {caveat}"
+    return text
+
+
 def _check_metric(name: str) -> str:
     if name not in METRICS:
         raise ConfigError(f"--rank-by {name!r} is not a metric; metrics: {', '.join(METRICS)}")
@@ -220,6 +257,8 @@ def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
             result.sums = measure.sums
             result.problems = dict(frames.problems.counts)
             result.notes = dict(frames.problems.notes)
+            if measure.inside_frames:
+                result.notes[INSIDE_NOTE] = measure.inside_frames
             result.readings, result.dropped_nan = measure.readings, measure.dropped_nan
             result.dropped_out_of_range = measure.dropped_out_of_range
     except PcavoidError as err:

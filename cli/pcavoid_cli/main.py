@@ -454,11 +454,10 @@ def sweep(
     import dataclasses
 
     from pcavoid.api import sweep as run_sweep
-    from pcavoid.core.metrics import RANK_VALIDATION
     from pcavoid.output import WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_ranking, sweep_alignment
     from pcavoid.sweep_folder import write_sweep
-    from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint
+    from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint, rank_validation
     from pcavoid.tasks import TaskStore
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None, robot=robot)
@@ -480,7 +479,10 @@ def sweep(
         "alignment": sweep_alignment(plan),
         "fov_deg": plan.run.settings.fov_deg,
         "rank_by": plan.rank_by,
-        "rank_validation": RANK_VALIDATION.get(plan.rank_by),
+        "rank_validation": rank_validation(plan),
+        "goal_topic": plan.source.goal_topic,
+        "robot": dataclasses.asdict(plan.options.robot),
+        "controller": dataclasses.asdict(plan.options.controller),
     }
     with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt, info=used) as tmp:
         store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep")

@@ -375,7 +375,9 @@ class Evaluator:
         if goal is not None:  # as the closed loop computes it: one (alpha, beta) at a time
             return np.stack(
                 [
-                    goal_clearance(r, centers, goal, float(a), float(b))
+                    goal_clearance(
+                        r, centers, goal, float(a), float(b), self.settings.eq1_alignment(goal=True)
+                    )
                     for a, b in zip(alphas, betas, strict=True)
                 ]
             )

@@ -37,7 +37,7 @@ from pcavoid.core.corridors import Corridors, chosen_and_best
 from pcavoid.core.engine import BatchResult, Evaluator
 from pcavoid.core.records import Batch, Points
 from pcavoid.core.robot import Controller, Robot
-from pcavoid.core.rollout import TTC_MAX_S, commands, rollout
+from pcavoid.core.rollout import TTC_MAX_S, commands, inside_footprint, rollout
 from pcavoid.core.spikes import SpikeInjection
 from pcavoid.errors import ConfigError
 
@@ -292,6 +292,7 @@ class MetricAccumulator:
         self.group_of = np.array(evaluator.group_of)
         self.timing: Batch | None = None
         self.readings = self.dropped_nan = self.dropped_out_of_range = 0
+        self.inside_frames = 0  # frames with an echo inside the footprint: every rollout starts in contact
 
     def add(self, batch: Batch, goal: FloatArray | None = None) -> None:
         """Evaluate every configuration on ``batch`` and add its frames to the figures; with the
@@ -352,6 +353,7 @@ class MetricAccumulator:
         dist = np.where(obstacle, ranges, 0.0).astype(np.float64)
         x, y = dist * np.cos(angles), dist * np.sin(angles)
         done = rollout(x, y, obstacle, v, w, opt.robot, opt.controller)
+        self.inside_frames += int((inside_footprint(x, y, opt.robot.footprint) & obstacle).any(axis=1).sum())
         s.rollout_contacts += done.contact.sum(axis=1)
         s.full_contacts += done.contact_full.sum(axis=1)
         s.ttc_sum += done.ttc.sum(axis=1)

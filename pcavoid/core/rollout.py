@@ -59,7 +59,7 @@ def arc_contact_time(
     """
     px, py, v, w = (np.asarray(a, dtype=np.float64) for a in (px, py, v, w))
     out = np.full(px.shape, np.inf)
-    inside = _inside(px, py, footprint)
+    inside = inside_footprint(px, py, footprint)
     out[inside] = 0.0
     straight = ~inside & (np.abs(w) <= STRAIGHT_CURVATURE * np.abs(v))
     turning = ~inside & ~straight & (w != 0)
@@ -70,7 +70,8 @@ def arc_contact_time(
     return out
 
 
-def _inside(px: FloatArray, py: FloatArray, footprint: Footprint) -> BoolArray:
+def inside_footprint(px: FloatArray, py: FloatArray, footprint: Footprint) -> BoolArray:
+    """Whether each point lies inside (or on) the outline, robot frame."""
     if footprint.radius is not None:
         out: BoolArray = px * px + py * py <= footprint.radius**2
         return out

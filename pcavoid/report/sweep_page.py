@@ -16,9 +16,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from pcavoid.core.kernels import format_number
-from pcavoid.core.metrics import METRICS, RANK_VALIDATION, TIE_BREAKS
+from pcavoid.core.metrics import METRICS, TIE_BREAKS
+from pcavoid.render import sweep_alignment
 from pcavoid.report.html_page import definitions, esc, img, link, page, table
-from pcavoid.sweeper import POOLED, LogResult, SweepOutcome, SweepPlan
+from pcavoid.sweeper import POOLED, LogResult, SweepOutcome, SweepPlan, rank_validation
 
 #: What the page says of a ranking metric without an entry in RANK_VALIDATION.
 NOT_VALIDATED = "not validated against the closed loop"
@@ -52,9 +53,10 @@ def write_sweep_page(
     return path
 
 
-def validation_text(metric: str) -> str:
-    """How far ranking by ``metric`` agrees with closed-loop success, as far as it is known."""
-    return RANK_VALIDATION.get(metric) or f"ranking by {metric} is {NOT_VALIDATED}."
+def validation_text(plan: SweepPlan) -> str:
+    """How far ranking by the plan's metric agrees with closed-loop success, as far as it is
+    known (:func:`pcavoid.sweeper.rank_validation`)."""
+    return rank_validation(plan) or f"ranking by {plan.rank_by} is {NOT_VALIDATED}."
 
 
 def sweep_page(outcome: SweepOutcome, rows: Sequence[Mapping[str, object]], plots: Sequence[Path]) -> str:
@@ -96,7 +98,7 @@ def sweep_page(outcome: SweepOutcome, rows: Sequence[Mapping[str, object]], plot
 <p>Ranked by <code>{esc(metric)}</code> ({_better(metric)} is better), pooled over {outcome.frames}
 frames from {len(outcome.swept)} log(s); ties go to {esc(ties)}; a metric that cannot be measured ("-")
 goes last.</p>
-<p><strong>Agreement with the closed loop:</strong> {esc(validation_text(metric))}</p>
+<p><strong>Agreement with the closed loop:</strong> {esc(validation_text(plan))}</p>
 {_scroll(ranked)}
 <p class=caption>Pooled figures of each configuration (docs/metrics.md defines them; {esc(_directions())}).
 {esc(more)}</p>
@@ -142,6 +144,14 @@ def settings(outcome: SweepOutcome) -> list[tuple[str, str]]:
         ("safety distance", f"{run.safety_distance:g} m"),
         ("ranked by", f"{plan.rank_by} ({_better(plan.rank_by)} is better)"),
         ("metrics", _metric_options(plan)),
+        ("robot", _robot(plan)),
+        ("eq. 1 alignment", sweep_alignment(plan)),
+        (
+            "goal",
+            f"from {plan.source.goal_topic} and /tf"
+            if plan.source.goal_topic
+            else "none (the robot's heading)",
+        ),
         ("topic", plan.source.topics[0] if plan.source.topics else "each log's only scan topic (or ring)"),
     ]
     if plan.source.windowed:
@@ -156,6 +166,17 @@ def settings(outcome: SweepOutcome) -> list[tuple[str, str]]:
         ("readings", f"{readings} in the field of view, {dropped} invalid dropped"),
     ]
     return meta
+
+
+def _robot(plan: SweepPlan) -> str:
+    r, c = plan.options.robot, plan.options.controller
+    fp = r.footprint
+    outline = f"a circle of {fp.radius:g} m" if fp.radius is not None else f"{fp.length:g} m x {fp.width:g} m"
+    return (
+        f"{outline}, v_max {r.v_max:g} m/s, w_max {r.w_max:g} rad/s, a_max {r.a_max:g} m/s^2, "
+        f"alpha_max {r.alpha_max:g} rad/s^2; controller k_w {c.k_w:g} /s, d_stop {c.d_stop:g} m, "
+        f"d_slow {c.d_slow:g} m, period {c.period:g} s"
+    )
 
 
 def _metric_options(plan: SweepPlan) -> str:

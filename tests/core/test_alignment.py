@@ -11,7 +11,7 @@ import pytest
 from pcavoid.core import Edge, Settings, config_grid, parse_kernel
 from pcavoid.core.clearance import Alignment, alignment_cos, clearance, default_alignment
 from pcavoid.core.decision import decide
-from pcavoid.core.engine import Evaluator
+from pcavoid.core.engine import Config, Evaluator
 from pcavoid.core.goal import goal_clearance
 from pcavoid.core.records import ScanBatch, batch_scans
 from pcavoid.core.sectors import SectorGrid
@@ -160,3 +160,15 @@ def test_the_spike_rate_with_forward_alignment_is_that_of_a_full_evaluation(seed
         won_behind = (eligible & jumps & behind & aligned).sum()
         assert (won_behind == 0) if alignment is Alignment.FORWARD else (won_behind > 0), alignment
     assert rates[Alignment.FORWARD] < rates[Alignment.ABS]
+
+
+def test_an_explicit_alignment_about_a_goal_is_honoured() -> None:
+    """``--alignment abs`` with a goal is the closed loop's ``|cos(theta - g)|^beta`` in replay and
+    sweep too (so replaying such a run makes its decisions); the default about a goal is forward."""
+    r = np.linspace(1.0, 3.0, 36)[None, :]
+    goal = np.array([math.radians(80.0)])
+    for alignment in (Alignment.ABS, Alignment.FORWARD, None):
+        ev = Evaluator([Config(parse_kernel("greedy"))], Settings(alignment=alignment))
+        p, _ = ev.group_arrays(0, r, goal)
+        expected = goal_clearance(r, ev.grids()[0].centers, goal, 1.0, 1.0, alignment or Alignment.FORWARD)
+        assert np.array_equal(p[0], expected)
