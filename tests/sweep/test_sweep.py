@@ -243,3 +243,25 @@ def test_a_failed_log_is_listed_with_its_topic(tmp_path: Path) -> None:
     result = sweep_log(SAMPLES / "corridor.mcap", plan)
     assert result.error is not None and "ends before it starts" in result.error
     assert result.topic == "/scan"
+
+
+def test_echoes_inside_the_footprint_are_warned_of(tmp_path: Path) -> None:
+    """An unfused scanner on the AMR's corner sees the chassis inside a 0.7 m x 0.5 m outline:
+    every rollout starts in contact, and the sweep says so (exit 0: nothing is lost); --body
+    drops those returns and the metrics measure again."""
+    log = str(SAMPLES / "amr.mcap")
+    args = ["sweep", log, "--topic", "/scan_front_left", "--kernel", "greedy", "--footprint", "0.7x0.5"]
+    result = CliRunner().invoke(main, [*args, "-o", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    assert "frames with echoes inside the robot's --footprint" in result.stderr
+    pooled_row = [
+        r for r in csv.DictReader((tmp_path / "a" / "results.csv").open()) if r["log"] == "(pooled)"
+    ]
+    assert float(pooled_row[0]["path_contact_rate"]) == 1.0
+    result = CliRunner().invoke(main, [*args, "--body", "0.7x0.5", "-o", str(tmp_path / "b")])
+    assert result.exit_code == 0, result.output
+    assert "inside the robot's --footprint" not in result.stderr
+    pooled_row = [
+        r for r in csv.DictReader((tmp_path / "b" / "results.csv").open()) if r["log"] == "(pooled)"
+    ]
+    assert float(pooled_row[0]["path_contact_rate"]) < 1.0
