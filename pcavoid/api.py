@@ -442,7 +442,7 @@ def replay(
         target = Path(output)
         if not target.parent.exists():
             raise ConfigError(f"{target}: the folder {target.parent} does not exist")
-        with open_sink(target, SinkContext(run, log, with_source)) as sink:
+        with open_sink(target, SinkContext(run, log, with_source, src.strict)) as sink:
             outcome = run_replay(log, run, src, sinks=[sink.write, *sinks], observers=observers_of(sink))
         written = sink.rows
         copied = int(getattr(sink, "copied", 0))
@@ -452,6 +452,9 @@ def replay(
         writer = DecisionWriter(output, "csv", run.configs)
         outcome = run_replay(log, run, src, sinks=[writer.write, *sinks])
         written = writer.rows
+        lost = getattr(sink, "source_problems", None)  # --with-source: the other topics' losses
+        if lost is not None:
+            outcome.add_problems(lost)
     if keeper is None:
         return Decisions(log, run, outcome, written, copied, _kept_rows=False)
     _warn(outcome.warnings())

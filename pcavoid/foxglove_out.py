@@ -78,6 +78,7 @@ from pcavoid.core.engine import BatchResult, Config, GroupWork
 from pcavoid.core.records import ScanBatch
 from pcavoid.io.decompress import zstd_compressor
 from pcavoid.io.magic import MCAP_MAGIC
+from pcavoid.io.reader import ReadProblems
 from pcavoid.output import atomic_binary
 from pcavoid.sinks import SinkContext
 
@@ -983,6 +984,7 @@ class FoxgloveWriter:
         self.skipped_scans = 0  # frames of batches that are not laser scans: no scan re-logged
         self.scan_topics: list[str] = []  # the topics re-logged as foxglove.LaserScan, in order
         self.copied = 0  # messages of the source copied through (--with-source)
+        self.source_problems = ReadProblems()  # what that copy lost (damaged chunks, on every topic)
         # a source copied through brings its own TF tree: /tf_static is then not written twice
         self._own_tf = not ({"/tf", TF_TOPIC} & set(source_topics))
         self._mcap = _ChunkedMcap(stream, f"pcavoid {__version__}")
@@ -1248,11 +1250,14 @@ def _message_chunk(mcap: _ChunkedMcap, messages: Sequence[tuple[int, int, int, i
 
 def copy_source(writer: FoxgloveWriter, log: Path) -> int:
     """``--with-source``: every message of ``log`` but the scan topics re-logged (as
-    ``foxglove.LaserScan``), copied unchanged with its schema and channel; how many."""
-    from pcavoid.io.passthrough import copy_into, source_messages
+    ``foxglove.LaserScan``), copied unchanged with its schema and channel; how many. What the
+    copy lost (a damaged chunk's messages, on any topic) is in ``writer.source_problems``."""
+    from pcavoid.io.passthrough import SourceLog, copy_into
 
     target = _SourceCopy(writer._mcap)
-    n = copy_into(target, source_messages(log, skip_topics=writer.scan_topics))
+    with SourceLog(log) as source:
+        n = copy_into(target, source.messages(skip_topics=writer.scan_topics))
+        writer.source_problems = source.problems
     target.flush()
     return n
 
@@ -1276,6 +1281,10 @@ def open_foxglove(path: Path, context: SinkContext) -> Iterator[FoxgloveWriter]:
             yield writer
             if context.with_source:
                 writer.copied = copy_source(writer, context.log)
+                if context.strict:
+                    from pcavoid.pipeline import refuse_damaged
+
+                    refuse_damaged(context.log, writer.source_problems.counts)
         except BaseException:
             writer.abort()
             raise

@@ -43,7 +43,7 @@ from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.core.kernels import Kernel, format_number, parse_kernel
 from pcavoid.core.metrics import METRICS
 from pcavoid.core.robot import Footprint
-from pcavoid.core.sectors import NoReturn, Reduction, Unknown
+from pcavoid.core.sectors import MAX_HORIZON_M, NoReturn, Reduction, Unknown
 from pcavoid.core.smoothing import Edge
 from pcavoid.errors import ConfigError
 from pcavoid.io.yamlfile import read_yaml
@@ -167,7 +167,7 @@ def load_grid(path: str | Path, *, max_configs: int = DEFAULT_MAX_CONFIGS) -> Gr
         sector_width=_list(p, data, "sector_width"),
         fov=_scalar(p, data, "fov"),
         alignment=Alignment(_choice(p, data, "alignment")) if "alignment" in data else None,
-        horizon=_scalar(p, data, "horizon"),
+        horizon=_horizon(p, data),
         edge=Edge(_choice(p, data, "edge")) if "edge" in data else None,
         reduction=Reduction(_choice(p, data, "reduction")) if "reduction" in data else None,
         unknown=Unknown(_choice(p, data, "unknown")) if "unknown" in data else None,
@@ -188,6 +188,14 @@ def _list(p: Path, data: dict[Any, Any], key: str) -> tuple[float, ...] | None:
 def _scalar(p: Path, data: dict[Any, Any], key: str) -> float | None:
     """A number >= 0; ``None`` (or null in the file) is "not given"."""
     return _number(p, key, data[key], minimum=0) if data.get(key) is not None else None
+
+
+def _horizon(p: Path, data: dict[Any, Any]) -> float | None:
+    """``horizon``: metres, > 0 and at most :data:`~pcavoid.core.sectors.MAX_HORIZON_M`."""
+    value = _scalar(p, data, "horizon")
+    if value is not None and not 0 < value <= MAX_HORIZON_M:
+        raise ConfigError(f"{p}: horizon: must be > 0 and at most {MAX_HORIZON_M:g} metres, got {value:g}")
+    return value
 
 
 def _robot(p: Path, data: dict[Any, Any]) -> RobotOptions | None:

@@ -178,7 +178,7 @@ def _ring_source(
     layout: Mapping[str, Mount] | None,
 ) -> SourceInfo:
     name = ring_label([t.name for t in rings])
-    framer = SonarFramer(rings, ReadProblems(), mounts, source=str(reader.path))
+    framer = SonarFramer(rings, reader.problems, mounts, source=str(reader.path))
     times: list[int] = []
     problem = ""
     try:

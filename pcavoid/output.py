@@ -392,7 +392,9 @@ def _umask() -> int:
 @contextlib.contextmanager
 def atomic_binary(path: Path) -> Iterator[BinaryIO]:
     """A binary file beside ``path`` under a hidden temporary name, renamed over ``path`` when
-    the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept."""
+    the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept.
+    A write error of the block that names no file (a full disk, a file size limit, raised by a
+    write to the stream, perhaps on a writer's thread) names ``path``, as text outputs do."""
     path = Path(path)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
@@ -403,9 +405,11 @@ def atomic_binary(path: Path) -> Iterator[BinaryIO]:
         f = os.fdopen(fd, "wb")
         try:
             yield f
-        except BaseException:
+        except BaseException as err:
             with contextlib.suppress(OSError):  # the error of the block is the one to report
                 f.close()
+            if isinstance(err, OSError) and err.filename is None and err.errno in WRITE_ERRNOS:
+                raise _named(err, path) from err
             raise
         try:
             f.close()

@@ -108,7 +108,7 @@ class Frames:
         """Why no frame was read, as the end of ``LOG: no scans to replay...``."""
         where = " in the window" if source.windowed else ""
         if self.problems.counts:
-            return f"{where} ({next(iter(self.problems.counts))})"
+            return f"{where} ({self.problems.losses()})"
         if all(t.count == 0 for t in self.chosen):
             return f"{where} (topic {', '.join(t.name for t in self.chosen)} has no messages)"
         return where

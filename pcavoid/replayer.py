@@ -17,6 +17,7 @@ from pcavoid.core.engine import BatchResult, Evaluator, GroupWork
 from pcavoid.core.records import Batch
 from pcavoid.core.summary import ConfigSummary, SummaryAccumulator
 from pcavoid.errors import LogError
+from pcavoid.io.reader import ReadProblems
 from pcavoid.pipeline import open_frames, refuse_damaged
 from pcavoid.spec import DEFAULT_SOURCE, RunSpec, Source
 
@@ -56,6 +57,14 @@ class ReplayOutcome:
             f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}"
             for kind, n in [*self.problems.items(), *self.notes.items()]
         ]
+
+    def add_problems(self, problems: ReadProblems) -> None:
+        """What another reading of the same log met (``--with-source``'s copy of its other
+        topics): a kind both readings met counts once, with the larger count (a damaged chunk is
+        one chunk, and the losses are counted per topic)."""
+        for mine, theirs in ((self.problems, problems.counts), (self.notes, problems.notes)):
+            for kind, n in theirs.items():
+                mine[kind] = max(mine.get(kind, 0), n)
 
     def _invalid_parts(self) -> str:
         parts = [f"{self.dropped_nan} NaN"] if self.dropped_nan else []

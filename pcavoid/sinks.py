@@ -37,12 +37,14 @@ def observers_of(sink: object) -> list[Callable[[GroupWork], None]]:
 
 @dataclass(frozen=True)
 class SinkContext:
-    """What a writer may need besides the results: the run and the log replayed, and whether
-    the log's other topics go into the output too (``--with-source``: MCAP only)."""
+    """What a writer may need besides the results: the run and the log replayed, whether
+    the log's other topics go into the output too (``--with-source``: MCAP only), and whether
+    a loss in them refuses the output (``--strict``)."""
 
     run: RunSpec
     log: Path
     with_source: bool = False
+    strict: bool = False
 
 
 #: suffix -> (what it is, opener): the opener makes the output at ``path`` atomically.

@@ -333,7 +333,6 @@ def ros1_tf_bomb_bag(path: Path, chunk_bytes: int) -> Path:
     """A healthy, indexed bag (rosbags' writer, one message per lz4 chunk): 20 scans, then a
     /tf_static message in the last chunk, which is then grown to ``chunk_bytes`` of lz4 (the
     message first, zeros after); the bag header's index position is moved to match."""
-    import lz4.frame
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -362,7 +361,15 @@ def ros1_tf_bomb_bag(path: Path, chunk_bytes: int) -> Path:
         )
         msg = t["tf2_msgs/msg/TFMessage"](transforms=[ts])
         writer.write(tf_conn, T0 + 10**10, store.serialize_ros1(msg, "tf2_msgs/msg/TFMessage"))
-    data = path.read_bytes()
+    path.write_bytes(grow_last_ros1_chunk(path.read_bytes(), chunk_bytes))
+    return path
+
+
+def grow_last_ros1_chunk(data: bytes, chunk_bytes: int) -> bytes:
+    """A ROS 1 bag whose last lz4 chunk is grown to ``chunk_bytes`` uncompressed (its records
+    first, zeros after: lz4 keeps it small on disk), the bag header's index position moved."""
+    import lz4.frame
+
     records = ros1_records(data)
     start, end, header, body = next(r for r in reversed(records) if b"op=\x05" in r[2])
     inner = lz4.frame.decompress(body)
@@ -377,6 +384,26 @@ def ros1_tf_bomb_bag(path: Path, chunk_bytes: int) -> Path:
     at = out.find(b"index_pos=") + len(b"index_pos=")  # in the bag header, before the chunks
     (index_pos,) = struct.unpack_from("<Q", out, at)
     struct.pack_into("<Q", out, at, index_pos + len(chunk) - (end - start))
+    return bytes(out)
+
+
+def ros1_only_chunk_bag(path: Path, chunk_bytes: int, *, index: bool = True, cut: bool = False) -> Path:
+    """A bag of 20 scans in one lz4 chunk (rosbags' writer), grown to ``chunk_bytes``
+    uncompressed. Without ``index`` the bag header's index position points nowhere (the bag is
+    read sequentially); with ``cut`` the file ends after the chunk, so its connection records,
+    inside the chunk, are all the bag has: it has no topics but those the chunk would give."""
+    from pcavoid.io.writers import write_ros1_bag
+
+    write_ros1_bag(path, scans(20), compression="lz4")
+    out = bytearray(grow_last_ros1_chunk(path.read_bytes(), chunk_bytes))
+    if not index:
+        at = out.find(b"index_pos=") + len(b"index_pos=")
+        struct.pack_into("<Q", out, at, 2**40)
+    if cut:
+        chunk_end = next(
+            end for _start, end, header, _body in ros1_records(bytes(out)) if b"op=\x05" in header
+        )
+        out = out[:chunk_end]
     path.write_bytes(bytes(out))
     return path
 

@@ -34,6 +34,9 @@ Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 #: The default of --max-configs (pcavoid.core.engine.DEFAULT_MAX_CONFIGS; not imported: numpy).
 MAX_CONFIGS = 1000
 
+#: The bound of --horizon, metres (pcavoid.core.sectors.MAX_HORIZON_M; not imported: numpy).
+MAX_HORIZON_M = 10_000.0
+
 
 def _float_list(
     name: str, minimum: float | None = 0.0
@@ -73,14 +76,21 @@ def _fov(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
     return value
 
 
-def distance(what: str, *, zero: bool) -> Callable[[click.Context, click.Parameter, Any], Any]:
-    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``); None (not given) passes."""
+def distance(
+    what: str, *, zero: bool, at_most: float | None = None
+) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A distance in metres: finite, and > 0 (or >= 0 with ``zero``), and not above ``at_most``
+    when given; None (not given) passes."""
 
     def check(_ctx: click.Context, _param: click.Parameter, value: float | None) -> float | None:
-        if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        if value is None:
+            return value
+        if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
             raise click.BadParameter(
                 f"{value:g}: {what} must be a finite number of metres {'>=' if zero else '>'} 0"
             )
+        if at_most is not None and value > at_most:
+            raise click.BadParameter(f"{value:g}: {what} must be at most {at_most:g} metres")
         return value
 
     return check
@@ -206,8 +216,8 @@ GRID_OPTIONS: list[Decorator] = [
         "--horizon",
         type=float,
         default=None,
-        callback=distance("the horizon", zero=False),
-        help="Cap on sector ranges, metres [default: each scan's range_max].",
+        callback=distance("the horizon", zero=False, at_most=MAX_HORIZON_M),
+        help=f"Cap on sector ranges, metres, at most {MAX_HORIZON_M:g} [default: each scan's range_max].",
     ),
     _choice(
         "--edge",

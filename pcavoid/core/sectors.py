@@ -32,6 +32,12 @@ BOUNDARY_TOLERANCE: Final = 1e-5
 #: More sectors than this is a typo, not a configuration (the kernel matrix is n x n).
 MAX_SECTORS: Final = 3600
 
+#: The farthest horizon (metres): beyond the reach of any range sensor (the longest-range lidars
+#: reach 2 km), and small enough that every range, clearance and metric stays finite in float32
+#: and in the metrics' histograms (``--horizon 1e300`` overflowed them: an infinite clearance and a
+#: 5th percentile of 0).
+MAX_HORIZON_M: Final = 10_000.0
+
 #: Narrower sectors than this (degrees; 1.7e-4 rad, 17 times :data:`BOUNDARY_TOLERANCE`) are
 #: refused: beams within the tolerance of a boundary would fill a good part of each sector.
 #: A field of view holds at least one sector, so it is at least this wide too.
@@ -154,8 +160,11 @@ class BinningPolicy:
     corridor_width: float = 0.33
 
     def __post_init__(self) -> None:
-        if self.horizon is not None and not (0 < self.horizon < math.inf):
-            raise ConfigError(f"horizon must be a finite positive distance in metres, got {self.horizon}")
+        if self.horizon is not None and not (0 < self.horizon <= MAX_HORIZON_M):
+            raise ConfigError(
+                f"horizon must be a finite positive distance of at most {MAX_HORIZON_M:g} metres, "
+                f"got {self.horizon:g}"
+            )
         if not (0 < self.corridor_width < math.inf):  # NaN too
             raise ConfigError(
                 f"the corridor width (the robot's width) must be a finite positive number of metres, "

@@ -28,7 +28,7 @@ from pcavoid.core.records import Mount
 from pcavoid.core.sectors import beam_angles
 from pcavoid.errors import DecodeError, LogError, TopicError
 from pcavoid.io.laserscan import make_message_decoder
-from pcavoid.io.limits import DEFAULT_MAX_BEAMS, geometry_problem
+from pcavoid.io.limits import DEFAULT_MAX_BEAMS, cone_problem, geometry_problem
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import RawBlock, RawMessage, ReadProblems, TopicInfo
 from pcavoid.io.tf_time import TfBuffer
@@ -232,8 +232,11 @@ class FusionFramer:
         except (DecodeError, AttributeError, TypeError, ValueError):
             self.problems.add(f"messages on {channel.topic} that do not decode as Range")
             return None
-        if not (math.isfinite(fov) and 0 < fov < 2 * math.pi and math.isfinite(hi) and hi > 0):
-            self.problems.add(f"readings on {channel.topic} with an unusable field of view or limits")
+        problem = cone_problem(fov, lo, hi)
+        if problem is not None:
+            self.problems.add(
+                f"readings on {channel.topic} with an unusable field of view or limits ({problem})"
+            )
             return None
         frame = normalize_frame_id(frame_id)
         if frame not in self.mounts and not (self.tf is not None and self._moving(frame)):  # not ahead

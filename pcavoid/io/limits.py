@@ -54,22 +54,58 @@ def payload_limit(max_beams: int, bytes_per_beam: int = 8) -> int:
     return max_beams * bytes_per_beam + MESSAGE_OVERHEAD
 
 
+#: The narrowest cone a sensor_msgs/Range reading may cover (rad, 0.1 mrad = 0.0057 deg): below
+#: the beam of any rangefinder that publishes Range (single-point lidars diverge by 1-40 mrad,
+#: sonars and infrared sensors by 0.05-1 rad), and 50 times the cone-to-sector overlap tolerance
+#: (``pcavoid.core.cones.EDGE_TOLERANCE``), under which a cone would overlap no sector at all.
+MIN_CONE_RAD: Final = 1e-4
+
+#: The widest cone a Range reading may cover (rad): a half-plane. A wider one is not a cone
+#: about the sensor's axis (a field of view of 7 rad is more than a turn).
+MAX_CONE_RAD: Final = math.pi
+
+
+def range_limits_problem(range_min: float, range_max: float) -> str | None:
+    """Why a LaserScan's ``range_min``/``range_max`` (or a Range's ``min_range``/``max_range``)
+    cannot be used, or ``None``: ``range_max`` must be finite and positive, ``range_min`` a
+    number (not NaN) and not above ``range_max``. A negative or -inf ``range_min`` drops nothing."""
+    if not (math.isfinite(range_max) and range_max > 0):
+        return "range_max not a positive number"
+    if math.isnan(range_min):
+        return "range_min not a number (NaN)"
+    if range_min > range_max:
+        return "range_min above range_max"
+    return None
+
+
+def cone_problem(field_of_view: float, min_range: float, max_range: float) -> str | None:
+    """Why a sensor_msgs/Range reading's cone or limits cannot be used, or ``None``: its limits
+    as :func:`range_limits_problem` says (named as the message names them), and its
+    ``field_of_view`` within ``[MIN_CONE_RAD, MAX_CONE_RAD]``. The reason names no value: one
+    warning line per kind, whatever values a damaged log holds."""
+    problem = range_limits_problem(min_range, max_range)
+    if problem is not None:
+        return problem.replace("range_min", "min_range").replace("range_max", "max_range")
+    if not MIN_CONE_RAD <= field_of_view <= MAX_CONE_RAD + 1e-6:  # NaN too; pi in float32 is above pi
+        return f"field_of_view outside [{MIN_CONE_RAD:g}, pi] rad: not a cone"
+    return None
+
+
 def geometry_problem(
     beams: int, angle_min: float, angle_increment: float, range_min: float, range_max: float
 ) -> str | None:
     """Why a scan's geometry cannot be used, or ``None`` when it can (docs/decisions.md).
 
-    - ``range_max`` must be finite and positive, and ``range_min`` not above it (a NaN or
-      negative ``range_min`` drops nothing, as before);
+    - the range limits as :func:`range_limits_problem` says (a negative ``range_min`` drops
+      nothing; a NaN one is refused: every reading would be dropped as out of range);
     - with at least one beam, ``angle_min`` must be finite and within a turn of 0 (either way);
     - with two or more, ``angle_increment`` must be finite, at least :data:`MIN_ANGLE_INCREMENT`
       in size, and the beams may span at most a full turn: ``(beams - 1) * |angle_increment|
       <= 2 pi + TURN_TOLERANCE``. A one-beam scan's increment is not used.
     """
-    if not (math.isfinite(range_max) and range_max > 0):
-        return "range_max not a positive number"
-    if range_min > range_max:
-        return "range_min above range_max"
+    problem = range_limits_problem(range_min, range_max)
+    if problem is not None:
+        return problem
     if beams >= 2:
         if angle_increment == 0.0 or not math.isfinite(angle_increment):
             return "angle_increment 0 or not finite"

@@ -109,6 +109,34 @@ def copied(items: Iterable[Block | Single]) -> tuple[list[tuple[int, int, bytes]
     return out, False
 
 
+def message_records(
+    data: bytes | memoryview, channels: Collection[int], problems: Counter[str] | None = None
+) -> tuple[list[tuple[int, int, bytes]], bool]:
+    """The message records of ``channels`` in one chunk's records, in record order, as
+    ``(log_time, channel, body)`` copies: ``body`` is the record after its opcode and length
+    (channel, sequence, log and publish time, then the payload: :data:`MSG_PREFIX` - 9 bytes,
+    then data), for a copy that keeps every field. Also whether a damaged record cut the chunk
+    short (what came before it is kept)."""
+    view = memoryview(data)
+    n_bytes = len(view)
+    out: list[tuple[int, int, bytes]] = []
+    pos = 0
+    while pos + 9 <= n_bytes:
+        opcode, length = _REC_HEAD.unpack_from(view, pos)
+        body, end = pos + 9, pos + 9 + length
+        if end > n_bytes:
+            return out, True
+        if opcode == MESSAGE and length >= 22:
+            cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(view, body)
+            if log_time > MAX_TIME_NS:
+                if problems is not None:
+                    problems[BAD_TIME] += 1
+            elif cid in channels:
+                out.append((log_time, cid, bytes(view[body:end])))
+        pos = end
+    return out, False
+
+
 def chunks_in_order(chunk_indexes: Sequence[Any]) -> list[Any] | None:
     """MCAP chunk indexes in time order (see :func:`in_time_order`)."""
     return in_time_order(

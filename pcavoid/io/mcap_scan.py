@@ -48,6 +48,8 @@ class MessageRec:
     channel_id: int
     log_time: int
     data: memoryview
+    sequence: int = 0
+    publish_time: int = 0
 
 
 class _ShortError(Exception):
@@ -155,8 +157,8 @@ class McapScan:
             elif op == MESSAGE:
                 if end - start < 22:
                     raise _ShortError
-                cid, _seq, log_time, _pub = _MSG.unpack_from(buf, start)
-                yield MessageRec(cid, log_time, buf[start + 22 : end])
+                cid, seq, log_time, pub = _MSG.unpack_from(buf, start)
+                yield MessageRec(cid, log_time, buf[start + 22 : end], seq, pub)
         except _ShortError:
             self.problems["records whose fields run past their end (damaged)"] += 1
 

@@ -10,7 +10,10 @@ and channel once.
 What each kind of log gives (the MCAP profiles: ``ros1`` and ``ros2`` of the MCAP spec):
 
 - MCAP: the schema, channel and message records exactly as they are (sequence, publish time and
-  channel metadata included), read with the ``mcap`` reader in log-time order;
+  channel metadata included), in log-time order; the chunks are read as the replay reads them
+  (:func:`pcavoid.io.mcap_chunks.read_chunk`: size limits, decompression and CRC checked), so a
+  damaged chunk's messages are dropped on every topic and counted per topic in
+  :attr:`SourceLog.problems` (``messages on /chatter lost in damaged chunks``);
 - ROS 1 bag: schema ``ros1msg`` named ``pkg/Type`` with the connection header's message
   definition, message encoding ``ros1``; publish time is the log time (a bag has no other);
 - ROS 2 bag: schema ``ros2msg`` named ``pkg/msg/Type`` with the bag's own definition, or, for a
@@ -20,22 +23,21 @@ What each kind of log gives (the MCAP profiles: ``ros1`` and ``ros2`` of the MCA
 
 Memory stays flat: one message at a time. The ROS bags are read by pcavoid's own readers
 (:func:`pcavoid.io.sources.open_log`), so what they count as problems (damaged chunks, salvaged
-records) is in :attr:`SourceLog.problems`; an MCAP the ``mcap`` reader cannot follow is a
-:class:`~pcavoid.errors.LogError` naming the file.
+records) is in :attr:`SourceLog.problems`, as is what an MCAP lost; a file that is not a log is
+a :class:`~pcavoid.errors.LogError` naming the file.
 """
 
 from __future__ import annotations
 
+import struct
+from collections import Counter
 from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Final, NamedTuple
 
-from pcavoid.errors import LogError
-from pcavoid.io.limits import MAX_CHUNK_BYTES
-from pcavoid.io.reader import Channel, LogReader, ReadProblems
-from pcavoid.text import one_line
+from pcavoid.io.reader import DAMAGED_INSIDE, Channel, LogReader, ReadProblems
 
 #: The line between the sections of a ``ros2msg``/``ros1msg`` definition.
 SECTION_RULE: Final = "=" * 80
@@ -77,6 +79,22 @@ class SourceMessage(NamedTuple):
     publish_time: int
     data: bytes | memoryview
     sequence: int = 0
+
+
+_MESSAGE_FIELDS: Final = struct.Struct("<HIQQ")  # an MCAP message: channel, sequence, log and publish time
+
+
+def _mcap_channel(summary: Any, channel: Any) -> SourceChannel:
+    """A channel record of an MCAP's summary, with its schema (none for schema id 0)."""
+    schema = summary.schemas.get(channel.schema_id) if channel.schema_id != 0 else None
+    sch = SourceSchema(schema.name, schema.encoding, bytes(schema.data)) if schema is not None else None
+    return SourceChannel(
+        key=channel.id,
+        topic=channel.topic,
+        message_encoding=channel.message_encoding,
+        schema=sch,
+        metadata=tuple(sorted(channel.metadata.items())),
+    )
 
 
 def _starts_mcap(path: Path) -> bool:
@@ -150,7 +168,6 @@ class SourceLog:
             self.problems = ReadProblems()
             self._file = self.path.open("rb")
             try:
-                self._check_chunks()
                 self._summary = self._read_summary()
             except BaseException:
                 self._file.close()
@@ -159,20 +176,6 @@ class SourceLog:
             self._reader = open_log(self.path).reader
             self.kind = self._reader.format
             self.problems = self._reader.problems
-
-    def _check_chunks(self) -> None:
-        """Refuse an MCAP with a chunk above the limit, as the readers do: the ``mcap`` reader
-        would decompress it whole."""
-        from pcavoid.io.mcap_scan import largest_chunk
-
-        assert self._file is not None
-        declared = largest_chunk(self._file, self.path.stat().st_size)
-        self._file.seek(0)
-        if declared > MAX_CHUNK_BYTES:
-            raise LogError(
-                f"{self.path}: holds a chunk declaring {declared} bytes uncompressed "
-                f"(more than the {MAX_CHUNK_BYTES >> 20} MiB limit); not copied"
-            )
 
     def _read_summary(self) -> Any:
         """The MCAP's summary, or ``None`` when it has no usable one (then the records are read
@@ -209,52 +212,90 @@ class SourceLog:
             yield from self._bag_messages(self._reader, skip)
 
     def _mcap_messages(self, skip: set[str]) -> Iterator[SourceMessage]:
-        from mcap.reader import make_reader
+        """Through the chunk index, each chunk checked as the replay's reader checks it; the
+        messages merged in log-time order (equal times in file order, as the ``mcap`` reader
+        gives them). Without chunk indexes, the records from the start."""
+        from pcavoid.io.mcap_chunks import MSG_PREFIX, merge_chunks, message_records
+
+        summary = self._summary
+        if not summary.chunk_indexes:
+            yield from self._scan_messages(skip)
+            return
+        channels = {
+            cid: _mcap_channel(summary, channel)
+            for cid, channel in summary.channels.items()
+            if channel.topic not in skip
+        }
+        delivered: Counter[int] = Counter()
+        damaged = 0
+
+        def load(index: Any) -> list[tuple[int, int, bytes]]:
+            nonlocal damaged
+            offsets = index.message_index_offsets
+            if offsets and not any(cid in offsets for cid in channels):
+                return []
+            data = self._read_chunk(index)
+            if data is None:
+                damaged += 1
+                return []
+            found, cut = message_records(data, channels, self.problems.counts)
+            if cut:
+                self.problems.add(DAMAGED_INSIDE)
+                damaged += 1
+            return found
+
+        head = MSG_PREFIX - 9  # channel, sequence, log and publish time
+        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)  # file order for ties
+        for log_time, cid, body in merge_chunks(chunks, lambda c: c.message_start_time, load):
+            _cid, sequence, _log, publish = _MESSAGE_FIELDS.unpack_from(body, 0)
+            delivered[cid] += 1
+            yield SourceMessage(channels[cid], log_time, publish, body[head:], sequence)
+        if damaged:
+            self._count_lost(channels, delivered)
+
+    def _read_chunk(self, index: Any) -> bytes | memoryview | None:
+        """A chunk's records, or ``None`` when it is damaged (counted as the replay counts it)."""
+        from pcavoid.io.mcap_chunks import read_chunk
 
         assert self._file is not None
-        channels: dict[int, SourceChannel] = {}
-        self._file.seek(0)
         try:
-            reader = make_reader(self._file)
-            topics = [
-                t for t in dict.fromkeys(c.topic for c in self._summary.channels.values()) if t not in skip
-            ]
-            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                ch = channels.get(channel.id)
-                if ch is None:
-                    sch = None
-                    if schema is not None and channel.schema_id != 0:
-                        sch = SourceSchema(schema.name, schema.encoding, bytes(schema.data))
-                    ch = SourceChannel(
-                        key=channel.id,
-                        topic=channel.topic,
-                        message_encoding=channel.message_encoding,
-                        schema=sch,
-                        metadata=tuple(sorted(channel.metadata.items())),
-                    )
-                    channels[channel.id] = ch
-                yield SourceMessage(
-                    ch, message.log_time, message.publish_time, message.data, message.sequence
-                )
-        except LogError:
-            raise
-        except Exception as err:
-            raise LogError(f"{self.path}: cannot be copied through: {one_line(err)}") from err
+            return read_chunk(self._file, index, self.path.stat().st_size)
+        except ValueError as err:
+            self.problems.add(f"damaged chunks skipped ({err})")
+            return None
+
+    def _count_lost(self, channels: dict[int, SourceChannel], delivered: Counter[int]) -> None:
+        """Per topic, the messages the file's statistics promise that damaged chunks did not
+        deliver (the replay's reader counts the scan topics the same way)."""
+        stats = self._summary.statistics
+        if stats is None:
+            return
+        promised: Counter[str] = Counter()
+        got: Counter[str] = Counter()
+        for cid, ch in channels.items():
+            promised[ch.topic] += stats.channel_message_counts.get(cid, 0)
+            got[ch.topic] += delivered[cid]
+        for topic, n in promised.items():
+            if got[topic] < n:
+                self.problems.add(f"messages on {topic} lost in damaged chunks", n - got[topic])
 
     def _scan_messages(self, skip: set[str]) -> Iterator[SourceMessage]:
-        """Without a usable summary: the records in file order, whatever is intact (the scan's
-        problems are counted); channel metadata, sequence and publish time are not kept by the
-        scan, so publish time is the log time."""
+        """Without a usable summary (or without chunk indexes): the records in file order,
+        whatever is intact (the scan checks every chunk and counts its problems); channel
+        metadata is kept where a summary lists the channel (the scan does not read it)."""
         from pcavoid.io.mcap_scan import ChannelRec, McapScan, MessageRec
 
         assert self._file is not None
         scan = McapScan(self._file, self.path.stat().st_size)
+        listed = self._summary.channels if self._summary is not None else {}
         channels: dict[int, SourceChannel | None] = {}
         for rec in scan.records():
             if isinstance(rec, ChannelRec) and rec.id not in channels:
                 s = scan.schemas.get(rec.schema_id)
                 sch = SourceSchema(s.name, s.encoding, s.data) if s is not None and rec.schema_id else None
-                ch = SourceChannel(rec.id, rec.topic, rec.message_encoding, sch)
+                known = listed.get(rec.id)
+                metadata = tuple(sorted(known.metadata.items())) if known is not None else ()
+                ch = SourceChannel(rec.id, rec.topic, rec.message_encoding, sch, metadata)
                 channels[rec.id] = None if rec.topic in skip else ch
             elif isinstance(rec, MessageRec):
                 if rec.channel_id not in channels:
@@ -262,7 +303,7 @@ class SourceLog:
                     continue
                 found = channels[rec.channel_id]
                 if found is not None:
-                    yield SourceMessage(found, rec.log_time, rec.log_time, rec.data)
+                    yield SourceMessage(found, rec.log_time, rec.publish_time, rec.data, rec.sequence)
         for kind, n in scan.problems.items():
             self.problems.counts[kind] = max(self.problems.counts[kind], n)
 

@@ -84,6 +84,14 @@ class ReadProblems:
     def __bool__(self) -> bool:
         return bool(self.counts)
 
+    def losses(self, limit: int = 2) -> str:
+        """The losses as one clause, ``N kind / kind`` as the warnings count them, at most
+        ``limit`` kinds (then ``and N more kinds``): why a log gave nothing, in its error line."""
+        parts = [f"{n} {kind}" if n > 1 else kind for kind, n in self.counts.items()]
+        more = len(parts) - limit
+        rest = f" / and {more} more kind{'s' if more > 1 else ''}" if more > 0 else ""
+        return " / ".join(parts[:limit]) + rest
+
 
 class LogReader(Protocol):
     """What every format reader offers."""

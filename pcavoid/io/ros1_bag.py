@@ -32,6 +32,7 @@ class Ros1BagLog(RosbagsLog):
 
     def __init__(self, path: Path) -> None:
         self._bad_chunks: set[int] = set()  # positions of the damaged chunks met (each counted once)
+        self._lost: set[tuple[int, int]] = set()  # (chunk, connection) whose loss is counted
         super().__init__(path)
 
     def messages(
@@ -72,9 +73,10 @@ class Ros1BagLog(RosbagsLog):
             if info.pos not in self._bad_chunks:  # a chunk read twice (TF, then scans) counts once
                 self._bad_chunks.add(info.pos)
                 self.problems.add(f"damaged chunks skipped ({err})")
-            lost = sum(n for cid, n in info.connection_counts.items() if cid in wanted)
-            if lost:
-                self.problems.add("messages lost in damaged chunks", lost)
+            for cid, n in info.connection_counts.items():  # per topic, as the MCAP reader counts
+                if cid in wanted and n and (info.pos, cid) not in self._lost:
+                    self._lost.add((info.pos, cid))
+                    self.problems.add(f"messages on {self._conns[cid][1].topic} lost in damaged chunks", n)
             return None
 
     def _merged(

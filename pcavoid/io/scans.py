@@ -47,7 +47,8 @@ def select_topics(reader: LogReader, requested: Sequence[str] = ()) -> list[Topi
         return clouds  # a PointCloud2 topic, when it is the only candidate
     if not scans:
         kinds = listing([f"{t.name} ({t.msgtype})" for t in reader.topics], limit=8) or "no topics at all"
-        raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds})")
+        lost = f"; it lost data that may have held one: {reader.problems.losses()}" if reader.problems else ""
+        raise LogError(f"{reader.path}: no sensor_msgs/LaserScan topic in the log (it has {kinds}){lost}")
     if len(scans) > 1:
         raise TopicError(
             f"{reader.path}: the log has {len(scans)} scan topics; choose one with --topic: {names}"

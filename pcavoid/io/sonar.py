@@ -18,6 +18,7 @@ import numpy as np
 from pcavoid.core.records import ConeBatch, Mount
 from pcavoid.errors import DecodeError, LogError
 from pcavoid.io.laserscan import make_message_decoder
+from pcavoid.io.limits import cone_problem
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import RawBlock, RawMessage, ReadProblems, TopicInfo
 
@@ -118,10 +119,13 @@ class SonarFramer:
                 except (DecodeError, AttributeError, TypeError, ValueError):
                     self.problems.add(f"messages on {channel.topic} that do not decode as Range")
                     continue
-                index = self._sensor(frame_id, fov, lo, hi)
-                if index is None:
-                    self.problems.add(f"readings on {channel.topic} with an unusable field of view or limits")
+                problem = cone_problem(fov, lo, hi)
+                if problem is not None:
+                    self.problems.add(
+                        f"readings on {channel.topic} with an unusable field of view or limits ({problem})"
+                    )
                     continue
+                index = self._sensor(frame_id, fov, lo, hi)
                 if index in current:
                     yield from self._close(current, last_time, stamp)
                     current = {}
@@ -142,9 +146,7 @@ class SonarFramer:
             yield from self._close(current, last_time, stamp)
         yield from self._flush()
 
-    def _sensor(self, frame_id: str, fov: float, lo: float, hi: float) -> int | None:
-        if not (np.isfinite(fov) and fov > 0 and np.isfinite(hi) and hi > 0 and np.isfinite(lo)):
-            return None
+    def _sensor(self, frame_id: str, fov: float, lo: float, hi: float) -> int:
         index = self._index.get(frame_id)
         if index is not None:
             return index

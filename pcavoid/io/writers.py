@@ -172,11 +172,13 @@ def write_sonar_bag(
     max_range: float,
     radius: float = 0.25,
     base_frame: str = "base_link",
+    min_range: float = 0.02,
 ) -> int:
     """A ROS 1 bag of a sonar ring: ``/sonar/NN`` Range topics (one per sensor) and /tf_static.
 
     ``readings`` are ``(time_ns, sensor, range)``; sensor ``i`` faces ``2 pi i / sensors`` at
-    ``radius`` m from the base frame's origin, in frame ``sonar_NN_link``.
+    ``radius`` m from the base frame's origin, in frame ``sonar_NN_link``; every reading has the
+    cone ``fov`` (rad) and the limits ``min_range``, ``max_range``.
     """
     import math
 
@@ -226,7 +228,7 @@ def write_sonar_bag(
                 header=header,
                 radiation_type=0,
                 field_of_view=fov,
-                min_range=0.02,
+                min_range=min_range,
                 max_range=max_range,
                 range=value,
             )

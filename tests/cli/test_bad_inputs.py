@@ -20,7 +20,13 @@ from click.testing import CliRunner
 from mcap.writer import IndexType
 from pcavoid_cli.main import main
 
-from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
+from pcavoid.io.writers import (
+    LaserScanSerializer,
+    write_mcap,
+    write_ros1_bag,
+    write_ros2_bag,
+    write_sonar_bag,
+)
 from pcavoid.synth import profile_scan
 from tests.conftest import real_log
 
@@ -290,6 +296,27 @@ def topic_not_utf8(tmp: Path) -> Path:
     return p
 
 
+def range_min_nan(tmp: Path) -> Path:
+    p = tmp / "range_min.mcap"
+    write_mcap(p, [s._replace(range_min=math.nan) for s in clean_scans(10)])
+    return p
+
+
+def sonar_ring(
+    name: str, *, fov: float = 0.5, min_range: float = 0.02, max_range: float = 4.0
+) -> Callable[[Path], Path]:
+    """A ring of 4 sonars (``/sonar/NN`` Range topics, mounts on /tf_static), 10 cycles, every
+    reading with this cone and these limits."""
+
+    def build(tmp: Path) -> Path:
+        p = tmp / f"{name}.bag"
+        readings = [(T0 + (4 * c + i) * 25_000_000, i, 1.5) for c in range(10) for i in range(4)]
+        write_sonar_bag(p, readings, sensors=4, fov=fov, max_range=max_range, min_range=min_range)
+        return p
+
+    return build
+
+
 def topic_with_html(tmp: Path) -> Path:
     p = tmp / "html.mcap"
     write_mcap(p, clean_scans(10, topic="/scan<b>x</b>"))
@@ -334,6 +361,23 @@ CORPUS: dict[str, Case] = {
         topic_not_utf8, 3, "summary unreadable", (20, 20), ("--topic", "/sc\ufffdn")
     ),
     "a topic name with HTML": Case(topic_with_html, 0, "", (10, 10)),
+    "range_min NaN": Case(
+        range_min_nan, 1, "scans on /scan with unusable geometry (range_min not a number (NaN))"
+    ),
+    "a Range with min_range NaN": Case(
+        sonar_ring("min_nan", min_range=math.nan),
+        1,
+        "/sonar/00 with an unusable field of view or limits (min_range not",
+    ),
+    "a Range with min_range above max_range": Case(
+        sonar_ring("min_max", min_range=5.0), 1, "(min_range above max_range)"
+    ),
+    "a Range cone of 7 rad": Case(
+        sonar_ring("cone7", fov=7.0), 1, "(field_of_view outside [0.0001, pi] rad: not a cone)"
+    ),
+    "a Range cone of 1e-9 rad": Case(
+        sonar_ring("cone_tiny", fov=1e-9), 1, "(field_of_view outside [0.0001, pi] rad: not a cone)"
+    ),
 }
 
 

@@ -92,6 +92,10 @@ REFUSED = [
         "Invalid value for '--horizon': 0: the horizon must be a finite number of metres > 0",
     ),
     (["--horizon", "-1"], "Invalid value for '--horizon': -1"),
+    (
+        ["--horizon", "1e300"],
+        "Invalid value for '--horizon': 1e+300: the horizon must be at most 10000 metres",
+    ),
     (["--safety-distance", "nan"], "Invalid value for '--safety-distance': nan"),
     (["--safety-distance", "inf"], "Invalid value for '--safety-distance': inf"),
     (["--safety-distance", "-0.5"], "the safety distance must be a finite number of metres >= 0"),
@@ -117,6 +121,7 @@ def test_a_bad_option_value_is_a_usage_error_and_nothing_is_written(
         ("report", ["--fov", "1e-300"], "Invalid value for '--fov'"),
         ("sweep", ["--z-min", "2", "--z-max", "-2"], "--z-min 2 is above --z-max -2"),
         ("sweep", ["--horizon", "nan"], "Invalid value for '--horizon'"),
+        ("sweep", ["--horizon", "1e300"], "the horizon must be at most 10000 metres"),
         ("sweep", ["--robot-width", "nan"], "Invalid value for '--robot-width': nan"),
     ],
 )
@@ -138,6 +143,7 @@ def test_the_sane_edges_are_accepted(tmp_path: Path, log: Path) -> None:
         ["--fov", "360", "--sector-width", "10"],
         ["--fov", "0.01", "--sector-width", "0.01"],
         ["--safety-distance", "0", "--horizon", "1e-3"],
+        ["--horizon", "10000"],
     ):
         result = invoke("replay", log, "-o", tmp_path / "out.csv", *args)
         assert result.exit_code == 0, (args, result.stderr)

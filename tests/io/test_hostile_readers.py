@@ -36,6 +36,7 @@ from tests.hostile import (
     message_record,
     repeated,
     ros1_bomb_bag,
+    ros1_only_chunk_bag,
     ros1_tf_bomb_bag,
     run_cli,
     scan_bomb_mcap,
@@ -117,6 +118,15 @@ def ros1_big_lz4_chunk(tmp: Path) -> Path:
 def ros1_lying_lz4_chunk(tmp: Path) -> Path:
     """The same, but the chunk says 1 MiB: decompression must stop there, not at 600 MB."""
     return ros1_bomb_bag(tmp / "lz4liar.bag", 600 * MIB, declared=MIB)
+
+
+def ros1_only_chunk(index: bool = True, cut: bool = False) -> Callable[[Path], Path]:
+    """A bag whose only chunk (all 20 scans) declares 1 GiB: nothing is left to replay."""
+
+    def build(tmp: Path) -> Path:
+        return ros1_only_chunk_bag(tmp / "only.bag", 1 << 30, index=index, cut=cut)
+
+    return build
 
 
 def _definition(extra: int) -> bytes:
@@ -274,7 +284,7 @@ CORPUS: dict[str, Hostile] = {
         (
             "damaged chunks skipped (declares an uncompressed size of 10726",
             LIMIT,
-            "messages lost in damaged chunks",
+            "messages on /tf_static lost in damaged chunks",
         ),
         frames=20,
     ),
@@ -308,6 +318,32 @@ CORPUS: dict[str, Hostile] = {
         3,
         ("bag index unusable", f"chunk(s) declaring {LIMIT} uncompressed skipped (their messages are lost)"),
         frames=20,
+    ),
+    "ROS 1 bag, its only chunk over the limit": Hostile(
+        ros1_only_chunk(),
+        REPLAY,
+        1,
+        (
+            "no scans to replay (damaged chunks skipped (declares an uncompressed size of 10",
+            LIMIT,
+            "20 messages on /scan lost in damaged chunks",
+        ),
+    ),
+    "ROS 1 bag, damaged index, its only chunk over the limit": Hostile(
+        ros1_only_chunk(index=False),
+        REPLAY,
+        1,
+        ("no scans to replay (bag index unusable", f"chunk(s) declaring {LIMIT} uncompressed skipped"),
+    ),
+    "ROS 1 bag, its only chunk over the limit and nothing after it": Hostile(
+        ros1_only_chunk(index=False, cut=True),
+        REPLAY,
+        1,
+        (
+            "no sensor_msgs/LaserScan topic in the log (it has no topics at all); it lost data that may have "
+            "held one: bag index unusable",
+            f"chunk(s) declaring {LIMIT} uncompressed skipped",
+        ),
     ),
     "ROS 1 bag, damaged index, an lz4 chunk that lies about its size": Hostile(
         ros1_lying_lz4_chunk, REPLAY, 3, ("damaged chunk(s) skipped (their messages are lost)",), frames=20
@@ -392,6 +428,7 @@ GEOMETRY: dict[str, tuple[dict[str, float], str]] = {
     "angle_min 1e30": ({"angle_min": 1e30}, "angle_min not finite or beyond a full turn"),
     "a negative range_max": ({"range_max": -1.0}, "range_max not a positive number"),
     "range_min above range_max": ({"range_min": 20.0}, "range_min above range_max"),
+    "a NaN range_min": ({"range_min": math.nan}, "range_min not a number (NaN)"),
 }
 
 
