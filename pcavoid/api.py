@@ -446,15 +446,15 @@ def replay(
             outcome = run_replay(log, run, src, sinks=[sink.write, *sinks], observers=observers_of(sink))
         written = sink.rows
         copied = int(getattr(sink, "copied", 0))
+        lost = getattr(sink, "source_problems", None)  # --with-source: the other topics' losses
+        if lost is not None:
+            outcome.add_problems(lost)
     else:
         from pcavoid.decision_table import DecisionWriter
 
         writer = DecisionWriter(output, "csv", run.configs)
         outcome = run_replay(log, run, src, sinks=[writer.write, *sinks])
         written = writer.rows
-        lost = getattr(sink, "source_problems", None)  # --with-source: the other topics' losses
-        if lost is not None:
-            outcome.add_problems(lost)
     if keeper is None:
         return Decisions(log, run, outcome, written, copied, _kept_rows=False)
     _warn(outcome.warnings())
