@@ -172,6 +172,7 @@ def run_simulation(
     ``plan.jobs`` processes), each world retried; with a ``store``, each finished world is saved
     and those of an interrupted study are taken back (:mod:`pcavoid.tasks`). A world that fails
     every time is recorded in :attr:`SimOutcome.failed`."""
+    from pcavoid.task_codec import WORLD_RUNS, Expect
     from pcavoid.tasks import Execution, TaskFailed, run_tasks
 
     if not worlds:
@@ -199,7 +200,8 @@ def run_simulation(
 
     keys = [world_key(w) for w in worlds] if store is not None else None
     work = functools.partial(simulate_one, plan=plan)
-    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress)
+    saved = Expect(WORLD_RUNS, configs=len(plan.run.configs), runs=len(plan.run.configs) * plan.trials)
+    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress, expect=saved)
     done = [(w, r) for w, r in zip(worlds, per_world, strict=True) if r is not None]
     lost = [(worlds[i].name, why) for i, why in sorted(failed.items())]
     return SimOutcome(plan, [w for w, _ in done], [r for _, r in done], lost)

@@ -353,6 +353,7 @@ def run_sweep(
         LogError: no log could be swept; or, with ``plan.source.strict``, a log failed or lost
             data.
     """
+    from pcavoid.task_codec import SWEEP_LOG, Expect
     from pcavoid.tasks import Execution, TaskFailed, run_tasks
 
     execution = execution or Execution(jobs=plan.jobs)
@@ -367,7 +368,18 @@ def run_sweep(
 
     keys = [log_key(p) for p in logs] if store is not None else None
     work = functools.partial(sweep_log, plan=plan)
-    run_tasks(work, list(logs), execution, taken, failed=_error, store=store, keys=keys, progress=progress)
+    saved = Expect(SWEEP_LOG, configs=len(plan.run.configs))  # what a saved result must be
+    run_tasks(
+        work,
+        list(logs),
+        execution,
+        taken,
+        failed=_error,
+        store=store,
+        keys=keys,
+        progress=progress,
+        expect=saved,
+    )
     results = pool.results()
     if plan.source.strict:
         bad = [r for r in results if r.error or r.problems]

@@ -6,8 +6,9 @@ A command hands :func:`run_tasks` a picklable ``work`` function, its items, and 
 result is passed to ``on_result`` as it completes (in completion order; the callers reduce in
 the items' order, so the figures are the serial ones) and saved in the :class:`TaskStore`, a
 hidden folder of the command's output folder (``.pcavoid-work``) tied to the run's plan by a
-fingerprint. ``--resume`` takes the saved results and runs only the rest; a finished command
-removes the store.
+fingerprint, as data only (:mod:`pcavoid.task_codec`; nothing in a results folder can run code).
+``--resume`` takes the saved results and runs only the rest; a finished command removes the
+store. One run at a time writes into an output folder (:mod:`pcavoid.task_lock`).
 
 Retries happen where the task runs (:class:`Retrying`): a task that raises, or whose result
 says it failed (a log that could not be read: shared storage has hiccups), is run again up to
@@ -18,26 +19,22 @@ any failure.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import io
-import os
-import pickle
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Final, Generic, TypeVar
+from typing import TYPE_CHECKING, Final, Generic, TypeVar
 
 from pcavoid.errors import ConfigError
+from pcavoid.task_store import STORE_FILE as STORE_FILE
+from pcavoid.task_store import TaskStore as TaskStore
+
+if TYPE_CHECKING:
+    from pcavoid.task_codec import Expect
 
 T = TypeVar("T")
 R = TypeVar("R")
 
-#: The store's description of itself (the plan's fingerprint, the tool's version).
-STORE_FILE: Final = "store.json"
 DEFAULT_RETRIES: Final = 2
 
 
@@ -151,106 +148,6 @@ def _duration(seconds: float) -> str:
     return f"{s // 3600} h {s % 3600 // 60:02d} min"
 
 
-class _Unpickler(pickle.Unpickler):
-    """Loads only what the tasks return: pcavoid's records, numpy arrays, builtin containers."""
-
-    ALLOWED: Final = ("pcavoid.", "numpy", "builtins", "collections", "copyreg", "enum", "_codecs")
-
-    def find_class(self, module: str, name: str) -> Any:
-        if not any(module == a.rstrip(".") or module.startswith(a) for a in self.ALLOWED):
-            raise pickle.UnpicklingError(f"{module}.{name} is not a pcavoid task result")
-        return super().find_class(module, name)
-
-
-class TaskStore:
-    """Finished tasks' results, one file each, in ``folder`` (an output folder's ``.pcavoid-work``).
-
-    The store belongs to one plan (``fingerprint``): ``resume`` opens a store of the same plan
-    and keeps its results; a store of another plan, or any store without ``resume``, is refused
-    (nothing is thrown away unasked). Files are written atomically: a task cut off leaves none.
-    """
-
-    def __init__(self, folder: Path, fingerprint: str, *, resume: bool = False, what: str = "run") -> None:
-        import json
-
-        from pcavoid import __version__
-
-        self.folder = Path(folder)
-        self.fingerprint = fingerprint
-        described = self.folder / STORE_FILE
-        here = {"tool": "pcavoid", "version": __version__, "plan": fingerprint, "what": what}
-        if described.exists() and self.keys_on_disk():
-            try:
-                found = json.loads(described.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                found = None
-            parent = self.folder.parent
-            if not isinstance(found, dict) or found.get("tool") != "pcavoid":
-                raise ConfigError(
-                    f"{described}: not a pcavoid task store; remove {self.folder} to start again"
-                )
-            if not resume:
-                n = len(self.keys_on_disk())
-                raise ConfigError(
-                    f"{parent}: holds {n} finished tasks of an interrupted {found.get('what', what)}:"
-                    f" pass --resume to complete it, or remove {self.folder} to start again"
-                )
-            if found.get("plan") != fingerprint or found.get("version") != __version__:
-                raise ConfigError(
-                    f"{parent}: its interrupted {found.get('what', what)} had other options (or pcavoid"
-                    f" {found.get('version')}): --resume needs the same command; remove {self.folder}"
-                    " to start again"
-                )
-            self._made = True
-            return
-        self._here = json.dumps(here, indent=1).encode()
-        self._made = False  # made with the first result saved: a run that saves none leaves nothing
-
-    @staticmethod
-    def key(*parts: object) -> str:
-        """A task's file name from what the task is (e.g. a log's path, size and mtime)."""
-        return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
-
-    def _path(self, key: str) -> Path:
-        return self.folder / f"{key}.pkl"
-
-    def keys_on_disk(self) -> set[str]:
-        return {p.stem for p in self.folder.glob("*.pkl")} if self.folder.is_dir() else set()
-
-    def load(self, key: str) -> Any:
-        """A saved result (``None`` when it cannot be read: it is run again)."""
-        try:
-            return _Unpickler(io.BytesIO(self._path(key).read_bytes())).load()
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError):
-            return None
-
-    def save(self, key: str, result: object) -> None:
-        try:
-            if not self._made:
-                self.folder.mkdir(parents=True, exist_ok=True)
-                _write_atomic(self.folder / STORE_FILE, self._here)
-                self._made = True
-            _write_atomic(self._path(key), pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
-        except OSError as err:
-            raise OSError(err.errno, err.strerror, str(self._path(key))) from err
-
-    def remove(self) -> None:
-        """The command finished: the store goes."""
-        shutil.rmtree(self.folder, ignore_errors=True)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def fingerprint(*parts: object) -> str:
     """The identity of a run's plan: what makes its results what they are (not where they run)."""
     return hashlib.sha256(repr(parts).encode()).hexdigest()
@@ -266,12 +163,14 @@ def run_tasks(
     store: TaskStore | None = None,
     keys: Sequence[str] | None = None,
     progress: Callable[[Progress], None] | None = None,
+    expect: Expect | None = None,
 ) -> Progress:
     """Run ``work`` on every item as ``execution`` says, each retried; ``on_result(index, result)``
     as each completes (a :class:`TaskFailed` for one that failed every time).
 
-    With a ``store`` (and a key per item), results saved by an earlier run are passed on first,
-    and each new one that did not fail is saved as it completes. ``progress`` is called after
+    With a ``store`` (and a key per item), results saved by an earlier run are passed on first
+    (each checked to be what ``expect`` says: :class:`pcavoid.task_codec.Expect`; one that is
+    not runs again), and each new one that did not fail is saved as it completes. ``progress`` is called after
     each change. Returns the final counts.
     """
     if store is not None and (keys is None or len(keys) != len(items)):
@@ -280,7 +179,11 @@ def run_tasks(
     todo: list[tuple[int, T]] = []
     saved = store.keys_on_disk() if store is not None else set()
     for i, item in enumerate(items):
-        result = store.load(keys[i]) if store is not None and keys is not None and keys[i] in saved else None
+        result = (
+            store.load(keys[i], expect)
+            if store is not None and keys is not None and keys[i] in saved
+            else None
+        )
         if result is None:
             todo.append((i, item))
             continue

@@ -303,6 +303,10 @@ def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable
         if p.resumed and "resumed" not in shown:
             shown.append("resumed")
             click.echo(f"resuming: {p.resumed} of {p.total} {what} were done", err=True)
+        rejected = store.rejection_note()
+        if rejected and "rejected" not in shown:  # saved results that were not valid: run again
+            shown.append("rejected")
+            _say("note", rejected)
         if p.dashboard and "dashboard" not in shown:
             shown.append("dashboard")
             click.echo(f"Dask dashboard: {p.dashboard}", err=True)
@@ -484,19 +488,22 @@ def sweep(
         "robot": dataclasses.asdict(plan.options.robot),
         "controller": dataclasses.asdict(plan.options.controller),
     }
-    with atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt, info=used) as tmp:
-        store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep")
-        with tasks_progress(len(paths), "logs", store) as progress:
-            outcome = run_sweep(
-                [str(p) for p in paths],
-                plan=plan,
-                execution=execution,
-                store=store,
-                on_done=done,
-                progress=progress,
-                warn=False,
-            )
-            written = write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
+    store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan), resume=resume, what="sweep", lock=True)
+    with (
+        store.until_done(),  # one run at a time in OUTPUT; the store goes once the outputs are written
+        atomic_report_dir(output, marker="pcavoid-sweep.json", fmt=fmt, info=used) as tmp,
+        tasks_progress(len(paths), "logs", store) as progress,
+    ):
+        outcome = run_sweep(
+            [str(p) for p in paths],
+            plan=plan,
+            execution=execution,
+            store=store,
+            on_done=done,
+            progress=progress,
+            warn=False,
+        )
+        written = write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
     store.remove()
     click.echo(render_ranking(outcome, top))
     click.echo(f"wrote {len(written)} files to {output}; open {output / 'index.html'}", err=True)

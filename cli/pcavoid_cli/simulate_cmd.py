@@ -181,24 +181,27 @@ def simulate(
         f" = {n_runs} runs; alignment {plan.run.settings.eq1_alignment(goal=True).value}, about the goal",
         err=True,
     )
-    with atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp:
-        store = TaskStore(output / WORK_FOLDER, plan_fingerprint(plan, loaded), resume=resume, what="study")
-        with tasks_progress(len(loaded), "worlds", store) as progress:
-            outcome = run_simulation(loaded, plan, execution=execution, store=store, progress=progress)
-            if not outcome.per_world:
-                raise LogError(
-                    "no world could be simulated: " + "; ".join(f"{w}: {why}" for w, why in outcome.failed)
-                )
-            summary = summarize(outcome.results, plan.run.configs)
-            kept = outcome.kept()
-            logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept)]
-            files = write_study(tmp, outcome, summary, fmt, logs)  # a full disk: runs kept for --resume
+    fingerprint = plan_fingerprint(plan, loaded)
+    store = TaskStore(output / WORK_FOLDER, fingerprint, resume=resume, what="study", lock=True)
+    with (
+        store.until_done(),  # one run at a time in OUTPUT; the store goes once the outputs are written
+        atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp,
+        tasks_progress(len(loaded), "worlds", store) as progress,
+    ):
+        outcome = run_simulation(loaded, plan, execution=execution, store=store, progress=progress)
+        if not outcome.per_world:
+            raise LogError(
+                "no world could be simulated: " + "; ".join(f"{w}: {why}" for w, why in outcome.failed)
+            )
+        summary = summarize(outcome.results, plan.run.configs)
+        kept = outcome.kept()
+        logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept)]
+        files = write_study(tmp, outcome, summary, fmt, logs)  # a full disk: runs kept for --resume
     click.echo(render_simulation(summary))
     click.echo(
         f"wrote {len(files)} files and {len(logs)} run logs to {output}; open {output / 'index.html'}",
         err=True,
     )
-    store.remove()
     untold = outcome.failed_without_log(kept)
     if untold:
         click.echo(

@@ -19,7 +19,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.io.writers import write_mcap
 from pcavoid.output import WORK_FOLDER
 from pcavoid.spec import RunSpec
-from pcavoid.sweeper import SweepPlan, find_logs, run_sweep
+from pcavoid.sweeper import SweepPlan, find_logs, run_sweep, sweep_log
 from pcavoid.synth import corridor_run
 from pcavoid.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
 from tests.conftest import REPO
@@ -96,20 +96,27 @@ def test_results_are_pooled_in_the_logs_order_bit_for_bit(tmp_path: Path) -> Non
 
 
 def test_a_store_keeps_results_and_refuses_another_plan(tmp_path: Path) -> None:
+    [log] = _logs(tmp_path, 1, frames=20)
+    result = run_sweep([log], SweepPlan(RunSpec(config_grid([parse_kernel("greedy")])))).results[0]
+    result = dataclasses.replace(result, values=None, sums=None, error="x.mcap: kept as it was")
     folder = tmp_path / WORK_FOLDER
     store = TaskStore(folder, "plan-a")
     assert not folder.exists()  # nothing saved, nothing made
-    store.save(TaskStore.key("x"), {"n": np.arange(3)})
-    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("x"))["n"].tolist() == [0, 1, 2]
+    store.save(TaskStore.key("x"), result)
+    assert {p.name for p in folder.iterdir()} == {"store.json", f"{TaskStore.key('x')}.npz"}
+    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("x")) == result
     with pytest.raises(ConfigError, match="--resume to complete it"):
         TaskStore(folder, "plan-a")
     with pytest.raises(ConfigError, match="had other options"):
         TaskStore(folder, "plan-b", resume=True)
-    (folder / f"{TaskStore.key('y')}.pkl").write_bytes(b"\x80\x04\x95 not a pickle")
-    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("y")) is None  # run again
-    # a pickle that names anything but pcavoid's records, numpy and builtins is not loaded
-    (folder / f"{TaskStore.key('z')}.pkl").write_bytes(pickle.dumps(subprocess.run))
-    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("z")) is None
+    (folder / f"{TaskStore.key('y')}.npz").write_bytes(b"PK\x03\x04 not a zip")
+    store = TaskStore(folder, "plan-a", resume=True)
+    assert store.load(TaskStore.key("y")) is None  # run again
+    bad = "not a pcavoid task result (not a zip/.npz file)"
+    assert store.rejected == [(f"{TaskStore.key('y')}.npz", bad)]
+    # a result saved as another task's is not this one's
+    (folder / f"{TaskStore.key('x')}.npz").rename(folder / f"{TaskStore.key('z')}.npz")
+    assert store.load(TaskStore.key("z")) is None and "its key is not this run's" in store.rejected[-1][1]
 
 
 def test_lists_of_logs(tmp_path: Path) -> None:
@@ -143,7 +150,7 @@ def _interrupt_when_saved(
     try:
         end = time.monotonic() + 120
         while time.monotonic() < end and proc.poll() is None:
-            if store.is_dir() and len(list(store.glob("*.pkl"))) >= at_least:
+            if store.is_dir() and len(list(store.glob("*.npz"))) >= at_least:
                 proc.send_signal(signal.SIGINT)
                 break
             time.sleep(0.02)
@@ -168,7 +175,7 @@ def test_a_sweep_cut_off_by_ctrl_c_resumes_to_the_same_results(tmp_path: Path, w
     assert cut.returncode == 130, cut.stderr
     assert "--resume completes the run" in cut.stderr
     assert "Traceback" not in cut.stderr
-    done = len(list(store.glob("*.pkl")))
+    done = len(list(store.glob("*.npz")))
     assert 3 <= done < len(logs)
     assert not (out / "results.csv").exists()
     again = run_cli(["sweep", str(tmp_path / "data"), *grid, "-o", "cut"], tmp_path)
@@ -203,7 +210,7 @@ def test_a_study_cut_off_resumes_to_the_same_runs(tmp_path: Path) -> None:
     store = tmp_path / "cut" / WORK_FOLDER
     cut = _interrupt_when_saved([*args, "-o", "cut"], tmp_path, store, 1)
     assert cut.returncode == 130, cut.stderr
-    kept = len(list(store.glob("*.pkl")))
+    kept = len(list(store.glob("*.npz")))
     resumed = run_cli([*args, "-o", "cut", "--resume"], tmp_path, timeout=300)
     assert resumed.code == 0, resumed.stderr
     assert f"resuming: {kept} of 4 worlds were done" in resumed.stderr
@@ -228,11 +235,17 @@ def test_a_logs_partial_travels_small_and_unchanged(tmp_path: Path) -> None:
     # a full histogram stays dense, and comes back the same
     sums.jitter_hist[:] = 1
     assert np.array_equal(pickle.loads(pickle.dumps(sums)).jitter_hist, sums.jitter_hist)
-    # the store's restricted unpickler takes it
+    # the store keeps it as data (JSON and .npz arrays), small too, and gives back the same arrays
+    fresh = sweep_log(log, plan)
     store = TaskStore(tmp_path / WORK_FOLDER, "p")
-    store.save(TaskStore.key("a"), sums)
+    store.save(TaskStore.key("a"), fresh)
+    [saved] = (tmp_path / WORK_FOLDER).glob("*.npz")
+    assert saved.stat().st_size < dense / 20
     again = TaskStore(tmp_path / WORK_FOLDER, "p", resume=True).load(TaskStore.key("a"))
-    assert np.array_equal(again.clearance_hist, sums.clearance_hist)
+    assert again is not None and again.sums is not None and fresh.sums is not None
+    for f in dataclasses.fields(sums):
+        a, b = getattr(fresh.sums, f.name), getattr(again.sums, f.name)
+        assert np.array_equal(a, b) and getattr(a, "dtype", None) == getattr(b, "dtype", None), f.name
 
 
 def test_an_error_that_comes_back_does_not_send_the_user_to_resume(tmp_path: Path) -> None:
