@@ -119,8 +119,9 @@ class MetricSums:
     def __getstate__(self) -> dict[str, object]:
         """Pickled with its histograms as their nonzero bins when most bins are empty (a log's
         clearance histogram has 20,001 bins per configuration, a few hundred of them filled): a
-        log's partial crosses a process pool or a Dask cluster, and sits in ``--resume``'s store,
-        at about a fortieth of its size. Unpickled to the same arrays."""
+        log's partial crosses a process pool or a Dask cluster at about a fortieth of its size.
+        Unpickled to the same arrays. (``--resume``'s store holds no pickles: it keeps results
+        in the data-only format of :mod:`pcavoid.task_codec`.)"""
         state = dict(self.__dict__)
         for name in _SPARSE_FIELDS:
             hist = state[name]
