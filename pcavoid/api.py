@@ -38,7 +38,9 @@ from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, BatchResult, Config, Evalua
 from pcavoid.core.kernels import Kernel, parse_kernel
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.errors import ConfigError
+from pcavoid.loglists import DEFAULT_MAX_LOGS
 from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
+from pcavoid.text import listing
 
 if TYPE_CHECKING:
     from pcavoid.core.robot import Controller, Robot
@@ -375,6 +377,10 @@ def _source(source: Source | None, topic: str | Sequence[str] | None) -> Source:
     return source
 
 
+#: Warnings a sweep of many bad logs gives before one that counts the rest.
+WARNED = 20
+
+
 def _warn(lines: Iterable[str]) -> None:
     for line in lines:
         warnings.warn(line, PcavoidWarning, stacklevel=3)
@@ -485,6 +491,7 @@ def sweep(
     on_done: Callable[[LogResult], None] | None = None,
     progress: Callable[[Progress], None] | None = None,
     warn: bool = True,
+    max_logs: int = DEFAULT_MAX_LOGS,
 ) -> SweepOutcome:
     """Evaluate every configuration of the grid on every frame of ``logs`` and rank them.
 
@@ -501,13 +508,16 @@ def sweep(
     :class:`~pcavoid.tasks.TaskStore` keeps each log's result as it completes, for resuming. The
     result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas`` give
     ``results.csv``'s rows; a log that could not be swept is a :class:`PcavoidWarning` (and
-    ``outcome.failed``).
+    ``outcome.failed``; the first 20 warned, then one warning counts the rest). ``max_logs``
+    bounds the logs (and the distinct entries of ``@LIST`` files) before any work
+    (:mod:`pcavoid.loglists`).
 
     Raises:
         pcavoid.ConfigError: a bad option, or no log found; pcavoid.LogError: no log could be
         swept (or, with ``source.strict``, one failed or lost data).
     """
-    from pcavoid.sweeper import SweepPlan, find_logs, run_sweep
+    from pcavoid.loglists import find_logs
+    from pcavoid.sweeper import SweepPlan, run_sweep
 
     if isinstance(logs, (str, os.PathLike)):
         logs = [logs]
@@ -528,10 +538,14 @@ def sweep(
         named = (kernels, alpha, beta, sector_width, topic, grid, source, seed, rank_by, robot, controller)
         if any(v is not None for v in named):
             raise ConfigError("sweep: give either a plan or the grid's keywords, not both")
-    paths = find_logs(names)
+    paths = find_logs(names, max_logs=max_logs)
     if not paths:
-        raise ConfigError("no logs found in " + ", ".join(names))
+        raise ConfigError("no logs found in " + listing(names, 3))
     outcome = run_sweep(paths, plan, on_done, execution=execution, store=store, progress=progress)
     if warn:
-        _warn([*(f"{r.error}; skipped" for r in outcome.failed if r.error), *outcome.problems()])
+        lines = [*(f"{r.error}; skipped" for r in outcome.failed if r.error), *outcome.problems()]
+        more = len(lines) - WARNED
+        if more > 0:
+            lines[WARNED:] = [f"{more:,} more warnings like these (outcome.failed lists the logs)"]
+        _warn(lines)
     return outcome

@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any, Final, TypeVar
 from pcavoid.errors import ConfigError, PcavoidError
 from pcavoid.signals import starting_workers, worker_init
 from pcavoid.tasks import TaskFailed, one_line
+from pcavoid.text import clip
+from pcavoid.workers import max_useful_workers
 
 if TYPE_CHECKING:
     from distributed import Client, Future, LocalCluster
@@ -78,11 +80,13 @@ class ClusterError(PcavoidError):
 
 @dataclass(frozen=True)
 class _Local:
-    workers: int
+    workers: int  # to start: ``requested``, lowered to what this machine can use
+    requested: int = 0  # N of ``local:N`` (10**18 for any larger)
 
 
 def parse_address(address: str) -> _Local | str:
-    """``local:N`` as the number of workers to start; any other address as given (stripped).
+    """``local:N`` as the number of workers to start (N, but at most
+    :func:`pcavoid.workers.max_useful_workers`, 4 per CPU); any other address as given (stripped).
 
     Raises:
         ConfigError: an empty address, or ``local:`` not followed by a positive integer.
@@ -94,9 +98,11 @@ def parse_address(address: str) -> _Local | str:
     if m is None:
         return text
     n = m.group(1).strip()
-    if not n.isdigit() or int(n) < 1:
-        raise ConfigError(f"--scheduler {text}: N must be a positive integer")
-    return _Local(int(n))
+    digits = n.lstrip("0")
+    if not (n.isascii() and n.isdigit() and digits):
+        raise ConfigError(f"--scheduler {clip(text, 60)}: N must be a positive integer")
+    requested = int(digits) if len(digits) <= 18 else 10**18  # never a 10^20-worker cluster
+    return _Local(min(requested, max_useful_workers()), requested)
 
 
 def _probe() -> dict[str, str]:

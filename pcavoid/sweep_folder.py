@@ -40,23 +40,29 @@ def write_sweep(folder: Path, outcome: SweepOutcome, fmt: str = "png") -> list[P
 
 
 def write_log_list(folder: Path, outcome: SweepOutcome) -> Path:
-    """``sweep-logs.json``: per log, whether it was swept, its error, time, losses and readings."""
-    logs = [
-        {
-            "log": r.log,
-            "topic": r.topic,
-            "ok": r.ok,
-            "error": r.error,
-            "seconds": round(r.seconds, 3),
-            "problems": r.problems,
-            "readings": r.readings,
-            "invalid_readings": {"nan": r.dropped_nan, "out_of_range": r.dropped_out_of_range},
-        }
-        for r in outcome.results
-    ]
-    data = {"rank_by": outcome.plan.rank_by, "configurations": len(outcome.plan.run.configs), "logs": logs}
+    """``sweep-logs.json``: per log, whether it was swept, its error, time, losses and readings.
+
+    Written log by log (the bytes of ``json.dumps(..., indent=1)``): a sweep of 10^5 logs does
+    not hold them all as JSON objects and text at once."""
+    head = {"rank_by": outcome.plan.rank_by, "configurations": len(outcome.plan.run.configs), "logs": []}
+    opening = json.dumps(head, indent=1)[: -len("[]\n}")]  # up to and with '"logs": '
     path = folder / LOGS_FILE
-    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    with path.open("w", encoding="utf-8") as f:
+        f.write(opening + ("[" if outcome.results else "[]"))
+        for i, r in enumerate(outcome.results):
+            entry = {
+                "log": r.log,
+                "topic": r.topic,
+                "ok": r.ok,
+                "error": r.error,
+                "seconds": round(r.seconds, 3),
+                "problems": r.problems,
+                "readings": r.readings,
+                "invalid_readings": {"nan": r.dropped_nan, "out_of_range": r.dropped_out_of_range},
+            }
+            text = json.dumps(entry, indent=1).replace("\n", "\n  ")
+            f.write(("," if i else "") + "\n  " + text)
+        f.write("\n ]\n}\n" if outcome.results else "\n}\n")
     return path
 
 

@@ -9,20 +9,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import glob
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Evaluator
 from pcavoid.core.metrics import METRICS, MetricAccumulator, MetricOptions, MetricSums, ranking
 from pcavoid.core.robot import Controller, Robot
 from pcavoid.errors import ConfigError, LogError, PcavoidError
+from pcavoid.loglists import find_logs as find_logs  # re-exported: its home before pcavoid.loglists
 from pcavoid.pipeline import open_frames
 from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RobotOptions, RunSpec, Source
+from pcavoid.text import clip
 from pcavoid.workers import run_parallel
 
 if TYPE_CHECKING:
@@ -82,40 +83,6 @@ class LogResult:
         return dataclasses.replace(self, sums=None, values=values, frames=int(self.sums.frames[0]))
 
 
-def find_logs(inputs: Iterable[str]) -> list[Path]:
-    """Logs from files, globs and folders (searched for .mcap, .bag and ROS 2 bag folders), and
-    ``@LIST`` files: one input per line (a log, a glob or a folder; blank lines and ``#``
-    comments skipped), relative to the list's folder. Each log once, in the order found."""
-    found: list[Path] = []
-    seen: set[Path] = set()
-
-    def add(p: Path) -> None:
-        if p not in seen:
-            seen.add(p)
-            found.append(p)
-
-    for text in _expand_lists(inputs):
-        matches = (
-            [Path(m) for m in sorted(glob.glob(text))] if any(ch in text for ch in "*?[") else [Path(text)]
-        )
-        if not matches:
-            raise ConfigError(f"{text}: no file matches")
-        for p in matches:
-            if p.is_dir() and not (p / "metadata.yaml").exists():
-                inner = sorted(
-                    [q for q in p.rglob("*") if q.suffix in (".mcap", ".bag") and q.is_file()]
-                    + [q.parent for q in p.rglob("metadata.yaml")]
-                )
-                bag_dirs = {q for q in inner if q.is_dir()}
-                for q in inner:
-                    if q.is_file() and q.parent in bag_dirs:
-                        continue  # the storage files of a ROS 2 bag folder are read through it
-                    add(q)
-            else:
-                add(p)
-    return found
-
-
 @dataclass(frozen=True)
 class SweepPlan:
     """A sweep: the run's configurations, how each log is read, what is measured and ranked.
@@ -172,35 +139,6 @@ class SweepPlan:
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
 
 
-def _expand_lists(inputs: Iterable[str], depth: int = 0) -> Iterator[str]:
-    """The inputs with each ``@LIST`` replaced by its lines (lists may name lists, 8 deep)."""
-    for text in inputs:
-        if not text.startswith("@"):
-            yield text
-            continue
-        listed = Path(text[1:])
-        if depth >= 8:
-            raise ConfigError(f"{listed}: lists of logs nest more than 8 deep")
-        try:
-            lines = listed.read_text(encoding="utf-8").splitlines()
-        except (OSError, UnicodeDecodeError) as err:
-            why = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
-            raise ConfigError(f"{listed}: cannot read the list of logs ({why})") from None
-        entries = [ln.strip() for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
-        base = listed.parent
-        resolved = [e if e.startswith("@") or Path(e).is_absolute() else str(base / e) for e in entries]
-        resolved = [
-            f"@{base / e[1:]}" if e.startswith("@") and not Path(e[1:]).is_absolute() else e for e in resolved
-        ]
-        yield from _expand_lists(resolved, depth + 1)
-
-
-def _relative_to(base: Path, entry: str) -> str:
-    """A list's entry (``@``-list or not) read relative to the list's folder."""
-    at, name = ("@", entry[1:]) if entry.startswith("@") else ("", entry)
-    return name if not at and Path(name).is_absolute() else at + str(base / name)
-
-
 def rank_validation(plan: SweepPlan, *, brief: bool = False) -> str | None:
     """How far ranking by ``plan.rank_by`` has been validated against the closed loop
     (:data:`pcavoid.core.metrics.RANK_VALIDATION`), with a caveat where this sweep's robot,
@@ -235,12 +173,29 @@ def _check_metric(name: str) -> str:
     return name
 
 
+#: The kernel matrices a process keeps between logs (:func:`_evaluator`); a larger grid's are
+#: made again for each log, as their cost is small beside sweeping the log.
+KEPT_KERNEL_BYTES: Final = 64 << 20
+_kept: list[tuple[RunSpec, Evaluator]] = []
+
+
+def _evaluator(run: RunSpec) -> Evaluator:
+    """The evaluator of ``run``'s configurations, made once per process for a run of logs: a
+    sweep of many small (or missing, or empty) logs does not build its kernel matrices per log
+    and per retry. Evaluators hold no state between batches."""
+    if _kept and (_kept[0][0] is run or _kept[0][0] == run):
+        return _kept[0][1]
+    evaluator = Evaluator(run.configs, run.settings)
+    _kept[:] = [(run, evaluator)] if evaluator.kernel_bytes() <= KEPT_KERNEL_BYTES else []
+    return evaluator
+
+
 def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
     """Sweep one log; errors become :attr:`LogResult.error` (one line naming the log)."""
     t0 = time.perf_counter()
     result = LogResult(str(path))
     try:
-        evaluator = Evaluator(plan.run.configs, plan.run.settings)
+        evaluator = _evaluator(plan.run)
 
         def chosen(streams: Sequence[str]) -> None:  # named in the result even if the log then fails
             if len(streams) > 1:
@@ -262,11 +217,18 @@ def sweep_log(path: str | Path, plan: SweepPlan) -> LogResult:
             result.readings, result.dropped_nan = measure.readings, measure.dropped_nan
             result.dropped_out_of_range = measure.dropped_out_of_range
     except PcavoidError as err:
-        result.error = str(err)
+        result.error = _named(path, str(err))
     except OSError as err:
-        result.error = f"{path}: {err.strerror or err}"
+        result.error = _named(path, f"{path}: {err.strerror or err}")
     result.seconds = time.perf_counter() - t0
     return result
+
+
+def _named(path: str | Path, message: str) -> str:
+    """``message`` with the log's name at its start clipped to 200 characters (a list may name a
+    path of 4,096): the warning line keeps the reason (sweep-logs.json has the whole path)."""
+    name = str(path)
+    return clip(name, 200) + message[len(name) :] if len(name) > 200 and message.startswith(name) else message
 
 
 def sweep(
@@ -369,17 +331,20 @@ def run_sweep(
     keys = [log_key(p) for p in logs] if store is not None else None
     work = functools.partial(sweep_log, plan=plan)
     saved = Expect(SWEEP_LOG, configs=len(plan.run.configs))  # what a saved result must be
-    run_tasks(
-        work,
-        list(logs),
-        execution,
-        taken,
-        failed=_error,
-        store=store,
-        keys=keys,
-        progress=progress,
-        expect=saved,
-    )
+    try:
+        run_tasks(
+            work,
+            list(logs),
+            execution,
+            taken,
+            failed=_error,
+            store=store,
+            keys=keys,
+            progress=progress,
+            expect=saved,
+        )
+    finally:
+        _kept.clear()  # this process's evaluator goes with the sweep
     results = pool.results()
     if plan.source.strict:
         bad = [r for r in results if r.error or r.problems]
@@ -388,8 +353,20 @@ def run_sweep(
             why = first.error or f"{first.log}: {next(iter(first.problems))}"
             raise LogError(f"{why} (refused: --strict)")
     if pool.total is None:
-        raise LogError("no log could be swept: " + "; ".join(r.error or r.log for r in results))
+        raise LogError(no_log_swept(results))
     return SweepOutcome(plan, results, pool.total, ranking(pool.total, plan.rank_by))
+
+
+#: Failed logs that the error of a sweep where every log failed names (sweep-logs.json: all).
+NAMED_FAILURES: Final = 3
+
+
+def no_log_swept(results: Sequence[LogResult]) -> str:
+    """Why a sweep where every log failed has no figures, in one bounded line: the first
+    :data:`NAMED_FAILURES` errors (each clipped to 300 characters) and how many more."""
+    named = "; ".join(clip(r.error or r.log, 300) for r in results[:NAMED_FAILURES])
+    more = len(results) - NAMED_FAILURES
+    return f"no log could be swept: {named}" + (f"; and {more:,} more logs failed" if more > 0 else "")
 
 
 def _error(result: LogResult) -> str | None:

@@ -62,6 +62,16 @@ def json_lines_safe(text: str) -> str:
     return text
 
 
+#: The longest error, warning or note line the command line prints, in characters: what a log,
+#: a list or a library quotes is clipped (:func:`clip`) to fit (docs/bad-inputs.md).
+MAX_LINE: Final = 1000
+
+
+def clip(text: str, limit: int = 60) -> str:
+    """``text`` cut to ``limit`` characters (``...`` at the end when cut)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def listing(names: list[str], limit: int = 10, width: int = 200) -> str:
     """``a, b, c`` of at most ``limit`` names, each cut at ``width`` characters, then ``and N
     more``: a message that names candidates stays short whatever the log holds."""

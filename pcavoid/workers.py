@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -17,6 +18,41 @@ T = TypeVar("T")
 R = TypeVar("R")
 #: Tasks in flight per worker process (the rest wait here, not in the pool's queue).
 IN_FLIGHT_PER_JOB = 2
+#: Worker processes per CPU at most: the tasks are CPU-bound, so more only cost memory (each
+#: worker imports numpy and the readers: about 70 MB) and start-up time.
+JOBS_PER_CPU = 4
+
+
+def cpu_count() -> int:
+    """The CPUs this process may run on (its affinity mask; ``os.cpu_count()`` elsewhere)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    if affinity is not None:
+        with contextlib.suppress(OSError):
+            return max(1, len(affinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def max_useful_workers() -> int:
+    """:data:`JOBS_PER_CPU` x the CPU count: the most workers pcavoid starts on this machine."""
+    return JOBS_PER_CPU * cpu_count()
+
+
+def useful_workers(requested: int, tasks: int) -> int:
+    """The workers worth starting for ``tasks`` tasks when ``requested`` are asked for: no more
+    than the tasks, nor than :func:`max_useful_workers`; at least 1."""
+    return max(1, min(requested, tasks, max_useful_workers()))
+
+
+def lowered(requested: int, tasks: int, what: str) -> tuple[int, str | None]:
+    """The workers to start for ``tasks`` ``what`` (``"logs"``, ``"worlds"``) when ``requested``
+    are asked for (:func:`useful_workers`) and, when that is fewer, why, for the one note that
+    says so: ``2 logs`` or ``at most 4 workers per CPU: 8 on this machine``."""
+    used = useful_workers(requested, tasks)
+    if used >= requested:
+        return used, None
+    if used == max(1, tasks):
+        return used, f"{tasks:,} {what if tasks != 1 else what.rstrip('s')}"
+    return used, f"at most {JOBS_PER_CPU} workers per CPU: {used} on this machine"
 
 
 def run_parallel(
@@ -27,6 +63,7 @@ def run_parallel(
     each as it is taken, in that order. ``work`` must be picklable (a module-level function or
     a :func:`functools.partial` of one)."""
     results: list[R] = []
+    jobs = useful_workers(jobs, len(items))
     if jobs <= 1 or len(items) <= 1:
         for item in items:
             results.append(work(item))
@@ -56,7 +93,9 @@ def iter_parallel(
     """``(index, work(item))`` for every ``(index, item)``, ``jobs`` at a time in separate
     processes, as each completes; at most :data:`IN_FLIGHT_PER_JOB` x ``jobs`` submitted at a
     time (memory stays flat over any number of items). ``progress.running`` follows. Ctrl-C,
-    SIGTERM or an error stops the workers at once."""
+    SIGTERM or an error stops the workers at once. No more workers start than there are items,
+    nor than :func:`max_useful_workers`."""
+    jobs = useful_workers(jobs, len(items))
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
     pending: dict[Future[R], int] = {}
     queue = iter(items)

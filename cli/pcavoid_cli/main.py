@@ -7,9 +7,6 @@ text (a test checks).
 from __future__ import annotations
 
 import contextlib
-import functools
-import os
-import signal
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -18,9 +15,16 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import click
 
 from pcavoid import __version__
-from pcavoid.errors import ConfigError, PcavoidError, TopicError
-from pcavoid.signals import raise_on_signals, signal_of
-from pcavoid.text import printable
+from pcavoid.loglists import DEFAULT_MAX_LOGS
+from pcavoid.text import listing, printable
+from pcavoid_cli.messages import (
+    Commands,
+    WarningLines,
+    debug_option,
+    handle_errors,
+    say,
+    useful_execution,
+)
 from pcavoid_cli.options import (
     execution_options,
     format_option,
@@ -60,80 +64,7 @@ EXIT_CODES: tuple[tuple[int, str], ...] = (
 EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code:<3}  {text}" for code, text in EXIT_CODES)
 
 
-def handle_errors(f: F) -> F:
-    """Turn library errors into one-line messages and exit codes, in one place.
-
-    Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
-    exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
-    Messages carry names from the log and the file system: they are printed :func:`printable`.
-    """
-
-    @functools.wraps(f)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        ctx = click.get_current_context()
-        try:
-            with raise_on_signals():  # SIGTERM and SIGHUP clean up as Ctrl-C does
-                return f(*args, **kwargs)
-        except (TopicError, ConfigError) as err:
-            if _debug(ctx):
-                raise
-            raise click.UsageError(printable(err), ctx) from err
-        except PcavoidError as err:
-            if _debug(ctx):
-                raise
-            raise click.ClickException(printable(err)) from err
-        except BrokenPipeError:
-            # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-            ctx.exit(EXIT_ERROR)
-        except OSError as err:
-            if _debug(ctx):
-                raise
-            where = err.filename if err.filename is not None else "pcavoid"
-            raise click.ClickException(printable(f"{where}: {err.strerror or err}")) from err
-        except KeyboardInterrupt as err:
-            if _debug(ctx):
-                raise
-            signum = signal_of(err)
-            click.echo(
-                f"pcavoid: interrupted ({signal.Signals(signum).name}); no partial output was left behind",
-                err=True,
-            )
-            ctx.exit(128 + signum)
-        except MemoryError as err:  # the readers' limits should make this unreachable: say it in a line
-            if _debug(ctx):
-                raise
-            logs = ctx.params.get("logs") or [ctx.params.get("log") or "pcavoid"]
-            where = ", ".join(str(p) for p in logs)
-            raise click.ClickException(
-                printable(f"{where}: out of memory (the limits of docs/decisions.md did not hold)")
-            ) from err
-
-    return wrapper  # type: ignore[return-value]
-
-
-def _debug(ctx: click.Context) -> bool:
-    return bool(ctx.meta.get("pcavoid.debug"))
-
-
-def _set_debug(ctx: click.Context, _param: click.Parameter, value: bool) -> bool:
-    if value:
-        ctx.meta["pcavoid.debug"] = True
-    return value
-
-
-debug_option = click.option(
-    "--debug",
-    is_flag=True,
-    expose_value=False,
-    is_eager=True,
-    callback=_set_debug,
-    help="Show the full traceback on errors.",
-)
-
-
-@click.group(epilog=EXIT_CODES_HELP, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=Commands, epilog=EXIT_CODES_HELP, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="pcavoid")
 @debug_option
 def main() -> None:
@@ -280,11 +211,7 @@ def _finish(outcome: ReplayOutcome) -> None:
         sys.exit(EXIT_LOST)
 
 
-def _say(kind: str, text: str) -> None:
-    """One ``warning:`` or ``note:`` line on stderr. The text names topics, frames and files
-    from the log: :func:`printable` keeps it one inert line (no escape sequence, no newline that
-    could forge a line of its own)."""
-    click.echo(f"{kind}: {printable(text)}", err=True)
+_say = say  # one bounded, inert warning: or note: line (pcavoid_cli.messages)
 
 
 @contextlib.contextmanager
@@ -427,6 +354,13 @@ def report(
 @click.option(
     "--top", type=click.IntRange(min=1), default=10, show_default=True, help="Rows of the printed ranking."
 )
+@click.option(
+    "--max-logs",
+    type=click.IntRange(min=1),
+    default=DEFAULT_MAX_LOGS,
+    show_default=True,
+    help="Refuse to sweep more logs than this (or to read more entries from @LIST files), before any work.",
+)
 @execution_options
 @results_folder_option
 @format_option
@@ -441,6 +375,7 @@ def sweep(
     seed: int | None,
     rank_by: str | None,
     top: int,
+    max_logs: int,
     execution: Execution,
     resume: bool,
     output: Path,
@@ -458,10 +393,11 @@ def sweep(
     import dataclasses
 
     from pcavoid.api import sweep as run_sweep
+    from pcavoid.loglists import find_logs
     from pcavoid.output import WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_ranking, sweep_alignment
-    from pcavoid.sweep_folder import write_sweep
-    from pcavoid.sweeper import SweepPlan, find_logs, plan_fingerprint, rank_validation
+    from pcavoid.sweep_folder import LOGS_FILE, write_sweep
+    from pcavoid.sweeper import SweepPlan, plan_fingerprint, rank_validation
     from pcavoid.tasks import TaskStore
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None, robot=robot)
@@ -470,14 +406,16 @@ def sweep(
 
         given = given.over(load_grid(grid_file, max_configs=max_configs))
     plan = SweepPlan.from_options(given, source, max_configs=max_configs, where=grid_file)
-    paths = find_logs(logs)
+    paths = find_logs(logs, max_logs=max_logs)  # bounded before any work (docs/bad-inputs.md)
     if not paths:
-        raise click.UsageError("no logs found in " + ", ".join(logs))
+        raise click.UsageError("no logs found in " + listing(list(logs), 3))
     click.echo(f"sweeping {len(plan.run.configs)} configurations over {len(paths)} log(s)", err=True)
+    execution = useful_execution(execution, len(paths), "logs")
+    warnings = WarningLines(str(output / LOGS_FILE))  # 20 lines, then a count: that file has all
 
     def done(r: Any) -> None:
         if r.error:
-            _say("warning", f"{r.error}; skipped")
+            warnings.say(f"{r.error}; skipped")
 
     used = {
         "alignment": sweep_alignment(plan),
@@ -502,13 +440,15 @@ def sweep(
             on_done=done,
             progress=progress,
             warn=False,
+            max_logs=max_logs,
         )
         written = write_sweep(tmp, outcome, fmt)  # a full disk here too leaves the logs done for --resume
     store.remove()
     click.echo(render_ranking(outcome, top))
     click.echo(f"wrote {len(written)} files to {output}; open {output / 'index.html'}", err=True)
     for line in [*outcome.problems(), *outcome.notes()]:  # notes lose nothing: they do not make exit 3
-        _say("warning", line)
+        warnings.say(line)
+    warnings.close()
     if outcome.lost:
         sys.exit(EXIT_LOST)
 

@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid.text import printable
-from pcavoid_cli.main import EXIT_CODES_HELP, EXIT_LOST, debug_option, handle_errors, main, tasks_progress
+from pcavoid.text import listing
+from pcavoid_cli.main import EXIT_CODES_HELP, EXIT_LOST, main, tasks_progress
+from pcavoid_cli.messages import WarningLines, debug_option, handle_errors, say, useful_execution
 from pcavoid_cli.options import execution_options, format_option, grid_options, results_folder_option
 from pcavoid_cli.robot_options import robot_options
 
@@ -156,6 +157,7 @@ def simulate(
             goal=(goal[0], goal[1]) if goal else None,
         )
     ]
+    execution = useful_execution(execution, len(loaded), "worlds")
     noise = Noise(
         sigma=sigma, dropout=dropout, dropout_as=Dropout(dropout_as), specular=specular, crosstalk=crosstalk
     )
@@ -191,7 +193,7 @@ def simulate(
         outcome = run_simulation(loaded, plan, execution=execution, store=store, progress=progress)
         if not outcome.per_world:
             raise LogError(
-                "no world could be simulated: " + "; ".join(f"{w}: {why}" for w, why in outcome.failed)
+                "no world could be simulated: " + listing([f"{w}: {why}" for w, why in outcome.failed], 3)
             )
         summary = summarize(outcome.results, plan.run.configs)
         kept = outcome.kept()
@@ -204,10 +206,10 @@ def simulate(
     )
     untold = outcome.failed_without_log(kept)
     if untold:
-        click.echo(
-            f"note: {untold} more failed runs have no log (--keep-logs all keeps every run's)", err=True
-        )
+        say("note", f"{untold} more failed runs have no log (--keep-logs all keeps every run's)")
+    warnings = WarningLines(None)  # 20 lines, then a count
     for world, why in outcome.failed:
-        click.echo(printable(f"warning: world {world} was not simulated: {why}"), err=True)
+        warnings.say(f"world {world} was not simulated: {why}")
+    warnings.close()
     if outcome.lost:
         sys.exit(EXIT_LOST)

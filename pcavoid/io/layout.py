@@ -26,7 +26,8 @@ from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.yamlfile import read_yaml
-from pcavoid.io.yamlparse import brief, clip, line_of
+from pcavoid.io.yamlparse import brief, line_of
+from pcavoid.text import clip
 
 SENSOR_KEYS = {"yaw_deg", "roll_deg", "x", "y", "z"}
 #: The body's key, and its old spelling (``footprint:``, which meant the body in a layout).

@@ -8,12 +8,16 @@ from pathlib import Path
 from types import TracebackType
 
 from pcavoid.errors import LogError
+from pcavoid.io.inputs import open_regular
 from pcavoid.io.magic import MCAP_MAGIC, ROS1_ANY_VERSION, ROS1_MAGIC, SQLITE_MAGIC
 from pcavoid.io.mcap_log import McapLog
 from pcavoid.io.reader import LogReader
 from pcavoid.io.ros1_bag import open_ros1
 from pcavoid.io.ros2_bag import Ros2BagLog
 from pcavoid.io.rosbags_log import rosbags_reason
+
+#: What a log is, for the message that refuses a FIFO or a device.
+LOG_IS = "a log is an MCAP file, a ROS 1 bag or a ROS 2 bag folder"
 
 
 def _sniff(path: Path) -> str:
@@ -23,7 +27,7 @@ def _sniff(path: Path) -> str:
         raise LogError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
     if not path.exists():
         raise LogError(f"{path}: no such file or folder")
-    with path.open("rb") as f:
+    with open_regular(path, LogError, LOG_IS) as f:
         head = f.read(16)
     if not head:
         raise LogError(f"{path}: the file is empty")

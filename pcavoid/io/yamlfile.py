@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from pcavoid.errors import ConfigError, PcavoidError
+from pcavoid.io.inputs import open_regular
 from pcavoid.io.yamlparse import MAX_NODES, YamlError, parse_yaml
 
 MAX_BYTES: Final = 1 << 20
@@ -96,9 +97,10 @@ def read_yaml(
 
 def read_bounded(path: Path, max_bytes: int, error: type[PcavoidError], what: str) -> bytes:
     """At most ``max_bytes`` of the file at ``path`` (never more is read); ``error`` naming it
-    when it cannot be read or is larger."""
+    when it cannot be read or is larger, or at once when it is not a regular file (a FIFO, a
+    device: :func:`pcavoid.io.inputs.open_regular`)."""
     try:
-        with path.open("rb") as f:
+        with open_regular(path, error) as f:
             data = f.read(max_bytes + 1)
     except OSError as err:
         raise error(f"{path}: {err.strerror or err}") from err

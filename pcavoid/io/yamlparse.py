@@ -2,7 +2,7 @@
 why): :func:`parse_yaml`, PyYAML's events composed under the limits on values, depth and
 numbers, in the YAML 1.2 core schema; its errors (:class:`YamlError`), the mappings it makes
 (:class:`YamlMapping`, which know their lines), and the helpers its messages use (:func:`brief`,
-:func:`clip`).
+and :func:`pcavoid.text.clip`, imported here).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import re
 from collections.abc import Iterator
 from typing import Any, Final
 
-from pcavoid.text import one_line
+from pcavoid.text import clip, one_line
 
 MAX_NODES: Final = 100_000
 MAX_DEPTH: Final = 64
@@ -310,8 +310,3 @@ def parse_yaml(text: str, *, max_nodes: int = MAX_NODES) -> Any:
 
 def _line_of_mark(mark: Any) -> int | None:
     return mark.line + 1 if mark is not None else None
-
-
-def clip(text: str, limit: int = BRIEF) -> str:
-    """``text`` cut to ``limit`` characters (``...`` at the end when cut)."""
-    return text if len(text) <= limit else text[: limit - 3] + "..."
