@@ -13,6 +13,7 @@ from pcavoid.output import WORK_FOLDER
 from pcavoid.synth import corridor_run
 from tests.conftest import REPO
 from tests.hostile import run_cli
+from tests.loopback import fake_scheduler
 
 pytest.importorskip("distributed", reason="the dask extra: pip install '.[dask]'")
 
@@ -86,4 +87,62 @@ def test_a_scheduler_that_cannot_be_used_is_a_one_line_error(
     errors = [line for line in run.stderr.splitlines() if line.startswith("Error:")]
     assert len(errors) == 1 and errors[0].startswith(message), run.stderr
     assert "Traceback" not in run.stderr
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+CORRIDOR = REPO / "sample_logs" / "corridor.mcap"
+
+
+def _one_error(stderr: str) -> str:
+    errors = [line for line in stderr.splitlines() if line.startswith("Error:")]
+    assert len(errors) == 1, stderr
+    assert "Traceback" not in stderr, stderr
+    return errors[0]
+
+
+@pytest.mark.parametrize(
+    ("mode", "says", "within"),
+    [
+        # Dask's connect has no timeout on the handshake: more than 400 s before.
+        ("silent", "accepted the connection but sent nothing in 10 s: not a Dask scheduler", 30.0),
+        # Dask read "HTTP/1.1" as a length to allocate: "Error: corridor.mcap: out of memory".
+        (
+            "http",
+            "does not speak Dask's protocol (it sent b'HTTP/1.1', not the start of a Dask message)",
+            10.0,
+        ),
+        ("garbage", "does not speak Dask's protocol (it sent b", 10.0),  # b'...' or b"..."
+    ],
+)
+def test_a_server_that_is_not_a_scheduler_is_one_line_naming_it(
+    tmp_path: Path, mode: str, says: str, within: float
+) -> None:
+    with fake_scheduler(mode) as address:
+        run = run_cli(["sweep", str(CORRIDOR), "--scheduler", address, "-o", "out"], tmp_path, 60)
+    assert run.code == 1, run.stderr
+    line = _one_error(run.stderr)
+    at = address.removeprefix("tcp://")
+    assert line.startswith(f"Error: --scheduler {address}: "), line
+    assert says in line and at in line.removeprefix(f"Error: --scheduler {address}: "), line
+    assert "corridor.mcap" not in line and "out of memory" not in line  # the log is not blamed
+    assert run.seconds < within, run.seconds
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        ("not json", "not a scheduler file (not JSON: JSONDecodeError: Expecting value"),
+        ('{"type": "Scheduler"}', "not a scheduler file (no address in it"),
+        ("[" * 100_000 + "]" * 100_000, "not a scheduler file (JSON nested too deeply)"),
+    ],
+    ids=["not-json", "no-address", "nested-1e5"],
+)
+def test_a_malformed_scheduler_file_is_one_line(tmp_path: Path, content: str, says: str) -> None:
+    """Before: a 71-77-line traceback (AssertionError, RecursionError), exit 1."""
+    (tmp_path / "scheduler.json").write_text(content)
+    run = run_cli(["sweep", str(CORRIDOR), "--scheduler", "scheduler.json", "-o", "out"], tmp_path, 60)
+    assert run.code == 2, run.stderr
+    assert _one_error(run.stderr).startswith(f"Error: --scheduler scheduler.json: {says}")
+    assert len(run.stderr.splitlines()) <= 5, run.stderr  # the line, and click's usage lines
     assert not (tmp_path / "out" / "results.csv").exists()

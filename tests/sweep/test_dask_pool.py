@@ -27,7 +27,14 @@ import numpy as np
 import pytest
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.dask_pool import ClusterError, DaskPool, parse_address
+from pcavoid.dask_pool import (
+    HANDSHAKE_MAX_BYTES,
+    SCHEDULER_FILE_MAX_BYTES,
+    ClusterError,
+    DaskPool,
+    parse_address,
+    read_scheduler_file,
+)
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.worlds import load_worlds
 from pcavoid.sim.loop import RunResult, SimSettings
@@ -37,6 +44,7 @@ from pcavoid.spec import RunSpec
 from pcavoid.sweeper import LogResult, SweepPlan, find_logs, pooled, sweep_log
 from pcavoid.tasks import TaskFailed
 from tests.conftest import SAMPLES
+from tests.loopback import fake_scheduler
 
 distributed = pytest.importorskip("distributed", reason="the dask extra: pip install '.[dask]'")
 
@@ -325,6 +333,15 @@ def test_a_scheduler_and_a_worker_on_loopback(tmp_path: Path) -> None:
         )
         with distributed.Client(address, timeout=10) as c:
             c.wait_for_workers(1, timeout=30)
+            [(worker, info)] = c.scheduler_info()["workers"].items()
+        for kind, other in (("worker", worker), ("nanny", info["nanny"])):  # not the scheduler
+            with pytest.raises(ClusterError) as not_it:
+                DaskPool(other).__enter__()
+            assert str(not_it.value) == (
+                f"--scheduler {other}: {other.removeprefix('tcp://')} is a Dask {kind}, not the"
+                " scheduler: give the scheduler's address (`dask scheduler` prints it; its"
+                " scheduler file holds it)"
+            )
 
         logs = [SAMPLES / "corridor.mcap", SAMPLES / "corridor_ros2", SAMPLES / "amr.mcap"]
         plan = sweep_plan()
@@ -466,3 +483,116 @@ def test_ctrl_c_stops_the_local_cluster_quietly(tmp_path: Path) -> None:
     assert out.splitlines()[-1] == "interrupted"
     assert "Traceback" not in err, err  # no worker prints one
     assert took < 10
+
+
+NOT_DASK = "does not speak Dask's protocol"
+
+
+@pytest.mark.parametrize(
+    ("mode", "says", "within"),
+    [
+        ("silent", "accepted the connection but sent nothing in 1 s: not a Dask scheduler", 5.0),
+        ("http", f"{NOT_DASK} (it sent b'HTTP/1.1', not the start of a Dask message)", 5.0),
+        ("banner", f"{NOT_DASK} (it sent b'HTTP/1.1', not the start of a Dask message)", 5.0),
+        ("garbage", f"{NOT_DASK} (it sent b", 5.0),  # b'...' or b"..."
+        ("close", f"{NOT_DASK} (it closed the connection", 5.0),
+        ("length", "did not answer as a Dask scheduler within 1 s", 6.0),
+        ("frames", f"{NOT_DASK} (its handshake does not decode: ", 5.0),
+    ],
+)
+def test_a_server_that_is_not_a_scheduler_is_refused_in_time(mode: str, says: str, within: float) -> None:
+    """Dask's own connect waits for the handshake without a timeout (a silent server: more than
+    400 s), and allocates the length that starts it (HTTP: exabytes, a MemoryError). The bounds
+    leave room for a loaded machine; the answers that are not Dask's take well under a second."""
+    with fake_scheduler(mode) as address:
+        t0 = time.monotonic()
+        with pytest.raises(ClusterError) as err:
+            DaskPool(address, connect_timeout=1.0).__enter__()
+        took = time.monotonic() - t0
+    message = str(err.value)
+    at = address.removeprefix("tcp://")
+    assert message.startswith(f"--scheduler {address}: "), message
+    assert says in message and at in message.removeprefix(f"--scheduler {address}: "), message
+    assert "8786" in message and "\n" not in message and len(message) < 1000
+    assert took < within, took
+
+
+def test_the_default_timeout_bounds_a_silent_scheduler() -> None:
+    with fake_scheduler("silent") as address:
+        t0 = time.monotonic()
+        with pytest.raises(ClusterError, match="accepted the connection but sent nothing in 10 s"):
+            DaskPool(address).__enter__()
+        took = time.monotonic() - t0
+    assert 9.5 < took < 15, took
+
+
+def test_a_scheduler_file_names_its_address_in_the_errors(tmp_path: Path) -> None:
+    file = tmp_path / "scheduler.json"
+    with fake_scheduler("silent") as address:
+        file.write_text(json.dumps({"type": "Scheduler", "address": address}))
+        with pytest.raises(ClusterError) as err:
+            DaskPool(str(file), connect_timeout=0.5).__enter__()
+    assert str(err.value).startswith(
+        f"--scheduler {file} (address {address}): {address.removeprefix('tcp://')} accepted the"
+        " connection but sent nothing in 0.5 s"
+    )
+
+
+def _nested(path: Path) -> None:
+    path.write_text("[" * 100_000 + "]" * 100_000)
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        (b"not json", "not a scheduler file (not JSON: JSONDecodeError: Expecting value"),
+        (b"\xff\xfe{}", "not a scheduler file (not JSON: "),
+        (b'{"type": "Scheduler"}', "not a scheduler file (no address in it; `dask scheduler"),
+        (b'["tcp://127.0.0.1:1"]', "not a scheduler file (no address in it"),
+        (b'{"address": 8786}', "not a scheduler file (its address is int, not text"),
+        (b'{"address": "  "}', "not a scheduler file (its address is str, not text"),
+        (None, "not a scheduler file (JSON nested too deeply)"),
+        (b" " * (SCHEDULER_FILE_MAX_BYTES + 1), "not a scheduler file (1048577 bytes; one is about 1 KB"),
+    ],
+)
+def test_a_malformed_scheduler_file_is_a_config_error(
+    tmp_path: Path, content: bytes | None, says: str
+) -> None:
+    file = tmp_path / "scheduler.json"
+    if content is None:
+        _nested(file)
+    else:
+        file.write_bytes(content)
+    for where in (lambda: read_scheduler_file(file), lambda: DaskPool(str(file)).__enter__()):
+        with pytest.raises(ConfigError) as err:
+            where()
+        assert str(err.value).startswith(f"--scheduler {file}: {says}"), str(err.value)
+        assert "\n" not in str(err.value) and len(str(err.value)) < 1000
+
+
+def test_a_scheduler_file_that_is_not_a_file_is_refused_at_once(tmp_path: Path) -> None:
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)  # no writer: reading it would wait for good
+    with pytest.raises(ConfigError, match=r"not a scheduler file \(not a regular file\)$"):
+        read_scheduler_file(fifo)
+    (tmp_path / "dir.json").mkdir()
+    with pytest.raises(ConfigError, match=r"not a scheduler file \(not a regular file\)$"):
+        read_scheduler_file(tmp_path / "dir.json")
+    with pytest.raises(ConfigError, match=r"cannot read the scheduler file \(No such file or directory\)$"):
+        read_scheduler_file(tmp_path / "missing.json")
+
+
+def test_a_real_handshake_is_within_the_length_allowed(local2: DaskPool) -> None:
+    """The limit on a first message is far above what a scheduler sends (its handshake)."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def first() -> int:
+        comm = await connect(local2.client.scheduler.address, timeout=10)
+        try:
+            return len(json.dumps(comm.remote_info, default=str))
+        finally:
+            comm.abort()
+
+    assert asyncio.run(first()) < HANDSHAKE_MAX_BYTES // 100
