@@ -16,6 +16,7 @@ from pcavoid_cli.options import execution_options, format_option, grid_options, 
 from pcavoid_cli.robot_options import robot_options
 
 if TYPE_CHECKING:
+    from pcavoid.sim.world import World
     from pcavoid.spec import GridOptions, RobotOptions
     from pcavoid.tasks import Execution
 
@@ -32,14 +33,22 @@ def _rate(what: str) -> Callable[[F], F]:
     )
 
 
-def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], F]:
-    return click.option(
-        name,
-        type=click.FloatRange(min=0.0, min_open=True),
-        default=default,
-        show_default=True,
-        help=f"{text}, {unit}.",
-    )
+#: The longest --time-limit, simulated seconds (pcavoid.sim.loop.MAX_TIME_LIMIT; not imported: numpy).
+MAX_TIME_LIMIT = 1000.0
+#: The defaults of --max-obstacles and --max-worlds (pcavoid.sim.world; not imported: numpy).
+MAX_OBSTACLES = 200_000
+MAX_WORLDS = 10_000
+#: The largest --seed: every seed of a study (the first + trials - 1) fits runs.parquet's int64.
+MAX_SEED = 2**63 - 1000
+
+
+def _time_limit(_ctx: click.Context, _param: click.Parameter, value: float) -> float:
+    if not 0 < value <= MAX_TIME_LIMIT:  # NaN too
+        raise click.BadParameter(
+            f"{value:g}: a run lasts more than 0 and at most {MAX_TIME_LIMIT:g} s of simulated time"
+            f" ({MAX_TIME_LIMIT / 0.1:,.0f} control periods); a run that has not arrived by then is a timeout"
+        )
+    return value
 
 
 @main.command(epilog=EXIT_CODES_HELP)
@@ -83,10 +92,34 @@ def _positive(name: str, default: float, unit: str, text: str) -> Callable[[F], 
 @_rate("specular")
 @_rate("crosstalk")
 @click.option("--trials", type=click.IntRange(1, 1000), default=3, show_default=True, help="Seeds per world.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The first seed.")
+@click.option(
+    "--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True, help="The first seed."
+)
 @execution_options
 @robot_options
-@_positive("--time-limit", 100.0, "s", "A run that has not arrived by then is a timeout")
+@click.option(
+    "--time-limit",
+    type=float,
+    default=100.0,
+    show_default=True,
+    callback=_time_limit,
+    help=f"A run that has not arrived by then is a timeout, s (at most {MAX_TIME_LIMIT:g}).",
+)
+@click.option(
+    "--max-obstacles",
+    type=click.IntRange(min=1),
+    default=MAX_OBSTACLES,
+    show_default=True,
+    help="The most obstacles a world may have: cylinders, or the wall segments a map's cells make."
+    " Each step costs more with the obstacles within the sensor's range.",
+)
+@click.option(
+    "--max-worlds",
+    type=click.IntRange(min=1),
+    default=MAX_WORLDS,
+    show_default=True,
+    help="The most worlds a study may have (a worlds file may hold).",
+)
 @click.option("--start", "start_pose", default=None, help="Start x,y,yaw (m, m, rad) for a map world.")
 @click.option("--goal", "goal_point", default=None, help="Goal x,y (m) for a map world.")
 @click.option(
@@ -119,6 +152,8 @@ def simulate(
     resume: bool,
     robot: RobotOptions,
     time_limit: float,
+    max_obstacles: int,
+    max_worlds: int,
     start_pose: str | None,
     goal_point: str | None,
     keep_logs: str,
@@ -136,7 +171,7 @@ def simulate(
     import dataclasses
 
     from pcavoid.errors import LogError
-    from pcavoid.io.worlds import load_worlds, parse_pose
+    from pcavoid.io.worlds import check_study, load_worlds, parse_pose
     from pcavoid.output import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
     from pcavoid.render import render_simulation
     from pcavoid.sim.loop import SimSettings
@@ -148,15 +183,16 @@ def simulate(
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
-    loaded = [
-        w
-        for spec in worlds
-        for w in load_worlds(
+    loaded: list[World] = []
+    for spec in worlds:  # checked as they come: no more is read than the limits allow
+        loaded += load_worlds(
             spec,
             start=(start[0], start[1], start[2]) if start else None,
             goal=(goal[0], goal[1]) if goal else None,
+            max_obstacles=max_obstacles,
+            max_worlds=max_worlds,
         )
-    ]
+        check_study(loaded, max_worlds, max_obstacles)
     execution = useful_execution(execution, len(loaded), "worlds")
     noise = Noise(
         sigma=sigma, dropout=dropout, dropout_as=Dropout(dropout_as), specular=specular, crosstalk=crosstalk

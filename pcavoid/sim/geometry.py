@@ -14,18 +14,25 @@ cylinder across a field) instead of every beam. The nearest hit per beam is then
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.robot import Footprint, circle_contact, segment_contact
+from pcavoid.sim.cones import cone_all
+from pcavoid.sim.index import INDEX_MIN, QUERY_SLACK, GridIndex
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
 TWO_PI = 2.0 * math.pi
+#: Where the index is used, a laser's obstacles are cast in stages of distance (metres), nearest
+#: first: a robot whose every beam has hit something nearer than a stage's bound is done.
+STAGES: Final = (1.0, 2.0, 4.0, 8.0, 16.0)
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,40 @@ class Obstacles:
 
     def __len__(self) -> int:
         return int(self.radii.size + self.segments.shape[0])
+
+    def index(self) -> GridIndex | None:
+        """The grid over the obstacles (built once), or None for fewer than ``INDEX_MIN``."""
+        if len(self) < INDEX_MIN:
+            return None
+        grid: GridIndex | None = self.__dict__.get("_index")
+        if grid is None:
+            grid = GridIndex(self.centers, self.radii, self.segments)
+            object.__setattr__(self, "_index", grid)
+        return grid
+
+    def __getstate__(self) -> dict[str, object]:  # the index is rebuilt where it is used
+        return {k: v for k, v in self.__dict__.items() if k != "_index"}
+
+    def subset(self, circles: IntArray, segments: IntArray) -> Obstacles:
+        """The circles and segments of these (sorted) indices, in their order."""
+        out = object.__new__(Obstacles)
+        for name, value in (
+            ("centers", self.centers[circles]),
+            ("radii", self.radii[circles]),
+            ("segments", self.segments[segments]),
+        ):
+            object.__setattr__(out, name, value)
+        return out
+
+
+def _near(
+    obstacles: Obstacles, poses: FloatArray, reach: FloatArray, factor: int
+) -> Iterator[tuple[IntArray, Obstacles, FloatArray]]:
+    """:meth:`GridIndex.groups` of the robots, each with its obstacles as :class:`Obstacles`."""
+    grid = obstacles.index()
+    assert grid is not None
+    for rows, circles, segments, lower in grid.groups(poses, reach, factor):
+        yield rows, obstacles.subset(circles, segments), lower
 
 
 def _wrap(a: FloatArray) -> FloatArray:
@@ -116,8 +157,53 @@ def cast_rays(
         beam (``inf`` for none within ``max_range``; 0 when the sensor is inside an obstacle)
         and, with ``incidence`` (else None), the cosine of the angle between the beam and the
         surface normal there (1 for none).
+
+    Only the obstacles within ``max_range`` of a pose are intersected when the world has many
+    (:mod:`pcavoid.sim.index`): the others can only be hit beyond it, which reads ``inf``.
+    Without ``incidence`` they are intersected nearest first, in the distance ``STAGES``, until
+    every beam has hit something nearer than all that is left: the same minimum per beam.
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if obstacles.index() is None:
+        return _cast_all(obstacles, poses, angle_min, increment, n_beams, max_range, incidence)
+    ranges = np.empty((poses.shape[0], n_beams))
+    cosine = np.empty_like(ranges) if incidence else None
+    reach = np.full(poses.shape[0], max_range)
+    for rows, near, lower in _near(obstacles, poses, reach, 1):
+        if incidence:  # the surface seen decides ties between equal ranges: all at once
+            ranges[rows], cosine[rows] = _cast_all(  # type: ignore[index]
+                near, poses[rows], angle_min, increment, n_beams, max_range, True
+            )
+            continue
+        out = np.full((rows.size, n_beams), np.inf)
+        live = np.arange(rows.size)
+        done = -math.inf
+        for bound in (*(b for b in STAGES if b < max_range), math.inf):
+            pick = (lower >= done) & (lower < bound)
+            m = near.radii.size
+            stage = near.subset(np.flatnonzero(pick[:m]), np.flatnonzero(pick[m:]))
+            if len(stage):
+                r, _ = _cast_all(stage, poses[rows[live]], angle_min, increment, n_beams, max_range, False)
+                out[live] = np.minimum(out[live], r)
+            # the obstacles left are at least ``bound`` away: a beam that hit nearer is final
+            live = live[~(out[live] < bound - QUERY_SLACK).all(axis=1)]
+            if live.size == 0:
+                break
+            done = bound
+        ranges[rows] = out
+    return ranges, cosine
+
+
+def _cast_all(
+    obstacles: Obstacles,
+    poses: FloatArray,
+    angle_min: float,
+    increment: float,
+    n_beams: int,
+    max_range: float,
+    incidence: bool,
+) -> tuple[FloatArray, FloatArray | None]:
+    """:func:`cast_rays` against every obstacle given."""
     n_robots = poses.shape[0]
     ranges = np.full(n_robots * n_beams, np.inf)
     cosine = np.ones(n_robots * n_beams) if incidence else None
@@ -127,7 +213,10 @@ def cast_rays(
         _cast_circles(obstacles, poses, angle_min, increment, n_beams, beam, full, ranges, cosine)
     if obstacles.segments.shape[0]:
         _cast_segments(obstacles, poses, angle_min, increment, n_beams, beam, full, ranges, cosine)
-    ranges[ranges > max_range] = np.inf
+    beyond = ranges > max_range
+    ranges[beyond] = np.inf
+    if cosine is not None:
+        cosine[beyond] = 1.0  # no return: no surface
     return ranges.reshape(n_robots, n_beams), None if cosine is None else cosine.reshape(n_robots, n_beams)
 
 
@@ -245,126 +334,29 @@ def cone_readings(
     Returns:
         ``(ranges, cos_incidence)`` (R, S): the distance to the nearest obstacle point inside
         the cone (``inf`` beyond ``max_range``) and the cosine of the angle between the line of
-        sight to that point and the surface normal there (1 where the echo comes straight back).
+        sight to that point and the surface normal there (1 where the echo comes straight back,
+        and where there is none).
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     axes = np.asarray(axes, dtype=np.float64)
-    n_robots, n_sensors = poses.shape[0], axes.size
-    best = np.full((n_robots, n_sensors), np.inf)
-    best_cos = np.ones((n_robots, n_sensors))
-    if obstacles.radii.size:
-        _cone_circles(obstacles, poses, axes, half_width, best, best_cos)
-        rel = obstacles.centers[None, :, :] - poses[:, None, :2]
-        inside = (np.hypot(rel[..., 0], rel[..., 1]) <= obstacles.radii[None, :]).any(axis=1)
-        best[inside] = 0.0  # a sensor inside an obstacle reads 0 in every cone, as cast_rays does
-    if obstacles.segments.shape[0]:
-        _cone_segments(obstacles, poses, axes, half_width, best, best_cos)
-    best[best > max_range] = np.inf
+    if obstacles.index() is None:
+        return cone_all(obstacles, poses, axes, half_width, max_range)
+    best = np.empty((poses.shape[0], axes.size))
+    best_cos = np.empty_like(best)
+    reach = np.full(poses.shape[0], max_range)
+    for rows, near, lower in _near(obstacles, poses, reach, 8 * max(axes.size, 1)):
+        live = np.arange(rows.size)
+        for bound in (*(b for b in STAGES if b < max_range), math.inf):
+            # all that is nearer than the bound, at once: ties are broken as among all obstacles
+            pick = lower < bound
+            m = near.radii.size
+            stage = near.subset(np.flatnonzero(pick[:m]), np.flatnonzero(pick[m:]))
+            value, cos = cone_all(stage, poses[rows[live]], axes, half_width, max_range)
+            best[rows[live]], best_cos[rows[live]] = value, cos
+            live = live[~(value < bound - QUERY_SLACK).all(axis=1)]
+            if live.size == 0:
+                break
     return best, best_cos
-
-
-def _in_cone(bearing: FloatArray, axes: FloatArray, half_width: float) -> BoolArray:
-    off = np.mod(bearing - axes + math.pi, TWO_PI) - math.pi
-    inside: BoolArray = np.abs(off) <= half_width
-    return inside
-
-
-def _cone_circles(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    axes: FloatArray,
-    half_width: float,
-    best: FloatArray,
-    best_cos: FloatArray,
-) -> None:
-    rel = obstacles.centers[None, :, :] - poses[:, None, :2]  # (R, M, 2)
-    dist = np.hypot(rel[..., 0], rel[..., 1])  # (R, M)
-    r = obstacles.radii[None, :]
-    bearing = (np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, 2:3])[:, :, None]  # (R, M, 1)
-    # the circle's nearest point lies towards its centre: it counts when that bearing is inside
-    centre_in = _in_cone(bearing, axes[None, None, :], half_width)  # (R, M, S)
-    near = np.maximum(dist - r, 0.0)[:, :, None]
-    cand = np.where(centre_in, near, np.inf)
-    cand_cos = np.ones_like(cand)
-    # otherwise the nearest point of the disc inside the cone is on one of its two edges
-    for side in (-1.0, 1.0):
-        phi = axes[None, None, :] + side * half_width + poses[:, 2:3, None]  # world bearing
-        dx, dy = np.cos(phi), np.sin(phi)
-        cx, cy = rel[..., 0][:, :, None], rel[..., 1][:, :, None]
-        b = dx * cx + dy * cy
-        disc = b * b - (dist**2 - r**2)[:, :, None]
-        with np.errstate(invalid="ignore"):
-            t = b - np.sqrt(disc)
-        ok = (disc >= 0) & (b > 0) & ~centre_in
-        t = np.where(ok, np.maximum(t, 0.0), np.inf)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            nx = (t * dx - cx) / r[:, :, None]
-            ny = (t * dy - cy) / r[:, :, None]
-            c = np.abs(nx * dx + ny * dy)
-        better = t < cand
-        cand = np.where(better, t, cand)
-        cand_cos = np.where(better, c, cand_cos)
-    arg = cand.argmin(axis=1)  # (R, S)
-    value = np.take_along_axis(cand, arg[:, None, :], axis=1)[:, 0, :]
-    cos_v = np.take_along_axis(cand_cos, arg[:, None, :], axis=1)[:, 0, :]
-    better = value < best
-    best[better] = value[better]
-    best_cos[better] = cos_v[better]
-
-
-def _cone_segments(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    axes: FloatArray,
-    half_width: float,
-    best: FloatArray,
-    best_cos: FloatArray,
-) -> None:
-    seg = obstacles.segments
-    p1 = (seg[None, :, 0, :] - poses[:, None, :2])[:, :, None, :]  # (R, S, 1, 2)
-    p2 = (seg[None, :, 1, :] - poses[:, None, :2])[:, :, None, :]
-    e = p2 - p1
-    length2 = np.maximum((e**2).sum(-1), 1e-300)
-    normal_len = np.sqrt(length2)
-    heading = poses[:, 2][:, None, None]
-    ax = axes[None, None, :]
-    cands: list[tuple[FloatArray, FloatArray]] = []
-
-    def point(q: FloatArray) -> None:
-        dist = np.hypot(q[..., 0], q[..., 1])
-        bearing = np.arctan2(q[..., 1], q[..., 0]) - heading
-        inside = _in_cone(bearing, ax, half_width)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            c = np.abs(q[..., 0] * e[..., 1] - q[..., 1] * e[..., 0]) / (dist * normal_len)
-        cands.append((np.where(inside, dist, np.inf), np.where(np.isfinite(c), c, 1.0)))
-
-    # the segment's point nearest the sensor, and its two ends
-    u = np.clip(-(p1 * e).sum(-1) / length2, 0.0, 1.0)[..., None]
-    point(p1 + u * e)
-    point(p1)
-    point(p2)
-    # and where the cone's edges cross it
-    for side in (-1.0, 1.0):
-        phi = ax + side * half_width + heading
-        dx, dy = np.cos(phi), np.sin(phi)
-        denom = dx * e[..., 1] - dy * e[..., 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (p1[..., 0] * e[..., 1] - p1[..., 1] * e[..., 0]) / denom
-            v = (p1[..., 0] * dy - p1[..., 1] * dx) / denom
-        ok = np.isfinite(t) & (t >= 0) & (v >= 0) & (v <= 1)
-        c = np.abs(denom) / normal_len
-        cands.append((np.where(ok, t, np.inf), c))
-    shape = (poses.shape[0], seg.shape[0], axes.size)
-    values = np.stack([np.broadcast_to(c[0], shape) for c in cands])  # (C, R, N, S)
-    coses = np.stack([np.broadcast_to(c[1], shape) for c in cands])
-    flat_v = values.transpose(1, 3, 0, 2).reshape(poses.shape[0], axes.size, -1)
-    flat_c = coses.transpose(1, 3, 0, 2).reshape(poses.shape[0], axes.size, -1)
-    arg = flat_v.argmin(axis=-1)
-    value = np.take_along_axis(flat_v, arg[..., None], axis=-1)[..., 0]
-    cos_v = np.take_along_axis(flat_c, arg[..., None], axis=-1)[..., 0]
-    better = value < best
-    best[better] = value[better]
-    best_cos[better] = cos_v[better]
 
 
 def touches(obstacles: Obstacles, poses: FloatArray, footprint: Footprint) -> BoolArray:
@@ -383,6 +375,21 @@ def first_contact(
 
     Only obstacles within reach of ``start`` (A, 3) over the motion are tested (exactly).
     """
+    if obstacles.index() is None:
+        return _first_contact_all(obstacles, start, along, footprint)
+    first = np.empty(along.shape[0], dtype=np.intp)
+    where = np.empty((along.shape[0], 2))
+    moved = np.hypot(*(along[..., :2] - start[:, None, :2]).transpose(2, 0, 1)).max(axis=1)
+    reach = footprint.bounding_radius + moved + 1e-9
+    for rows, near, _lower in _near(obstacles, start, reach, along.shape[1]):
+        first[rows], where[rows] = _first_contact_all(near, start[rows], along[rows], footprint)
+    return first, where
+
+
+def _first_contact_all(
+    obstacles: Obstacles, start: FloatArray, along: FloatArray, footprint: Footprint
+) -> tuple[NDArray[np.intp], FloatArray]:
+    """:func:`first_contact` against every obstacle given."""
     n, k = along.shape[0], along.shape[1]
     contact = np.zeros((n, k), dtype=bool)
     points = np.full((n, k, 2), np.nan)

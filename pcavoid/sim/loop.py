@@ -29,6 +29,10 @@ from pcavoid.sim.world import World, barn_score
 
 #: Collision checks per control period at most (the robot's reach over a period / resolution).
 MAX_CHECKS = 1000
+#: The longest run, simulated seconds and control periods (``--time-limit``; BARN's is 100 s):
+#: a robot that never arrives is a timeout then, whatever it does (docs/bad-inputs.md).
+MAX_TIME_LIMIT = 1000.0
+MAX_STEPS = 10_000
 
 
 class Outcome(str, Enum):
@@ -54,8 +58,16 @@ class SimSettings:
     trace_every: int = 5
 
     def __post_init__(self) -> None:
-        if not (self.time_limit > 0 and math.isfinite(self.time_limit)):
-            raise ConfigError(f"the time limit must be a positive number of seconds, got {self.time_limit}")
+        if not (0 < self.time_limit <= MAX_TIME_LIMIT):
+            raise ConfigError(
+                f"the time limit must be a positive number of seconds, at most {MAX_TIME_LIMIT:g}"
+                f" (simulated), got {self.time_limit:g}"
+            )
+        if self.time_limit / self.controller.period > MAX_STEPS + 1e-6:
+            raise ConfigError(
+                f"a time limit of {self.time_limit:g} s is more than {MAX_STEPS:,} control periods of"
+                f" {self.controller.period:g} s"
+            )
         if not (self.resolution > 0):
             raise ConfigError(f"the collision-check resolution must be positive, got {self.resolution}")
         if self.trace_every < 1:

@@ -14,6 +14,13 @@ from pcavoid.sim.geometry import FloatArray, Obstacles
 MAX_COORDINATE = 1e6
 #: BARN's reference speed for the optimal time OT (m/s).
 BARN_SPEED = 2.0
+#: The largest world index: runs.parquet stores it as int32.
+MAX_WORLD_INDEX = 2**31 - 1
+#: The most obstacles (circles, and the wall segments of a map) a world may have unless told
+#: (``--max-obstacles``); BARN's worlds have up to 365 cylinders, its maps under 2,000 segments.
+MAX_OBSTACLES = 200_000
+#: The most worlds a study may have unless told (``--max-worlds``): BARN has 300.
+MAX_WORLDS = 10_000
 
 
 @dataclass(frozen=True)
@@ -33,6 +40,8 @@ class World:
     reference_path: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.index, (int, np.integer)) and 0 <= self.index <= MAX_WORLD_INDEX):
+            raise ConfigError(f"world {self.name}: the index must be from 0 to {MAX_WORLD_INDEX:,}")
         if not (math.isfinite(self.goal_tolerance) and self.goal_tolerance > 0):
             raise ConfigError(
                 f"world {self.name}: the goal tolerance must be positive, got {self.goal_tolerance}"

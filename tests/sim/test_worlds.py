@@ -194,9 +194,9 @@ def test_a_file_whose_name_has_a_colon_needs_no_selection(tmp_path: Path) -> Non
         ),
         ({"w": _entry(1, cylinders=None)}, "world 'w': the field 'cylinders' is missing"),
         ({"w": {**_entry(1), "goal_tolerence": 1}}, "world 'w': unknown field 'goal_tolerence'"),
-        ({"w": _entry(-1)}, "world 'w': 'index' must be a whole number >= 0, got -1"),
-        ({"w": _entry(1.5)}, "'index' must be a whole number >= 0, got 1.5"),
-        ({"w": _entry(True)}, "'index' must be a whole number >= 0, got True"),
+        ({"w": _entry(-1)}, "world 'w': 'index' must be a whole number from 0 to 2,147,483,647, got -1"),
+        ({"w": _entry(1.5)}, "'index' must be a whole number from 0 to 2,147,483,647, got 1.5"),
+        ({"w": _entry(True)}, "'index' must be a whole number from 0 to 2,147,483,647, got True"),
         ({"w": _entry(1, radius=0)}, "'radius' must be a positive number of metres, got 0"),
         ({"w": _entry(1, radius="0.1")}, "'radius' must be a positive number of metres, or one per cylinder"),
         (
