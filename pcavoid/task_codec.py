@@ -323,6 +323,13 @@ def _world_to_json(w: WorldRuns, arrays: dict[str, np.ndarray]) -> dict[str, obj
     return {"world": str(w.world), "seconds": float(w.seconds), "steps": int(w.steps), "runs": runs}
 
 
+#: The most steps a stored run may have (1000 s, pcavoid.sim.loop's MAX_TIME_LIMIT, at a 0.1 ms
+#: control period), and the most trace rows a stored world may have in all (192 MB of float32;
+#: a study of 100 configurations x 10 seeds at 1000 s holds 2 million).
+MAX_RUN_STEPS = 10_000_000
+MAX_WORLD_TRACE_ROWS = 16_000_000
+
+
 def _world_from_json(archive: Archive, expect: Expect | None) -> WorldRuns:
     from pcavoid.sim.loop import Outcome, RunResult
     from pcavoid.simulate import WorldRuns
@@ -334,7 +341,12 @@ def _world_from_json(archive: Archive, expect: Expect | None) -> WorldRuns:
     n = len(as_list(runs["world"], "runs.world", expect.runs if expect is not None else None))
     cols = {k: as_list(runs[k], f"runs.{k}", n) for k in _RUN_KEYS}
     top = None if expect is None or expect.configs is None else expect.configs - 1
-    rows = [as_int(x, "runs.trace_rows", 0) for x in cols["trace_rows"]]
+    # a run's trace holds a pose every trace_every steps and its last one: at most steps + 1 rows,
+    # and a run has at most MAX_RUN_STEPS steps: bounded before the array is read
+    steps_of = [as_int(x, "runs.steps", 0, MAX_RUN_STEPS) for x in cols["steps"]]
+    rows = [as_int(x, "runs.trace_rows", 0, s + 1) for x, s in zip(cols["trace_rows"], steps_of, strict=True)]
+    if sum(rows) > MAX_WORLD_TRACE_ROWS:
+        raise ResultError(f"runs.trace_rows: {sum(rows)} rows in all, more than {MAX_WORLD_TRACE_ROWS}")
     trace = archive.array("runs/trace", np.dtype(np.float32), (sum(rows), 3))
     outcomes = {o.value: o for o in Outcome}
     results = []

@@ -185,17 +185,27 @@ def check_keys(v: Mapping[str, Any], what: str, keys: tuple[str, ...]) -> None:
 
 
 def as_int(v: object, what: str, low: int | None = None, high: int | None = None) -> int:
+    """A whole number as a saved result holds it: within ``[low, high]`` and an int64."""
     if not isinstance(v, int) or isinstance(v, bool):
         raise ResultError(f"{what}: expected an integer, got {type(v).__name__}")
+    if not -(2**63) <= v < 2**63:
+        raise ResultError(f"{what}: {text_of(v)} is out of range")
     if (low is not None and v < low) or (high is not None and v > high):
         raise ResultError(f"{what}: {text_of(v)} is out of range")
     return v
 
 
 def as_float(v: object, what: str) -> float:
+    """A number as a saved result holds it: finite, or NaN where a figure has no value."""
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         raise ResultError(f"{what}: expected a number, got {type(v).__name__}")
-    return float(v)
+    try:
+        out = float(v)
+    except OverflowError:
+        raise ResultError(f"{what}: {text_of(v)} is out of range") from None
+    if math.isinf(out):
+        raise ResultError(f"{what}: {text_of(v)} is out of range")
+    return out
 
 
 def as_bool(v: object, what: str) -> bool:

@@ -375,10 +375,15 @@ def test_a_worlds_runs_round_trip_and_bad_ones_are_refused() -> None:
         "config": (tampered(config=[5] * n), "runs\\[0\\].config: 5 is out of range"),
         "outcome": (tampered(outcome=["exploded"] * n), "not one of success, collision, timeout"),
         "contact": (tampered(contact=[[1.0]] * n), "expected 2 entries"),
-        "rows": (
-            tampered(trace_rows=[10**9] * n),
-            r"runs/trace.npy: an array of float32 \(\d+, 3\), expected float32 \(4000000000, 3\)",
+        "rows": (tampered(trace_rows=[10**9] * n), r"runs.trace_rows: 1000000000 is out of range"),
+        # a trace that declares more rows than its run has steps is refused before it is read: a
+        # file of a few hundred KB of zeros would otherwise inflate to gigabytes (a review found)
+        "rows_over_steps": (
+            tampered(trace_rows=[s + 2 for s in head["result"]["runs"]["steps"]]),
+            r"runs.trace_rows: \d+ is out of range",
         ),
+        "steps": (tampered(steps=[10**12] * n), r"runs.steps: 1000000000000 is out of range"),
+        "int64": (tampered(blocked_steps=[2**70] * n), "is out of range"),
         "count": (tampered(world=["w"]), "runs.world: expected 4 entries, got 1"),
     }
     for what, (bad, says) in cases.items():
