@@ -317,9 +317,13 @@ def check_scheduler(
         scheme, loc = dask_address(address)
         get_backend(scheme)
         if scheme in ("tcp", "tls"):
-            parse_host_port(loc)
-    except ValueError as err:
-        raise ConfigError(f"{where}: {one_line(err)}") from None
+            _host, port = parse_host_port(loc)
+            if not 0 < int(port) < 65536:
+                raise ConfigError(f"{where}: port {port} is not a TCP port (1 to 65535)")
+    except ValueError:
+        raise ConfigError(
+            f"{where}: not a scheduler address (expected tcp://HOST:PORT, a scheduler file, or local:N)"
+        ) from None
     tcp = scheme == "tcp"
     at = loc if tcp else address
     args = connection_args or {}

@@ -596,3 +596,15 @@ def test_a_real_handshake_is_within_the_length_allowed(local2: DaskPool) -> None
             comm.abort()
 
     assert asyncio.run(first()) < HANDSHAKE_MAX_BYTES // 100
+
+
+@pytest.mark.parametrize("address", ["tcp://:", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:abc"])
+def test_an_address_that_is_none_is_one_line(address: str) -> None:
+    """No Python wording leaks (``invalid literal for int()``), and nothing is dialled."""
+    from pcavoid.dask_pool import check_scheduler
+
+    t = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"not a scheduler address|not a TCP port") as err:
+        check_scheduler(address, f"--scheduler {address}")
+    assert "int()" not in str(err.value) and "\n" not in str(err.value)
+    assert time.perf_counter() - t < 5
