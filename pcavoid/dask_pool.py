@@ -316,14 +316,19 @@ def check_scheduler(
     try:
         scheme, loc = dask_address(address)
         get_backend(scheme)
-        if scheme in ("tcp", "tls"):
+    except ValueError as err:
+        raise ConfigError(f"{where}: {one_line(err)}") from None
+    if scheme in ("tcp", "tls"):
+        try:
             _host, port = parse_host_port(loc)
-            if not 0 < int(port) < 65536:
-                raise ConfigError(f"{where}: port {port} is not a TCP port (1 to 65535)")
-    except ValueError:
-        raise ConfigError(
-            f"{where}: not a scheduler address (expected tcp://HOST:PORT, a scheduler file, or local:N)"
-        ) from None
+            ok = 0 < int(port) < 65536
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"{where}: not a scheduler address (expected tcp://HOST:PORT with a port from 1 to 65535,"
+                " a scheduler file, or local:N)"
+            )
     tcp = scheme == "tcp"
     at = loc if tcp else address
     args = connection_args or {}
