@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from pcavoid.core.robot import Footprint
-from pcavoid.sim.geometry import Obstacles, cast_rays, first_contact
+from pcavoid.sim.geometry import cast_rays, first_contact
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.sensors import Laser
 
 WORLDS = Path(__file__).resolve().parents[1].parent / "shared" / "barn" / "worlds.json"

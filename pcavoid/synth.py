@@ -326,7 +326,8 @@ def amr_run(
     readings due then (scanners at 15 Hz, the sonars at 10 Hz one after another), with exact
     ray casting from each sensor's pose, 1 cm noise and the robot's own body in view (each
     scanner sees a strip of the chassis 0.08-0.14 m away)."""
-    from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings
+    from pcavoid.sim.geometry import cast_rays, cone_readings
+    from pcavoid.sim.obstacles import Obstacles
 
     scene = corridor_scene()
     obstacles = Obstacles(scene.circles[:, :2], scene.circles[:, 2], scene.segments.reshape(-1, 2, 2))

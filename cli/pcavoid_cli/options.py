@@ -16,20 +16,20 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
 from pcavoid.io.limits import DEFAULT_MAX_BEAMS
+from pcavoid_cli.option_groups import Decorator, given, option_group, outline
 
 if TYPE_CHECKING:
     from pcavoid.core.fused import Body
     from pcavoid.spec import GridOptions, Source
 
 F = TypeVar("F", bound=Callable[..., Any])
-Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
 #: The default of --max-configs (pcavoid.core.engine.DEFAULT_MAX_CONFIGS; not imported: numpy).
 MAX_CONFIGS = 1000
@@ -100,40 +100,6 @@ def _height(_ctx: click.Context, _param: click.Parameter, value: float) -> float
     if math.isnan(value):
         raise click.BadParameter("nan: a height must be a number of metres (or -inf/inf for no limit)")
     return value
-
-
-def _option_group(
-    name: str, options: Sequence[Decorator], build: Callable[[dict[str, Any]], Any]
-) -> Callable[[F], F]:
-    """A decorator adding ``options`` to a command and handing it ``build(values)`` as ``name``
-    instead of the options' values (one keyword per option)."""
-
-    def probe() -> None: ...
-
-    for option in options:
-        option(probe)
-    keys = [p.name for p in getattr(probe, "__click_params__", []) if p.name]
-
-    def decorate(f: F) -> F:
-        @functools.wraps(f)
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
-            values = {k: kwargs.pop(k) for k in keys}
-            kwargs[name] = build(values)
-            return f(*args, **kwargs)
-
-        command: Callable[..., Any] = wrapper
-        for option in reversed(options):
-            command = option(command)
-        return command  # type: ignore[return-value]
-
-    return decorate
-
-
-def _given(names: Sequence[str]) -> set[str]:
-    """Which of the current command's parameters the command line (or the environment) set."""
-    ctx = click.get_current_context()
-    sources = (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT)
-    return {n for n in names if ctx.get_parameter_source(n) in sources}
 
 
 def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
@@ -271,7 +237,7 @@ max_configs_option = click.option(
 
 def grid_options(f: F) -> F:
     """``--kernel`` ... ``--safety-distance`` as ``grid`` (a GridOptions), and ``max_configs``."""
-    group = _option_group("grid", GRID_OPTIONS, lambda v: grid_from_values(v, _given(list(v))))
+    group = option_group("grid", GRID_OPTIONS, lambda v: grid_from_values(v, given(list(v))))
     return group(max_configs_option(f))
 
 
@@ -434,9 +400,7 @@ def _layout_body(layout: Path | None) -> Body | None:
 
 
 def _body(ctx: click.Context, param: click.Parameter, value: str | None) -> Body | None:
-    """``--body``, read as the robot's outline is (:func:`pcavoid_cli.robot_options.outline`)."""
-    from pcavoid_cli.robot_options import outline
-
+    """``--body``, read as the robot's outline is (:func:`pcavoid_cli.option_groups.outline`)."""
     body: Body | None = outline("body")(ctx, param, value)
     return body
 
@@ -444,12 +408,12 @@ def _body(ctx: click.Context, param: click.Parameter, value: str | None) -> Body
 def source_options(f: F) -> F:
     """The options of how a log is read (window, topics, strictness, mounts, heights), as
     ``source`` (a Source)."""
-    return _option_group("source", [*WINDOW_OPTIONS, *MOUNT_OPTIONS], source_from_values)(f)
+    return option_group("source", [*WINDOW_OPTIONS, *MOUNT_OPTIONS], source_from_values)(f)
 
 
 def mount_options(f: F) -> F:
     """The mounts (``--layout``, ``--base-frame``) and ``--max-beams``, as ``source``."""
-    return _option_group("source", MOUNT_OPTIONS, source_from_values)(f)
+    return option_group("source", MOUNT_OPTIONS, source_from_values)(f)
 
 
 #: ``-o DIR``, the folder a sweep or a study writes into.

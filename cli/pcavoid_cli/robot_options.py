@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid_cli.options import Decorator, _given, _option_group
+from pcavoid_cli.option_groups import Decorator, given, option_group, outline
 
 if TYPE_CHECKING:
     from pcavoid.core.robot import Footprint
@@ -29,27 +29,6 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: The outline's forms, as the options' metavar shows them.
 OUTLINE = "LENGTHxWIDTH|RADIUS"
-
-
-def outline(kind: str) -> Callable[[click.Context, click.Parameter, Any], Any]:
-    """A click callback reading ``LENGTHxWIDTH`` or a radius into ``kind`` (``"footprint"``:
-    :class:`pcavoid.core.robot.Footprint`; ``"body"``: :class:`pcavoid.core.fused.Body`);
-    ``None`` (not given) passes."""
-
-    def convert(_ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
-        if value is None:
-            return None
-        from pcavoid.core.fused import Body
-        from pcavoid.core.robot import Footprint
-        from pcavoid.errors import ConfigError
-
-        make: type[Body] | type[Footprint] = Footprint if kind == "footprint" else Body
-        try:
-            return make.parse(value, kind)
-        except ConfigError as err:
-            raise click.BadParameter(str(err).removeprefix(f"{kind} ")) from None
-
-    return convert
 
 
 def _bounded(unit: str, *, zero: bool = False, top: float = math.inf) -> Callable[..., float]:
@@ -110,7 +89,7 @@ def robot_from_values(values: dict[str, Any], given: set[str]) -> RobotOptions:
 def robot_options(f: F) -> F:
     """``--footprint``, ``--v-max``, ``--w-max``, ``--k-w``, ``--d-stop``, ``--d-slow`` as
     ``robot`` (a :class:`pcavoid.spec.RobotOptions`)."""
-    return _option_group("robot", ROBOT_OPTIONS, lambda v: robot_from_values(v, _given(list(v))))(f)
+    return option_group("robot", ROBOT_OPTIONS, lambda v: robot_from_values(v, given(list(v))))(f)
 
 
 def _no_robot(ctx: click.Context, _param: click.Parameter, value: str | None) -> None:

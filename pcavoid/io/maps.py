@@ -30,7 +30,8 @@ from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.pgm import read_pixels
 from pcavoid.io.yamlfile import kind, read_yaml
 from pcavoid.io.yamlparse import brief
-from pcavoid.sim.geometry import FloatArray, Obstacles
+from pcavoid.sim.geometry import FloatArray
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.world import MAX_OBSTACLES, MAX_WORLD_INDEX, World
 
 #: The goal tolerance of a map world unless the caller gives one (BARN's, metres).

@@ -51,7 +51,8 @@ from pcavoid.io.maps import (
 from pcavoid.io.pgm import MAX_IMAGE_BYTES, MAX_MAP_CELLS, read_pgm
 from pcavoid.io.yamlfile import kind, read_bounded
 from pcavoid.io.yamlparse import brief
-from pcavoid.sim.geometry import FloatArray, Obstacles
+from pcavoid.sim.geometry import FloatArray
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.world import MAX_OBSTACLES, MAX_WORLD_INDEX, MAX_WORLDS, World
 
 __all__ = [

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from pcavoid.sim.geometry import Obstacles
+    from pcavoid.sim.obstacles import Obstacles
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

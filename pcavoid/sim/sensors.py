@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.errors import ConfigError
-from pcavoid.sim.geometry import FloatArray, Obstacles, cast_rays, cone_readings
+from pcavoid.sim.geometry import FloatArray, cast_rays, cone_readings
+from pcavoid.sim.obstacles import Obstacles
 
 _GOLDEN: Final = np.uint64(0x9E3779B97F4A7C15)
 #: Hash streams: one per kind of error, so that changing one rate leaves the others' draws alone.

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pcavoid.errors import ConfigError
-from pcavoid.sim.geometry import FloatArray, Obstacles
+from pcavoid.sim.geometry import FloatArray
+from pcavoid.sim.obstacles import Obstacles
 
 #: World coordinates (and obstacle sizes) are at most this, metres: a 2,000 km world is a typo.
 MAX_COORDINATE = 1e6

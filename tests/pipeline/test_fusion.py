@@ -16,7 +16,8 @@ from pcavoid.core.sectors import BinningPolicy, SectorGrid
 from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
 from pcavoid.pipeline import open_frames
 from pcavoid.replayer import replay
-from pcavoid.sim.geometry import Obstacles, cast_rays
+from pcavoid.sim.geometry import cast_rays
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.spec import GridOptions, Source
 from tests.conftest import SAMPLES, real_log
 

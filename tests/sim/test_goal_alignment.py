@@ -8,8 +8,8 @@ import pytest
 from pcavoid.core.clearance import Alignment
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import parse_kernel
-from pcavoid.sim.geometry import Obstacles
 from pcavoid.sim.loop import SimSettings, StepRecord, simulate_world
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.world import World
 
 #: 45 sectors of 4 deg over 180 deg: one sector straight ahead

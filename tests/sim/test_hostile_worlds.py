@@ -247,7 +247,7 @@ def test_the_library_caps_simulated_time_and_world_indices() -> None:
 
     with pytest.raises(ConfigError, match="more than 10,000 control periods"):
         SimSettings(time_limit=100.0, controller=Controller(period=0.001))
-    from pcavoid.sim.geometry import Obstacles
+    from pcavoid.sim.obstacles import Obstacles
 
     World("w", MAX_WORLD_INDEX, Obstacles(), (0.0, 0.0, 0.0), (5.0, 0.0))
     for bad_index in (MAX_WORLD_INDEX + 1, -1, 10**30):

@@ -16,8 +16,9 @@ from pcavoid.io import maps, pgm
 from pcavoid.io.maps import TooManySegmentsError, occupancy_segments
 from pcavoid.sim import geometry
 from pcavoid.sim.cones import cone_all
-from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings, first_contact
+from pcavoid.sim.geometry import cast_rays, cone_readings, first_contact
 from pcavoid.sim.index import INDEX_MIN, GridIndex
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.sensors import Laser, SonarRing
 
 LASER = Laser()

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from pcavoid.core.robot import Footprint
-from pcavoid.sim.geometry import FloatArray, Obstacles, cast_rays, first_contact, touches
+from pcavoid.sim.geometry import FloatArray, cast_rays, first_contact, touches
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.sensors import Laser
 
 RADIUS = 0.075  # BARN's cylinders

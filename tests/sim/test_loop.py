@@ -10,8 +10,9 @@ import pytest
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.robot import Controller, Robot, substeps
-from pcavoid.sim.geometry import Obstacles, cast_rays, cone_readings
+from pcavoid.sim.geometry import cast_rays, cone_readings
 from pcavoid.sim.loop import Outcome, SimSettings, simulate_world
+from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing, reading_keys
 from pcavoid.sim.world import World, empty_world, generate_world
 
