@@ -27,14 +27,13 @@ import numpy as np
 import pytest
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.dask_pool import (
+from pcavoid.dask_connect import (
     HANDSHAKE_MAX_BYTES,
     SCHEDULER_FILE_MAX_BYTES,
     ClusterError,
-    DaskPool,
-    parse_address,
     read_scheduler_file,
 )
+from pcavoid.dask_pool import DaskPool, parse_address
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.io.worlds import load_worlds
 from pcavoid.sim.loop import RunResult, SimSettings
@@ -601,7 +600,7 @@ def test_a_real_handshake_is_within_the_length_allowed(local2: DaskPool) -> None
 @pytest.mark.parametrize("address", ["tcp://:", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:abc"])
 def test_an_address_that_is_none_is_one_line(address: str) -> None:
     """No Python wording leaks (``invalid literal for int()``), and nothing is dialled."""
-    from pcavoid.dask_pool import check_scheduler
+    from pcavoid.dask_connect import check_scheduler
 
     t = time.perf_counter()
     with pytest.raises(ConfigError, match=r"not a scheduler address|not a TCP port") as err:
