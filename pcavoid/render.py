@@ -138,7 +138,7 @@ def _g3(value: object) -> str:
 def render_ranking(outcome: SweepOutcome, top: int = 10) -> str:
     """The sweep's ranking for the terminal: a heading line, then its ``top`` configurations."""
     from pcavoid.core.metrics import METRICS
-    from pcavoid.sweeper import POOLED, rank_validation
+    from pcavoid.sweeper import POOLED
 
     metric = outcome.plan.rank_by
     columns = [(h, c) for h, c in RANKING_COLUMNS if c != metric]
@@ -234,3 +234,31 @@ def render_simulation(summary: SimSummary) -> str:
                 parts.append(f"score {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]")
             out.append(printable(f"  A {p.label_a} vs B {p.label_b}: " + "; ".join(parts)))
     return "\n".join(out)
+
+
+def rank_validation(plan: SweepPlan, *, brief: bool = False) -> str | None:
+    """How far ranking by ``plan.rank_by`` has been validated against the closed loop
+    (:data:`pcavoid.core.metrics.RANK_VALIDATION`), with a caveat where this sweep's robot,
+    controller or field of view is not the validated one; ``None``: not validated."""
+    from pcavoid.core.metrics import RANK_VALIDATION, RANK_VALIDATION_BRIEF
+    from pcavoid.core.robot import Controller, Robot
+
+    text = (RANK_VALIDATION_BRIEF if brief else RANK_VALIDATION).get(plan.rank_by)
+    if text is None:
+        return None
+    differs = [
+        what
+        for what, same in (
+            ("robot", plan.options.robot == Robot()),
+            ("controller", plan.options.controller == Controller()),
+            (f"field of view ({plan.run.settings.fov_deg:g} deg)", plan.run.settings.fov_deg == 180),
+        )
+        if not same
+    ]
+    if differs:
+        verb = "differs" if len(differs) == 1 else "differ"
+        caveat = (
+            f"this sweep's {' and '.join(differs)} {verb} from that setup: its ranking is not validated here"
+        )
+        text = f"{text[:-1]}. But {caveat}." if text.endswith(".") else f"{text}; but {caveat}"
+    return text

@@ -139,34 +139,6 @@ class SweepPlan:
         return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
 
 
-def rank_validation(plan: SweepPlan, *, brief: bool = False) -> str | None:
-    """How far ranking by ``plan.rank_by`` has been validated against the closed loop
-    (:data:`pcavoid.core.metrics.RANK_VALIDATION`), with a caveat where this sweep's robot,
-    controller or field of view is not the validated one; ``None``: not validated."""
-    from pcavoid.core.metrics import RANK_VALIDATION, RANK_VALIDATION_BRIEF
-    from pcavoid.core.robot import Controller, Robot
-
-    text = (RANK_VALIDATION_BRIEF if brief else RANK_VALIDATION).get(plan.rank_by)
-    if text is None:
-        return None
-    differs = [
-        what
-        for what, same in (
-            ("robot", plan.options.robot == Robot()),
-            ("controller", plan.options.controller == Controller()),
-            (f"field of view ({plan.run.settings.fov_deg:g} deg)", plan.run.settings.fov_deg == 180),
-        )
-        if not same
-    ]
-    if differs:
-        verb = "differs" if len(differs) == 1 else "differ"
-        caveat = (
-            f"this sweep's {' and '.join(differs)} {verb} from that setup: its ranking is not validated here"
-        )
-        text = f"{text[:-1]}. But {caveat}." if text.endswith(".") else f"{text}; but {caveat}"
-    return text
-
-
 def _check_metric(name: str) -> str:
     if name not in METRICS:
         raise ConfigError(f"--rank-by {name!r} is not a metric; metrics: {', '.join(METRICS)}")

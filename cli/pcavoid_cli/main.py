@@ -395,9 +395,9 @@ def sweep(
     from pcavoid.api import sweep as run_sweep
     from pcavoid.loglists import find_logs
     from pcavoid.output import WORK_FOLDER, atomic_report_dir
-    from pcavoid.render import render_ranking, sweep_alignment
+    from pcavoid.render import rank_validation, render_ranking, sweep_alignment
     from pcavoid.sweep_folder import LOGS_FILE, write_sweep
-    from pcavoid.sweeper import SweepPlan, plan_fingerprint, rank_validation
+    from pcavoid.sweeper import SweepPlan, plan_fingerprint
     from pcavoid.tasks import TaskStore
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None, robot=robot)

@@ -17,9 +17,9 @@ from pathlib import Path
 
 from pcavoid.core.kernels import format_number
 from pcavoid.core.metrics import METRICS, TIE_BREAKS
-from pcavoid.render import sweep_alignment
+from pcavoid.render import rank_validation, sweep_alignment
 from pcavoid.report.html_page import definitions, esc, img, link, page, table
-from pcavoid.sweeper import POOLED, LogResult, SweepOutcome, SweepPlan, rank_validation
+from pcavoid.sweeper import POOLED, LogResult, SweepOutcome, SweepPlan
 
 #: What the page says of a ranking metric without an entry in RANK_VALIDATION.
 NOT_VALIDATED = "not validated against the closed loop"
