@@ -50,6 +50,9 @@ MIN_IN_FLIGHT: Final = 4
 RUNNING_EVERY_S: Final = 0.5
 #: Seconds to wait for the client and a started cluster to close.
 CLOSE_TIMEOUT_S: Final = 5.0
+#: The loggers whose records, once the client is torn down mid-task, are tracebacks of closed
+#: streams (``tornado.application``: "Exception in callback ... StreamClosedError").
+DASK_LOGGERS: Final = ("tornado.application", "tornado.general", "asyncio", "distributed")
 #: Dask's settings for the workers of ``local:N``. Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every
 #: worker it spawns, which turns off glibc's adaptive mmap threshold: every large numpy temporary
 #: is then mapped and unmapped again, and a sweep's workers spent a third of their time in the
@@ -186,6 +189,14 @@ def _name_of(work: Callable[..., Any]) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", name) or "task"
 
 
+def quiet_dask_logs() -> None:
+    """Silence :data:`DASK_LOGGERS` for the rest of the process: a pool left by an exception
+    (Ctrl-C, a failed task) is closing while its event loop still reports the connections that
+    closing cuts, after the user's one-line message."""
+    for name in DASK_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 class DaskPool:
     """Context manager: connect to a scheduler or start a ``LocalCluster``; check versions; run tasks.
 
@@ -245,7 +256,9 @@ class DaskPool:
             raise
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, kind: type[BaseException] | None, *exc: object) -> None:
+        if kind is not None:  # Ctrl-C or an error: what Dask logs of its cut connections is noise
+            quiet_dask_logs()
         self.close()
 
     def _connect(self) -> None:
