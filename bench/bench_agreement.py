@@ -12,7 +12,7 @@ Jackal, BARN's laser, a 180 deg view, ``--noise 0.01 --dropout 0.01``, three see
 2. ``logs/``: the run logs of the behaviour policies (:data:`POLICIES`: greedy, gaussian and
    triangular at alpha = beta = 1, 5 deg), seeds 0-2, as ``simulate --keep-logs all`` keeps them.
 3. ``sweep_<policy>.npz``: :data:`GRID` swept over each policy's logs as ``pcavoid sweep
-   --goal-topic /goal_pose`` sweeps them (``pcavoid.sweeper.sweep_log``), the figures' sums
+   --goal-topic /goal_pose`` sweeps them (``pcavoid.jobs.sweep.sweep_log``), the figures' sums
    pooled per world.
 4. The report (``agreement.json``, ``agreement.md``, printed): for the logs of each policy
    and of their mixture, every metric's Spearman and Kendall correlation with closed-loop
@@ -51,13 +51,13 @@ from agreement_stats import in_top, interval, kendall, resample_counts, spearman
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.metrics import METRICS, MetricSums, ranking
+from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.worlds import load_worlds
+from pcavoid.jobs.sweep import SweepPlan, sweep_log
+from pcavoid.runs.processes import run_parallel
 from pcavoid.sim.loop import Outcome, SimSettings
 from pcavoid.sim.sensors import Noise
-from pcavoid.simulate import KeepLogs, SimPlan, record_kept, run_simulation
-from pcavoid.spec import RunSpec, Source
-from pcavoid.sweeper import SweepPlan, sweep_log
-from pcavoid.workers import run_parallel
+from pcavoid.studies.simulate import KeepLogs, SimPlan, record_kept, run_simulation
 
 OUT = Path(__file__).resolve().parent / "out" / "agreement"
 
@@ -96,7 +96,7 @@ def oracle(out: Path, jobs: int, spec: str) -> tuple[list[str], NDArray[np.float
     """Success (C, W, 6) of every configuration, world and seed 0-5."""
     path = out / "oracle.npz"
     if not path.exists():
-        from pcavoid.tasks import Execution
+        from pcavoid.runs.tasks import Execution
 
         worlds = load_worlds(spec)
         plan = SimPlan(

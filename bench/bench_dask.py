@@ -10,7 +10,7 @@ Needs the dask extra (``pip install ".[dask]"``). Parts:
    ``--scheduler local:2`` (without its dashboard, as the command runs when stderr is not a
    terminal, and with ``--dashboard``); the results must be equal row for row; prints the
    throughputs (logs/s) and their ratios (the target: Dask at least 0.9 times the pool's);
-2. the scheduler's cost, in this process through :class:`pcavoid.dask_pool.DaskPool`: the time
+2. the scheduler's cost, in this process through :class:`pcavoid.runs.dask_pool.DaskPool`: the time
    to start ``local:2`` and check its versions, and per task of ``--tasks`` empty tasks the wall
    time and the CPU time of the client and the scheduler (:func:`scheduler_cost`);
 3. from 1 and 2, an estimate on paper of 10,000 logs on 20 workers.
@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_replay import OUT
 
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import LidarModel, corridor_run
+from pcavoid.sim.scenes import LidarModel, corridor_run
 
 GRID = ["--kernel", "greedy", "--kernel", "gaussian", "--alpha", "1,2"]
 FLEET_LOGS, FLEET_WORKERS = 10_000, 20
@@ -93,7 +93,7 @@ def scheduler_cost(tasks: int, dashboard: bool) -> tuple[float, float, float]:
     flight: each finished task's round trip before the next is sent), and the CPU time of this
     process, which runs the client and the ``LocalCluster``'s scheduler (what one scheduler pays
     for every task, whatever the number of workers)."""
-    from pcavoid.dask_pool import DaskPool
+    from pcavoid.runs.dask_pool import DaskPool
 
     t = time.perf_counter()
     with DaskPool("local:2", retries=0, dashboard=dashboard) as pool:

@@ -32,7 +32,7 @@ def many_topics_mcap(path: Path, n: int) -> Path:
     from mcap.writer import Writer
 
     from pcavoid.io.writers import LaserScanSerializer
-    from pcavoid.synth import profile_scan
+    from pcavoid.sim.scenes import profile_scan
 
     ser = LaserScanSerializer("cdr")
     data = ser(profile_scan(np.linspace(1.0, 6.0, 36), time_ns=T0))

@@ -4,7 +4,7 @@
 
 Writes (once) a plain MCAP of simulated 720-beam LaserScans under ``bench/out/``, then times,
 interleaved and repeated: (a) a bare ``mcap`` ``iter_messages`` loop that decodes nothing, and
-(b) ``pcavoid.replayer.replay`` with the greedy and Gaussian kernels writing the CSV decision table.
+(b) ``pcavoid.jobs.replay.replay`` with the greedy and Gaussian kernels writing the CSV decision table.
 Prints the medians (frames/s) and their ratio. Not a unit test: run it by hand.
 """
 
@@ -23,12 +23,12 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.decision_table import DecisionWriter
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import atomic_output
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec
-from pcavoid.synth import LidarModel, corridor_run
+from pcavoid.jobs.replay import replay
+from pcavoid.outputs.decision_table import DecisionWriter
+from pcavoid.outputs.files import atomic_output
+from pcavoid.sim.scenes import LidarModel, corridor_run
 
 OUT = Path(__file__).resolve().parent / "out"
 

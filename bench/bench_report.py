@@ -2,8 +2,8 @@
 
     python bench/bench_report.py [--frames 2000] [--factor 10] [--repeats 3]
 
-For each log (720-beam MCAPs under ``bench/out/``), times ``pcavoid.replayer.replay`` with six
-configurations and ``pcavoid.report.report.build_report`` with the same configurations,
+For each log (720-beam MCAPs under ``bench/out/``), times ``pcavoid.jobs.replay.replay`` with six
+configurations and ``pcavoid.reports.report.build_report`` with the same configurations,
 interleaved; prints the medians and the difference (the drawing), which should not grow with
 the log's length. Not a unit test: run it by hand.
 """
@@ -22,9 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_replay import make_log
 
 from pcavoid.core import Settings, config_grid, parse_kernel
-from pcavoid.replayer import replay
-from pcavoid.report.report import build_report
-from pcavoid.spec import RunSpec
+from pcavoid.frames.spec import RunSpec
+from pcavoid.jobs.replay import replay
+from pcavoid.reports.report import build_report
 
 
 def main() -> int:

@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_replay import make_log
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import SweepPlan, sweep_log
+from pcavoid.frames.spec import RunSpec
+from pcavoid.jobs.sweep import SweepPlan, sweep_log
 
 KERNELS = ("greedy", "gaussian", "gaussian:w=2", "rational", "triangular")
 

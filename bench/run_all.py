@@ -51,10 +51,10 @@ from bench_replay import OUT, bare_mcap, make_log, pcavoid_replay
 from pcavoid_cli.launch import THREAD_VARIABLES
 
 from pcavoid.core import config_grid, parse_kernel
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import write_ros1_bag
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import SweepPlan, sweep_log
+from pcavoid.jobs.sweep import SweepPlan, sweep_log
 
 
 def ros1_twin(mcap: Path) -> Path:
@@ -99,7 +99,7 @@ def row(label: str, seconds: float, frames: int, ratio: float | None = None) -> 
     return text if ratio is None else f"{text}  ratio {ratio:.2f}"
 
 
-HEAVY = ("matplotlib", "pcavoid.sweeper", "pcavoid.report", "pcavoid.core.metrics")
+HEAVY = ("matplotlib", "pcavoid.jobs.sweep", "pcavoid.reports", "pcavoid.core.metrics")
 
 
 def startup() -> list[str]:

@@ -16,16 +16,16 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from pcavoid._version import __version__
 from pcavoid.errors import ConfigError, DecodeError, LogError, PcavoidError, TopicError
 
 if TYPE_CHECKING:
     from pcavoid.api import Decisions, FrameArrays, LogArrays, PcavoidWarning, replay, sweep
     from pcavoid.core.engine import Config, Settings
     from pcavoid.core.kernels import Kernel, parse_kernel
-    from pcavoid.spec import GridOptions, RunSpec, Source
-    from pcavoid.sweeper import SweepOutcome
+    from pcavoid.frames.spec import GridOptions, RunSpec, Source
+    from pcavoid.jobs.sweep import SweepOutcome
 
-__version__ = "0.1.0"
 
 #: Where each lazily loaded public name lives.
 _LAZY = {
@@ -35,10 +35,10 @@ _LAZY = {
     "FrameArrays": "pcavoid.api",
     "LogArrays": "pcavoid.api",
     "PcavoidWarning": "pcavoid.api",
-    "SweepOutcome": "pcavoid.sweeper",
-    "GridOptions": "pcavoid.spec",
-    "RunSpec": "pcavoid.spec",
-    "Source": "pcavoid.spec",
+    "SweepOutcome": "pcavoid.jobs.sweep",
+    "GridOptions": "pcavoid.frames.spec",
+    "RunSpec": "pcavoid.frames.spec",
+    "Source": "pcavoid.frames.spec",
     "Config": "pcavoid.core.engine",
     "Settings": "pcavoid.core.engine",
     "Kernel": "pcavoid.core.kernels",

@@ -38,15 +38,15 @@ from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, BatchResult, Config, Evalua
 from pcavoid.core.kernels import Kernel, parse_kernel
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.errors import ConfigError
-from pcavoid.loglists import DEFAULT_MAX_LOGS
-from pcavoid.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
+from pcavoid.frames.spec import DEFAULT_SOURCE, GridOptions, RunSpec, Source
+from pcavoid.io.loglists import DEFAULT_MAX_LOGS
 from pcavoid.text import listing
 
 if TYPE_CHECKING:
     from pcavoid.core.robot import Controller, Robot
-    from pcavoid.replayer import ReplayOutcome
-    from pcavoid.sweeper import LogResult, SweepOutcome, SweepPlan
-    from pcavoid.tasks import Execution, Progress, TaskStore
+    from pcavoid.jobs.replay import ReplayOutcome
+    from pcavoid.jobs.sweep import LogResult, SweepOutcome, SweepPlan
+    from pcavoid.runs.tasks import Execution, Progress, TaskStore
 
 __all__ = ["Decisions", "FrameArrays", "LogArrays", "PcavoidWarning", "replay", "sweep"]
 
@@ -181,7 +181,7 @@ class Decisions:
     def to_arrow(self) -> Any:
         """The table as a ``pyarrow.Table``: the columns, types and rows of ``-o decisions.parquet``
         (null where the CSV leaves a cell empty; values at full precision)."""
-        from pcavoid.parquet_out import DecisionColumns
+        from pcavoid.outputs.parquet import DecisionColumns
 
         self._need_rows("to_arrow")
         return DecisionColumns(self.run.configs).table(self._batches)
@@ -302,7 +302,7 @@ class _Keeper:
     """The sink of a kept replay: each batch's rows, and what its P and Q are made from."""
 
     def __init__(self, configs: Sequence[Config]) -> None:
-        from pcavoid.parquet_out import DecisionColumns
+        from pcavoid.outputs.parquet import DecisionColumns
 
         self.columns = DecisionColumns(configs)
         self.kept: list[_Kept] = []
@@ -414,9 +414,9 @@ def replay(
             or a list each; default 1, 1, 5.
         topic: the scan topic(s), where the log has several.
         grid: the rest of the run's settings (field of view, horizon, edge, reduction, safety
-            distance...) as a :class:`~pcavoid.spec.GridOptions`; the keywords above override it.
+            distance...) as a :class:`~pcavoid.frames.spec.GridOptions`; the keywords above override it.
         source: how the log is read (window, mounts, fusion, goal topic...):
-            :class:`~pcavoid.spec.Source`; ``topic`` overrides its topics.
+            :class:`~pcavoid.frames.spec.Source`; ``topic`` overrides its topics.
         output: also write the decisions there as they are computed, the format by suffix
             (``.csv``, ``.jsonl``, ``.parquet``, ``.mcap``), atomically; a text stream gets CSV.
         keep: keep the rows and R in memory (``False`` with ``output``: a log of any length).
@@ -429,8 +429,8 @@ def replay(
         ``source.strict``, lost data). Losses otherwise are :class:`PcavoidWarning` warnings
         and ``Decisions.outcome.problems``.
     """
-    from pcavoid.replayer import Sink
-    from pcavoid.replayer import replay as run_replay
+    from pcavoid.jobs.replay import Sink
+    from pcavoid.jobs.replay import replay as run_replay
 
     run = _grid(grid, kernels, alpha, beta, sector_width).run(max_configs)
     log = Path(path)
@@ -443,7 +443,7 @@ def replay(
     if output is None:
         outcome = run_replay(log, run, src, sinks=sinks)
     elif isinstance(output, (str, os.PathLike)):
-        from pcavoid.sinks import SinkContext, observers_of, open_sink
+        from pcavoid.outputs.registry import SinkContext, observers_of, open_sink
 
         target = Path(output)
         if not target.parent.exists():
@@ -456,7 +456,7 @@ def replay(
         if lost is not None:
             outcome.add_problems(lost)
     else:
-        from pcavoid.decision_table import DecisionWriter
+        from pcavoid.outputs.decision_table import DecisionWriter
 
         writer = DecisionWriter(output, "csv", run.configs)
         outcome = run_replay(log, run, src, sinks=[writer.write, *sinks])
@@ -501,29 +501,29 @@ def sweep(
     with (:class:`pcavoid.core.robot.Robot`, ``Controller``; default BARN's Jackal, whose
     outline is the clearance corridor's width; a grid's robot keys override their fields),
     ``jobs`` the logs swept at once in separate processes. A whole
-    :class:`~pcavoid.sweeper.SweepPlan` may be given as ``plan`` instead (the grid keywords are
+    :class:`~pcavoid.jobs.sweep.SweepPlan` may be given as ``plan`` instead (the grid keywords are
     then not taken); ``on_done`` is called with each log's result as it finishes. ``scheduler``
     sends the logs to Dask (``tcp://host:8786``, ``local:N``), each log retried ``retries``
-    times (or give a whole :class:`~pcavoid.tasks.Execution`); a
-    :class:`~pcavoid.tasks.TaskStore` keeps each log's result as it completes, for resuming. The
-    result's :meth:`~pcavoid.sweeper.SweepOutcome.to_arrow` and ``to_pandas`` give
+    times (or give a whole :class:`~pcavoid.runs.tasks.Execution`); a
+    :class:`~pcavoid.runs.tasks.TaskStore` keeps each log's result as it completes, for resuming. The
+    result's :meth:`~pcavoid.jobs.sweep.SweepOutcome.to_arrow` and ``to_pandas`` give
     ``results.csv``'s rows; a log that could not be swept is a :class:`PcavoidWarning` (and
     ``outcome.failed``; the first 20 warned, then one warning counts the rest). ``max_logs``
     bounds the logs (and the distinct entries of ``@LIST`` files) before any work
-    (:mod:`pcavoid.loglists`).
+    (:mod:`pcavoid.io.loglists`).
 
     Raises:
         pcavoid.ConfigError: a bad option, or no log found; pcavoid.LogError: no log could be
         swept (or, with ``source.strict``, one failed or lost data).
     """
-    from pcavoid.loglists import find_logs
-    from pcavoid.sweeper import SweepPlan, run_sweep
+    from pcavoid.io.loglists import find_logs
+    from pcavoid.jobs.sweep import SweepPlan, run_sweep
 
     if isinstance(logs, (str, os.PathLike)):
         logs = [logs]
     names = [os.fspath(p) for p in logs]
     if execution is None:
-        from pcavoid.tasks import Execution
+        from pcavoid.runs.tasks import Execution
 
         execution = Execution(jobs=jobs, scheduler=scheduler, retries=retries)
     elif jobs != 1 or scheduler is not None:

@@ -2,7 +2,7 @@
 
 Python turns SIGINT into :class:`KeyboardInterrupt`, which unwinds the stack and runs every
 ``finally`` and ``except BaseException`` on the way (the atomic outputs of
-:mod:`pcavoid.output` remove their temporary files there). SIGTERM and SIGHUP kill the process
+:mod:`pcavoid.outputs.files` remove their temporary files there). SIGTERM and SIGHUP kill the process
 at once by default, leaving those files behind. :func:`raise_on_signals` makes all three raise
 :class:`Interrupted` instead; :func:`deferred` holds them back during the few renames that must
 not be cut in half; :func:`starting_workers` and :func:`worker_init` leave them to the parent

@@ -10,8 +10,8 @@ import shutil
 from pathlib import Path
 
 from pcavoid.io.writers import write_amr_mcap, write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
+from pcavoid.sim.scenes import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
 from pcavoid.sim.world import barn_record, generate_world
-from pcavoid.synth import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
 
 HERE = Path(__file__).resolve().parent
 FRAMES = 200

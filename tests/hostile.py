@@ -25,7 +25,7 @@ import numpy as np
 
 from pcavoid.core.records import Scan
 from pcavoid.io.writers import LaserScanSerializer
-from pcavoid.synth import profile_scan
+from pcavoid.sim.scenes import profile_scan
 
 T0 = 1_700_000_000_000_000_000
 MIB = 1 << 20

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid import __version__
-from pcavoid.loglists import DEFAULT_MAX_LOGS
+from pcavoid._version import __version__
+from pcavoid.io.loglists import DEFAULT_MAX_LOGS
 from pcavoid.text import listing, printable
 from pcavoid_cli.messages import (
     Commands,
@@ -36,9 +36,9 @@ from pcavoid_cli.options import (
 from pcavoid_cli.robot_options import no_robot_option, robot_options
 
 if TYPE_CHECKING:
-    from pcavoid.replayer import ReplayOutcome
-    from pcavoid.spec import GridOptions, RobotOptions, Source
-    from pcavoid.tasks import Execution, Progress, TaskStore
+    from pcavoid.frames.spec import GridOptions, RobotOptions, Source
+    from pcavoid.jobs.replay import ReplayOutcome
+    from pcavoid.runs.tasks import Execution, Progress, TaskStore
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -86,7 +86,7 @@ def info(log: Path, source: Source) -> None:
     LaserScan topics, PointCloud2 topics (projected) and rings of Range sensors; a source that
     cannot be used says why.
     """
-    from pcavoid.info import describe, render_info
+    from pcavoid.jobs.info import describe, render_info
 
     report = describe(log, source)
     click.echo(render_info(report))
@@ -131,8 +131,8 @@ def figures(output: Path, kernel: str, alpha: float, beta: float, edge: str, fmt
 
     k = parse_kernel(kernel)
     Config(k, alpha, beta)  # validates alpha and beta
-    from pcavoid.output import FIGURES_MARKER, atomic_folder
-    from pcavoid.report.figures import paper_figures
+    from pcavoid.outputs.files import FIGURES_MARKER, atomic_folder
+    from pcavoid.reports.figures import paper_figures
 
     with atomic_folder(output, FIGURES_MARKER, fmt, any_folder=True) as tmp:
         paths = paper_figures(tmp, k, alpha, beta, fmt=fmt, edge=Edge(edge))
@@ -174,7 +174,7 @@ def replay(
     Every combination of --kernel, --alpha, --beta and --sector-width is a configuration.
     """
     from pcavoid.api import replay as run_replay
-    from pcavoid.render import render_summary
+    from pcavoid.reports.terminal import render_summary
 
     to_stdout = output is not None and str(output) == "-"
     target = sys.stdout if to_stdout else output
@@ -193,7 +193,7 @@ def replay(
     if output is not None and not to_stdout:
         click.echo(f"wrote {done.rows_written} rows to {output}", err=True)
         if output.suffix.lower() == ".mcap":
-            from pcavoid.foxglove_layout import layout_path
+            from pcavoid.outputs.foxglove.layout import layout_path
 
             copied = f"; {done.copied} messages of the log copied" if with_source else ""
             click.echo(f"  for Foxglove and Lichtblick: layout {layout_path(output)}{copied}", err=True)
@@ -311,10 +311,10 @@ def report(
     scan for a few frames (where the configurations disagree most, where P has its most
     isolated peak, and any --frame or --time), the kernels, and a summary table.
     """
-    from pcavoid.output import atomic_report_dir
-    from pcavoid.pipeline import probe
-    from pcavoid.report.report import build_report
-    from pcavoid.timespec import parse_time
+    from pcavoid.frames.pipeline import probe
+    from pcavoid.frames.timespec import parse_time
+    from pcavoid.outputs.files import atomic_report_dir
+    from pcavoid.reports.report import build_report
 
     run = grid.run(max_configs)
     total, origin = probe(log, source.topics, fused=source.fused)
@@ -393,16 +393,16 @@ def sweep(
     import dataclasses
 
     from pcavoid.api import sweep as run_sweep
-    from pcavoid.loglists import find_logs
-    from pcavoid.output import WORK_FOLDER, atomic_report_dir
-    from pcavoid.render import rank_validation, render_ranking, sweep_alignment
-    from pcavoid.sweep_folder import LOGS_FILE, write_sweep
-    from pcavoid.sweeper import SweepPlan, plan_fingerprint
-    from pcavoid.tasks import TaskStore
+    from pcavoid.io.loglists import find_logs
+    from pcavoid.jobs.sweep import SweepPlan, plan_fingerprint
+    from pcavoid.outputs.files import WORK_FOLDER, atomic_report_dir
+    from pcavoid.reports.sweep_folder import LOGS_FILE, write_sweep
+    from pcavoid.reports.terminal import rank_validation, render_ranking, sweep_alignment
+    from pcavoid.runs.tasks import TaskStore
 
     given = dataclasses.replace(grid, seed=seed, rank_by=rank_by or None, robot=robot)
     if grid_file is not None:
-        from pcavoid.grid import load_grid
+        from pcavoid.jobs.grid_file import load_grid
 
         given = given.over(load_grid(grid_file, max_configs=max_configs))
     plan = SweepPlan.from_options(given, source, max_configs=max_configs, where=grid_file)

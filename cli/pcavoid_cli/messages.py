@@ -21,7 +21,7 @@ from pcavoid.signals import raise_on_signals, signal_of
 from pcavoid.text import MAX_LINE, clip, printable
 
 if TYPE_CHECKING:
-    from pcavoid.tasks import Execution
+    from pcavoid.runs.tasks import Execution
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -73,8 +73,8 @@ class WarningLines:
 def useful_execution(execution: Execution, tasks: int, what: str) -> Execution:
     """``execution`` with ``--jobs`` or ``--scheduler local:N`` lowered to what ``tasks`` tasks
     (``what``: ``"logs"``, ``"worlds"``) and this machine can use (the number of tasks, 4 workers
-    per CPU: :func:`pcavoid.workers.useful_workers`), and one ``note:`` line when it was."""
-    from pcavoid.workers import lowered
+    per CPU: :func:`pcavoid.runs.processes.useful_workers`), and one ``note:`` line when it was."""
+    from pcavoid.runs.processes import lowered
 
     if execution.scheduler is None:
         used, why = lowered(execution.jobs, tasks, what)
@@ -82,7 +82,7 @@ def useful_execution(execution: Execution, tasks: int, what: str) -> Execution:
             return execution
         say("note", f"--jobs {execution.jobs} lowered to {used} ({why})")
         return dataclasses.replace(execution, jobs=used)
-    from pcavoid.dask_pool import parse_address
+    from pcavoid.runs.dask_pool import parse_address
 
     target = parse_address(execution.scheduler)  # a bad address is refused here, before any work
     if isinstance(target, str):

@@ -1,10 +1,10 @@
 """The option groups the commands share, each defined once and made into one record.
 
-- :func:`grid_options`: ``--kernel``, ``--alpha``, ... as a :class:`pcavoid.spec.GridOptions`
+- :func:`grid_options`: ``--kernel``, ``--alpha``, ... as a :class:`pcavoid.frames.spec.GridOptions`
   (``grid``), holding only what the command line gave, and ``--max-configs``;
 - :func:`source_options`: ``--topic``, ``--start``/``--end``, ``--strict``, the mounts,
   ``--z-min``/``--z-max``, fusion and the self-filter (``--body``, ``--min-range``) as a
-  :class:`pcavoid.spec.Source` (``source``);
+  :class:`pcavoid.frames.spec.Source` (``source``);
   :func:`mount_options` is the mounts and ``--max-beams`` alone (``info``);
 - :data:`format_option`: ``--format`` of the drawing commands;
 - the robot's options (``--footprint``, ``--v-max``, ...) are :mod:`pcavoid_cli.robot_options`.
@@ -27,7 +27,7 @@ from pcavoid_cli.option_groups import Decorator, given, option_group, outline
 
 if TYPE_CHECKING:
     from pcavoid.core.fused import Body
-    from pcavoid.spec import GridOptions, Source
+    from pcavoid.frames.spec import GridOptions, Source
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -108,7 +108,7 @@ def grid_from_values(values: dict[str, Any], given: set[str]) -> GridOptions:
     from pcavoid.core import NoReturn, Reduction, Unknown, parse_kernel
     from pcavoid.core.clearance import Alignment
     from pcavoid.core.smoothing import Edge
-    from pcavoid.spec import GridOptions
+    from pcavoid.frames.spec import GridOptions
 
     def has(key: str) -> bool:
         return key in given
@@ -351,7 +351,7 @@ WINDOW_OPTIONS: list[Decorator] = [
 
 def source_from_values(values: dict[str, Any]) -> Source:
     """The :class:`Source` of the options (a window, topics and height band where they exist)."""
-    from pcavoid.spec import Source
+    from pcavoid.frames.spec import Source
 
     layout = values["layout"]
     mounts: dict[str, Any] = {}
@@ -437,7 +437,7 @@ format_option = click.option(
 
 def execution_options(f: F) -> F:
     """``--jobs``, ``--scheduler``, ``--dashboard``, ``--retries`` and ``--resume`` (sweep and
-    simulate), as one ``execution`` (:class:`pcavoid.tasks.Execution`) and ``resume`` argument."""
+    simulate), as one ``execution`` (:class:`pcavoid.runs.tasks.Execution`) and ``resume`` argument."""
 
     @functools.wraps(f)
     def wrapper(
@@ -445,7 +445,7 @@ def execution_options(f: F) -> F:
     ) -> Any:
         import sys
 
-        from pcavoid.tasks import Execution
+        from pcavoid.runs.tasks import Execution
 
         shown = sys.stderr.isatty() if dashboard is None else dashboard
         execution = Execution(jobs=jobs, scheduler=scheduler, retries=retries, dashboard=shown)

@@ -1,9 +1,9 @@
 """The robot's options, defined once for every command that has a robot (``sweep``, ``simulate``).
 
 - :func:`robot_options`: ``--footprint``, ``--v-max``, ``--w-max`` and the controller's
-  ``--k-w``, ``--d-stop``, ``--d-slow`` as one :class:`pcavoid.spec.RobotOptions` (``robot``),
-  holding only what the command line gave (its :meth:`~pcavoid.spec.RobotOptions.robot` and
-  :meth:`~pcavoid.spec.RobotOptions.controller` fill in BARN's Jackal: the options' defaults,
+  ``--k-w``, ``--d-stop``, ``--d-slow`` as one :class:`pcavoid.frames.spec.RobotOptions` (``robot``),
+  holding only what the command line gave (its :meth:`~pcavoid.frames.spec.RobotOptions.robot` and
+  :meth:`~pcavoid.frames.spec.RobotOptions.controller` fill in BARN's Jackal: the options' defaults,
   a test checks);
 - :data:`no_robot_option`: ``replay`` and ``report`` have no robot: a ``--footprint`` there is
   refused with a pointer to ``--body`` (the self-filter, which it used to be).
@@ -23,7 +23,7 @@ from pcavoid_cli.option_groups import Decorator, given, option_group, outline
 
 if TYPE_CHECKING:
     from pcavoid.core.robot import Footprint
-    from pcavoid.spec import RobotOptions
+    from pcavoid.frames.spec import RobotOptions
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -78,7 +78,7 @@ ROBOT_OPTIONS: list[Decorator] = [
 
 def robot_from_values(values: dict[str, Any], given: set[str]) -> RobotOptions:
     """The robot options of the command line: those ``given``, ``None`` for the rest."""
-    from pcavoid.spec import RobotOptions
+    from pcavoid.frames.spec import RobotOptions
 
     footprint: Footprint | None = values["footprint"] if "footprint" in given else None
     names = ("v_max", "w_max", "k_w", "d_stop", "d_slow")
@@ -88,7 +88,7 @@ def robot_from_values(values: dict[str, Any], given: set[str]) -> RobotOptions:
 
 def robot_options(f: F) -> F:
     """``--footprint``, ``--v-max``, ``--w-max``, ``--k-w``, ``--d-stop``, ``--d-slow`` as
-    ``robot`` (a :class:`pcavoid.spec.RobotOptions`)."""
+    ``robot`` (a :class:`pcavoid.frames.spec.RobotOptions`)."""
     return option_group("robot", ROBOT_OPTIONS, lambda v: robot_from_values(v, given(list(v))))(f)
 
 

@@ -1,4 +1,4 @@
-"""``pcavoid simulate``: the closed loop on benchmark worlds (a thin layer over pcavoid.simulate)."""
+"""``pcavoid simulate``: the closed loop on benchmark worlds (a thin layer over pcavoid.studies.simulate)."""
 
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ from pcavoid_cli.options import execution_options, format_option, grid_options, 
 from pcavoid_cli.robot_options import robot_options
 
 if TYPE_CHECKING:
+    from pcavoid.frames.spec import GridOptions, RobotOptions
+    from pcavoid.runs.tasks import Execution
     from pcavoid.sim.world import World
-    from pcavoid.spec import GridOptions, RobotOptions
-    from pcavoid.tasks import Execution
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -172,14 +172,14 @@ def simulate(
 
     from pcavoid.errors import LogError
     from pcavoid.io.worlds import check_study, load_worlds, parse_pose
-    from pcavoid.output import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
-    from pcavoid.render import render_simulation
+    from pcavoid.outputs.files import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
+    from pcavoid.reports.study_folder import write_study
+    from pcavoid.reports.terminal import render_simulation
+    from pcavoid.runs.tasks import TaskStore
     from pcavoid.sim.loop import SimSettings
     from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
     from pcavoid.sim.summary import summarize
-    from pcavoid.sim_folder import write_study
-    from pcavoid.simulate import KeepLogs, SimPlan, plan_fingerprint, record_kept, run_simulation
-    from pcavoid.tasks import TaskStore
+    from pcavoid.studies.simulate import KeepLogs, SimPlan, plan_fingerprint, record_kept, run_simulation
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None

@@ -121,7 +121,7 @@ class MetricSums:
         clearance histogram has 20,001 bins per configuration, a few hundred of them filled): a
         log's partial crosses a process pool or a Dask cluster at about a fortieth of its size.
         Unpickled to the same arrays. (``--resume``'s store holds no pickles: it keeps results
-        in the data-only format of :mod:`pcavoid.task_codec`.)"""
+        in the data-only format of :mod:`pcavoid.runs.codec`.)"""
         state = dict(self.__dict__)
         for name in _SPARSE_FIELDS:
             hist = state[name]

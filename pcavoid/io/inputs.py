@@ -5,7 +5,7 @@ device such as ``/dev/zero`` never ends: an input that is not a regular file is 
 once, in one line naming it and what it is (docs/bad-inputs.md). The file is opened without
 waiting (``O_NONBLOCK``) and checked on the open descriptor, so that nothing is swapped in
 between the check and the read. (Lists of logs may also come from a pipe:
-:mod:`pcavoid.loglists`.)
+:mod:`pcavoid.io.loglists`.)
 """
 
 from __future__ import annotations

@@ -238,13 +238,13 @@ def write_sonar_bag(
 
 
 def write_amr_mcap(path: str | Path, seconds: float = 10.0) -> int:
-    """The AMR of :func:`pcavoid.synth.amr_run` as a plain MCAP file: its two scanners
+    """The AMR of :func:`pcavoid.sim.scenes.amr_run` as a plain MCAP file: its two scanners
     (``/scan_front_left``, ``/scan_rear_right``), its sonars (``/sonar/<i>``, Range), the mounts
     on ``/tf_static`` (``base_link`` -> each sensor, offset from the centre) and its pose on
     ``/tf`` (``odom`` -> ``base_link``). Returns the number of messages."""
     from mcap.writer import CompressionType, Writer
 
-    from pcavoid.synth import amr_run, amr_sensors
+    from pcavoid.sim.scenes import amr_run, amr_sensors
 
     scan_ser = LaserScanSerializer("cdr")
     store = scan_ser.store

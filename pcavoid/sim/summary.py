@@ -2,7 +2,7 @@
 intervals over worlds, and paired comparisons between configurations (issue 13).
 
 Pure numpy, no I/O: :func:`summarize` turns the :class:`~pcavoid.sim.loop.RunResult` of a study
-into a :class:`SimSummary`; :mod:`pcavoid.sim_folder` writes it out.
+into a :class:`SimSummary`; :mod:`pcavoid.reports.study_folder` writes it out.
 
 Choices (each stated where it is made):
 

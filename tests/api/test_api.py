@@ -18,8 +18,8 @@ from pcavoid_cli.main import main
 import pcavoid
 from pcavoid.core.decision import decide
 from pcavoid.core.engine import Evaluator, GroupWork
+from pcavoid.frames.pipeline import open_frames
 from pcavoid.io.writers import write_mcap
-from pcavoid.pipeline import open_frames
 from tests.conftest import REPO
 from tests.hostile import scans
 

@@ -16,9 +16,9 @@ from pcavoid_cli.main import main
 from pcavoid.core.clearance import Alignment
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.errors import ConfigError
-from pcavoid.grid import load_grid
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import profile_scan
+from pcavoid.jobs.grid_file import load_grid
+from pcavoid.sim.scenes import profile_scan
 from tests.conftest import SAMPLES, real_log
 
 FULL = ["--fov", "360", "--edge", "wrap", "--sector-width", "10"]

@@ -27,7 +27,7 @@ from pcavoid.io.writers import (
     write_ros2_bag,
     write_sonar_bag,
 )
-from pcavoid.synth import profile_scan
+from pcavoid.sim.scenes import profile_scan
 from tests.conftest import real_log
 
 T0 = 1_700_000_000_000_000_000
@@ -448,7 +448,7 @@ def test_a_copy_that_stops_half_way_through_a_ros2_bag_folder(tmp_path: Path) ->
 
 
 def test_an_interrupted_replay_leaves_no_output(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from pcavoid import decision_table
+    from pcavoid.outputs import decision_table
 
     log = mcap_chunks(tmp_path / "ok.mcap")
     calls = []

@@ -12,9 +12,9 @@ import pytest
 from click.testing import CliRunner
 from pcavoid_cli.main import EXIT_CODES, main
 
-from pcavoid.decision_table import COLUMNS
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import corridor_run, paper_profile, profile_scan
+from pcavoid.outputs.decision_table import COLUMNS
+from pcavoid.sim.scenes import corridor_run, paper_profile, profile_scan
 from tests.conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
 
 GOLDEN = Path(__file__).parents[1] / "golden" / "corridor_decisions.csv"

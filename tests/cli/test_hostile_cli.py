@@ -20,7 +20,7 @@ from click.testing import CliRunner, Result
 from pcavoid_cli.main import main
 
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import profile_scan
+from pcavoid.sim.scenes import profile_scan
 from pcavoid.text import listing, printable, spreadsheet_safe
 from tests.conftest import SAMPLES
 

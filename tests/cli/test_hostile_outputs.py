@@ -30,8 +30,8 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import WORK_FOLDER
-from pcavoid.synth import corridor_run
+from pcavoid.outputs.files import WORK_FOLDER
+from pcavoid.sim.scenes import corridor_run
 from tests.conftest import SAMPLES
 
 SMALL = SAMPLES / "paper_profile.mcap"  # 10 frames: a report of it takes a second
@@ -198,7 +198,7 @@ def test_a_file_that_appears_during_the_run_is_not_overwritten(
     tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The names a report writes depend on the log: they are checked again before the swap."""
-    from pcavoid.report import report as report_module
+    from pcavoid.reports import report as report_module
 
     rep = tmp_path / "rep"
     copy_earlier(earlier, "rep", rep)
@@ -359,8 +359,8 @@ def test_a_signal_during_the_swap_waits_for_it(
 
 
 def test_every_file_a_command_writes_is_one_its_manifest_may_own(tmp_path: Path) -> None:
-    """The names pcavoid owns (pcavoid.output.OUTPUT_NAMES) cover what each command writes."""
-    from pcavoid.output import output_patterns
+    """The names pcavoid owns (pcavoid.outputs.files.OUTPUT_NAMES) cover what each command writes."""
+    from pcavoid.outputs.files import output_patterns
 
     runs: list[tuple[str, str, list[str | Path]]] = [
         ("pcavoid-report.json", "svg", ["report", SMALL, "--frame", "1"]),
@@ -450,7 +450,7 @@ def test_a_full_disk_names_the_output_file_and_keeps_the_earlier_one(
 def test_a_full_disk_in_a_sweep_names_its_folder(
     tmp_path: Path, earlier: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pcavoid import sweep_folder as sweep_module
+    from pcavoid.reports import sweep_folder as sweep_module
 
     out = tmp_path / "sw"
     copy_earlier(earlier, "sw", out)

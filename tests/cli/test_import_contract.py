@@ -17,18 +17,18 @@ from tests.conftest import run_python
 IO_LIBRARIES = ("mcap", "rosbags", "yaml", "zstandard", "lz4", "sqlite3", "matplotlib", "click")
 #: The command layer: the jobs the commands run, and the records and pipeline they share.
 COMMANDS = (
-    "pcavoid.replayer",
-    "pcavoid.sweeper",
-    "pcavoid.report",
-    "pcavoid.info",
-    "pcavoid.pipeline",
-    "pcavoid.spec",
-    "pcavoid.sweep_folder",
+    "pcavoid.jobs.replay",
+    "pcavoid.jobs.sweep",
+    "pcavoid.reports",
+    "pcavoid.jobs.info",
+    "pcavoid.frames.pipeline",
+    "pcavoid.frames.spec",
+    "pcavoid.reports.sweep_folder",
 )
 
 CONTRACTS = {
     "pcavoid.core": (
-        ("pcavoid.synth",),  # the simulated scans: pure numpy too
+        ("pcavoid.sim.scenes",),  # the simulated scans: pure numpy too
         (*IO_LIBRARIES, "pcavoid.io", "pcavoid_cli", *COMMANDS),
     ),
     "pcavoid.io": ((), ("click", "matplotlib", "pcavoid_cli", *COMMANDS)),
@@ -71,5 +71,5 @@ def test_a_layer_imports_only_what_it_may(package: str) -> None:
 
 def test_the_check_sees_a_forbidden_import() -> None:
     """The check itself: a module that does import a forbidden one is named."""
-    _modules, brought = imports_of("pcavoid.io", ("pcavoid.replayer",), ("click", "pcavoid.replayer"))
-    assert brought.get("pcavoid.replayer") == "pcavoid.replayer"
+    _modules, brought = imports_of("pcavoid.io", ("pcavoid.jobs.replay",), ("click", "pcavoid.jobs.replay"))
+    assert brought.get("pcavoid.jobs.replay") == "pcavoid.jobs.replay"

@@ -56,7 +56,7 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> zipfile.ZipFile:
 def test_the_wheel_holds_every_module(wheel: zipfile.ZipFile) -> None:
     names = set(wheel.namelist())
     modules = _source_files((".py",))
-    assert {"pcavoid/__init__.py", "pcavoid/report/report.py", "pcavoid_cli/main.py"} <= modules
+    assert {"pcavoid/__init__.py", "pcavoid/reports/report.py", "pcavoid_cli/main.py"} <= modules
     missing = sorted(modules - names)
     assert not missing, f"modules missing from the wheel: {missing}"
 
@@ -103,13 +103,30 @@ def test_the_installed_package_is_the_source_tree() -> None:
     assert not extra, f"the installed pcavoid has modules the source no longer has (a stale build/?): {extra}"
 
 
-def test_the_readme_layout_names_every_module() -> None:
+def test_the_readme_layout_is_short_and_names_every_stage() -> None:
+    """The README's Layout is at most 20 lines and names every stage package; the tree says the
+    rest, through each module's docstring."""
     readme = (REPO / "README.md").read_text()
-    layout = readme[readme.index("## Layout") :]
+    layout = readme[readme.index("## Layout") :].split("\n## ", 1)[0].rstrip("\n").splitlines()
+    assert len(layout) <= 20, f"README's Layout is {len(layout)} lines"
+    text = "\n".join(layout)
+    stages = sorted(p.parent.name for p in PACKAGES["pcavoid"].glob("*/__init__.py"))
+    assert len(stages) >= 8, stages
+    for stage in stages:
+        if stage != "data":
+            assert f"{stage}/" in text, f"README's Layout leaves out pcavoid/{stage}/"
+
+
+def test_every_module_says_what_it_holds() -> None:
+    import ast
+
+    bare = []
     for module in sorted(_source_files((".py",))):
-        name = module.rsplit("/", 1)[-1]
-        if name != "__init__.py":
-            assert name in layout, f"README's Layout leaves out {module}"
+        name, rest = module.split("/", 1)
+        text = (PACKAGES[name] / rest).read_text(encoding="utf-8")
+        if text.strip() and not ast.get_docstring(ast.parse(text)):
+            bare.append(module)
+    assert not bare, f"modules without a docstring: {bare}"
 
 
 def test_every_doc_the_code_cites_exists() -> None:

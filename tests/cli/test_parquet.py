@@ -24,7 +24,7 @@ from pcavoid_cli.main import main
 
 from pcavoid.core.kernels import format_number
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import corridor_run
+from pcavoid.sim.scenes import corridor_run
 from tests.conftest import SAMPLES, run_python
 
 pa = pytest.importorskip("pyarrow")
@@ -168,7 +168,7 @@ def long_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_a_long_replay_is_streamed_in_row_groups(tmp_path: Path, long_log: Path) -> None:
-    from pcavoid.parquet_out import ROW_GROUP_ROWS
+    from pcavoid.outputs.parquet import ROW_GROUP_ROWS
 
     out = tmp_path / "d.parquet"
     code, err = cli("replay", long_log, *KERNELS, "-o", out)

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import WORK_FOLDER
-from pcavoid.synth import corridor_run
+from pcavoid.outputs.files import WORK_FOLDER
+from pcavoid.sim.scenes import corridor_run
 from tests.conftest import REPO
 from tests.hostile import run_cli
 from tests.loopback import fake_scheduler

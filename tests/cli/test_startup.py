@@ -20,10 +20,12 @@ NOT_AT_START = (
     "rosbags",
     "yaml",
     "google.protobuf",
-    "pcavoid.sweeper",
-    "pcavoid.report",
-    "pcavoid.info",
-    "pcavoid.grid",
+    "pcavoid.jobs.sweep",
+    "pcavoid.reports.report",
+    "pcavoid.reports.figures",
+    "pcavoid.reports.plots",
+    "pcavoid.jobs.info",
+    "pcavoid.jobs.grid_file",
     "pcavoid.core.metrics",
     "pcavoid.io.yamlfile",
 )
@@ -112,7 +114,7 @@ def test_the_console_script_passes_a_users_thread_setting_through() -> None:
 
 def test_the_library_sets_no_thread_defaults() -> None:
     code = (
-        "import os, pcavoid, pcavoid.core, pcavoid.replayer\n"
+        "import os, pcavoid, pcavoid.core, pcavoid.jobs.replay\n"
         f"print([k for k in {THREAD_VARIABLES!r} if k in os.environ])\n"
     )
     clean = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}

@@ -17,7 +17,7 @@ from pcavoid.core.records import ScanBatch, batch_scans
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.spikes import SpikeInjection, spike_sectors
 from pcavoid.errors import ConfigError
-from pcavoid.synth import profile_scan
+from pcavoid.sim.scenes import profile_scan
 
 T0 = 1_700_000_000_000_000_000
 FULL = Settings(fov_deg=360.0, edge=Edge.WRAP)

@@ -12,7 +12,7 @@ from pcavoid.core.decision import decide, tie_rank
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import smooth
-from pcavoid.synth import paper_profile
+from pcavoid.sim.scenes import paper_profile
 
 
 @given(

@@ -17,7 +17,7 @@ from pcavoid.core import (
     parse_kernel,
 )
 from pcavoid.core.records import Scan
-from pcavoid.synth import corridor_run, paper_profile, profile_scan
+from pcavoid.sim.scenes import corridor_run, paper_profile, profile_scan
 
 
 def _scan(ranges: np.ndarray, angle_min: float, inc: float, t: int = 0, topic: str = "/scan") -> Scan:

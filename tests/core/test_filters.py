@@ -15,7 +15,7 @@ from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import Edge, apply_filter, kernel_bank, kernel_matrix, smooth
 from pcavoid.core.spikes import SpikeInjection
 from pcavoid.errors import ConfigError
-from pcavoid.synth import paper_profile, profile_scan
+from pcavoid.sim.scenes import paper_profile, profile_scan
 
 T0 = 1_700_000_000_000_000_000
 P5 = np.array([0.1, 0.5, 0.2, 0.0, 0.2])

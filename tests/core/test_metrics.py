@@ -22,10 +22,10 @@ from pcavoid.core.metrics import (
 from pcavoid.core.records import ConeBatch, Scan, ScanBatch, batch_scans
 from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.writers import write_mcap
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import SweepPlan, sweep_log
-from pcavoid.synth import profile_scan
+from pcavoid.jobs.sweep import SweepPlan, sweep_log
+from pcavoid.sim.scenes import profile_scan
 
 T0 = 1_700_000_000_000_000_000
 GREEDY = parse_kernel("greedy")

@@ -10,9 +10,9 @@ import pytest
 
 from pcavoid.core.fused import FusedBatch
 from pcavoid.core.records import Batch, ConeBatch, ScanBatch, batch_scans, read_only
-from pcavoid.pipeline import open_frames
-from pcavoid.spec import Source
-from pcavoid.synth import corridor_run
+from pcavoid.frames.pipeline import open_frames
+from pcavoid.frames.spec import Source
+from pcavoid.sim.scenes import corridor_run
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 LOGS = sorted(

@@ -25,11 +25,11 @@ from hypothesis import strategies as st
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import PcavoidError
-from pcavoid.info import describe
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec
-from pcavoid.synth import corridor_run
+from pcavoid.jobs.info import describe
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import corridor_run
 
 EXAMPLES = int(os.environ.get("PCAVOID_FUZZ_EXAMPLES", "60"))
 CONFIGS = RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")]))

@@ -22,11 +22,11 @@ from hypothesis import strategies as st
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import PcavoidError
-from pcavoid.info import describe
+from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.writers import write_mcap, write_ros2_bag
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec, Source
-from pcavoid.synth import corridor_run
+from pcavoid.jobs.info import describe
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import corridor_run
 
 EXAMPLES = int(os.environ.get("PCAVOID_FUZZ_EXAMPLES", "60"))
 CONFIGS = RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")]))
@@ -236,8 +236,8 @@ def _bounded(runs: list[Callable[[], object]]) -> None:
 
 def _grid_run(path: Path) -> None:
     """What `pcavoid sweep --grid` does with a grid, then a replay of the small log under it."""
-    from pcavoid.grid import load_grid
-    from pcavoid.sweeper import SweepPlan
+    from pcavoid.jobs.grid_file import load_grid
+    from pcavoid.jobs.sweep import SweepPlan
 
     plan = SweepPlan.from_options(load_grid(path), where=path)
     replay(small_mcap(), plan.run, plan.source)

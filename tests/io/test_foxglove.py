@@ -12,8 +12,8 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec
+from pcavoid.frames.spec import RunSpec
+from pcavoid.jobs.replay import replay
 
 T0 = 1_700_000_000_000_000_000
 N = 181

@@ -21,11 +21,11 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.core import Settings, config_grid, parse_kernel
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.limits import MAX_CHUNK_BYTES
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros2_bag
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec
-from pcavoid.synth import corridor_run, profile_scan
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import corridor_run, profile_scan
 from tests.hostile import (
     MIB,
     PEAK_BUDGET_MB,

@@ -26,8 +26,8 @@ from pcavoid_cli.options import MAX_CONFIGS
 
 from pcavoid.core import DEFAULT_MAX_CONFIGS
 from pcavoid.errors import ConfigError
-from pcavoid.grid import load_grid
 from pcavoid.io.yamlparse import brief, parse_yaml
+from pcavoid.jobs.grid_file import load_grid
 from tests.conftest import SAMPLES
 
 LOG = SAMPLES / "corridor.mcap"

@@ -13,11 +13,11 @@ from pcavoid_cli.main import main
 from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
+from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.layout import load_layout
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec, Source
-from pcavoid.synth import profile_scan
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import profile_scan
 
 T0 = 1_700_000_000_000_000_000
 

@@ -12,6 +12,7 @@ from pcavoid_cli.main import main
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.core.records import Scan
 from pcavoid.errors import LogError, TopicError
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.laserscan import (
     ROS1_LASERSCAN_MSGDEF,
     ROS2_LASERSCAN_MSGDEF,
@@ -23,9 +24,8 @@ from pcavoid.io.laserscan import (
 from pcavoid.io.scans import iter_scans, select_topics
 from pcavoid.io.sources import open_log
 from pcavoid.io.writers import LaserScanSerializer, write_mcap, write_ros1_bag, write_ros2_bag
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec
-from pcavoid.synth import corridor_run, profile_scan
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import corridor_run, profile_scan
 from tests.conftest import REAL_SCAN_LOGS, SAMPLE_CORRIDOR_LOGS, SAMPLES, real_log
 
 WRITERS = {
@@ -341,8 +341,8 @@ def test_a_laserscan_with_a_non_standard_definition_is_decoded_by_rosbags(tmp_pa
     assert [s.time_ns for s in got] == [s.time_ns for s in scans]
     assert all(np.array_equal(a.ranges, b.ranges, equal_nan=True) for a, b in zip(scans, got, strict=True))
     from pcavoid.core import config_grid, parse_kernel
-    from pcavoid.replayer import replay
-    from pcavoid.spec import RunSpec
+    from pcavoid.frames.spec import RunSpec
+    from pcavoid.jobs.replay import replay
 
     outcome = replay(path, RunSpec(config_grid([parse_kernel("gaussian")])))
     assert outcome.frames == 12 and not any("decode" in k for k in outcome.problems)

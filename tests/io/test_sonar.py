@@ -13,8 +13,8 @@ from pcavoid_cli.main import main
 from pcavoid.core import Settings, config_grid, parse_kernel
 from pcavoid.core.cones import clean_readings, cone_sector_ranges
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec, Source
+from pcavoid.frames.spec import RunSpec, Source
+from pcavoid.jobs.replay import replay
 from tests.conftest import real_log
 
 T0 = 1_700_000_000_000_000_000

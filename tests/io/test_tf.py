@@ -11,11 +11,11 @@ import pytest
 
 from pcavoid.core import BatchResult, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
+from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.tf import Transform, compose, planar_mount, quaternion_matrix
 from pcavoid.io.writers import LaserScanSerializer
-from pcavoid.replayer import replay
-from pcavoid.spec import RunSpec, Source
-from pcavoid.synth import profile_scan
+from pcavoid.jobs.replay import replay
+from pcavoid.sim.scenes import profile_scan
 
 T0 = 1_700_000_000_000_000_000
 

@@ -13,12 +13,12 @@ from pcavoid.core.fused import Body, FusedBatch
 from pcavoid.core.kernels import parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.core.sectors import BinningPolicy, SectorGrid
+from pcavoid.frames.pipeline import open_frames
+from pcavoid.frames.spec import GridOptions, Source
 from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
-from pcavoid.pipeline import open_frames
-from pcavoid.replayer import replay
+from pcavoid.jobs.replay import replay
 from pcavoid.sim.geometry import cast_rays
 from pcavoid.sim.obstacles import Obstacles
-from pcavoid.spec import GridOptions, Source
 from tests.conftest import SAMPLES, real_log
 
 FOV = math.radians(270)
@@ -252,8 +252,8 @@ def test_a_fused_sonar_without_mounts_is_refused_as_the_ring_is() -> None:
 
 def test_a_sweeps_corridor_is_as_wide_as_the_robot_not_its_body() -> None:
     from pcavoid.core.robot import Footprint, Robot
-    from pcavoid.spec import RobotOptions
-    from pcavoid.sweeper import SweepPlan
+    from pcavoid.frames.spec import RobotOptions
+    from pcavoid.jobs.sweep import SweepPlan
 
     plan = SweepPlan.from_options(GridOptions(), Source(body=Body(length=0.9, width=0.62)))
     assert plan.options.robot == Robot() and plan.options.corridor_width == pytest.approx(0.33)  # the Jackal

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import pytest
 
 from pcavoid.errors import LogError
-from pcavoid.prefetch import prefetch
+from pcavoid.frames.prefetch import prefetch
 
 
 def test_items_arrive_in_order() -> None:

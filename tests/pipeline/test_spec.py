@@ -1,4 +1,4 @@
-"""The run records (pcavoid.spec) and the one pipeline (pcavoid.pipeline), without click."""
+"""The run records (pcavoid.frames.spec) and the one pipeline (pcavoid.frames.pipeline), without click."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from pcavoid_cli.options import grid_from_values, source_from_values
 from pcavoid.core import Edge, NoReturn, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
 from pcavoid.errors import ConfigError
-from pcavoid.grid import load_grid
-from pcavoid.pipeline import open_frames
-from pcavoid.replayer import replay
-from pcavoid.spec import GridOptions, RunSpec, Source
-from pcavoid.sweeper import SweepPlan
+from pcavoid.frames.pipeline import open_frames
+from pcavoid.frames.spec import GridOptions, RunSpec, Source
+from pcavoid.jobs.grid_file import load_grid
+from pcavoid.jobs.replay import replay
+from pcavoid.jobs.sweep import SweepPlan
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 

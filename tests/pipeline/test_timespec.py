@@ -7,9 +7,9 @@ from click.testing import CliRunner
 from pcavoid_cli.main import main
 
 from pcavoid.errors import ConfigError
+from pcavoid.frames.timespec import format_time, parse_time
 from pcavoid.io.writers import write_mcap
-from pcavoid.synth import corridor_run
-from pcavoid.timespec import format_time, parse_time
+from pcavoid.sim.scenes import corridor_run
 
 T0 = 1_700_000_000_000_000_000
 

@@ -1,4 +1,4 @@
-"""The Foxglove/Lichtblick layout (pcavoid.foxglove_layout): its structure as the apps' layout
+"""The Foxglove/Lichtblick layout (pcavoid.outputs.foxglove.layout): its structure as the apps' layout
 data (lichtblick-suite/lichtblick ``LayoutData``), and every topic and plot path it names is a
 topic and field of an MCAP that ``pcavoid replay -o d.mcap`` wrote.
 
@@ -21,7 +21,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from pcavoid_cli.main import main
 
-from pcavoid.foxglove_layout import PANEL_3D, PANEL_PLOT, PANEL_RAW, layout, layout_path, write_layout
+from pcavoid.outputs.foxglove.layout import PANEL_3D, PANEL_PLOT, PANEL_RAW, layout, layout_path, write_layout
 from tests.conftest import SAMPLES
 
 #: Built-in panel types of lichtblick packages/suite-base/src/panels/index.ts used here.

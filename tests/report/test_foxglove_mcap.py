@@ -224,8 +224,8 @@ def test_a_failed_replay_leaves_no_file(tmp_path: Path) -> None:
 
 def test_csv_replay_start_up_loads_no_protobuf() -> None:
     done = run_python(
-        "import sys, pcavoid.sinks\n"
-        "assert '.mcap' in pcavoid.sinks.SINKS\n"
+        "import sys, pcavoid.outputs.registry\n"
+        "assert '.mcap' in pcavoid.outputs.registry.SINKS\n"
         "print(sorted(m for m in sys.modules if m.startswith(('google.protobuf', 'foxglove'))))"
     )
     assert done.returncode == 0, done.stderr
@@ -240,9 +240,9 @@ def _decisions(path: Path, topic: str) -> list[dict[str, Any]]:
 def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Path]) -> None:
     from pcavoid.core import config_grid, parse_kernel
     from pcavoid.core.engine import Evaluator, GroupWork, Settings
-    from pcavoid.foxglove_out import DECISION_SCHEMA
-    from pcavoid.pipeline import open_frames
-    from pcavoid.spec import DEFAULT_SOURCE
+    from pcavoid.frames.pipeline import open_frames
+    from pcavoid.frames.spec import DEFAULT_SOURCE
+    from pcavoid.outputs.foxglove.writer import DECISION_SCHEMA
 
     mcap, _ = replayed
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
@@ -275,7 +275,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
 def test_numbers_decode_to_the_same_doubles() -> None:
     import numpy as np
 
-    from pcavoid.foxglove_out import _array_rows, _number_fields, _text
+    from pcavoid.outputs.foxglove.writer import _array_rows, _number_fields, _text
 
     rng = np.random.default_rng(7)
     values = np.concatenate(
@@ -308,7 +308,7 @@ def test_numbers_decode_to_the_same_doubles() -> None:
 def test_fixed_point_numbers() -> None:
     import numpy as np
 
-    from pcavoid.foxglove_out import _fixed_fields, _text
+    from pcavoid.outputs.foxglove.writer import _fixed_fields, _text
 
     rng = np.random.default_rng(3)
     values = np.concatenate(
@@ -341,10 +341,10 @@ def test_the_schemas_are_mcap_protobufs_and_the_writer_loads_no_mcap_writer() ->
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from mcap_protobuf.schema import build_file_descriptor_set
 
-    from pcavoid.foxglove_out import _file_descriptor_set
+    from pcavoid.outputs.foxglove.writer import _file_descriptor_set
 
     for cls in (LaserScan, FrameTransforms, SceneUpdate):
         assert _file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString()
-    code = "import sys, pcavoid.foxglove_out; print('mcap.writer' in sys.modules)"
+    code = "import sys, pcavoid.outputs.foxglove.writer; print('mcap.writer' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # 30 ms of every -o d.mcap

@@ -18,9 +18,9 @@ from pcavoid.core.records import ScanBatch
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import smooth
 from pcavoid.io.writers import write_mcap
-from pcavoid.report.collect import FramePicker, Timeline
-from pcavoid.report.plots import plot_clearance, plot_kernels, plot_p_and_q
-from pcavoid.synth import corridor_run, paper_profile
+from pcavoid.reports.collect import FramePicker, Timeline
+from pcavoid.reports.plots import plot_clearance, plot_kernels, plot_p_and_q
+from pcavoid.sim.scenes import corridor_run, paper_profile
 from tests.conftest import SAMPLES, run_python
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -243,7 +243,7 @@ def test_frame_picker_keeps_the_most_disagreeing_frame() -> None:
 def test_figure3_names_b_only_when_it_draws_b(tmp_path: Path, spec: str, says: str, never: str) -> None:
     import matplotlib
 
-    from pcavoid.report.figures import paper_figures
+    from pcavoid.reports.figures import paper_figures
 
     with matplotlib.rc_context({"svg.fonttype": "none"}):  # text as text, so the test can read it
         paper_figures(tmp_path, parse_kernel(spec), fmt="svg")
@@ -261,7 +261,7 @@ def test_a_long_log_name_is_wrapped_inside_the_top_view(tmp_path: Path) -> None:
     assert code == 0, err
     import matplotlib
 
-    from pcavoid.report.report import TOP_VIEW_TITLE_CHARS, _title
+    from pcavoid.reports.report import TOP_VIEW_TITLE_CHARS, _title
 
     title = _title(log, "/scan", "frame 111 at 2023-11-14T22:13:31.100000000Z", width=TOP_VIEW_TITLE_CHARS)
     assert name in title.splitlines() and all(len(x) <= TOP_VIEW_TITLE_CHARS for x in title.splitlines())

@@ -18,11 +18,17 @@ from matplotlib.image import imread
 
 from pcavoid.core.engine import Config
 from pcavoid.core.kernels import KERNELS, Kernel
-from pcavoid.output import SIMULATE_MARKER, atomic_folder, output_patterns
+from pcavoid.outputs.files import SIMULATE_MARKER, atomic_folder, output_patterns
+from pcavoid.reports.study_folder import (
+    RUN_COLUMNS,
+    SUMMARY_COLUMNS,
+    log_name,
+    select_worlds,
+    write_simulation,
+)
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import summarize
 from pcavoid.sim.world import World, generate_world
-from pcavoid.sim_folder import RUN_COLUMNS, SUMMARY_COLUMNS, log_name, select_worlds, write_simulation
 
 ODD_WORLD = '<script>alert("w")</script> & =1'
 ODD_KERNEL = "odd<b>&"

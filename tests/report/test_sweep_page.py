@@ -17,9 +17,9 @@ from pcavoid_cli.main import main
 
 from pcavoid.core import metrics
 from pcavoid.io.writers import write_mcap
-from pcavoid.report import sweep_page
-from pcavoid.sweeper import ID_COLUMNS
-from pcavoid.synth import corridor_run
+from pcavoid.jobs.sweep import ID_COLUMNS
+from pcavoid.reports import sweep_page
+from pcavoid.sim.scenes import corridor_run
 from tests.conftest import SAMPLES
 
 HOSTILE_TOPIC = "/scan<script>alert(1)</script>"

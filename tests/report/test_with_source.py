@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from pcavoid_cli.main import main
 
-from pcavoid.foxglove_layout import layout_path
+from pcavoid.outputs.foxglove.layout import layout_path
 from tests.conftest import REPO
 
 SAMPLES = REPO / "sample_logs"

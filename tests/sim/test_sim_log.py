@@ -21,7 +21,7 @@ from pcavoid.errors import ConfigError
 from pcavoid.sim.loop import RunResult, SimSettings, simulate_world
 from pcavoid.sim.sensors import Laser, Noise, Sensor, SonarRing
 from pcavoid.sim.world import World, generate_world
-from pcavoid.sim_log import DECISION_SCHEMA, START_NS, RunLog, log_name, record_runs
+from pcavoid.studies.run_log import DECISION_SCHEMA, START_NS, RunLog, log_name, record_runs
 from tests.hostile import run_cli
 
 WORLD = generate_world(3, fill=0.08)

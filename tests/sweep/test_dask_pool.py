@@ -1,4 +1,4 @@
-"""pcavoid.dask_pool on real Dask clusters: a LocalCluster of worker processes, and a scheduler and
+"""pcavoid.runs.dask_pool on real Dask clusters: a LocalCluster of worker processes, and a scheduler and
 a worker started here as `dask scheduler` / `dask worker` subprocesses on loopback.
 
 Every test is bounded in time (SIGALRM) and tears its clusters and subprocesses down. The task
@@ -27,21 +27,21 @@ import numpy as np
 import pytest
 
 from pcavoid.core import config_grid, parse_kernel
-from pcavoid.dask_connect import (
+from pcavoid.errors import ConfigError, LogError
+from pcavoid.frames.spec import RunSpec
+from pcavoid.io.worlds import load_worlds
+from pcavoid.jobs.sweep import LogResult, SweepPlan, find_logs, pooled, sweep_log
+from pcavoid.runs.dask_connect import (
     HANDSHAKE_MAX_BYTES,
     SCHEDULER_FILE_MAX_BYTES,
     ClusterError,
     read_scheduler_file,
 )
-from pcavoid.dask_pool import DaskPool, parse_address
-from pcavoid.errors import ConfigError, LogError
-from pcavoid.io.worlds import load_worlds
+from pcavoid.runs.dask_pool import DaskPool, parse_address
+from pcavoid.runs.tasks import TaskFailed
 from pcavoid.sim.loop import RunResult, SimSettings
 from pcavoid.sim.world import World
-from pcavoid.simulate import SimPlan, WorldRuns, simulate_one
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import LogResult, SweepPlan, find_logs, pooled, sweep_log
-from pcavoid.tasks import TaskFailed
+from pcavoid.studies.simulate import SimPlan, WorldRuns, simulate_one
 from tests.conftest import SAMPLES
 from tests.loopback import fake_scheduler
 
@@ -165,7 +165,7 @@ def _worker_settings() -> tuple[str | None, bool]:
 
 def test_local_workers_keep_glibcs_malloc_and_run_no_profiler(local2: DaskPool) -> None:
     # Dask's MALLOC_TRIM_THRESHOLD_ made a sweep's workers spend a third of their time unmapping
-    # numpy's temporaries; the profiler samples every 10 ms (pcavoid.dask_pool.LOCAL_WORKER_CONFIG)
+    # numpy's temporaries; the profiler samples every 10 ms (pcavoid.runs.dask_pool.LOCAL_WORKER_CONFIG)
     settings = local2.client.run(_worker_settings)
     assert len(settings) == 2
     assert all(profiled is False for _, profiled in settings.values())
@@ -430,7 +430,8 @@ def test_an_unreachable_scheduler_is_refused_quickly() -> None:
 
 def test_importing_pcavoid_loads_no_dask() -> None:
     code = (
-        "import sys, pcavoid, pcavoid.dask_pool, pcavoid.sweeper, pcavoid.simulate, pcavoid_cli.main\n"
+        "import sys, pcavoid, pcavoid.runs.dask_pool, pcavoid.jobs.sweep, pcavoid.studies.simulate\n"
+        "import pcavoid_cli.main\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
@@ -440,7 +441,7 @@ def test_importing_pcavoid_loads_no_dask() -> None:
 CTRL_C = textwrap.dedent(
     """
     import signal, sys, time
-    from pcavoid.dask_pool import DaskPool
+    from pcavoid.runs.dask_pool import DaskPool
 
     def slow(x):  # of __main__: sent by value
         time.sleep(0.5)
@@ -600,7 +601,7 @@ def test_a_real_handshake_is_within_the_length_allowed(local2: DaskPool) -> None
 @pytest.mark.parametrize("address", ["tcp://:", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:abc"])
 def test_an_address_that_is_none_is_one_line(address: str) -> None:
     """No Python wording leaks (``invalid literal for int()``), and nothing is dialled."""
-    from pcavoid.dask_connect import check_scheduler
+    from pcavoid.runs.dask_connect import check_scheduler
 
     t = time.perf_counter()
     with pytest.raises(ConfigError, match=r"not a scheduler address|not a TCP port") as err:

@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from pcavoid.errors import ConfigError
-from pcavoid.loglists import DEFAULT_MAX_LOGS, MAX_LIST_BYTES, find_logs
+from pcavoid.io.loglists import DEFAULT_MAX_LOGS, MAX_LIST_BYTES, find_logs
 from pcavoid.text import MAX_LINE
 from tests.conftest import SAMPLES
 from tests.hostile import PEAK_BUDGET_MB, Run, pcavoid_command, run_cli
@@ -325,7 +325,7 @@ def test_jobs_beyond_the_logs_are_lowered_with_a_note(tmp_path: Path) -> None:
 def test_no_more_worker_processes_start_than_useful(monkeypatch: pytest.MonkeyPatch) -> None:
     from concurrent.futures import ProcessPoolExecutor
 
-    from pcavoid import workers
+    from pcavoid.runs import processes as workers
 
     started: list[int] = []
 
@@ -347,9 +347,9 @@ def test_no_more_worker_processes_start_than_useful(monkeypatch: pytest.MonkeyPa
 def test_local_n_beyond_use_is_lowered_without_allocating(capsys: pytest.CaptureFixture[str]) -> None:
     from pcavoid_cli.messages import useful_execution
 
-    from pcavoid.dask_pool import parse_address
-    from pcavoid.tasks import Execution
-    from pcavoid.workers import max_useful_workers
+    from pcavoid.runs.dask_pool import parse_address
+    from pcavoid.runs.processes import max_useful_workers
+    from pcavoid.runs.tasks import Execution
 
     t = time.perf_counter()
     huge = parse_address("local:99999999999999999999")

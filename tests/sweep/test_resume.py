@@ -16,12 +16,12 @@ import pytest
 
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import ConfigError
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import WORK_FOLDER
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import SweepPlan, find_logs, run_sweep, sweep_log
-from pcavoid.synth import corridor_run
-from pcavoid.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
+from pcavoid.jobs.sweep import SweepPlan, find_logs, run_sweep, sweep_log
+from pcavoid.outputs.files import WORK_FOLDER
+from pcavoid.runs.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
+from pcavoid.sim.scenes import corridor_run
 from tests.conftest import REPO
 from tests.hostile import pcavoid_command, run_cli
 

@@ -1,6 +1,6 @@
 """Nothing in a results folder runs code, nor is mixed in unasked (issue 23, items 1, 2, 5, 6).
 
-A sweep's or study's store (``OUT/.pcavoid-work``) holds data only (pcavoid.task_codec: JSON and
+A sweep's or study's store (``OUT/.pcavoid-work``) holds data only (pcavoid.runs.codec: JSON and
 ``.npz`` arrays, each stamped with its plan's fingerprint and its task's key). Hostile files are
 crafted in a real store, left by a real ``pcavoid sweep`` (``--strict`` refuses a damaged log
 after the good one is saved), and the real command is run on it: every payload would create a
@@ -32,16 +32,16 @@ import numpy as np
 import pytest
 
 from pcavoid.core import config_grid, parse_kernel
+from pcavoid.frames.spec import RunSpec
 from pcavoid.io.worlds import load_worlds
 from pcavoid.io.writers import write_mcap
-from pcavoid.output import WORK_FOLDER
+from pcavoid.jobs.sweep import LogResult, SweepPlan, sweep_log
+from pcavoid.outputs.files import WORK_FOLDER
+from pcavoid.runs.codec import SWEEP_LOG, WORLD_RUNS, Expect, ResultError, decode_result, encode_result
+from pcavoid.runs.lock import LOCK_FILE
 from pcavoid.sim.loop import SimSettings
-from pcavoid.simulate import SimPlan, WorldRuns, simulate_one
-from pcavoid.spec import RunSpec
-from pcavoid.sweeper import LogResult, SweepPlan, sweep_log
-from pcavoid.synth import corridor_run
-from pcavoid.task_codec import SWEEP_LOG, WORLD_RUNS, Expect, ResultError, decode_result, encode_result
-from pcavoid.task_lock import LOCK_FILE
+from pcavoid.sim.scenes import corridor_run
+from pcavoid.studies.simulate import SimPlan, WorldRuns, simulate_one
 from tests.conftest import SAMPLES
 from tests.hostile import pcavoid_command, run_cli
 
@@ -58,7 +58,7 @@ def _text(s: str) -> bytes:
 
 def reduce_pickle(module: str, name: str, arg: str) -> bytes:
     """A protocol-4 pickle that calls ``module.name(arg)`` when loaded (a dotted ``name`` is
-    looked up attribute by attribute, as ``pcavoid.tasks`` + ``os.system`` was)."""
+    looked up attribute by attribute, as ``pcavoid.runs.tasks`` + ``os.system`` was)."""
     return b"\x80\x04" + _text(module) + _text(name) + b"\x93" + _text(arg) + b"\x85R."
 
 
@@ -66,7 +66,7 @@ def payloads(marker: Path) -> dict[str, bytes]:
     touch = f"touch {shlex.quote(str(marker))}"
     return {
         "builtins.exec": reduce_pickle("builtins", "exec", f"open({str(marker)!r}, 'w').close()"),
-        "pcavoid.tasks.os.system": reduce_pickle("pcavoid.tasks", "os.system", touch),
+        "pcavoid.runs.tasks.os.system": reduce_pickle("pcavoid.runs.tasks", "os.system", touch),
         "numpy.f2py.os.system": reduce_pickle("numpy.f2py", "os.system", touch),
     }
 
@@ -166,7 +166,7 @@ def _npy(arr: np.ndarray, allow_pickle: bool = False) -> bytes:
 # -- pickles: never loaded ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("payload", ["builtins.exec", "pcavoid.tasks.os.system", "numpy.f2py.os.system"])
+@pytest.mark.parametrize("payload", ["builtins.exec", "pcavoid.runs.tasks.os.system", "numpy.f2py.os.system"])
 @pytest.mark.parametrize("store_json", [True, False], ids=["with-store.json", "without-store.json"])
 @pytest.mark.parametrize("resume", [True, False], ids=["--resume", "plain"])
 def test_a_pickle_in_the_store_is_refused_unread(

@@ -17,11 +17,11 @@ from pcavoid.core.corridors import corridor_clearance
 from pcavoid.core.metrics import MetricOptions, ranking
 from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
-from pcavoid.grid import load_grid
+from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.writers import write_mcap, write_ros1_bag
-from pcavoid.spec import RunSpec, Source
-from pcavoid.sweeper import SweepPlan, find_logs, pooled, sweep, sweep_log
-from pcavoid.synth import corridor_run, profile_scan
+from pcavoid.jobs.grid_file import load_grid
+from pcavoid.jobs.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
+from pcavoid.sim.scenes import corridor_run, profile_scan
 from tests.conftest import SAMPLES
 
 T0 = 1_700_000_000_000_000_000

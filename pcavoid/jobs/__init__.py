@@ -1,0 +1,1 @@
+"""Jobs over recorded logs: ``replay``, ``info``, grid files and ``sweep``."""

@@ -1,0 +1,1 @@
+"""``-o decisions.mcap``: the Foxglove MCAP writer and its layout."""

@@ -1,0 +1,107 @@
+"""Where a replay's decisions go, chosen by the output's suffix: one table of writers.
+
+Each entry opens its output atomically (nothing half-written is left behind as if complete)
+and hands back a :class:`Sink`: ``write(result)`` per evaluated batch, ``rows`` written so far.
+``.csv``, ``.jsonl`` and ``.ndjson`` are the decision table (:mod:`pcavoid.outputs.decision_table`);
+other formats register here (:func:`register_sink`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager as ContextManager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from pcavoid.core.engine import BatchResult, GroupWork
+from pcavoid.errors import ConfigError
+from pcavoid.frames.spec import RunSpec
+
+
+class Sink(Protocol):
+    """A replay sink that counts what it wrote."""
+
+    rows: int
+
+    def write(self, result: BatchResult) -> None: ...
+
+
+def observers_of(sink: object) -> list[Callable[[GroupWork], None]]:
+    """``[sink.observe_group]`` for a sink that wants each batch's P and Q (the MCAP writer),
+    else none: pass them as the replay's ``observers``."""
+    observe = getattr(sink, "observe_group", None)
+    return [observe] if callable(observe) else []
+
+
+@dataclass(frozen=True)
+class SinkContext:
+    """What a writer may need besides the results: the run and the log replayed, whether
+    the log's other topics go into the output too (``--with-source``: MCAP only), and whether
+    a loss in them refuses the output (``--strict``)."""
+
+    run: RunSpec
+    log: Path
+    with_source: bool = False
+    strict: bool = False
+
+
+#: suffix -> (what it is, opener): the opener makes the output at ``path`` atomically.
+Opener = Callable[[Path, SinkContext], ContextManager[Sink]]
+SINKS: dict[str, tuple[str, Opener]] = {}
+
+
+def register_sink(suffixes: tuple[str, ...], what: str, opener: Opener) -> None:
+    for suffix in suffixes:
+        SINKS[suffix.lower()] = (what, opener)
+
+
+def suffixes() -> list[str]:
+    return sorted(SINKS)
+
+
+def open_sink(path: Path, context: SinkContext) -> ContextManager[Sink]:
+    """The writer for ``path``'s suffix; :class:`ConfigError` for a suffix no writer takes."""
+    entry = SINKS.get(path.suffix.lower())
+    if entry is None:
+        raise ConfigError(f"{path}: output format is chosen by suffix; use {', '.join(suffixes())}")
+    if context.with_source and path.suffix.lower() != ".mcap":
+        raise ConfigError(f"{path}: --with-source copies the log into an MCAP output: use -o FILE.mcap")
+    return entry[1](path, context)
+
+
+@contextlib.contextmanager
+def _table(path: Path, context: SinkContext) -> Iterator[Sink]:
+    from pcavoid.outputs.decision_table import DecisionWriter, format_for
+    from pcavoid.outputs.files import atomic_output
+
+    fmt = format_for(path)
+    with atomic_output(path) as stream:
+        yield DecisionWriter(stream, fmt, context.run.configs)
+
+
+register_sink((".csv",), "CSV decision table", _table)
+register_sink((".jsonl", ".ndjson"), "JSON Lines decision table", _table)
+
+
+@contextlib.contextmanager
+def _foxglove(path: Path, context: SinkContext) -> Iterator[Sink]:
+    from pcavoid.outputs.foxglove.writer import (
+        open_foxglove,  # here: a CSV replay loads no protobuf (start-up)
+    )
+
+    with open_foxglove(path, context) as sink:
+        yield sink
+
+
+register_sink((".mcap",), "MCAP for Foxglove and Lichtblick (scan, arrows, decision records)", _foxglove)
+
+
+def _parquet(path: Path, context: SinkContext) -> ContextManager[Sink]:
+    from pcavoid.outputs.parquet import open_decisions  # pyarrow only when a .parquet is written
+
+    return open_decisions(path, context)
+
+
+register_sink((".parquet",), "Parquet decision table", _parquet)

@@ -1,0 +1,233 @@
+"""Closed-loop studies: every world x configuration x seed, driven by the avoider.
+
+A world is the unit of work (a task): its runs (configurations x seeds) step in lockstep in
+one process (:func:`pcavoid.sim.loop.simulate_world`), and worlds go to ``jobs`` worker
+processes or to a Dask cluster (:mod:`pcavoid.runs.tasks`), each finished world saved for
+``--resume``. Runs are deterministic per (world, seed), so a study's results do not depend on
+where or in which order its worlds run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from pcavoid.errors import ConfigError
+from pcavoid.frames.spec import RunSpec
+from pcavoid.outputs.files import sim_log_name
+from pcavoid.runs.processes import run_parallel
+from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
+from pcavoid.sim.world import World
+
+if TYPE_CHECKING:
+    from pcavoid.runs.tasks import Execution, Progress, TaskFailed, TaskStore
+
+#: ``--keep-logs failed`` keeps at most this many failed runs' logs per configuration.
+MAX_FAILED_LOGS = 10
+
+
+class KeepLogs(str, Enum):
+    """Which runs keep their MCAP log: none, the failed ones and a few others, or all."""
+
+    NONE = "none"
+    FAILED = "failed"
+    ALL = "all"
+
+
+@dataclass(frozen=True)
+class SimPlan:
+    """A study: the configurations and their settings, the simulation, the seeds, the workers.
+
+    Seeds are ``seed, seed + 1, ..., seed + trials - 1`` for every world.
+    """
+
+    run: RunSpec
+    sim: SimSettings
+    trials: int = 3
+    seed: int = 0
+    jobs: int = 1
+    keep_logs: KeepLogs = KeepLogs.FAILED
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ConfigError(f"--trials must be at least 1, got {self.trials}")
+        if self.jobs < 1:
+            raise ConfigError(f"--jobs must be at least 1, got {self.jobs}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        if self.run.settings.reference_deg != 0:
+            raise ConfigError("--reference is not for simulate: the goal gives the direction")
+        object.__setattr__(self, "keep_logs", KeepLogs(self.keep_logs))
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.trials))
+
+
+@dataclass
+class WorldRuns:
+    """The runs of one world, and how long they took (wall clock, in their worker)."""
+
+    world: str
+    results: list[RunResult]
+    seconds: float
+    steps: int
+
+
+def simulate_one(world: World, plan: SimPlan) -> WorldRuns:
+    """Every configuration x seed of one world (a worker's task)."""
+    t0 = time.perf_counter()
+    results = simulate_world(world, plan.run.configs, plan.seeds, plan.run.settings, plan.sim)
+    steps = sum(r.steps for r in results)
+    return WorldRuns(world.name, results, time.perf_counter() - t0, steps)
+
+
+@dataclass
+class SimOutcome:
+    """A finished study: every run, world by world in the order given."""
+
+    plan: SimPlan
+    worlds: list[World]
+    per_world: list[WorldRuns]
+    failed: list[tuple[str, str]] = field(default_factory=list)  # (world, why) of worlds not run
+
+    @property
+    def lost(self) -> bool:
+        """A world could not be simulated (the CLI exits 3)."""
+        return bool(self.failed)
+
+    @property
+    def results(self) -> list[RunResult]:
+        return [r for w in self.per_world for r in w.results]
+
+    @property
+    def steps(self) -> int:
+        return sum(w.steps for w in self.per_world)
+
+    def kept(self, few: int = 1, failed: int = MAX_FAILED_LOGS) -> list[RunResult]:
+        """The runs whose logs are kept, per :attr:`SimPlan.keep_logs`: "failed" keeps the first
+        ``failed`` collisions and timeouts of each configuration (in the worlds' order) and its
+        first ``few`` successes; "all" keeps every run."""
+        mode = self.plan.keep_logs
+        if mode is KeepLogs.NONE:
+            return []
+        if mode is KeepLogs.ALL:
+            return self.results
+        n = len(self.plan.run.configs)
+        out, shown, lost = [], [0] * n, [0] * n
+        for r in self.results:
+            if r.outcome is not Outcome.SUCCESS and lost[r.config] < failed:
+                lost[r.config] += 1
+                out.append(r)
+            elif r.outcome is Outcome.SUCCESS and shown[r.config] < few:
+                shown[r.config] += 1
+                out.append(r)
+        return out
+
+    def failed_without_log(self, kept: Sequence[RunResult]) -> int:
+        """Failed runs whose logs were not kept (beyond the cap of "failed")."""
+        have = {(r.world, r.config, r.seed) for r in kept}
+        return sum(
+            1
+            for r in self.results
+            if r.outcome is not Outcome.SUCCESS and (r.world, r.config, r.seed) not in have
+        )
+
+
+def _record_world(item: tuple[World, list[tuple[int, int]]], plan: SimPlan, folder: Path) -> list[Path]:
+    from pcavoid.studies.run_log import record_runs  # the MCAP writer: loaded by the workers that write
+
+    world, pairs = item
+    return record_runs(world, plan.run.configs, pairs, plan.run.settings, plan.sim, folder)
+
+
+def record_kept(outcome: SimOutcome, folder: Path, kept: Sequence[RunResult]) -> list[Path]:
+    """Write the logs of the ``kept`` runs into ``folder`` (runs again, alone, with a recorder:
+    runs are deterministic, so each log is the run the study made), ``jobs`` worlds at a time."""
+    by_world: dict[str, list[tuple[int, int]]] = {}
+    for r in kept:
+        by_world.setdefault(r.world, []).append((r.config, r.seed))
+    items = [(w, by_world[w.name]) for w in outcome.worlds if w.name in by_world]
+    work = functools.partial(_record_world, plan=outcome.plan, folder=folder)
+    return [p for paths in run_parallel(work, items, outcome.plan.jobs) for p in paths]
+
+
+def run_simulation(
+    worlds: Sequence[World],
+    plan: SimPlan,
+    on_done: Callable[[WorldRuns], None] | None = None,
+    *,
+    execution: Execution | None = None,
+    store: TaskStore | None = None,
+    progress: Callable[[Progress], None] | None = None,
+) -> SimOutcome:
+    """Simulate every world of ``worlds`` under ``plan``: as ``execution`` says (default
+    ``plan.jobs`` processes), each world retried; with a ``store``, each finished world is saved
+    and those of an interrupted study are taken back (:mod:`pcavoid.runs.tasks`). A world that fails
+    every time is recorded in :attr:`SimOutcome.failed`."""
+    from pcavoid.runs.codec import WORLD_RUNS, Expect
+    from pcavoid.runs.tasks import Execution, TaskFailed, run_tasks
+
+    if not worlds:
+        raise ConfigError("no world to simulate")
+    names = [w.name for w in worlds]
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ConfigError(f"world {twice[0]} is given twice")
+    files: dict[str, str] = {}
+    for name in names:  # the kept logs are named by the world: two names must not make one file
+        other = files.setdefault(sim_log_name(name, 0, 0), name)
+        if other != name:
+            raise ConfigError(f"worlds {other!r} and {name!r} would name their run logs alike: rename one")
+    execution = execution or Execution(jobs=plan.jobs)
+    per_world: list[WorldRuns | None] = [None] * len(worlds)
+    failed: dict[int, str] = {}
+
+    def taken(i: int, result: WorldRuns | TaskFailed) -> None:
+        if isinstance(result, TaskFailed):
+            failed[i] = result.message
+            return
+        per_world[i] = result
+        if on_done is not None:
+            on_done(result)
+
+    keys = [world_key(w) for w in worlds] if store is not None else None
+    work = functools.partial(simulate_one, plan=plan)
+    saved = Expect(WORLD_RUNS, configs=len(plan.run.configs), runs=len(plan.run.configs) * plan.trials)
+    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress, expect=saved)
+    done = [(w, r) for w, r in zip(worlds, per_world, strict=True) if r is not None]
+    lost = [(worlds[i].name, why) for i, why in sorted(failed.items())]
+    return SimOutcome(plan, [w for w, _ in done], [r for _, r in done], lost)
+
+
+def world_key(world: World) -> str:
+    """A world's task key: its name, index and contents (obstacles, start, goal)."""
+    from pcavoid.runs.tasks import TaskStore
+
+    return TaskStore.key(world.name, world.index, world_digest(world))
+
+
+def world_digest(world: World) -> str:
+    ob = world.obstacles
+    h = hashlib.sha256()
+    for a in (ob.centers, ob.radii, ob.segments, world.reference_path):
+        h.update(a.tobytes())
+    h.update(repr((world.start, world.goal, world.goal_tolerance)).encode())
+    return h.hexdigest()
+
+
+def plan_fingerprint(plan: SimPlan, worlds: Sequence[World]) -> str:
+    """What makes a study's results what they are: the plan but for its ``jobs`` and kept logs
+    (the logs are written at the end, from the results), and the worlds."""
+    from pcavoid._version import __version__
+    from pcavoid.runs.tasks import fingerprint
+
+    same = dataclasses.replace(plan, jobs=1, keep_logs=KeepLogs.NONE)
+    return fingerprint("simulate", __version__, same, [world_key(w) for w in worlds])
