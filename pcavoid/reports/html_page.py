@@ -14,7 +14,7 @@ from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
 # An empty icon: a page served over HTTP makes the browser ask the server's root for
-# /favicon.ico, and the 404 it gets is a console error (tests/report/test_browser.py).
+# /favicon.ico, and the 404 it gets is a console error (tests/reports/test_browser.py).
 ICON = '<link rel="icon" href="data:,">'
 
 CSS = """

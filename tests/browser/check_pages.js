@@ -8,7 +8,7 @@
 // A link to any other origin is listed as "external" and never fetched (the tests run with no
 // network); the caller decides what to make of it.
 //
-// Usage: node check_pages.js [--chromium PATH] URL...   (tests/report/test_browser.py)
+// Usage: node check_pages.js [--chromium PATH] URL...   (tests/reports/test_browser.py)
 "use strict";
 
 const fs = require("node:fs");

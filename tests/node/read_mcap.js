@@ -2,7 +2,7 @@
 // Reads every message of an MCAP as Foxglove and Lichtblick do: @mcap/core's indexed reader
 // (zstd chunks through @foxglove/wasm-zstd), protobuf decoded with protobufjs from the schema's
 // FileDescriptorSet, JSON with JSON.parse. Prints a JSON summary per topic on stdout
-// (tests/report/test_foxglove_mcap.py reads it). Usage: node read_mcap.js FILE.mcap
+// (tests/outputs/test_foxglove_mcap.py reads it). Usage: node read_mcap.js FILE.mcap
 "use strict";
 
 const fs = require("node:fs/promises");

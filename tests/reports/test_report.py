@@ -171,7 +171,7 @@ def test_a_report_replaces_an_earlier_report(tmp_path: Path) -> None:
     assert code == 0
     earlier = {p.name for p in out.glob("frame_*_3_*")}
     assert earlier
-    (out / "stale.png").write_bytes(b"x")  # not pcavoid's: kept (tests/cli/test_hostile_outputs.py)
+    (out / "stale.png").write_bytes(b"x")  # not pcavoid's: kept (tests/outputs/test_hostile_outputs.py)
     code, out, _ = _report(tmp_path, SAMPLES / "paper_profile.mcap", "--beta", "0")
     assert code == 0 and (out / "index.html").exists()
     assert not {p.name for p in out.glob("frame_*_3_*")}  # the earlier report's own files went

@@ -3,7 +3,7 @@ within a resource budget (:data:`BUDGET_SECONDS` of wall time, :data:`BUDGET_MB`
 growth per example: the resident peak, reset through ``/proc/self/clear_refs`` on Linux).
 
 CI runs a few examples per target (fixed sequence under CI); run longer with, e.g.,
-``PCAVOID_FUZZ_EXAMPLES=5000 python -m pytest tests/corpus/test_fuzz.py``.
+``PCAVOID_FUZZ_EXAMPLES=5000 python -m pytest tests/io/test_fuzz.py``.
 """
 
 from __future__ import annotations

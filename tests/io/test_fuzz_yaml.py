@@ -3,8 +3,8 @@
 Each target damages a valid seed document (tokens spliced in, values replaced by hostile ones,
 lines cut, duplicated or re-indented, raw bytes, an alias bomb) and reads the result the way
 the commands do, then replays a small log with it. Anything but a one-line
-:class:`PcavoidError` is a crash; every example is bounded in time. Like tests/corpus/test_fuzz.py:
-``PCAVOID_FUZZ_EXAMPLES=5000 python -m pytest tests/corpus/test_fuzz_yaml.py`` runs longer.
+:class:`PcavoidError` is a crash; every example is bounded in time. Like tests/io/test_fuzz.py:
+``PCAVOID_FUZZ_EXAMPLES=5000 python -m pytest tests/io/test_fuzz_yaml.py`` runs longer.
 """
 
 from __future__ import annotations

@@ -1,1 +1,0 @@
-"""Fuzzing, and the independent implementation on real logs."""

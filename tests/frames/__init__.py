@@ -1,0 +1,1 @@
+"""The frames stage: the run's records, the pipeline, read-ahead, time windows."""

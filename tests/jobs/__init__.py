@@ -1,0 +1,1 @@
+"""The jobs: replay, info, grid files, sweep."""

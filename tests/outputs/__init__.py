@@ -1,0 +1,1 @@
+"""The outputs stage: sinks, atomic files, tables, Parquet, Foxglove MCAP and layout."""

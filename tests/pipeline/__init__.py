@@ -1,1 +1,0 @@
-"""The records of a run and the one pipeline from a log to batches."""

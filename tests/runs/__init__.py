@@ -1,0 +1,1 @@
+"""The runs stage: tasks, the --resume store, processes and Dask."""

@@ -1,0 +1,1 @@
+"""The closed-loop studies: simulate and the run logs."""

@@ -1,1 +1,0 @@
-"""Sweeps: metrics over logs, grid files, the sweep folder."""
