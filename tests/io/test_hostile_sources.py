@@ -350,7 +350,7 @@ def test_a_file_size_limit_under_an_mcap_output_names_it(tmp_path: Path) -> None
 def test_a_full_disk_on_the_mcap_writers_thread_names_the_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from pcavoid.outputs.foxglove import writer as foxglove_out
+    from pcavoid.outputs.foxglove import chunks as foxglove_out
 
     real = foxglove_out._ChunkedMcap._write
     calls: list[int] = []

@@ -242,7 +242,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
     from pcavoid.core.engine import Evaluator, GroupWork, Settings
     from pcavoid.frames.pipeline import open_frames
     from pcavoid.frames.spec import DEFAULT_SOURCE
-    from pcavoid.outputs.foxglove.writer import DECISION_SCHEMA
+    from pcavoid.outputs.foxglove.schema import DECISION_SCHEMA
 
     mcap, _ = replayed
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])
@@ -275,7 +275,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
 def test_numbers_decode_to_the_same_doubles() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.writer import _array_rows, _number_fields, _text
+    from pcavoid.outputs.foxglove.json_fields import _array_rows, _number_fields, _text
 
     rng = np.random.default_rng(7)
     values = np.concatenate(
@@ -308,7 +308,7 @@ def test_numbers_decode_to_the_same_doubles() -> None:
 def test_fixed_point_numbers() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.writer import _fixed_fields, _text
+    from pcavoid.outputs.foxglove.json_fields import _fixed_fields, _text
 
     rng = np.random.default_rng(3)
     values = np.concatenate(
@@ -341,7 +341,7 @@ def test_the_schemas_are_mcap_protobufs_and_the_writer_loads_no_mcap_writer() ->
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from mcap_protobuf.schema import build_file_descriptor_set
 
-    from pcavoid.outputs.foxglove.writer import _file_descriptor_set
+    from pcavoid.outputs.foxglove.protobuf import _file_descriptor_set
 
     for cls in (LaserScan, FrameTransforms, SceneUpdate):
         assert _file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString()

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from pcavoid.outputs.files import atomic_output
-from pcavoid.outputs.foxglove.writer import BASE_FRAME, PALETTE, TF_TOPIC, decision_topic, scene_topic
+from pcavoid.outputs.foxglove.schema import BASE_FRAME, PALETTE, TF_TOPIC, decision_topic, scene_topic
 
 PANEL_3D: Final = "3D!pcavoid"
 PANEL_PLOT: Final = "Plot!pcavoid"
