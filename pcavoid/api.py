@@ -443,7 +443,8 @@ def replay(
     if output is None:
         outcome = run_replay(log, run, src, sinks=sinks)
     elif isinstance(output, (str, os.PathLike)):
-        from pcavoid.outputs.registry import SinkContext, observers_of, open_sink
+        from pcavoid.outputs.contract import SinkContext, observers_of
+        from pcavoid.outputs.registry import open_sink
 
         target = Path(output)
         if not target.parent.exists():

@@ -30,7 +30,7 @@ from pcavoid.core.engine import BatchResult, Config
 from pcavoid.outputs.files import _named, atomic_binary
 
 if TYPE_CHECKING:
-    from pcavoid.outputs.registry import SinkContext
+    from pcavoid.outputs.contract import SinkContext
 
 #: Rows gathered before one row group is written (batches are joined up to at least this many).
 ROW_GROUP_ROWS: Final = 65_536

@@ -1,7 +1,8 @@
 """Where a replay's decisions go, chosen by the output's suffix: one table of writers.
 
 Each entry opens its output atomically (nothing half-written is left behind as if complete)
-and hands back a :class:`Sink`: ``write(result)`` per evaluated batch, ``rows`` written so far.
+and hands back a :class:`~pcavoid.outputs.contract.Sink`: ``write(result)`` per evaluated
+batch, ``rows`` written so far.
 ``.csv``, ``.jsonl`` and ``.ndjson`` are the decision table (:mod:`pcavoid.outputs.decision_table`);
 other formats register here (:func:`register_sink`).
 """
@@ -11,41 +12,10 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager as ContextManager
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
-from pcavoid.core.engine import BatchResult, GroupWork
 from pcavoid.errors import ConfigError
-from pcavoid.frames.spec import RunSpec
-
-
-class Sink(Protocol):
-    """A replay sink that counts what it wrote."""
-
-    rows: int
-
-    def write(self, result: BatchResult) -> None: ...
-
-
-def observers_of(sink: object) -> list[Callable[[GroupWork], None]]:
-    """``[sink.observe_group]`` for a sink that wants each batch's P and Q (the MCAP writer),
-    else none: pass them as the replay's ``observers``."""
-    observe = getattr(sink, "observe_group", None)
-    return [observe] if callable(observe) else []
-
-
-@dataclass(frozen=True)
-class SinkContext:
-    """What a writer may need besides the results: the run and the log replayed, whether
-    the log's other topics go into the output too (``--with-source``: MCAP only), and whether
-    a loss in them refuses the output (``--strict``)."""
-
-    run: RunSpec
-    log: Path
-    with_source: bool = False
-    strict: bool = False
-
+from pcavoid.outputs.contract import Sink, SinkContext
 
 #: suffix -> (what it is, opener): the opener makes the output at ``path`` atomically.
 Opener = Callable[[Path, SinkContext], ContextManager[Sink]]

@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 from pcavoid.core.engine import BatchResult, Config, GroupWork
 from pcavoid.core.records import ScanBatch
 from pcavoid.io.reader import ReadProblems
+from pcavoid.outputs.contract import SinkContext
 from pcavoid.outputs.files import atomic_binary
 from pcavoid.outputs.foxglove.batch import _frames_layout, _ScenePieces
 from pcavoid.outputs.foxglove.chunks import _ChunkedMcap, _single, _SourceCopy
@@ -90,7 +91,6 @@ from pcavoid.outputs.foxglove.schema import (
     decision_topic,
     scene_topic,
 )
-from pcavoid.outputs.registry import SinkContext
 
 
 class FoxgloveWriter:
