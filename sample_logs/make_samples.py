@@ -10,7 +10,7 @@ import shutil
 from pathlib import Path
 
 from pcavoid.io.writers import write_amr_mcap, write_mcap, write_ros1_bag, write_ros2_bag, write_sonar_bag
-from pcavoid.sim.scenes import SonarRing, corridor_run, paper_profile, profile_scan, sonar_ring_run
+from pcavoid.sim.scenes import SonarRingModel, corridor_run, paper_profile, profile_scan, sonar_ring_run
 from pcavoid.sim.world import barn_record, generate_world
 
 HERE = Path(__file__).resolve().parent
@@ -41,7 +41,7 @@ def make(out: Path = HERE) -> list[Path]:
     made.append(path)
     path = out / "sonar_ring.bag"
     path.unlink(missing_ok=True)
-    ring = SonarRing()
+    ring = SonarRingModel()
     write_sonar_bag(
         path,
         sonar_ring_run(100, ring=ring),

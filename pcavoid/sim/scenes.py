@@ -1,8 +1,18 @@
-"""Deterministic simulated 2D scenes and lidar scans, for sample logs, tests and benchmarks.
+"""Deterministic scripted runs through fixed 2D scenes: the sample logs, test inputs, benchmarks.
 
-Pure numpy. A scene is a set of wall segments and round obstacles; :func:`raycast` gives the
-range along each beam; :func:`corridor_run` drives a robot down a corridor and yields scans with
-range noise, dropouts and the isolated spurious max-range readings of cheap sensors.
+Pure numpy. A scene is a set of wall segments and round obstacles; :func:`corridor_run` drives a
+robot down a corridor and yields scans with range noise, dropouts and the isolated spurious
+max-range readings of cheap sensors; :func:`sonar_ring_run` and :func:`amr_run` do the same for a
+sonar ring and a two-scanner AMR; :func:`profile_scan` builds a scan from given sector ranges.
+
+Why this sits beside the closed loop (:mod:`pcavoid.sim.loop`): the loop *steers* a robot by the
+avoider's decisions through BARN worlds; these runs follow a *fixed script* (a weave down one
+corridor, the same every time), so the sample logs and the tests that read them do not change
+when the avoider does. Both cast rays the one way, :func:`pcavoid.sim.geometry.cast_rays`
+(exact, sparse); the sample logs came out byte-identical when this module's own dense caster
+was replaced by it. The faults here (spike bursts, specular cones, crosstalk) are the scripted
+sensors' own, a different model from :mod:`pcavoid.sim.sensors`' noise, which the sample logs'
+bytes depend on.
 """
 
 from __future__ import annotations
@@ -15,6 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.records import Scan
+from pcavoid.sim.geometry import cast_rays, cone_readings
+from pcavoid.sim.obstacles import Obstacles
 
 FloatArray = NDArray[np.float64]
 
@@ -26,10 +38,9 @@ class Scene:
     segments: FloatArray
     circles: FloatArray
 
-
-def raycast(scene: Scene, x: float, y: float, angles: FloatArray, max_range: float) -> FloatArray:
-    """Distance to the first hit along each ray (world-frame angles), ``inf`` when none in range."""
-    return raycast_with_normals(scene, x, y, angles, max_range)[0]
+    def obstacles(self) -> Obstacles:
+        """The scene as :class:`~pcavoid.sim.obstacles.Obstacles`, for :mod:`pcavoid.sim.geometry`."""
+        return Obstacles(self.circles[:, :2], self.circles[:, 2], self.segments.reshape(-1, 2, 2))
 
 
 def corridor_scene(length: float = 40.0, half_width: float = 1.6) -> Scene:
@@ -96,16 +107,22 @@ def corridor_run(
 ) -> Iterator[Scan]:
     """A robot weaving down the corridor at 0.5 m/s; scans in the robot frame (x ahead)."""
     lidar = lidar or LidarModel()
-    scene = scene or corridor_scene()
+    obstacles = (scene or corridor_scene()).obstacles()
     rng = np.random.default_rng(seed)
-    rel = lidar.angle_min + np.arange(lidar.beams, dtype=np.float64) * lidar.angle_increment
     period = round(1e9 / rate_hz)
     for k in range(frames):
         t = k / rate_hz
         x = (0.5 * t) % 30.0
         y = 0.5 * math.sin(0.35 * t)
         yaw = 0.4 * math.cos(0.35 * t)
-        r = raycast(scene, x, y, rel + yaw, lidar.range_max)
+        r = cast_rays(
+            obstacles,
+            np.array([[x, y, yaw]]),
+            lidar.angle_min,
+            lidar.angle_increment,
+            lidar.beams,
+            lidar.range_max,
+        )[0][0]
         r = r + rng.normal(0.0, lidar.noise, r.shape)
         r = np.where(np.isfinite(r), np.clip(r, lidar.range_min, lidar.range_max), r)
         if rng.random() < lidar.spike_rate:
@@ -167,57 +184,8 @@ def paper_profile(n: int = 36) -> FloatArray:
     return r
 
 
-def raycast_with_normals(
-    scene: Scene, x: float, y: float, angles: FloatArray, max_range: float
-) -> tuple[FloatArray, FloatArray]:
-    """Like :func:`raycast`, and the angle between each ray and the surface normal it hits.
-
-    The incidence is 0 for a ray hitting a wall head on and near pi/2 for a grazing one (NaN
-    where nothing is hit).
-    """
-    dx, dy = np.cos(angles), np.sin(angles)
-    best = np.full(angles.shape, np.inf)
-    nx = np.zeros(angles.shape)
-    ny = np.zeros(angles.shape)
-    if len(scene.segments):
-        s = scene.segments
-        ex, ey = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
-        wx, wy = s[:, 0] - x, s[:, 1] - y
-        den = dx[:, None] * ey[None, :] - dy[:, None] * ex[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (wx[None, :] * ey[None, :] - wy[None, :] * ex[None, :]) / den
-            u = (wx[None, :] * dy[:, None] - wy[None, :] * dx[:, None]) / den
-        t = np.where((den != 0) & (t > 1e-9) & (u >= 0) & (u <= 1), t, np.inf)
-        k = t.argmin(axis=1)
-        tk = t[np.arange(angles.size), k]
-        better = tk < best
-        length = np.hypot(ex, ey)
-        best = np.where(better, tk, best)
-        nx = np.where(better, -ey[k] / length[k], nx)
-        ny = np.where(better, ex[k] / length[k], ny)
-    if len(scene.circles):
-        c = scene.circles
-        ox, oy = c[:, 0] - x, c[:, 1] - y
-        b = dx[:, None] * ox[None, :] + dy[:, None] * oy[None, :]
-        disc = b**2 - (ox**2 + oy**2 - c[:, 2] ** 2)[None, :]
-        with np.errstate(invalid="ignore"):
-            t = np.where(disc >= 0, b - np.sqrt(disc), np.inf)
-        t = np.where(t > 1e-9, t, np.inf)
-        k = t.argmin(axis=1)
-        tk = t[np.arange(angles.size), k]
-        better = tk < best
-        hx, hy = x + tk * dx, y + tk * dy
-        best = np.where(better, tk, best)
-        with np.errstate(invalid="ignore"):
-            nx = np.where(better, (hx - c[k, 0]) / c[k, 2], nx)
-            ny = np.where(better, (hy - c[k, 1]) / c[k, 2], ny)
-    cos_inc = np.abs(dx * nx + dy * ny)
-    incidence = np.where(np.isfinite(best), np.arccos(np.clip(cos_inc, 0.0, 1.0)), np.nan)
-    return np.where(best <= max_range, best, np.inf), incidence
-
-
 @dataclass(frozen=True)
-class SonarRing:
+class SonarRingModel:
     """A ring of cheap ultrasonic sensors and their faults.
 
     ``sensors`` sonars evenly around the robot at ``radius`` m, each with a cone of ``fov`` rad
@@ -244,16 +212,17 @@ class SonarRing:
 def sonar_ring_run(
     cycles: int = 60,
     *,
-    ring: SonarRing | None = None,
+    ring: SonarRingModel | None = None,
     start_ns: int = 1_700_000_000_000_000_000,
     seed: int = 3,
     scene: Scene | None = None,
 ) -> Iterator[tuple[int, int, float]]:
     """``(time_ns, sensor, range)`` of a ring firing one sensor after another down the corridor."""
-    ring = ring or SonarRing()
-    scene = scene or corridor_scene()
+    ring = ring or SonarRingModel()
+    obstacles = (scene or corridor_scene()).obstacles()
     rng = np.random.default_rng(seed)
-    offsets = np.linspace(-ring.fov / 2, ring.fov / 2, ring.rays)
+    spread = ring.fov / (ring.rays - 1)  # the cone sampled by ``rays`` rays, edge to edge
+    specular = math.radians(ring.specular_deg)
     period = 5_000_000  # 5 ms between sensors: 80 ms a cycle for 16
     for c in range(cycles):
         for i in range(ring.sensors):
@@ -264,8 +233,18 @@ def sonar_ring_run(
             heading = 0.4 * math.cos(0.35 * t)
             a = heading + ring.yaw(i)
             sx, sy = x + ring.radius * math.cos(a), y + ring.radius * math.sin(a)
-            dist, inc = raycast_with_normals(scene, sx, sy, a + offsets, ring.max_range)
-            seen = dist[np.isfinite(dist) & (inc <= math.radians(ring.specular_deg))]
+            dist, cos = cast_rays(
+                obstacles,
+                np.array([[sx, sy, a]]),
+                -ring.fov / 2,
+                spread,
+                ring.rays,
+                ring.max_range,
+                incidence=True,
+            )
+            assert cos is not None
+            incidence = np.arccos(np.clip(cos[0], 0.0, 1.0))
+            seen = dist[0][np.isfinite(dist[0]) & (incidence <= specular)]
             value = float(seen.min()) if seen.size else ring.max_range
             if rng.random() < ring.crosstalk:
                 value = float(rng.uniform(0.1, value))
@@ -326,11 +305,7 @@ def amr_run(
     readings due then (scanners at 15 Hz, the sonars at 10 Hz one after another), with exact
     ray casting from each sensor's pose, 1 cm noise and the robot's own body in view (each
     scanner sees a strip of the chassis 0.08-0.14 m away)."""
-    from pcavoid.sim.geometry import cast_rays, cone_readings
-    from pcavoid.sim.obstacles import Obstacles
-
-    scene = corridor_scene()
-    obstacles = Obstacles(scene.circles[:, :2], scene.circles[:, 2], scene.segments.reshape(-1, 2, 2))
+    obstacles = corridor_scene().obstacles()
     rng = np.random.default_rng(seed)
     sensors = amr_sensors()
     scan_period, sonar_period = 1e9 / 15, 1e8 / 8  # each sonar every 0.1 s, fired in turn
