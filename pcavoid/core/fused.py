@@ -12,12 +12,13 @@ mounted there gives the very decisions of an unfused replay.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.records import Binned, Points, _freeze, corridor_binned
+from pcavoid.core.records import Binned, FrameRows, Points, corridor_binned
 from pcavoid.core.robot import outline_sizes
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
 from pcavoid.errors import ConfigError
@@ -50,7 +51,7 @@ class Body:
 
 
 @dataclass(frozen=True)
-class FusedBatch:
+class FusedBatch(FrameRows):
     """Fused frames, shape (F, P) per array: ``P`` readings per frame at most (``present`` marks
     the real ones; the rest is padding).
 
@@ -73,27 +74,10 @@ class FusedBatch:
     stamp_ns: NDArray[np.int64]
     frame: NDArray[np.int64]
 
-    def __post_init__(self) -> None:
-        _freeze(self)
-
-    def __len__(self) -> int:
-        return int(self.time_ns.shape[0])
-
-    def take(self, rows: slice | list[int]) -> FusedBatch:
-        """A batch of some of the frames, with copied arrays."""
-        return replace(
-            self,
-            phi=np.array(self.phi[rows]),
-            ox=np.array(self.ox[rows]),
-            oy=np.array(self.oy[rows]),
-            raw=np.array(self.raw[rows]),
-            rmin=np.array(self.rmin[rows]),
-            rmax=np.array(self.rmax[rows]),
-            present=np.array(self.present[rows]),
-            time_ns=np.array(self.time_ns[rows]),
-            stamp_ns=np.array(self.stamp_ns[rows]),
-            frame=np.array(self.frame[rows]),
-        )
+    PER_FRAME: ClassVar[tuple[str, ...]] = (
+        *("phi", "ox", "oy", "raw", "rmin", "rmax", "present"),
+        *("time_ns", "stamp_ns", "frame"),
+    )
 
     @property
     def size_label(self) -> str:
@@ -103,9 +87,6 @@ class FusedBatch:
     def max_range(self) -> float:
         hi = self.rmax[self.present]
         return float(hi.max()) if hi.size else 0.0
-
-    def horizon(self, policy: BinningPolicy) -> float:
-        return self.max_range if policy.horizon is None else policy.horizon
 
     def _cleaned(
         self, policy: BinningPolicy, counted: NDArray[np.bool_] | None = None

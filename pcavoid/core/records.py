@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, fields, replace
-from typing import Any, NamedTuple, Protocol, TypeVar
+from typing import Any, ClassVar, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +30,7 @@ from pcavoid.core.sectors import (
 
 A = TypeVar("A", bound="np.ndarray[Any, Any]")
 B = TypeVar("B", bound="Batch")
+R = TypeVar("R", bound="FrameRows")
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -71,6 +72,37 @@ def _freeze(record: object) -> None:
         value = getattr(record, f.name)
         if isinstance(value, np.ndarray):
             object.__setattr__(record, f.name, read_only(value))
+
+
+class FrameRows:
+    """What every batch class does alike (a base of the frozen dataclasses :class:`ScanBatch`,
+    :class:`ConeBatch` and :class:`~pcavoid.core.fused.FusedBatch`): its array fields made
+    read-only, its length and :meth:`take` over the per-frame arrays it names in
+    :attr:`PER_FRAME` (each with the frames on its first axis), and :meth:`horizon`."""
+
+    #: The fields whose first axis is the frame: copied by :meth:`take`, rows picked.
+    PER_FRAME: ClassVar[tuple[str, ...]]
+    time_ns: NDArray[np.int64]
+
+    def __post_init__(self) -> None:
+        _freeze(self)
+
+    def __len__(self) -> int:
+        return int(self.time_ns.shape[0])
+
+    def take(self: R, rows: slice | list[int]) -> R:
+        """A batch of some of the frames, with copied arrays (safe to keep after the stream moves on)."""
+        picked = {name: np.array(getattr(self, name)[rows]) for name in self.PER_FRAME}
+        return replace(self, **picked)  # type: ignore[type-var]
+
+    @property
+    def max_range(self) -> float:
+        """The largest ``range_max`` of the batch's sensors, metres."""
+        raise NotImplementedError
+
+    def horizon(self, policy: BinningPolicy) -> float:
+        """The look-ahead cap: the policy's, or else :attr:`max_range`."""
+        return self.max_range if policy.horizon is None else policy.horizon
 
 
 class Binned(NamedTuple):
@@ -209,7 +241,7 @@ class Scan(NamedTuple):
 
 
 @dataclass(frozen=True)
-class ScanBatch:
+class ScanBatch(FrameRows):
     """Consecutive scans of one topic with one geometry, stacked for vectorised evaluation.
 
     ``ranges`` has shape (F, B); ``time_ns``, ``stamp_ns`` and ``frame`` shape (F,) int64
@@ -228,21 +260,7 @@ class ScanBatch:
     stamp_ns: NDArray[np.int64]
     frame: NDArray[np.int64]
 
-    def __post_init__(self) -> None:
-        _freeze(self)
-
-    def __len__(self) -> int:
-        return int(self.ranges.shape[0])
-
-    def take(self, rows: slice | list[int]) -> ScanBatch:
-        """A batch of some of the rows, with copied arrays (safe to keep after the stream moves on)."""
-        return replace(
-            self,
-            ranges=np.array(self.ranges[rows], dtype=np.float32),
-            time_ns=np.array(self.time_ns[rows]),
-            stamp_ns=np.array(self.stamp_ns[rows]),
-            frame=np.array(self.frame[rows]),
-        )
+    PER_FRAME: ClassVar[tuple[str, ...]] = ("ranges", "time_ns", "stamp_ns", "frame")
 
     @property
     def size_label(self) -> str:
@@ -251,9 +269,6 @@ class ScanBatch:
     @property
     def max_range(self) -> float:
         return float(self.range_max)
-
-    def horizon(self, policy: BinningPolicy) -> float:
-        return self.max_range if policy.horizon is None else policy.horizon
 
     def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
         """R per grid from the beams inside the field of view; the counts are those of the first
@@ -300,7 +315,7 @@ def _beam_layout(
 
 
 @dataclass(frozen=True)
-class ConeBatch:
+class ConeBatch(FrameRows):
     """Frames of a ring of range sensors (sonar, infrared): each reading covers a cone.
 
     ``values`` has shape (F, S) for S sensors, metres, NaN where a sensor did not report in
@@ -321,26 +336,11 @@ class ConeBatch:
     frame: NDArray[np.int64]
     reported: NDArray[np.bool_]  # (F, S): the sensor reported in the frame (its value may be NaN)
 
-    def __post_init__(self) -> None:
-        _freeze(self)
-
-    def __len__(self) -> int:
-        return int(self.values.shape[0])
+    PER_FRAME: ClassVar[tuple[str, ...]] = ("values", "reported", "time_ns", "stamp_ns", "frame")
 
     @property
     def frame_id(self) -> str:
         return ",".join(self.sensors)
-
-    def take(self, rows: slice | list[int]) -> ConeBatch:
-        """A batch of some of the frames, with copied arrays."""
-        return replace(
-            self,
-            values=np.array(self.values[rows]),
-            reported=np.array(self.reported[rows]),
-            time_ns=np.array(self.time_ns[rows]),
-            stamp_ns=np.array(self.stamp_ns[rows]),
-            frame=np.array(self.frame[rows]),
-        )
 
     @property
     def size_label(self) -> str:
@@ -349,9 +349,6 @@ class ConeBatch:
     @property
     def max_range(self) -> float:
         return float(np.max(self.range_max))
-
-    def horizon(self, policy: BinningPolicy) -> float:
-        return self.max_range if policy.horizon is None else policy.horizon
 
     def sector_ranges(self, grids: Sequence[SectorGrid], policy: BinningPolicy) -> Binned:
         """R per grid: each valid reading sets every sector its cone overlaps (the corridor
