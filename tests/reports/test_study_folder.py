@@ -19,13 +19,9 @@ from matplotlib.image import imread
 from pcavoid.core.engine import Config
 from pcavoid.core.kernels import KERNELS, Kernel
 from pcavoid.outputs.files import SIMULATE_MARKER, atomic_folder, output_patterns
-from pcavoid.reports.study_folder import (
-    RUN_COLUMNS,
-    SUMMARY_COLUMNS,
-    log_name,
-    select_worlds,
-    write_simulation,
-)
+from pcavoid.reports.study_folder import log_name, write_simulation
+from pcavoid.reports.study_plots import select_worlds
+from pcavoid.reports.study_tables import RUN_COLUMNS, SUMMARY_COLUMNS
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import summarize
 from pcavoid.sim.world import World, generate_world
