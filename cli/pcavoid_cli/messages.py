@@ -1,29 +1,21 @@
 """What the commands print on stderr besides their tables: notes, warnings and errors, each one
 bounded line (:data:`pcavoid.text.MAX_LINE` characters, the value clipped as the YAML errors
 are: :func:`pcavoid.text.clip`), many warnings summed up (:class:`WarningLines`), the one
-note that says ``--jobs`` or ``local:N`` was lowered (:func:`useful_execution`); errors as
-exit codes (:func:`handle_errors`, ``--debug``), click's own bounded too (:class:`Commands`)."""
+note that says ``--jobs`` or ``local:N`` was lowered (:func:`useful_execution`); click's own
+errors bounded too (:class:`Commands`). The library's errors become exit codes in
+:func:`pcavoid_cli.common.handle_errors`."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import os
-import signal
-import sys
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Final, TypeVar
+from typing import TYPE_CHECKING, Any, Final
 
 import click
 
-from pcavoid.errors import ConfigError, PcavoidError, TopicError
-from pcavoid.signals import raise_on_signals, signal_of
 from pcavoid.text import MAX_LINE, clip, printable
 
 if TYPE_CHECKING:
     from pcavoid.runs.tasks import Execution
-
-F = TypeVar("F", bound=Callable[..., Any])
 
 #: Warning lines a sweep or study prints before it only counts the rest.
 MAX_WARNINGS: Final = 20
@@ -94,59 +86,6 @@ def useful_execution(execution: Execution, tasks: int, what: str) -> Execution:
     return dataclasses.replace(execution, scheduler=f"local:{used}")
 
 
-def handle_errors(f: F) -> F:
-    """Turn library errors into one-line messages and exit codes, in one place.
-
-    Configuration and topic-choice errors are usage errors (exit 2); every other pcavoid error
-    exits 1 with its message (which names the file); ``--debug`` re-raises for the traceback.
-    Messages carry names from the log and the file system: they are printed :func:`printable`.
-    """
-
-    @functools.wraps(f)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        ctx = click.get_current_context()
-        try:
-            with raise_on_signals():  # SIGTERM and SIGHUP clean up as Ctrl-C does
-                return f(*args, **kwargs)
-        except (TopicError, ConfigError) as err:
-            if _debug(ctx):
-                raise
-            raise click.UsageError(bounded(err, ERROR_ROOM), ctx) from err
-        except PcavoidError as err:
-            if _debug(ctx):
-                raise
-            raise click.ClickException(bounded(err, ERROR_ROOM)) from err
-        except BrokenPipeError:
-            # The reader of our output went away (e.g. `| head`): stop quietly, as cat does.
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-            ctx.exit(1)  # EXIT_ERROR
-        except OSError as err:
-            if _debug(ctx):
-                raise
-            where = err.filename if err.filename is not None else "pcavoid"
-            raise click.ClickException(bounded(f"{where}: {err.strerror or err}", ERROR_ROOM)) from err
-        except KeyboardInterrupt as err:
-            if _debug(ctx):
-                raise
-            signum = signal_of(err)
-            click.echo(
-                f"pcavoid: interrupted ({signal.Signals(signum).name}); no partial output was left behind",
-                err=True,
-            )
-            ctx.exit(128 + signum)
-        except MemoryError as err:  # the readers' limits should make this unreachable: say it in a line
-            if _debug(ctx):
-                raise
-            logs = ctx.params.get("logs") or [ctx.params.get("log") or "pcavoid"]
-            where = ", ".join(str(p) for p in logs)
-            raise click.ClickException(
-                bounded(f"{where}: out of memory (the limits of docs/decisions.md did not hold)", ERROR_ROOM)
-            ) from err
-
-    return wrapper  # type: ignore[return-value]
-
-
 def _clipped(err: click.ClickException) -> None:
     """Click's own errors (a bad option value, an unknown option) quote what was given: clip
     the quote so that the ``Error:`` line keeps to :data:`MAX_LINE` characters."""
@@ -171,23 +110,3 @@ class Commands(click.Group):
         except click.ClickException as err:
             _clipped(err)
             raise
-
-
-def _debug(ctx: click.Context) -> bool:
-    return bool(ctx.meta.get("pcavoid.debug"))
-
-
-def _set_debug(ctx: click.Context, _param: click.Parameter, value: bool) -> bool:
-    if value:
-        ctx.meta["pcavoid.debug"] = True
-    return value
-
-
-debug_option = click.option(
-    "--debug",
-    is_flag=True,
-    expose_value=False,
-    is_eager=True,
-    callback=_set_debug,
-    help="Show the full traceback on errors.",
-)

@@ -1,6 +1,8 @@
 """The plumbing of the shared option groups (:mod:`pcavoid_cli.options`,
-:mod:`pcavoid_cli.robot_options`): a group of click options handed to a command as one record,
-which of them the command line gave, and the outline callback of ``--footprint`` and ``--body``."""
+:mod:`pcavoid_cli.source_options`, :mod:`pcavoid_cli.robot_options`): a group of click options
+handed to a command as one record (:func:`option_group`), or as a record of only what the command
+line gave (:func:`given_group`); the option of fixed choices and of a count, each defined once
+(:func:`choice_option`, :func:`count_option`); and the outline callback of ``--footprint`` and ``--body``."""
 
 from __future__ import annotations
 
@@ -41,11 +43,35 @@ def option_group(
     return decorate
 
 
-def given(names: Sequence[str]) -> set[str]:
+def on_command_line(names: Sequence[str]) -> set[str]:
     """Which of the current command's parameters the command line (or the environment) set."""
     ctx = click.get_current_context()
     sources = (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT)
     return {n for n in names if ctx.get_parameter_source(n) in sources}
+
+
+def given_group(
+    name: str, options: Sequence[Decorator], build: Callable[[dict[str, Any], set[str]], Any]
+) -> Callable[[F], F]:
+    """:func:`option_group` for a record that holds only what the command line gave:
+    ``build(values, given)``, ``given`` the names of the options the command line set
+    (:func:`on_command_line`)."""
+    return option_group(name, options, lambda values: build(values, on_command_line(list(values))))
+
+
+def choice_option(*names: str, choices: list[str], help: str, default: str | None = None) -> Callable[[F], F]:
+    """An option of fixed ``choices``, shown with its default: ``default``, or the first."""
+    chosen = choices[0] if default is None else default
+    return click.option(*names, type=click.Choice(choices), default=chosen, show_default=True, help=help)
+
+
+def count_option(
+    *names: str, default: int, help: str, minimum: int = 1, maximum: int | None = None
+) -> Callable[[F], F]:
+    """A whole number from ``minimum`` (up to ``maximum``), shown with its default."""
+    return click.option(
+        *names, type=click.IntRange(minimum, maximum), default=default, show_default=True, help=help
+    )
 
 
 def outline(kind: str) -> Callable[[click.Context, click.Parameter, Any], Any]:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid_cli.option_groups import Decorator, given, option_group, outline
+from pcavoid_cli.option_groups import Decorator, given_group, outline
 
 if TYPE_CHECKING:
     from pcavoid.core.robot import Footprint
@@ -89,7 +89,7 @@ def robot_from_values(values: dict[str, Any], given: set[str]) -> RobotOptions:
 def robot_options(f: F) -> F:
     """``--footprint``, ``--v-max``, ``--w-max``, ``--k-w``, ``--d-stop``, ``--d-slow`` as
     ``robot`` (a :class:`pcavoid.frames.spec.RobotOptions`)."""
-    return option_group("robot", ROBOT_OPTIONS, lambda v: robot_from_values(v, given(list(v))))(f)
+    return given_group("robot", ROBOT_OPTIONS, robot_from_values)(f)
 
 
 def _no_robot(ctx: click.Context, _param: click.Parameter, value: str | None) -> None:

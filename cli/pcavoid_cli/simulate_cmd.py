@@ -10,8 +10,9 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import click
 
 from pcavoid.text import listing
-from pcavoid_cli.main import EXIT_CODES_HELP, EXIT_LOST, main, tasks_progress
-from pcavoid_cli.messages import WarningLines, debug_option, handle_errors, say, useful_execution
+from pcavoid_cli.common import EXIT_LOST, command, debug_option, handle_errors, tasks_progress
+from pcavoid_cli.messages import WarningLines, say, useful_execution
+from pcavoid_cli.option_groups import choice_option, count_option
 from pcavoid_cli.options import execution_options, format_option, grid_options, results_folder_option
 from pcavoid_cli.robot_options import robot_options
 
@@ -51,21 +52,17 @@ def _time_limit(_ctx: click.Context, _param: click.Parameter, value: float) -> f
     return value
 
 
-@main.command(epilog=EXIT_CODES_HELP)
+@command
 @click.argument("worlds", nargs=-1, required=True)
 @handle_errors
 @grid_options
-@click.option(
+@choice_option(
     "--sensor",
-    type=click.Choice(["laser", "sonar"]),
-    default="laser",
-    show_default=True,
+    choices=["laser", "sonar"],
     help="BARN's laser (720 beams over 270 deg, 0.1-30 m) or a ring of sonars (0.2-5 m).",
 )
-@click.option("--beams", type=click.IntRange(1, 100_000), default=720, show_default=True, help="Laser beams.")
-@click.option(
-    "--sonars", type=click.IntRange(1, 360), default=16, show_default=True, help="Sonars in the ring."
-)
+@count_option("--beams", default=720, maximum=100_000, help="Laser beams.")
+@count_option("--sonars", default=16, maximum=360, help="Sonars in the ring.")
 @click.option(
     "--cone",
     type=click.FloatRange(0.0, 180.0, min_open=True, max_open=True),
@@ -82,19 +79,15 @@ def _time_limit(_ctx: click.Context, _param: click.Parameter, value: float) -> f
     help="Gaussian range noise (standard deviation), m.",
 )
 @_rate("dropout")
-@click.option(
+@choice_option(
     "--dropout-as",
-    type=click.Choice(["nan", "no-return"]),
-    default="nan",
-    show_default=True,
+    choices=["nan", "no-return"],
     help="What a dropped reading reads: NaN, or no return (+inf).",
 )
 @_rate("specular")
 @_rate("crosstalk")
-@click.option("--trials", type=click.IntRange(1, 1000), default=3, show_default=True, help="Seeds per world.")
-@click.option(
-    "--seed", type=click.IntRange(0, MAX_SEED), default=0, show_default=True, help="The first seed."
-)
+@count_option("--trials", default=3, maximum=1000, help="Seeds per world.")
+@count_option("--seed", default=0, minimum=0, maximum=MAX_SEED, help="The first seed.")
 @execution_options
 @robot_options
 @click.option(
@@ -105,28 +98,23 @@ def _time_limit(_ctx: click.Context, _param: click.Parameter, value: float) -> f
     callback=_time_limit,
     help=f"A run that has not arrived by then is a timeout, s (at most {MAX_TIME_LIMIT:g}).",
 )
-@click.option(
+@count_option(
     "--max-obstacles",
-    type=click.IntRange(min=1),
     default=MAX_OBSTACLES,
-    show_default=True,
     help="The most obstacles a world may have: cylinders, or the wall segments a map's cells make."
     " Each step costs more with the obstacles within the sensor's range.",
 )
-@click.option(
+@count_option(
     "--max-worlds",
-    type=click.IntRange(min=1),
     default=MAX_WORLDS,
-    show_default=True,
     help="The most worlds a study may have (a worlds file may hold).",
 )
 @click.option("--start", "start_pose", default=None, help="Start x,y,yaw (m, m, rad) for a map world.")
 @click.option("--goal", "goal_point", default=None, help="Goal x,y (m) for a map world.")
-@click.option(
+@choice_option(
     "--keep-logs",
-    type=click.Choice(["none", "failed", "all"]),
+    choices=["none", "failed", "all"],
     default="failed",
-    show_default=True,
     help="Which runs keep an MCAP log in OUTPUT: up to 10 failed ones and one success per configuration, "
     "all, or none.",
 )

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from pcavoid_cli.main import EXIT_CODES, main
+from pcavoid_cli.common import EXIT_CODES
+from pcavoid_cli.main import main
 
 from pcavoid.io.writers import write_mcap
 from pcavoid.outputs.decision_table import COLUMNS

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 from pcavoid_cli.main import main
-from pcavoid_cli.options import grid_from_values, source_from_values
+from pcavoid_cli.options import grid_from_values
+from pcavoid_cli.source_options import source_from_values
 
 from pcavoid.core import Edge, NoReturn, Settings, config_grid, parse_kernel
 from pcavoid.core.records import Mount
