@@ -352,7 +352,7 @@ def test_a_full_disk_on_the_mcap_writers_thread_names_the_file(
 ) -> None:
     from pcavoid.outputs.foxglove import chunks as foxglove_out
 
-    real = foxglove_out._ChunkedMcap._write
+    real = foxglove_out.ChunkedMcap._write
     calls: list[int] = []
 
     def full(self: Any, data: bytes) -> None:
@@ -361,7 +361,7 @@ def test_a_full_disk_on_the_mcap_writers_thread_names_the_file(
             raise OSError(errno.ENOSPC, "No space left on device")
         real(self, data)
 
-    monkeypatch.setattr(foxglove_out._ChunkedMcap, "_write", full)
+    monkeypatch.setattr(foxglove_out.ChunkedMcap, "_write", full)
     out = tmp_path / "d.mcap"
     result = invoke("replay", CORRIDOR, "-o", out)
     assert result.exit_code == 1

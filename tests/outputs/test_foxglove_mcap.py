@@ -275,7 +275,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
 def test_numbers_decode_to_the_same_doubles() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.json_fields import _array_rows, _number_fields, _text
+    from pcavoid.outputs.foxglove.json_fields import array_rows, number_fields, as_text
 
     rng = np.random.default_rng(7)
     values = np.concatenate(
@@ -300,15 +300,15 @@ def test_numbers_decode_to_the_same_doubles() -> None:
         ]
     )
     expected = [v if np.isfinite(v) else None for v in values.tolist()]
-    assert json.loads("[" + ",".join(_text(_number_fields(values))) + "]") == expected
-    rows = _text(_array_rows(_number_fields(values[: 50 * 64].reshape(50, 64))))
+    assert json.loads("[" + ",".join(as_text(number_fields(values))) + "]") == expected
+    rows = as_text(array_rows(number_fields(values[: 50 * 64].reshape(50, 64))))
     assert [x for row in rows for x in json.loads(row)] == expected[: 50 * 64]
 
 
 def test_fixed_point_numbers() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.json_fields import _fixed_fields, _text
+    from pcavoid.outputs.foxglove.json_fields import fixed_fields, as_text
 
     rng = np.random.default_rng(3)
     values = np.concatenate(
@@ -320,9 +320,9 @@ def test_fixed_point_numbers() -> None:
         ]
     )
     for decimals in (0, 3, 4, 9):
-        fields = _fixed_fields(values, decimals)
+        fields = fixed_fields(values, decimals)
         assert fields.shape[:-1] == values.shape
-        texts = _text(fields)
+        texts = as_text(fields)
         assert len({len(t) for t in texts}) == 1  # one width, right-aligned
         got = json.loads("[" + ",".join(texts) + "]")
         for text, x, y in zip(texts, values.tolist(), got, strict=True):
@@ -332,7 +332,7 @@ def test_fixed_point_numbers() -> None:
                 assert abs(y - x) <= 0.5001 * 10.0**-decimals + 1e-15 * abs(x)
                 assert y == float(text) and ("." in text) == (decimals > 0)
     huge = np.array([1e300, -2.5e19, 0.5])  # beyond 64-bit fixed point: exact (17 digits) instead
-    assert json.loads("[" + ",".join(_text(_fixed_fields(huge, 9))) + "]") == huge.tolist()
+    assert json.loads("[" + ",".join(as_text(fixed_fields(huge, 9))) + "]") == huge.tolist()
 
 
 def test_the_schemas_are_mcap_protobufs_and_the_writer_loads_no_mcap_writer() -> None:
@@ -341,10 +341,10 @@ def test_the_schemas_are_mcap_protobufs_and_the_writer_loads_no_mcap_writer() ->
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from mcap_protobuf.schema import build_file_descriptor_set
 
-    from pcavoid.outputs.foxglove.protobuf import _file_descriptor_set
+    from pcavoid.outputs.foxglove.protobuf import file_descriptor_set
 
     for cls in (LaserScan, FrameTransforms, SceneUpdate):
-        assert _file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString()
+        assert file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString()
     code = "import sys, pcavoid.outputs.foxglove.writer; print('mcap.writer' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # 30 ms of every -o d.mcap

@@ -12,13 +12,13 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from numpy.typing import NDArray
 
-from pcavoid.outputs.foxglove.chunks import _MESSAGE_DTYPE, _Indexed, _message_heads
-from pcavoid.outputs.foxglove.json_fields import _SPACE
-from pcavoid.outputs.foxglove.protobuf import _key, _nested, _number, _Pieces, _varint
+from pcavoid.outputs.foxglove.chunks import MESSAGE_HEAD_DTYPE, Indexed, message_heads
+from pcavoid.outputs.foxglove.json_fields import SPACE
+from pcavoid.outputs.foxglove.protobuf import Pieces, field_key, field_number, nested_field, varint
 from pcavoid.outputs.foxglove.schema import BASE_FRAME, BLOCKED_RGBA, MAX_ARROW_M, PALETTE
 
 
-class _ScenePieces:
+class ScenePieces:
     """One configuration's ``SceneUpdate``, serialized from bytes made once: per frame only the
     entity's timestamp, the arrow's orientation and length vary (fixed-size doubles)."""
 
@@ -39,27 +39,27 @@ class _ScenePieces:
         arrow.color.a = 1.0
         self.arrow_rest = arrow.SerializeToString()
         # pose {position {} orientation {z w}}, then shaft_length: 4 + 2 + 2 + 18 + 9 bytes
-        self.pose_head = _key(_number(ArrowPrimitive, "pose"), 2) + _varint(2 + 2 + 18)
-        self.pose_head += _nested(1, b"") + _key(2, 2) + _varint(18)
-        self.arrow_head = _key(_number(SceneEntity, "arrows"), 2)
-        self.arrow_head += _varint(len(self.pose_head) + 18 + 9 + len(self.arrow_rest))
-        self.shaft_key = _key(_number(ArrowPrimitive, "shaft_length"), 1)
+        self.pose_head = field_key(field_number(ArrowPrimitive, "pose"), 2) + varint(2 + 2 + 18)
+        self.pose_head += nested_field(1, b"") + field_key(2, 2) + varint(18)
+        self.arrow_head = field_key(field_number(SceneEntity, "arrows"), 2)
+        self.arrow_head += varint(len(self.pose_head) + 18 + 9 + len(self.arrow_rest))
+        self.shaft_key = field_key(field_number(ArrowPrimitive, "shaft_length"), 1)
         sphere = SpherePrimitive()
         sphere.pose.position.SetInParent()
         sphere.pose.orientation.w = 1.0
         sphere.size.x = sphere.size.y = sphere.size.z = 0.3
         sphere.color.r, sphere.color.g, sphere.color.b, sphere.color.a = BLOCKED_RGBA
-        self.sphere = _nested(_number(SceneEntity, "spheres"), sphere.SerializeToString())
-        self.entity_key = _key(_number(SceneUpdate, "entities"), 2)
+        self.sphere = nested_field(field_number(SceneEntity, "spheres"), sphere.SerializeToString())
+        self.entity_key = field_key(field_number(SceneUpdate, "entities"), 2)
 
     def messages(
         self,
-        stamps: _Pieces,
+        stamps: Pieces,
         heading: NDArray[np.float64],
         r_chosen: NDArray[np.float64],
         sector: NDArray[np.intp],
         blocked: NDArray[np.bool_],
-    ) -> _Pieces:
+    ) -> Pieces:
         """One serialized ``SceneUpdate`` per frame (``stamps``: each frame's timestamp fields)."""
         frames = len(heading)
         length = np.where(np.isfinite(r_chosen) & (r_chosen > 0), np.minimum(r_chosen, MAX_ARROW_M), 1.0)
@@ -69,21 +69,21 @@ class _ScenePieces:
         doubles[:, 2] = np.maximum(length - 0.15, 0.05)
         raw = doubles.view(np.uint8)
         chosen = sector >= 0
-        entity = _Pieces(frames)
+        entity = Pieces(frames)
         entity.extend(stamps).const(self.fixed)  # stamps: the field (key, length, fields), or none
         entity.const(self.arrow_head + self.pose_head + b"\x19", chosen).rows(raw[:, 0:8], chosen)
         entity.const(b"\x21", chosen).rows(raw[:, 8:16], chosen)
         entity.const(self.shaft_key, chosen).rows(raw[:, 16:24], chosen).const(self.arrow_rest, chosen)
         entity.const(self.sphere, blocked)
-        return _Pieces(frames).nested(self.entity_key, entity)
+        return Pieces(frames).nested(self.entity_key, entity)
 
 
-def _frames_layout(
+def frames_layout(
     log: NDArray[np.int64],
     publish: NDArray[np.int64],
-    scan: tuple[int, _Pieces, NDArray[Any]] | None,
-    configs: Sequence[tuple[int, NDArray[np.uint8], int, _Pieces]],
-) -> tuple[NDArray[np.uint8], list[_Indexed], Callable[[], None] | None]:
+    scan: tuple[int, Pieces, NDArray[Any]] | None,
+    configs: Sequence[tuple[int, NDArray[np.uint8], int, Pieces]],
+) -> tuple[NDArray[np.uint8], list[Indexed], Callable[[], None] | None]:
     """A batch's messages as a chunk's data, frame by frame: the scan, then per configuration its
     decision record and its scene (``scan``: its channel, each message but its ranges, the
     ranges (F, beams); ``configs``: decision channel, the records (F, W) uint8, scene channel,
@@ -98,18 +98,18 @@ def _frames_layout(
     themselves are left to the returned ``fill``, which the writer's thread calls before it
     compresses the chunk."""
     frames = len(log)
-    head = _MESSAGE_DTYPE.itemsize
+    head = MESSAGE_HEAD_DTYPE.itemsize
     scenes = [
-        _Pieces(frames).rows(_message_heads(ch, log, publish, scene.width())).extend(scene)
+        Pieces(frames).rows(message_heads(ch, log, publish, scene.width())).extend(scene)
         for _, _, ch, scene in configs
     ]
-    between: list[_Pieces] = [_Pieces(frames), *scenes]  # each before a record's head; the last after all
+    between: list[Pieces] = [Pieces(frames), *scenes]  # each before a record's head; the last after all
     lead = np.empty(0, np.uint8)
     beams = 0
     if scan is not None:
         channel, pieces, ranges = scan
         beams = 8 * ranges.shape[1]
-        start = _Pieces(frames).rows(_message_heads(channel, log, publish, pieces.width() + beams))
+        start = Pieces(frames).rows(message_heads(channel, log, publish, pieces.width() + beams))
         start.extend(pieces)
         first = start.first()
         lead_row = np.empty((1, int(first.width()[0])), np.uint8)
@@ -141,22 +141,22 @@ def _frames_layout(
                 ranges_at[:] = ranges.astype("<f8").view(np.uint8).reshape(frames, beams)
 
     base = len(lead) + np.arange(frames, dtype=np.int64) * row
-    indexes: list[_Indexed] = []
+    indexes: list[Indexed] = []
     if scan is not None:
         at = np.concatenate([[0], (base + row - widths[-1] + last_scene)[:-1]])
-        indexes.append(_Indexed(scan[0], log, at.astype(np.int64)))
+        indexes.append(Indexed(scan[0], log, at.astype(np.int64)))
     for c, piece in enumerate(between):
         if c < len(configs):
             channel, records, _, _ = configs[c]
             json_end = ends[c] + records.shape[1]
             next_start = ends[c + 1] - widths[c + 1]
-            piece.rows(_message_heads(channel, log, publish, next_start - ends[c]))
-            out[:, json_end : ends[c + 1]] = _SPACE
+            piece.rows(message_heads(channel, log, publish, next_start - ends[c]))
+            out[:, json_end : ends[c + 1]] = SPACE
         piece.put(out, ends[c])
         if c > 0:
-            indexes.append(_Indexed(configs[c - 1][2], log, base + ends[c] - widths[c]))
+            indexes.append(Indexed(configs[c - 1][2], log, base + ends[c] - widths[c]))
         if c < len(configs):
-            indexes.append(_Indexed(configs[c][0], log, base + ends[c] - head))
+            indexes.append(Indexed(configs[c][0], log, base + ends[c] - head))
     for c, (_, records, _, _) in enumerate(configs):  # after the pieces: spaces they spilt are covered
         out[:, ends[c] : ends[c] + records.shape[1]] = records
     return data, indexes, fill

@@ -1,4 +1,12 @@
-"""Numbers as fixed-width JSON text, a batch at a time (the decision records' fields)."""
+"""Numbers as JSON text, a whole batch at a time: the decision records' fields.
+
+Every number is a fixed-width field (right-aligned: JSON allows spaces before a value), so that
+one configuration's records of a batch all have one width and are filled as one uint8 array
+(:class:`RecordRows`). Fixed point (:func:`fixed_fields`, :func:`json_arrays`: P and Q to
+:data:`PQ_DECIMALS` decimals, ranges to :data:`R_DECIMALS`), or the 17 significant digits that
+read back as the same double (:func:`number_fields`); NaN and infinities are ``null``. The
+digits come from lookup tables of four-byte words, not from ``repr`` per number.
+"""
 
 from __future__ import annotations
 
@@ -8,11 +16,6 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-# -- numbers as JSON, a batch at a time ------------------------------------------------------------
-#
-# Every number is a fixed-width field (right-aligned: JSON allows spaces before a value), so that
-# a configuration's records of one batch all have one width and are filled as one uint8 array.
-
 _WIDTH: Final = 24  # sign, 17 digits with the point, "e", the exponent's sign and 3 digits
 _EXACT: Final = np.finfo(np.longdouble).nmant >= 63  # x86's 80-bit long double: the fast path
 _POW_BIAS: Final = 400
@@ -20,10 +23,8 @@ _POW10: Final = np.power(np.longdouble(10), np.arange(-_POW_BIAS, _POW_BIAS, dty
 R_DECIMALS: Final = 4  # the records' ranges ``r``: metres to 0.1 mm
 PQ_DECIMALS: Final = 9  # the records' ``p`` and ``q`` (in [0, 1]): to 1e-9
 HEADING_DECIMALS: Final = 3  # ``heading_deg``: to 0.001 degree
-_SPACE: Final = 32
+SPACE: Final = 32
 _NULL: Final = np.frombuffer(b"null", np.uint8)
-_OK: Final = np.frombuffer(b'     "ok"', np.uint8)
-_BLOCKED: Final = np.frombuffer(b'"blocked"', np.uint8)
 
 
 def _words(texts: list[str]) -> NDArray[np.uint32]:
@@ -38,7 +39,7 @@ _EXPONENT: Final = _words([f"{'-' if i < 0 else '+'}{abs(i):03d}" for i in range
 _NULL_WORDS: Final = _words(["null".rjust(_WIDTH)])
 
 
-def _number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
+def number_fields(values: NDArray[np.float64]) -> NDArray[np.uint8]:
     """Each number of ``values`` (any shape) as a JSON number of :data:`_WIDTH` characters (uint8,
     shape (..., width)), e.g. `` 1.2345678901234567e-005``: 17 significant digits, correctly
     rounded (in 64-bit long double arithmetic, whose error is far below the last digit), so the
@@ -96,7 +97,7 @@ def _digits(n: NDArray[np.int64], count: int) -> NDArray[np.uint8]:
     return text[..., text.shape[-1] - count :]
 
 
-def _decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals: int) -> NDArray[np.uint8]:
+def decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals: int) -> NDArray[np.uint8]:
     """``scaled / 10**decimals`` as right-aligned JSON numbers with exactly ``decimals`` decimals
     (an integer when 0), all of one width, e.g. `` 0.012345679``; ``null`` where ``null``."""
     null = np.asarray(null, np.bool_)
@@ -112,7 +113,7 @@ def _decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals
     point = 1 if decimals else 0
     width = max(4 if null.any() else 1, sign + kdig + point + decimals)
     digits = _digits(n, kdig + decimals)
-    out = np.full((*n.shape, width), _SPACE, np.uint8)
+    out = np.full((*n.shape, width), SPACE, np.uint8)
     end = width - decimals - point  # just after the integer part
     out[..., end - kdig : end] = digits[..., :kdig]
     if decimals:
@@ -120,36 +121,36 @@ def _decimal_fields(scaled: NDArray[np.int64], null: NDArray[np.bool_], decimals
         out[..., end + 1 :] = digits[..., kdig:]
     if kdig > 1:  # leading zeros of the integer part as spaces
         lead = out[..., end - kdig : end - 1]
-        lead[np.arange(kdig - 1) < (kdig - nd)[..., None]] = _SPACE
+        lead[np.arange(kdig - 1) < (kdig - nd)[..., None]] = SPACE
     if sign:
         at = [*np.nonzero(neg), end - nd[neg] - 1]
         out[tuple(at)] = ord("-")
     if null.any():
-        out[null] = _SPACE  # the zero written there, its point and decimals
+        out[null] = SPACE  # the zero written there, its point and decimals
         out[null, width - 4 :] = _NULL
     return out
 
 
-def _fixed_fields(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
+def fixed_fields(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
     """Each number of ``values`` (any shape) rounded to ``decimals`` decimals, as right-aligned
     JSON numbers of one width (uint8, shape (..., width)); NaN and infinities are ``null``. Numbers
-    too large for 64-bit fixed point are written exactly instead (:func:`_number_fields`)."""
+    too large for 64-bit fixed point are written exactly instead (:func:`number_fields`)."""
     v = np.asarray(values, np.float64)
     finite = np.isfinite(v)
     with np.errstate(over="ignore"):  # too large: written exactly, below
         scaled = np.rint(np.where(finite, v, 0.0) * 10.0**decimals)
     if np.abs(scaled).max(initial=0.0) >= 9e18:
-        return _number_fields(v)
-    return _decimal_fields(scaled.astype(np.int64), ~finite, decimals)
+        return number_fields(v)
+    return decimal_fields(scaled.astype(np.int64), ~finite, decimals)
 
 
-def _int_fields(values: NDArray[np.int64], null: NDArray[np.bool_] | None = None) -> NDArray[np.uint8]:
+def int_fields(values: NDArray[np.int64], null: NDArray[np.bool_] | None = None) -> NDArray[np.uint8]:
     """Integers as right-aligned JSON numbers of one width (``null`` where ``null``)."""
     v = np.asarray(values, np.int64)
-    return _decimal_fields(v, np.zeros(v.shape, np.bool_) if null is None else null, 0)
+    return decimal_fields(v, np.zeros(v.shape, np.bool_) if null is None else null, 0)
 
 
-def _array_rows(fields: NDArray[np.uint8]) -> NDArray[np.uint8]:
+def array_rows(fields: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """Fields (F, n, width) as one JSON array per row: uint8 (F, 1 + n * (width + 1))."""
     frames, n, width = fields.shape
     if n == 0:
@@ -172,10 +173,10 @@ _LEAD_FIXED: Final = {
 _NULL_FIXED: Final = {9: _words(["null,".rjust(12)]), 4: _words(["null,".rjust(8)])}
 
 
-def _json_arrays(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
+def json_arrays(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8]:
     """Each row of ``values`` (F, n) as a JSON array of its numbers rounded to ``decimals``
     decimals (NaN and infinities ``null``): uint8 (F, width), one width; the same text as
-    ``_array_rows(_fixed_fields(values, decimals))`` but for where the spaces are. P and Q (in
+    ``array_rows(fixed_fields(values, decimals))`` but for where the spaces are. P and Q (in
     [0, 10) to 9 decimals) and ranges (in [0, 100) to 4) take a fast path, three or two uint32
     words per number from lookup tables."""
     v = np.asarray(values, np.float64)
@@ -187,7 +188,7 @@ def _json_arrays(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8
         scaled = np.rint(np.where(finite, v, 0.0) * float(unit))
     top = 10 if decimals == 9 else 100
     if lead is None or n == 0 or not (scaled.min() >= 0.0 and scaled.max() < top * unit):
-        return _array_rows(_fixed_fields(v, decimals))
+        return array_rows(fixed_fields(v, decimals))
     whole, frac = np.divmod(scaled.astype(np.int64), unit)
     frac32 = frac.astype(np.uint32)
     words = np.empty((frames, 1 + n * (3 if decimals == 9 else 2)), np.uint32)
@@ -210,12 +211,12 @@ def _json_arrays(values: NDArray[np.float64], decimals: int) -> NDArray[np.uint8
     return out
 
 
-def _text(rows: NDArray[np.uint8]) -> list[str]:
+def as_text(rows: NDArray[np.uint8]) -> list[str]:
     """Rows of a uint8 array as text (for tests)."""
     return [bytes(r).decode() for r in rows]
 
 
-class _Row:
+class RecordRows:
     """Fixed-width JSON records of one batch, built field by field: (F, width) uint8."""
 
     def __init__(self, frames: int) -> None:

@@ -1,4 +1,11 @@
-"""Protobuf wire pieces, a batch at a time: varints, keys, and messages as segments (:class:`_Pieces`)."""
+"""Protobuf wire pieces, a batch at a time: varints, field keys, and messages as segments.
+
+Protobuf fields concatenate: a message is the bytes of its fields in any order, and a nested
+message is a key, a length and its bytes. So the fields that a batch's messages share are
+serialized once (by the protobuf classes), and what differs per frame (a timestamp, an
+orientation) is added as rows of a numpy array (:class:`Pieces`). Also the schemas' data
+(:func:`file_descriptor_set`).
+"""
 
 from __future__ import annotations
 
@@ -8,12 +15,11 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.outputs.foxglove.json_fields import _SPACE
-
-# -- protobuf and MCAP records, a batch at a time ----------------------------------------------------
+from pcavoid.outputs.foxglove.json_fields import SPACE
 
 
-def _encode_varint(value: int) -> bytes:
+def varint(value: int) -> bytes:
+    """``value`` (>= 0) as a protobuf varint."""
     out = bytearray()
     while value > 0x7F:
         out.append(value & 0x7F | 0x80)
@@ -22,11 +28,7 @@ def _encode_varint(value: int) -> bytes:
     return bytes(out)
 
 
-def _varint(value: int) -> bytes:
-    return _encode_varint(value)
-
-
-def _varints(values: NDArray[Any], size: int = 10) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+def varint_rows(values: NDArray[Any], size: int = 10) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
     """Each of ``values`` (uint64, or int64 taken modulo 2**64 as protobuf does) as a varint,
     right-aligned in ``size`` bytes after spaces (at most 10): bytes (F, size) and lengths (F,)."""
     v = np.asarray(values).astype(np.uint64)
@@ -38,35 +40,35 @@ def _varints(values: NDArray[Any], size: int = 10) -> tuple[NDArray[np.uint8], N
     data[:, :9] |= more.astype(np.uint8) << 7
     at = np.arange(size)[None, :] - (size - lengths)[:, None]  # the byte of the varint at each place
     out = np.take_along_axis(data, np.maximum(at, 0), axis=1)
-    out[at < 0] = _SPACE
+    out[at < 0] = SPACE
     return out, lengths
 
 
-def _key(number: int, wire: int) -> bytes:
-    return _varint(number << 3 | wire)
+def field_key(number: int, wire: int) -> bytes:
+    return varint(number << 3 | wire)
 
 
-def _nested(number: int, payload: bytes) -> bytes:
-    return _key(number, 2) + _varint(len(payload)) + payload
+def nested_field(number: int, payload: bytes) -> bytes:
+    return field_key(number, 2) + varint(len(payload)) + payload
 
 
-def _stamp(msg_time: Any, ns: int) -> None:
+def set_timestamp(msg_time: Any, ns: int) -> None:
     msg_time.seconds, msg_time.nanos = divmod(int(ns), 1_000_000_000)
 
 
-def _yaw(quaternion: Any, yaw: float) -> None:
+def set_yaw(quaternion: Any, yaw: float) -> None:
     quaternion.x, quaternion.y = 0.0, 0.0
     quaternion.z, quaternion.w = math.sin(yaw / 2), math.cos(yaw / 2)
 
 
-def _number(cls: Any, field: str) -> int:
+def field_number(cls: Any, field: str) -> int:
     return int(cls.DESCRIPTOR.fields_by_name[field].number)
 
 
 _SMALL_SEGMENT: Final = 64  # bytes: wider segments are copied row by row, narrower ones byte by byte
 
 
-class _Pieces:
+class Pieces:
     """One message per frame of a batch, as a sequence of segments (protobuf fields concatenate):
     each segment is constant bytes or one row per frame, in every frame or in some, of one width
     or ragged (varints: right-aligned after spaces). The frames' byte strings differ in length;
@@ -83,7 +85,7 @@ class _Pieces:
             return np.full(self.frames, size, np.int64)
         return np.where(present, size, 0).astype(np.int64)
 
-    def const(self, data: bytes, present: NDArray[np.bool_] | None = None) -> _Pieces:
+    def const(self, data: bytes, present: NDArray[np.bool_] | None = None) -> Pieces:
         if not data:
             return self
         widths = self._widths(len(data), present)
@@ -96,19 +98,19 @@ class _Pieces:
         self.segments.append((np.frombuffer(data, np.uint8)[None, :], widths, False))
         return self
 
-    def rows(self, data: NDArray[np.uint8], present: NDArray[np.bool_] | None = None) -> _Pieces:
+    def rows(self, data: NDArray[np.uint8], present: NDArray[np.bool_] | None = None) -> Pieces:
         self.segments.append((data, self._widths(data.shape[1], present), False))
         return self
 
-    def varint(self, values: NDArray[Any], present: NDArray[np.bool_] | None = None) -> _Pieces:
-        data, widths = _varints(values)
+    def varint(self, values: NDArray[Any], present: NDArray[np.bool_] | None = None) -> Pieces:
+        data, widths = varint_rows(values)
         if present is None:
             self.segments.append((data, widths, True))
         else:  # absent: the data is still there
             self.segments.append((data, np.where(present, widths, 0), False))
         return self
 
-    def nested(self, key: bytes, inner: _Pieces, present: NDArray[np.bool_] | None = None) -> _Pieces:
+    def nested(self, key: bytes, inner: Pieces, present: NDArray[np.bool_] | None = None) -> Pieces:
         """``inner`` as a length-delimited field (``key``, varint length, the bytes)."""
         self.const(key, present).varint(inner.width(), present)
         self.segments += [
@@ -117,7 +119,7 @@ class _Pieces:
         ]
         return self
 
-    def extend(self, other: _Pieces) -> _Pieces:
+    def extend(self, other: Pieces) -> Pieces:
         self.segments += other.segments
         return self
 
@@ -127,18 +129,18 @@ class _Pieces:
             total += widths
         return total
 
-    def compact(self) -> _Pieces:
+    def compact(self) -> Pieces:
         """The same bytes as one ragged segment."""
         width = self.width()
-        data = np.full((self.frames, int(width.max(initial=0))), _SPACE, np.uint8)
+        data = np.full((self.frames, int(width.max(initial=0))), SPACE, np.uint8)
         self.put(data, data.shape[1])
-        out = _Pieces(self.frames)
+        out = Pieces(self.frames)
         out.segments.append((data, width, True))
         return out
 
-    def shifted(self, step: int) -> _Pieces:
+    def shifted(self, step: int) -> Pieces:
         """Frame f holding frame f - ``step``'s bytes (step 1 or -1; none where that is outside)."""
-        out = _Pieces(self.frames)
+        out = Pieces(self.frames)
         for data, widths, padded in self.segments:
             moved = np.zeros_like(widths)
             if step > 0:
@@ -150,9 +152,9 @@ class _Pieces:
             out.segments.append((data, moved, padded))
         return out
 
-    def first(self) -> _Pieces:
+    def first(self) -> Pieces:
         """The first frame's bytes alone."""
-        out = _Pieces(1)
+        out = Pieces(1)
         out.segments = [(data[:1], widths[:1], padded) for data, widths, padded in self.segments]
         return out
 
@@ -182,17 +184,17 @@ class _Pieces:
             ends -= widths
 
 
-def _stamp_pieces(stamps: NDArray[np.int64]) -> _Pieces:
+def stamp_pieces(stamps: NDArray[np.int64]) -> Pieces:
     """Each frame's ``google.protobuf.Timestamp``'s fields (zeros left out, as protobuf leaves
     them out), as one ragged segment."""
     seconds, nanos = np.divmod(stamps, 1_000_000_000)
-    fields = _Pieces(len(stamps))
+    fields = Pieces(len(stamps))
     fields.const(b"\x08", seconds != 0).varint(seconds, seconds != 0)
     fields.const(b"\x10", nanos != 0).varint(nanos, nanos != 0)
     return fields.compact()
 
 
-def _file_descriptor_set(cls: Any) -> bytes:
+def file_descriptor_set(cls: Any) -> bytes:
     """A protobuf message class's ``FileDescriptorSet`` (its file and every dependency, each once,
     dependencies first), serialized: a Protobuf schema's data, as Foxglove decodes it. What
     ``mcap_protobuf.schema.build_file_descriptor_set`` makes, without importing ``mcap.writer``

@@ -26,17 +26,15 @@ Numbers in the JSON records are fixed point: ``p``, ``q``, ``q_max`` and ``margi
 written exactly, 17 significant digits); the scan's ranges and the scene's poses are the
 doubles themselves (protobuf).
 
-Speed: the file is written here, not message by message through the ``mcap`` writer. Each batch
-becomes one zstd chunk (level :data:`ZSTD_LEVEL`): its messages are serialized from precomputed
-protobuf pieces (protobuf fields concatenate), numbers are formatted a whole batch at a time
-from lookup tables (:func:`_json_arrays`, :func:`_fixed_fields`), and the chunk is compressed
-and written by a worker thread while the next batch is evaluated. A chunk's MCAP CRC is 0 (not
-checked, as the format allows); the zstd frame's own checksum (xxHash64, checked by every zstd
-decompressor) covers the same bytes at less cost. Each chunk is followed by its message
-indexes; the summary repeats the schemas and channels and holds the statistics and the chunk
-indexes, as the ``mcap`` writer's do. One batch is held at a time (at most two more waiting to
-be compressed: memory stays flat), in a hidden temporary file beside the target that is renamed
-over it only when the replay succeeds.
+Speed: the file is not written message by message through the ``mcap`` writer. Each batch
+becomes one chunk of :mod:`pcavoid.outputs.foxglove.chunks` (compressed and written by a worker
+thread while the next batch is evaluated: memory stays flat), its messages serialized together:
+protobuf from precomputed pieces (:mod:`~pcavoid.outputs.foxglove.protobuf`), JSON numbers a whole
+batch at a time from lookup tables (:mod:`~pcavoid.outputs.foxglove.json_fields`), laid out in
+rows of one width (:mod:`~pcavoid.outputs.foxglove.batch`). The file is written under a hidden
+temporary name beside the target and renamed over it only when the replay succeeds.
+
+Topic names, frames, colours and the decision schema are :mod:`pcavoid.outputs.foxglove.schema`'s.
 """
 
 from __future__ import annotations
@@ -45,7 +43,7 @@ import contextlib
 import json
 from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Final
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -59,29 +57,27 @@ from pcavoid.core.records import ScanBatch
 from pcavoid.io.reader import ReadProblems
 from pcavoid.outputs.contract import SinkContext
 from pcavoid.outputs.files import atomic_binary
-from pcavoid.outputs.foxglove.batch import _frames_layout, _ScenePieces
-from pcavoid.outputs.foxglove.chunks import _ChunkedMcap, _single, _SourceCopy
+from pcavoid.outputs.foxglove.batch import ScenePieces, frames_layout
+from pcavoid.outputs.foxglove.chunks import ChunkedMcap, MessageChunks, single_message
 from pcavoid.outputs.foxglove.json_fields import (
-    _BLOCKED,
-    _OK,
     HEADING_DECIMALS,
     PQ_DECIMALS,
     R_DECIMALS,
-    _decimal_fields,
-    _fixed_fields,
-    _int_fields,
-    _json_arrays,
-    _Row,
+    RecordRows,
+    decimal_fields,
+    fixed_fields,
+    int_fields,
+    json_arrays,
 )
 from pcavoid.outputs.foxglove.protobuf import (
-    _file_descriptor_set,
-    _key,
-    _number,
-    _Pieces,
-    _stamp,
-    _stamp_pieces,
-    _varint,
-    _yaw,
+    Pieces,
+    field_key,
+    field_number,
+    file_descriptor_set,
+    set_timestamp,
+    set_yaw,
+    stamp_pieces,
+    varint,
 )
 from pcavoid.outputs.foxglove.schema import (
     BASE_FRAME,
@@ -115,7 +111,7 @@ class FoxgloveWriter:
         self.source_problems = ReadProblems()  # what that copy lost (damaged chunks, on every topic)
         # a source copied through brings its own TF tree: /tf_static is then not written twice
         self._own_tf = not ({"/tf", TF_TOPIC} & set(source_topics))
-        self._mcap = _ChunkedMcap(stream, f"pcavoid {__version__}")
+        self._mcap = ChunkedMcap(stream, f"pcavoid {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._tf_frames: set[str] = set()
@@ -129,7 +125,7 @@ class FoxgloveWriter:
             self._mcap.channel(decision_topic(c), MessageEncoding.JSON, self._decision_schema)
             for c in range(len(self.configs))
         ]
-        self._scenes = [_ScenePieces(c, cfg.label) for c, cfg in enumerate(self.configs)]
+        self._scenes = [ScenePieces(c, cfg.label) for c, cfg in enumerate(self.configs)]
         self._heads = [
             b'{"config": %d, "label": %s, "topic": ' % (c, json.dumps(cfg.label).encode())
             for c, cfg in enumerate(self.configs)
@@ -141,7 +137,7 @@ class FoxgloveWriter:
             name = cls.DESCRIPTOR.full_name
             schema = self._schemas.get(name)
             if schema is None:
-                data = _file_descriptor_set(cls)
+                data = file_descriptor_set(cls)
                 schema = self._mcap.schema(name, SchemaEncoding.Protobuf, data)
                 self._schemas[name] = schema
             channel = self._mcap.channel(topic, MessageEncoding.Protobuf, schema)
@@ -155,22 +151,24 @@ class FoxgloveWriter:
             if gi != work.index:
                 continue
             if (gi, ai) not in self._p:
-                self._p[gi, ai] = _json_arrays(work.p[ai], PQ_DECIMALS)
+                self._p[gi, ai] = json_arrays(work.p[ai], PQ_DECIMALS)
             if (gi, ai, ki) not in self._q:
-                self._q[gi, ai, ki] = _json_arrays(work.q[ki, ai], PQ_DECIMALS)
+                self._q[gi, ai, ki] = json_arrays(work.q[ki, ai], PQ_DECIMALS)
 
     def write(self, result: BatchResult) -> None:
         b = result.batch
         times = b.time_ns.astype(np.int64)
         stamps = b.stamp_ns.astype(np.int64)
-        stamp_fields = _stamp_pieces(stamps)
-        scene_stamps = _Pieces(len(stamps)).nested(b"\x0a", stamp_fields, stamp_fields.width() > 0).compact()
+        stamp_fields = stamp_pieces(stamps)
+        scene_stamps = Pieces(len(stamps)).nested(b"\x0a", stamp_fields, stamp_fields.width() > 0).compact()
         scan = b if isinstance(b, ScanBatch) else None
-        scan_column: tuple[int, _Pieces, NDArray[Any]] | None = None
+        scan_column: tuple[int, Pieces, NDArray[Any]] | None = None
         if scan is not None:
             tf = self._tf(scan)
             if tf is not None:
-                self._mcap.chunk(*_single(self._proto_channel(TF_TOPIC, FrameTransforms), int(times[0]), tf))
+                self._mcap.chunk(
+                    *single_message(self._proto_channel(TF_TOPIC, FrameTransforms), int(times[0]), tf)
+                )
             scan_column = (
                 self._proto_channel(scan.topic, LaserScan),
                 self._scans(scan, stamp_fields),
@@ -184,7 +182,7 @@ class FoxgloveWriter:
         for c in range(len(self.configs)):
             g, ai, ki = self._slots[c]
             if g not in r_json:
-                r_json[g] = _json_arrays(result.ranges[g], R_DECIMALS)
+                r_json[g] = json_arrays(result.ranges[g], R_DECIMALS)
             p, q = self._p.get((g, ai)), self._q.get((g, ai, ki))
             records = self._records(c, result, fields, r_json[g], p, q)
             scenes = self._scenes[c].messages(
@@ -194,7 +192,7 @@ class FoxgloveWriter:
         self._p.clear()
         self._q.clear()
         if len(times):
-            self._mcap.chunk(*_frames_layout(times, stamps, scan_column, columns))
+            self._mcap.chunk(*frames_layout(times, stamps, scan_column, columns))
         self.rows += len(times) * len(self.configs)
 
     def _tf(self, scan: ScanBatch) -> bytes | None:
@@ -205,17 +203,17 @@ class FoxgloveWriter:
         self._tf_frames.add(scan.frame_id)
         msg = FrameTransforms()
         tf = msg.transforms.add()
-        _stamp(tf.timestamp, 0)  # static: valid at every time
+        set_timestamp(tf.timestamp, 0)  # static: valid at every time
         tf.parent_frame_id = BASE_FRAME
         tf.child_frame_id = scan.frame_id
         tf.translation.SetInParent()  # present (zero): readers that want every field get it
-        _yaw(tf.rotation, scan.yaw)
+        set_yaw(tf.rotation, scan.yaw)
         data: bytes = msg.SerializeToString()
         return data
 
-    def _scans(self, scan: ScanBatch, stamp_fields: _Pieces) -> _Pieces:
+    def _scans(self, scan: ScanBatch, stamp_fields: Pieces) -> Pieces:
         """Each scan as ``foxglove.LaserScan`` up to its ranges (the last field, packed doubles:
-        :func:`_frames_layout` writes them): the fields shared by the batch are serialized once,
+        :func:`frames_layout` writes them): the fields shared by the batch are serialized once,
         and each frame's stamp added (protobuf messages concatenate)."""
         beams = scan.ranges.shape[1]
         msg = LaserScan()
@@ -225,9 +223,9 @@ class FoxgloveWriter:
         msg.start_angle = scan.angle_min
         msg.end_angle = scan.angle_min + scan.angle_increment * (beams - 1)
         fixed = msg.SerializeToString()
-        ranges_key = _key(LaserScan.RANGES_FIELD_NUMBER, 2) + _varint(8 * beams)
-        ts_key = _key(_number(LaserScan, "timestamp"), 2)
-        stamp = _Pieces(len(scan.ranges)).nested(ts_key, stamp_fields).compact()
+        ranges_key = field_key(LaserScan.RANGES_FIELD_NUMBER, 2) + varint(8 * beams)
+        ts_key = field_key(field_number(LaserScan, "timestamp"), 2)
+        stamp = Pieces(len(scan.ranges)).nested(ts_key, stamp_fields).compact()
         return stamp.const(fixed + ranges_key)
 
     def _records(
@@ -241,7 +239,7 @@ class FoxgloveWriter:
     ) -> NDArray[np.uint8]:
         """The batch's JSON decision records of configuration ``c``: (F, W) uint8, one width
         (``fields``: the batch's numbers as text, :func:`_batch_fields`)."""
-        row = _Row(len(result.batch.frame))
+        row = RecordRows(len(result.batch.frame))
         row.text(self._heads[c] + json.dumps(result.batch.topic).encode() + b', "frame": ')
         row.field(fields["frame"])
         row.text(b', "stamp_ns": ')
@@ -273,6 +271,10 @@ class FoxgloveWriter:
         self._mcap.abort()
 
 
+_OK: Final = np.frombuffer(b'     "ok"', np.uint8)  # a record's "status", as wide as "blocked"
+_BLOCKED: Final = np.frombuffer(b'"blocked"', np.uint8)
+
+
 def _batch_fields(result: BatchResult) -> dict[str, NDArray[np.uint8]]:
     """The numbers of a batch's decision records as text fields, every configuration at once:
     ``frame``, ``stamp_ns`` (F, w); ``sector``, ``heading_deg``, ``q_max``, ``margin`` (to
@@ -282,13 +284,13 @@ def _batch_fields(result: BatchResult) -> dict[str, NDArray[np.uint8]]:
     none = result.sector < 0
     heading = np.rint(np.degrees(result.heading) * 10.0**HEADING_DECIMALS)
     return {
-        "frame": _int_fields(b.frame.astype(np.int64)),
-        "stamp_ns": _int_fields(b.stamp_ns.astype(np.int64)),
-        "sector": _int_fields(result.sector.astype(np.int64), none),
-        "heading_deg": _decimal_fields(np.where(none, 0, heading).astype(np.int64), none, HEADING_DECIMALS),
-        "q_max": _fixed_fields(np.where(none, np.nan, result.q_max), PQ_DECIMALS),
-        "margin": _fixed_fields(np.where(none, np.nan, result.margin), PQ_DECIMALS),
-        "r_m": _fixed_fields(np.where(none, np.nan, result.r_chosen), R_DECIMALS),
+        "frame": int_fields(b.frame.astype(np.int64)),
+        "stamp_ns": int_fields(b.stamp_ns.astype(np.int64)),
+        "sector": int_fields(result.sector.astype(np.int64), none),
+        "heading_deg": decimal_fields(np.where(none, 0, heading).astype(np.int64), none, HEADING_DECIMALS),
+        "q_max": fixed_fields(np.where(none, np.nan, result.q_max), PQ_DECIMALS),
+        "margin": fixed_fields(np.where(none, np.nan, result.margin), PQ_DECIMALS),
+        "r_m": fixed_fields(np.where(none, np.nan, result.r_chosen), R_DECIMALS),
         "status": np.where(result.blocked[..., None], _BLOCKED, _OK),
     }
 
@@ -320,7 +322,7 @@ def copy_source(writer: FoxgloveWriter, log: Path) -> int:
     copy lost (a damaged chunk's messages, on any topic) is in ``writer.source_problems``."""
     from pcavoid.io.passthrough import SourceLog, copy_into
 
-    target = _SourceCopy(writer._mcap)
+    target = MessageChunks(writer._mcap)
     with SourceLog(log) as source:
         n = copy_into(target, source.messages(skip_topics=writer.scan_topics))
         writer.source_problems = source.problems
