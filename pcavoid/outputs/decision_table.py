@@ -20,6 +20,7 @@ from pcavoid.core.engine import BatchResult, Config
 from pcavoid.core.kernels import format_number
 from pcavoid.core.records import Batch
 from pcavoid.errors import ConfigError
+from pcavoid.outputs.cells import FLOAT_FORMAT, json_value
 from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 COLUMNS: Final = (
@@ -39,7 +40,8 @@ COLUMNS: Final = (
     "range_m",
     "status",
 )
-ROW: Final = "%s%s,%s,%.6g,%.6g,%.6g,%s\n"
+#: A row with a sector: q_max, margin and range to :data:`pcavoid.outputs.cells.FLOAT_FORMAT`.
+ROW: Final = f"%s%s,%s,%{FLOAT_FORMAT},%{FLOAT_FORMAT},%{FLOAT_FORMAT},%s\n"
 FORMATS: Final = {".csv": "csv", ".jsonl": "jsonl", ".ndjson": "jsonl"}
 
 
@@ -185,9 +187,9 @@ class DecisionWriter:
                     "sector_width_deg": cfg.sector_width_deg,
                     "sector": None if none else int(result.sector[c, f]),
                     "heading_deg": None if none else round(float(heading[c, f]), 3),
-                    "q_max": None if none else _num(result.q_max[c, f]),
-                    "margin": None if none else _num(result.margin[c, f]),
-                    "range_m": None if none else _num(result.r_chosen[c, f]),
+                    "q_max": None if none else json_value(float(result.q_max[c, f])),
+                    "margin": None if none else json_value(float(result.margin[c, f])),
+                    "range_m": None if none else json_value(float(result.r_chosen[c, f])),
                     "status": "blocked" if result.blocked[c, f] else "ok",
                 }
                 lines.append(json.dumps(row, ensure_ascii=False) + "\n")
@@ -213,14 +215,7 @@ def _fmt_row_slow(
             out.append(f"{head}{pre[c]},,,,,,{status[f][c]}\n")
         else:
             m = margin[f][c]
-            ms = m if isinstance(m, str) else f"{m:.6g}"
-            out.append(
-                f"{head}{pre[c]},{sector[f][c]},{heading[f][c]:.3f},{q_max[f][c]:.6g},{ms},{r[f][c]:.6g},"
-                f"{status[f][c]}\n"
-            )
+            ms = m if isinstance(m, str) else format(m, FLOAT_FORMAT)
+            qs, rs = format(q_max[f][c], FLOAT_FORMAT), format(r[f][c], FLOAT_FORMAT)
+            out.append(f"{head}{pre[c]},{sector[f][c]},{heading[f][c]:.3f},{qs},{ms},{rs},{status[f][c]}\n")
     return "".join(out)
-
-
-def _num(x: float) -> float | None:
-    v = float(x)
-    return v if math.isfinite(v) else None

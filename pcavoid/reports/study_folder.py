@@ -17,6 +17,7 @@ from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING
 
 from pcavoid.core.engine import Config
+from pcavoid.outputs.cells import write_csv
 from pcavoid.outputs.files import sim_log_name
 from pcavoid.reports.study_page import simulation_page
 from pcavoid.reports.study_plots import draw_rates, draw_trajectories, select_worlds, world_slugs
@@ -25,7 +26,6 @@ from pcavoid.reports.study_tables import (
     SUMMARY_COLUMNS,
     comparison_rows,
     summary_rows,
-    write_csv,
     write_runs,
     write_summary_json,
 )

@@ -9,15 +9,14 @@ figures (:mod:`pcavoid.reports.study_plots`) read the same summary.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Final
 
 from pcavoid.core.engine import Config
+from pcavoid.outputs.cells import json_value, write_table
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import MIN_WORLDS_FOR_VERDICT, SimSummary
-from pcavoid.text import json_lines_safe, spreadsheet_safe
 
 RUN_COLUMNS: Final = (
     "world",
@@ -137,18 +136,8 @@ def run_rows(results: Sequence[RunResult], configs: Sequence[Config]) -> list[di
 
 def write_runs(folder: Path, results: Sequence[RunResult], configs: Sequence[Config]) -> list[Path]:
     """``runs.csv``, ``runs.jsonl`` and ``runs.parquet`` (no contact, NaN: an empty cell in CSV,
-    null in JSON and Parquet)."""
-    rows = run_rows(results, configs)
-    csv_path = write_csv(folder / "runs.csv", RUN_COLUMNS, rows)
-    jsonl_path = folder / "runs.jsonl"
-    with jsonl_path.open("w", encoding="utf-8") as f:
-        for row in rows:
-            clean = {c: _json_value(row[c]) for c in RUN_COLUMNS}
-            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
-    from pcavoid.outputs.parquet import write_rows
-
-    parquet_path = write_rows(folder / "runs.parquet", RUN_TYPES, rows)
-    return [csv_path, jsonl_path, parquet_path]
+    null in JSON and Parquet; :func:`pcavoid.outputs.cells.write_table`)."""
+    return write_table(folder, "runs", RUN_TYPES, run_rows(results, configs))
 
 
 def _rate_cells(name: str, low_high: tuple[float, float, float]) -> dict[str, object]:
@@ -224,8 +213,8 @@ def write_summary_json(
         "comparisons_of": "every pair" if summary.all_pairs else "each against the baseline",
         "bootstrap": {"resamples": summary.resamples, "seed": summary.seed, "over": "worlds"},
         "min_worlds_for_verdict": MIN_WORLDS_FOR_VERDICT,
-        "configurations": [{k: _json_value(v) for k, v in r.items()} for r in summary_rows(summary, configs)],
-        "comparisons": [{k: _json_value(v) for k, v in r.items()} for r in comparison_rows(summary)],
+        "configurations": [{k: json_value(v) for k, v in r.items()} for r in summary_rows(summary, configs)],
+        "comparisons": [{k: json_value(v) for k, v in r.items()} for r in comparison_rows(summary)],
     }
     path.write_text(json.dumps(data, indent=1, ensure_ascii=False, allow_nan=False) + "\n", encoding="utf-8")
     return path
@@ -236,36 +225,9 @@ def _json_safe(value: object) -> object:
     if value is None or isinstance(value, (bool, int, str)):
         return value
     if isinstance(value, float):
-        return _json_value(value)
+        return json_value(value)
     if isinstance(value, Mapping):
         return {str(k): _json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
     return str(value)
-
-
-def write_csv(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, object]]) -> Path:
-    import csv
-
-    with path.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_cell(row[c]) for c in columns])
-    return path
-
-
-def _json_value(value: object) -> object:
-    return None if isinstance(value, float) and not math.isfinite(value) else value
-
-
-def _cell(value: object) -> object:
-    """A CSV cell: numbers as numbers (nine significant digits), none or NaN empty, text with a
-    formula start neutralised (:func:`pcavoid.text.spreadsheet_safe`)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return "" if math.isnan(value) else f"{value:.9g}"
-    if isinstance(value, str):
-        return spreadsheet_safe(value)
-    return "" if value is None else value

@@ -9,13 +9,12 @@ that stops half-way leaves nothing behind).
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
 from pcavoid.core.metrics import METRICS
-from pcavoid.jobs.sweep import ID_COLUMNS, RESULT_TYPES, VALUE_COLUMNS, SweepOutcome
-from pcavoid.text import json_lines_safe, spreadsheet_safe
+from pcavoid.jobs.sweep import RESULT_TYPES, SweepOutcome
+from pcavoid.outputs.cells import write_table
 
 #: The file of the sweep folder that lists each log: how it went, what it lost.
 LOGS_FILE = "sweep-logs.json"
@@ -67,39 +66,6 @@ def write_log_list(folder: Path, outcome: SweepOutcome) -> Path:
 
 
 def write_results(folder: Path, rows: Sequence[dict[str, object]]) -> list[Path]:
-    """``results.csv``, ``results.jsonl`` and ``results.parquet`` (NaN: empty in CSV, null in JSON
-    and Parquet)."""
-    import csv
-
-    columns = [*ID_COLUMNS, *VALUE_COLUMNS]
-    csv_path = folder / "results.csv"
-    with csv_path.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_cell(row[c]) for c in columns])
-    jsonl_path = folder / "results.jsonl"
-    with jsonl_path.open("w", encoding="utf-8") as f:
-        for row in rows:
-            clean = {c: _json_value(row[c]) for c in columns}
-            f.write(json_lines_safe(json.dumps(clean, ensure_ascii=False)) + "\n")
-    from pcavoid.outputs.parquet import write_rows
-
-    parquet_path = write_rows(folder / "results.parquet", RESULT_TYPES, rows)
-    return [csv_path, jsonl_path, parquet_path]
-
-
-def _json_value(value: object) -> object:
-    return None if isinstance(value, float) and math.isnan(value) else value
-
-
-def _cell(value: object) -> object:
-    """A CSV cell: numbers as numbers; text (log, topic, kernel) with a formula start neutralised
-    (:func:`pcavoid.text.spreadsheet_safe`); the JSON Lines file keeps every text as it is."""
-    if isinstance(value, float):
-        if math.isnan(value):
-            return ""
-        return f"{value:.6g}"
-    if isinstance(value, str):
-        return spreadsheet_safe(value)
-    return "" if value is None else value
+    """``results.csv``, ``results.jsonl`` and ``results.parquet`` (:func:`pcavoid.outputs.cells.write_table`:
+    NaN is empty in CSV, null in JSON and Parquet)."""
+    return write_table(folder, "results", RESULT_TYPES, rows)

@@ -309,7 +309,7 @@ def test_a_sweep_folder_holds_its_results_as_parquet(sweep_folder: Path) -> None
 
 def test_a_simulate_folder_holds_its_runs_as_parquet(simulate_folder: Path) -> None:
     out = simulate_folder
-    got = assert_table_equal(out / "runs.csv", out / "runs.parquet", 9)
+    got = assert_table_equal(out / "runs.csv", out / "runs.parquet", 6)
     assert len(got) == 6  # 3 worlds x 2 configurations x 1 seed
     schema = pq.read_schema(out / "runs.parquet")
     assert str(schema.field("steps").type) == "int64"
@@ -386,7 +386,7 @@ def test_duckdb_reads_a_replay_parquet_as_its_csv(tmp_path: Path, log: str) -> N
         assert empty["sector"] == 80 and empty["margin"] > 80 and empty["time_ns"] == 0
 
 
-@pytest.mark.parametrize(("folder", "table", "digits"), [("sweep", "results", 6), ("simulate", "runs", 9)])
+@pytest.mark.parametrize(("folder", "table", "digits"), [("sweep", "results", 6), ("simulate", "runs", 6)])
 def test_duckdb_reads_a_folder_table_as_its_csv(
     request: pytest.FixtureRequest, folder: str, table: str, digits: int
 ) -> None:
