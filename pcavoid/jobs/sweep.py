@@ -23,6 +23,8 @@ from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.frames.pipeline import open_frames
 from pcavoid.frames.spec import DEFAULT_SOURCE, GridOptions, RobotOptions, RunSpec, Source
 from pcavoid.io.loglists import find_logs as find_logs  # re-exported: its home before pcavoid.io.loglists
+from pcavoid.jobs.log_result import LogResult as LogResult  # re-exported: a sweep's result
+from pcavoid.jobs.log_result import log_codec
 from pcavoid.runs.processes import run_parallel
 from pcavoid.text import clip
 
@@ -44,43 +46,6 @@ INSIDE_NOTE = (
     " for every configuration (drop the robot's own returns with --body or --min-range; --fuse"
     " measures from the robot's centre)"
 )
-
-
-@dataclass
-class LogResult:
-    """One log's sweep: its figures per configuration, or why it failed."""
-
-    log: str
-    topic: str = ""
-    sums: MetricSums | None = None
-    error: str | None = None
-    problems: dict[str, int] = field(default_factory=dict)
-    notes: dict[str, int] = field(default_factory=dict)  # oddities that lose nothing (warnings only)
-    seconds: float = 0.0
-    readings: int = 0  # in the field of view
-    dropped_nan: int = 0  # invalid readings dropped (data, not losses)
-    dropped_out_of_range: int = 0
-    values: list[dict[str, float]] | None = None  # per configuration, once the sums are pooled
-    frames: int = 0
-
-    @property
-    def ok(self) -> bool:
-        return self.error is None and (self.sums is not None or self.values is not None)
-
-    def metric_values(self, config: int) -> dict[str, float]:
-        """The figures of configuration ``config`` on this log."""
-        if self.values is not None:
-            return dict(self.values[config])
-        assert self.sums is not None, "a failed log has no figures"
-        return self.sums.values(config)
-
-    def compact(self) -> LogResult:
-        """This result without its sums (once added into the total): the figures per
-        configuration and the frame count only, so that a sweep of many logs keeps little per log."""
-        if self.sums is None:
-            return self
-        values = [self.sums.values(c) for c in range(len(self.sums.frames))]
-        return dataclasses.replace(self, sums=None, values=values, frames=int(self.sums.frames[0]))
 
 
 @dataclass(frozen=True)
@@ -287,7 +252,6 @@ def run_sweep(
         LogError: no log could be swept; or, with ``plan.source.strict``, a log failed or lost
             data.
     """
-    from pcavoid.runs.codec import SWEEP_LOG, Expect
     from pcavoid.runs.tasks import Execution, TaskFailed, run_tasks
 
     execution = execution or Execution(jobs=plan.jobs)
@@ -302,7 +266,7 @@ def run_sweep(
 
     keys = [log_key(p) for p in logs] if store is not None else None
     work = functools.partial(sweep_log, plan=plan)
-    saved = Expect(SWEEP_LOG, configs=len(plan.run.configs))  # what a saved result must be
+    codec = log_codec(configs=len(plan.run.configs))  # how a result is saved, and what it must be
     try:
         run_tasks(
             work,
@@ -313,7 +277,7 @@ def run_sweep(
             store=store,
             keys=keys,
             progress=progress,
-            expect=saved,
+            codec=codec,
         )
     finally:
         _kept.clear()  # this process's evaluator goes with the sweep

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Final, TypeVar
 
 from pcavoid.errors import ConfigError, PcavoidError
-from pcavoid.runs.tasks import one_line
+from pcavoid.runs.task import one_line
 from pcavoid.text import clip
 
 T = TypeVar("T")

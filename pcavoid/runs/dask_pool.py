@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any, Final, TypeVar
 from pcavoid.errors import ConfigError
 from pcavoid.runs.dask_connect import CONNECT_TIMEOUT_S, ClusterError, check_scheduler, read_scheduler_file
 from pcavoid.runs.processes import max_useful_workers
-from pcavoid.runs.tasks import TaskFailed, one_line
+from pcavoid.runs.task import TaskFailed, one_line
 from pcavoid.signals import starting_workers, worker_init
 from pcavoid.text import clip
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, TypeVar
 from pcavoid.signals import deferred, starting_workers, worker_init
 
 if TYPE_CHECKING:
-    from pcavoid.runs.tasks import Progress
+    from pcavoid.runs.task import Progress
 
 T = TypeVar("T")
 R = TypeVar("R")

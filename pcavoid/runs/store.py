@@ -1,6 +1,7 @@
 """The store of a sweep's or study's finished tasks, for ``--resume`` (:mod:`pcavoid.runs.tasks`):
-one data-only file per task (:mod:`pcavoid.runs.codec`) in the output folder's ``.pcavoid-work``,
-tied to the run's plan, and the folder's lock (:mod:`pcavoid.runs.lock`)."""
+one data-only file per task, written and read by the job's codec (:mod:`pcavoid.runs.codec`), in
+the output folder's ``.pcavoid-work``, tied to the run's plan, and the folder's lock
+(:mod:`pcavoid.runs.lock`)."""
 
 from __future__ import annotations
 
@@ -11,13 +12,15 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Final, TypeVar
 
 from pcavoid.errors import ConfigError
 
 if TYPE_CHECKING:
-    from pcavoid.runs.codec import Expect
+    from pcavoid.runs.codec import ResultCodec
     from pcavoid.runs.lock import WorkLock
+
+R = TypeVar("R")
 
 #: The store's description of itself (the plan's fingerprint, the tool's version).
 STORE_FILE: Final = "store.json"
@@ -32,14 +35,14 @@ MAX_NOTE: Final = 1000
 class TaskStore:
     """Finished tasks' results, one file each, in ``folder`` (an output folder's ``.pcavoid-work``).
 
-    Each result is saved as data only (:mod:`pcavoid.runs.codec`: JSON and ``.npz`` arrays, never
-    a pickle), stamped with the plan's ``fingerprint`` and its task's key, and checked against
-    both when it is loaded. The store belongs to one plan: ``resume`` opens a store of the same
-    plan and keeps its results; a store of another plan, one that cannot be verified (results
-    without ``store.json``, a result of another plan, pickles), or any store without ``resume``,
-    is refused (nothing is thrown away, nor mixed in, unasked). A saved result that is not a
-    valid one (damaged, or not pcavoid's) is run again, and listed in :attr:`rejected`. Files
-    are written atomically: a task cut off leaves none.
+    Each result is saved as data only, by its job's codec (:mod:`pcavoid.runs.codec`: JSON and
+    ``.npz`` arrays, never a pickle), stamped with the plan's ``fingerprint`` and its task's key,
+    and checked against both when it is loaded. The store belongs to one plan: ``resume`` opens a
+    store of the same plan and keeps its results; a store of another plan, one that cannot be
+    verified (results without ``store.json``, a result of another plan, pickles), or any store
+    without ``resume``, is refused (nothing is thrown away, nor mixed in, unasked). A saved result
+    that is not a valid one (damaged, or not pcavoid's) is run again, and listed in
+    :attr:`rejected`. Files are written atomically: a task cut off leaves none.
 
     With ``lock``, the store first takes its folder's lock (:class:`pcavoid.runs.lock.WorkLock`:
     one run at a time in an output folder) and holds it until :meth:`close` (or the end of a
@@ -155,9 +158,10 @@ class TaskStore:
             return set()
         return {p.name[: -len(RESULT_SUFFIX)] for p in self.folder.glob(f"*{RESULT_SUFFIX}")}
 
-    def load(self, key: str, expect: Expect | None = None) -> Any:
-        """A saved result, checked to be one of this plan and task (and as ``expect`` says), or
-        ``None`` when it is not valid (it is run again, and listed in :attr:`rejected`).
+    def load(self, key: str, codec: ResultCodec[R]) -> R | None:
+        """A saved result, read by ``codec``, checked to be one of this plan and task (and of
+        the sizes the codec expects), or ``None`` when it is not valid (it is run again, and
+        listed in :attr:`rejected`).
 
         Raises:
             ConfigError: it is a result of another plan: the store is not this run's.
@@ -169,7 +173,7 @@ class TaskStore:
         path = self._path(key)
         try:
             data = read_bounded(path, MAX_RESULT_BYTES)
-            return decode_result(data, {"plan": self.fingerprint, "key": key}, expect)
+            return decode_result(data, codec, {"plan": self.fingerprint, "key": key})
         except OtherStampError as err:
             if err.field != "plan":
                 self.rejected.append((path.name, str(err)))
@@ -194,12 +198,11 @@ class TaskStore:
         line = f"{self.folder}: {bad} not valid, run again ({shown}{more})"
         return _clip(line, MAX_NOTE)
 
-    def save(self, key: str, result: object) -> None:
-        """Save ``result`` (a :class:`~pcavoid.jobs.sweep.LogResult` or
-        :class:`~pcavoid.studies.simulate.WorldRuns`) as task ``key``'s."""
+    def save(self, key: str, result: R, codec: ResultCodec[R]) -> None:
+        """Save ``result`` as task ``key``'s, written by its job's ``codec``."""
         from pcavoid.runs.codec import encode_result
 
-        data = encode_result(result, {"plan": self.fingerprint, "key": key})  # type: ignore[arg-type]
+        data = encode_result(result, codec, {"plan": self.fingerprint, "key": key})
         try:
             if not self._made:
                 self.folder.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,8 @@ from pcavoid.outputs.files import sim_log_name
 from pcavoid.runs.processes import run_parallel
 from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
 from pcavoid.sim.world import World
+from pcavoid.studies.world_runs import WorldRuns as WorldRuns  # re-exported: a study's task result
+from pcavoid.studies.world_runs import world_codec
 
 if TYPE_CHECKING:
     from pcavoid.runs.tasks import Execution, Progress, TaskFailed, TaskStore
@@ -69,16 +71,6 @@ class SimPlan:
     @property
     def seeds(self) -> list[int]:
         return list(range(self.seed, self.seed + self.trials))
-
-
-@dataclass
-class WorldRuns:
-    """The runs of one world, and how long they took (wall clock, in their worker)."""
-
-    world: str
-    results: list[RunResult]
-    seconds: float
-    steps: int
 
 
 def simulate_one(world: World, plan: SimPlan) -> WorldRuns:
@@ -172,7 +164,6 @@ def run_simulation(
     ``plan.jobs`` processes), each world retried; with a ``store``, each finished world is saved
     and those of an interrupted study are taken back (:mod:`pcavoid.runs.tasks`). A world that fails
     every time is recorded in :attr:`SimOutcome.failed`."""
-    from pcavoid.runs.codec import WORLD_RUNS, Expect
     from pcavoid.runs.tasks import Execution, TaskFailed, run_tasks
 
     if not worlds:
@@ -200,8 +191,8 @@ def run_simulation(
 
     keys = [world_key(w) for w in worlds] if store is not None else None
     work = functools.partial(simulate_one, plan=plan)
-    saved = Expect(WORLD_RUNS, configs=len(plan.run.configs), runs=len(plan.run.configs) * plan.trials)
-    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress, expect=saved)
+    codec = world_codec(configs=len(plan.run.configs), runs=len(plan.run.configs) * plan.trials)
+    run_tasks(work, list(worlds), execution, taken, store=store, keys=keys, progress=progress, codec=codec)
     done = [(w, r) for w, r in zip(worlds, per_world, strict=True) if r is not None]
     lost = [(worlds[i].name, why) for i, why in sorted(failed.items())]
     return SimOutcome(plan, [w for w, _ in done], [r for _, r in done], lost)

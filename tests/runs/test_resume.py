@@ -18,6 +18,7 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import ConfigError
 from pcavoid.frames.spec import RunSpec
 from pcavoid.io.writers import write_mcap
+from pcavoid.jobs.log_result import log_codec
 from pcavoid.jobs.sweep import SweepPlan, find_logs, run_sweep, sweep_log
 from pcavoid.outputs.files import WORK_FOLDER
 from pcavoid.runs.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
@@ -102,21 +103,24 @@ def test_a_store_keeps_results_and_refuses_another_plan(tmp_path: Path) -> None:
     folder = tmp_path / WORK_FOLDER
     store = TaskStore(folder, "plan-a")
     assert not folder.exists()  # nothing saved, nothing made
-    store.save(TaskStore.key("x"), result)
+    store.save(TaskStore.key("x"), result, log_codec())
     assert {p.name for p in folder.iterdir()} == {"store.json", f"{TaskStore.key('x')}.npz"}
-    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("x")) == result
+    assert TaskStore(folder, "plan-a", resume=True).load(TaskStore.key("x"), log_codec(1)) == result
     with pytest.raises(ConfigError, match="--resume to complete it"):
         TaskStore(folder, "plan-a")
     with pytest.raises(ConfigError, match="had other options"):
         TaskStore(folder, "plan-b", resume=True)
     (folder / f"{TaskStore.key('y')}.npz").write_bytes(b"PK\x03\x04 not a zip")
     store = TaskStore(folder, "plan-a", resume=True)
-    assert store.load(TaskStore.key("y")) is None  # run again
+    assert store.load(TaskStore.key("y"), log_codec()) is None  # run again
     bad = "not a pcavoid task result (not a zip/.npz file)"
     assert store.rejected == [(f"{TaskStore.key('y')}.npz", bad)]
     # a result saved as another task's is not this one's
     (folder / f"{TaskStore.key('x')}.npz").rename(folder / f"{TaskStore.key('z')}.npz")
-    assert store.load(TaskStore.key("z")) is None and "its key is not this run's" in store.rejected[-1][1]
+    assert (
+        store.load(TaskStore.key("z"), log_codec()) is None
+        and "its key is not this run's" in store.rejected[-1][1]
+    )
 
 
 def test_lists_of_logs(tmp_path: Path) -> None:
@@ -238,10 +242,10 @@ def test_a_logs_partial_travels_small_and_unchanged(tmp_path: Path) -> None:
     # the store keeps it as data (JSON and .npz arrays), small too, and gives back the same arrays
     fresh = sweep_log(log, plan)
     store = TaskStore(tmp_path / WORK_FOLDER, "p")
-    store.save(TaskStore.key("a"), fresh)
+    store.save(TaskStore.key("a"), fresh, log_codec())
     [saved] = (tmp_path / WORK_FOLDER).glob("*.npz")
     assert saved.stat().st_size < dense / 20
-    again = TaskStore(tmp_path / WORK_FOLDER, "p", resume=True).load(TaskStore.key("a"))
+    again = TaskStore(tmp_path / WORK_FOLDER, "p", resume=True).load(TaskStore.key("a"), log_codec())
     assert again is not None and again.sums is not None and fresh.sums is not None
     for f in dataclasses.fields(sums):
         a, b = getattr(fresh.sums, f.name), getattr(again.sums, f.name)

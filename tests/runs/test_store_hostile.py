@@ -35,13 +35,15 @@ from pcavoid.core import config_grid, parse_kernel
 from pcavoid.frames.spec import RunSpec
 from pcavoid.io.worlds import load_worlds
 from pcavoid.io.writers import write_mcap
+from pcavoid.jobs.log_result import log_codec
 from pcavoid.jobs.sweep import LogResult, SweepPlan, sweep_log
 from pcavoid.outputs.files import WORK_FOLDER
-from pcavoid.runs.codec import SWEEP_LOG, WORLD_RUNS, Expect, ResultError, decode_result, encode_result
+from pcavoid.runs.codec import ResultError, decode_result, encode_result
 from pcavoid.runs.lock import LOCK_FILE
 from pcavoid.sim.loop import SimSettings
 from pcavoid.sim.scenes import corridor_run
 from pcavoid.studies.simulate import SimPlan, WorldRuns, simulate_one
+from pcavoid.studies.world_runs import world_codec
 from tests.conftest import SAMPLES
 from tests.hostile import pcavoid_command, run_cli
 
@@ -326,9 +328,9 @@ def test_a_log_result_round_trips_bit_for_bit(logs: Path) -> None:
     result = sweep_log(logs / "good.mcap", plan)
     assert result.sums is not None
     result.sums.regret_sum[0] = -0.0  # kept by its bits
-    data = encode_result(result, {"plan": "p"})
-    assert data == encode_result(result, {"plan": "p"})  # the same result, the same bytes
-    back = decode_result(data, {"plan": "p"}, Expect(SWEEP_LOG, configs=4))
+    data = encode_result(result, log_codec(), {"plan": "p"})
+    assert data == encode_result(result, log_codec(4), {"plan": "p"})  # the same result, the same bytes
+    back = decode_result(data, log_codec(configs=4), {"plan": "p"})
     assert isinstance(back, LogResult) and back.sums is not None
     assert dataclasses.replace(back, sums=None) == dataclasses.replace(result, sums=None)
     for name in result.sums.__dataclass_fields__:
@@ -338,14 +340,16 @@ def test_a_log_result_round_trips_bit_for_bit(logs: Path) -> None:
     # np.load reads it without pickles
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         assert np.array_equal(npz["sums/frames"], result.sums.frames)
-    for expect, says in [
-        (Expect(SWEEP_LOG, configs=3), "sums of 4 configurations, expected 3"),
-        (Expect(WORLD_RUNS), "a 'sweep-log' result, not a world-runs one"),
+    for codec, says in [
+        (log_codec(configs=3), "sums of 4 configurations, expected 3"),
+        (world_codec(), "a 'sweep-log' result, not a world-runs one"),
     ]:
         with pytest.raises(ResultError, match=says):
-            decode_result(data, expect=expect)
+            decode_result(data, codec)  # type: ignore[arg-type]
     with pytest.raises(ResultError, match="its plan is not this run's"):
-        decode_result(data, {"plan": "q"})
+        decode_result(data, log_codec(), {"plan": "q"})
+    with pytest.raises(TypeError, match="not a world-runs result"):
+        encode_result(result, world_codec())  # type: ignore[misc]
 
 
 def test_a_worlds_runs_round_trip_and_bad_ones_are_refused() -> None:
@@ -354,8 +358,8 @@ def test_a_worlds_runs_round_trip_and_bad_ones_are_refused() -> None:
         RunSpec(config_grid([parse_kernel("greedy"), parse_kernel("gaussian")])), SimSettings(), trials=2
     )
     runs = simulate_one(world, plan)
-    data = encode_result(runs, {"plan": "p", "key": "k"})
-    back = decode_result(data, {"plan": "p", "key": "k"}, Expect(WORLD_RUNS, configs=2, runs=4))
+    data = encode_result(runs, world_codec(), {"plan": "p", "key": "k"})
+    back = decode_result(data, world_codec(configs=2, runs=4), {"plan": "p", "key": "k"})
     assert isinstance(back, WorldRuns)
     assert back.world == runs.world and back.steps == runs.steps and back.seconds == runs.seconds
     for a, b in zip(runs.results, back.results, strict=True):
@@ -388,7 +392,7 @@ def test_a_worlds_runs_round_trip_and_bad_ones_are_refused() -> None:
     }
     for what, (bad, says) in cases.items():
         with pytest.raises(ResultError, match=says):
-            decode_result(bad, expect=Expect(WORLD_RUNS, configs=2, runs=4))
+            decode_result(bad, world_codec(configs=2, runs=4))
         assert what
 
 
