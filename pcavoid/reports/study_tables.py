@@ -18,26 +18,8 @@ from pcavoid.outputs.cells import json_value, write_table
 from pcavoid.sim.loop import Outcome, RunResult
 from pcavoid.sim.summary import MIN_WORLDS_FOR_VERDICT, SimSummary
 
-RUN_COLUMNS: Final = (
-    "world",
-    "world_index",
-    "config",
-    "kernel",
-    "alpha",
-    "beta",
-    "sector_width_deg",
-    "seed",
-    "outcome",
-    "time_s",
-    "path_m",
-    "score",
-    "steps",
-    "blocked_steps",
-    "contact_x",
-    "contact_y",
-)
-
-#: The column types of ``runs.parquet`` (kinds of :func:`pcavoid.outputs.parquet.schema`).
+#: The columns of ``runs.csv``, ``.jsonl`` and ``.parquet``, with their Parquet types (kinds of
+#: :func:`pcavoid.outputs.parquet.schema`).
 RUN_TYPES: Final = (
     ("world", "string"),
     ("world_index", "int32"),
@@ -56,6 +38,9 @@ RUN_TYPES: Final = (
     ("contact_x", "float64"),
     ("contact_y", "float64"),
 )
+
+#: The names of :data:`RUN_TYPES`, in order.
+RUN_COLUMNS: Final = tuple(name for name, _ in RUN_TYPES)
 
 SUMMARY_COLUMNS: Final = (
     "config",
