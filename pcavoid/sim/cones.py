@@ -32,17 +32,24 @@ def cone_all(
     best = np.full((n_robots, n_sensors), np.inf)
     best_cos = np.ones((n_robots, n_sensors))
     if obstacles.radii.size:
-        _cone_circles(obstacles, poses, axes, half_width, best, best_cos)
+        _keep_nearer(best, best_cos, *_cone_circles(obstacles, poses, axes, half_width))
         rel = obstacles.centers[None, :, :] - poses[:, None, :2]
         inside = (np.hypot(rel[..., 0], rel[..., 1]) <= obstacles.radii[None, :]).any(axis=1)
         best[inside] = 0.0  # a sensor inside an obstacle reads 0 in every cone, as cast_rays does
         best_cos[inside] = 1.0  # and, as there, sees no surface at an angle
     if obstacles.segments.shape[0]:
-        _cone_segments(obstacles, poses, axes, half_width, best, best_cos)
+        _keep_nearer(best, best_cos, *_cone_segments(obstacles, poses, axes, half_width))
     beyond = best > max_range
     best[beyond] = np.inf
     best_cos[beyond] = 1.0  # no echo: nothing to be seen at an angle
     return best, best_cos
+
+
+def _keep_nearer(best: FloatArray, best_cos: FloatArray, value: FloatArray, cos: FloatArray) -> None:
+    """Lower ``best`` (R, S) to ``value`` where nearer, and take the cosine of the nearer echo."""
+    better = value < best
+    best[better] = value[better]
+    best_cos[better] = cos[better]
 
 
 def _in_cone(bearing: FloatArray, axes: FloatArray, half_width: float) -> BoolArray:
@@ -52,13 +59,9 @@ def _in_cone(bearing: FloatArray, axes: FloatArray, half_width: float) -> BoolAr
 
 
 def _cone_circles(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    axes: FloatArray,
-    half_width: float,
-    best: FloatArray,
-    best_cos: FloatArray,
-) -> None:
+    obstacles: Obstacles, poses: FloatArray, axes: FloatArray, half_width: float
+) -> tuple[FloatArray, FloatArray]:
+    """The nearest point of any circle inside each cone (R, S), and the cosine of its incidence."""
     rel = obstacles.centers[None, :, :] - poses[:, None, :2]  # (R, M, 2)
     dist = np.hypot(rel[..., 0], rel[..., 1])  # (R, M)
     r = obstacles.radii[None, :]
@@ -89,19 +92,13 @@ def _cone_circles(
     arg = cand.argmin(axis=1)  # (R, S)
     value = np.take_along_axis(cand, arg[:, None, :], axis=1)[:, 0, :]
     cos_v = np.take_along_axis(cand_cos, arg[:, None, :], axis=1)[:, 0, :]
-    better = value < best
-    best[better] = value[better]
-    best_cos[better] = cos_v[better]
+    return value, cos_v
 
 
 def _cone_segments(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    axes: FloatArray,
-    half_width: float,
-    best: FloatArray,
-    best_cos: FloatArray,
-) -> None:
+    obstacles: Obstacles, poses: FloatArray, axes: FloatArray, half_width: float
+) -> tuple[FloatArray, FloatArray]:
+    """The nearest point of any segment inside each cone (R, S), and the cosine of its incidence."""
     seg = obstacles.segments
     p1 = (seg[None, :, 0, :] - poses[:, None, :2])[:, :, None, :]  # (R, S, 1, 2)
     p2 = (seg[None, :, 1, :] - poses[:, None, :2])[:, :, None, :]
@@ -144,6 +141,4 @@ def _cone_segments(
     arg = flat_v.argmin(axis=-1)
     value = np.take_along_axis(flat_v, arg[..., None], axis=-1)[..., 0]
     cos_v = np.take_along_axis(flat_c, arg[..., None], axis=-1)[..., 0]
-    better = value < best
-    best[better] = value[better]
-    best_cos[better] = cos_v[better]
+    return value, cos_v

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,22 @@ TWO_PI = 2.0 * math.pi
 #: Where the index is used, a laser's obstacles are cast in stages of distance (metres), nearest
 #: first: a robot whose every beam has hit something nearer than a stage's bound is done.
 STAGES: Final = (1.0, 2.0, 4.0, 8.0, 16.0)
+
+
+class _Fan(NamedTuple):
+    """A regular fan in the sensor frame: ``n_beams`` bearings ``beam`` (radians) from
+    ``angle_min`` every ``increment``; ``full`` when it closes the circle."""
+
+    angle_min: float
+    increment: float
+    n_beams: int
+    beam: FloatArray
+    full: bool
+
+    @classmethod
+    def of(cls, angle_min: float, increment: float, n_beams: int) -> _Fan:
+        beam: FloatArray = angle_min + increment * np.arange(n_beams, dtype=np.float64)
+        return cls(angle_min, increment, n_beams, beam, increment * n_beams >= TWO_PI - 1e-9)
 
 
 def _near(
@@ -59,12 +75,11 @@ def _expand(first: IntArray, count: IntArray) -> tuple[IntArray, IntArray]:
     return item, first[item] + offset
 
 
-def _beam_spans(
-    lo: FloatArray, hi: FloatArray, angle_min: float, increment: float, n_beams: int, full: bool
-) -> tuple[IntArray, IntArray, IntArray]:
+def _beam_spans(lo: FloatArray, hi: FloatArray, fan: _Fan) -> tuple[IntArray, IntArray, IntArray]:
     """The beams whose bearings lie in ``[lo, hi]`` (radians, robot frame, hi - lo < 2 pi):
     (interval index, first beam, beam count), for up to three 2 pi shifts of each interval."""
     rows, firsts, counts = [], [], []
+    angle_min, increment, n_beams, _, full = fan
     base = _wrap(lo - angle_min)  # lo as an offset from beam 0, in [0, 2 pi)
     width = hi - lo
     for shift in (0.0, -TWO_PI) if not full else (0.0, -TWO_PI, TWO_PI):
@@ -110,16 +125,15 @@ def cast_rays(
     every beam has hit something nearer than all that is left: the same minimum per beam.
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    fan = _Fan.of(angle_min, increment, n_beams)
     if obstacles.index() is None:
-        return _cast_all(obstacles, poses, angle_min, increment, n_beams, max_range, incidence)
+        return _cast_all(obstacles, poses, fan, max_range, incidence)
     ranges = np.empty((poses.shape[0], n_beams))
     cosine = np.empty_like(ranges) if incidence else None
     reach = np.full(poses.shape[0], max_range)
     for rows, near, lower in _near(obstacles, poses, reach, 1):
         if incidence:  # the surface seen decides ties between equal ranges: all at once
-            ranges[rows], cosine[rows] = _cast_all(  # type: ignore[index]
-                near, poses[rows], angle_min, increment, n_beams, max_range, True
-            )
+            ranges[rows], cosine[rows] = _cast_all(near, poses[rows], fan, max_range, True)  # type: ignore[index]
             continue
         out = np.full((rows.size, n_beams), np.inf)
         live = np.arange(rows.size)
@@ -129,7 +143,7 @@ def cast_rays(
             m = near.radii.size
             stage = near.subset(np.flatnonzero(pick[:m]), np.flatnonzero(pick[m:]))
             if len(stage):
-                r, _ = _cast_all(stage, poses[rows[live]], angle_min, increment, n_beams, max_range, False)
+                r, _ = _cast_all(stage, poses[rows[live]], fan, max_range, False)
                 out[live] = np.minimum(out[live], r)
             # the obstacles left are at least ``bound`` away: a beam that hit nearer is final
             live = live[~(out[live] < bound - QUERY_SLACK).all(axis=1)]
@@ -141,24 +155,16 @@ def cast_rays(
 
 
 def _cast_all(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    angle_min: float,
-    increment: float,
-    n_beams: int,
-    max_range: float,
-    incidence: bool,
+    obstacles: Obstacles, poses: FloatArray, fan: _Fan, max_range: float, incidence: bool
 ) -> tuple[FloatArray, FloatArray | None]:
     """:func:`cast_rays` against every obstacle given."""
-    n_robots = poses.shape[0]
+    n_robots, n_beams = poses.shape[0], fan.n_beams
     ranges = np.full(n_robots * n_beams, np.inf)
     cosine = np.ones(n_robots * n_beams) if incidence else None
-    full = increment * n_beams >= TWO_PI - 1e-9
-    beam: FloatArray = angle_min + increment * np.arange(n_beams, dtype=np.float64)
     if obstacles.radii.size:
-        _cast_circles(obstacles, poses, angle_min, increment, n_beams, beam, full, ranges, cosine)
+        _cast_circles(obstacles, poses, fan, ranges, cosine)
     if obstacles.segments.shape[0]:
-        _cast_segments(obstacles, poses, angle_min, increment, n_beams, beam, full, ranges, cosine)
+        _cast_segments(obstacles, poses, fan, ranges, cosine)
     beyond = ranges > max_range
     ranges[beyond] = np.inf
     if cosine is not None:
@@ -176,16 +182,10 @@ def _keep_nearest(ranges: FloatArray, flat: IntArray, t: FloatArray) -> BoolArra
 
 
 def _cast_circles(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    angle_min: float,
-    increment: float,
-    n_beams: int,
-    beam: FloatArray,
-    full: bool,
-    ranges: FloatArray,
-    cosine: FloatArray | None,
+    obstacles: Obstacles, poses: FloatArray, fan: _Fan, ranges: FloatArray, cosine: FloatArray | None
 ) -> None:
+    """Lower the flat ``ranges`` (R * B) to the circles' hits (and set their ``cosine``)."""
+    n_beams, beam = fan.n_beams, fan.beam
     centers, radii = obstacles.centers, obstacles.radii
     m = centers.shape[0]
     rel = centers[None, :, :] - poses[:, None, :2]  # (R, M, 2)
@@ -204,7 +204,7 @@ def _cast_circles(
     flat_pairs = np.flatnonzero(~inside.ravel())
     lo = (bearing - half).ravel()[flat_pairs]
     hi = (bearing + half).ravel()[flat_pairs]
-    rows, first, count = _beam_spans(lo, hi, angle_min, increment, n_beams, full)
+    rows, first, count = _beam_spans(lo, hi, fan)
     item, k = _expand(first, count)
     pair = flat_pairs[rows[item]]  # index into (R * M)
     dx, dy = np.cos(beam)[k], np.sin(beam)[k]
@@ -224,16 +224,10 @@ def _cast_circles(
 
 
 def _cast_segments(
-    obstacles: Obstacles,
-    poses: FloatArray,
-    angle_min: float,
-    increment: float,
-    n_beams: int,
-    beam: FloatArray,
-    full: bool,
-    ranges: FloatArray,
-    cosine: FloatArray | None,
+    obstacles: Obstacles, poses: FloatArray, fan: _Fan, ranges: FloatArray, cosine: FloatArray | None
 ) -> None:
+    """Lower the flat ``ranges`` (R * B) to the segments' hits (and set their ``cosine``)."""
+    n_beams, beam = fan.n_beams, fan.beam
     seg = obstacles.segments
     p1 = seg[None, :, 0, :] - poses[:, None, :2]  # (R, S, 2)
     p2 = seg[None, :, 1, :] - poses[:, None, :2]
@@ -242,7 +236,7 @@ def _cast_segments(
     d = np.mod(a2 - a1 + math.pi, TWO_PI) - math.pi  # the signed arc from a1 to a2 (< pi)
     lo = np.where(d >= 0, a1, a1 + d).ravel()
     hi = lo + np.abs(d).ravel()
-    rows, first, count = _beam_spans(lo, hi, angle_min, increment, n_beams, full)
+    rows, first, count = _beam_spans(lo, hi, fan)
     item, k = _expand(first, count)
     pair = rows[item]
     robot, s = np.divmod(pair, seg.shape[0])

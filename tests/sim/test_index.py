@@ -77,7 +77,7 @@ def test_rays_with_the_index_are_those_of_every_obstacle(name: str, seed: int) -
     for fan in FANS:
         for incidence in (False, True):
             got, got_cos = cast_rays(ob, poses, *fan, incidence=incidence)
-            want, want_cos = geometry._cast_all(ob, poses, *fan, incidence)
+            want, want_cos = geometry._cast_all(ob, poses, geometry._Fan.of(*fan[:3]), fan[3], incidence)
             np.testing.assert_array_equal(got, want)
             if incidence:
                 np.testing.assert_array_equal(got_cos, want_cos)
