@@ -71,10 +71,39 @@ def alignment_cos(centers: FloatArray, alignment: Alignment = Alignment.ABS) -> 
     1e-12 in magnitude (``cos(+-90 deg)`` is 6e-17 in floating point) is 0. Where
     ``cos theta_i >= 0`` (a view of 180 deg or less) both give the very same numbers."""
     cos = np.cos(np.abs(np.asarray(centers, dtype=np.float64)))  # |theta| first: mirrors
+    return aligned(cos, alignment)
+
+
+def aligned(cos: FloatArray, alignment: Alignment) -> FloatArray:
+    """Eq. 1's rule for a cosine (any shape; changed in place): ``|cos|`` for ``abs``, and a
+    cosine below 1e-12 is 0 (at right angles there is no alignment). Also the goal's
+    (:func:`pcavoid.core.goal.goal_alignment`)."""
     if Alignment(alignment) is Alignment.ABS:
         cos = np.abs(cos)
     cos[cos < 1e-12] = 0.0
     return cos
+
+
+def scaled_ranges(r: FloatArray) -> FloatArray:
+    """``R`` over each row's largest ``R`` (0 for a row of zeros), shape of ``r``.
+
+    P does not change when R is scaled, so eq. 1 scales by the largest R first: ``R^alpha``
+    cannot overflow for any alpha, and a frame is blocked only when no sector has clearance.
+    """
+    scale = r.max(axis=-1, keepdims=True) if r.size else r
+    rel: FloatArray = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
+    return rel
+
+
+def normalised(weight: FloatArray) -> FloatArray:
+    """Each row of ``weight`` over its sum (in place where every row has one); a row summing to
+    0 (every sector blocked) stays all zero."""
+    total = weight.sum(axis=-1, keepdims=True)
+    if (total > 0).all():
+        p: FloatArray = np.divide(weight, total, out=weight)
+    else:
+        p = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+    return p
 
 
 def clearance(
@@ -108,10 +137,7 @@ def clearance(
             f"alpha and beta must be scalars or arrays of one shape (A,), got {a.shape} and {b.shape}"
         )
     cos = alignment_cos(centers, alignment)
-    # P does not change when R is scaled, so scale by the largest R first: R^alpha cannot
-    # overflow for any alpha, and a frame is blocked only when no sector has clearance.
-    scale = r.max(axis=-1, keepdims=True) if r.size else r
-    rel = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
+    rel = scaled_ranges(r)
     if a.ndim == 1:
         a = a.reshape((-1,) + (1,) * r.ndim)
         b = b.reshape((-1,) + (1,) * r.ndim)
@@ -125,9 +151,4 @@ def clearance(
     blocked = ~(rel > 0)
     if blocked.any():  # (when every sector has clearance there is nothing to clear)
         np.copyto(weight, 0.0, where=blocked)
-    total = weight.sum(axis=-1, keepdims=True)
-    if (total > 0).all():
-        p: FloatArray = np.divide(weight, total, out=weight)
-    else:
-        p = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
-    return p
+    return normalised(weight)

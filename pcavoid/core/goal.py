@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from pcavoid.core.clearance import Alignment
+from pcavoid.core.clearance import Alignment, aligned, normalised, scaled_ranges
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -29,10 +29,7 @@ def goal_alignment(
     ``0^0`` is 1 (``beta = 0`` ignores the goal), as numpy's power has it.
     """
     diff = np.asarray(centers, dtype=np.float64)[None, :] - np.asarray(goal, dtype=np.float64)[:, None]
-    cos = np.cos(diff)
-    if Alignment(alignment) is Alignment.ABS:
-        cos = np.abs(cos)
-    cos[cos < 1e-12] = 0.0
+    cos = aligned(np.cos(diff), alignment)
     b = np.asarray(beta, dtype=np.float64)
     out: FloatArray = np.power(cos, b[:, None] if b.ndim == 1 else b)
     return out
@@ -51,15 +48,12 @@ def goal_clearance(
     clearance and alignment (``blocked``). ``alpha``/``beta`` are scalars or one value per row (F,)."""
     r = np.asarray(ranges, dtype=np.float64)
     a = np.asarray(alpha, dtype=np.float64)
-    scale = r.max(axis=-1, keepdims=True) if r.size else r
-    rel = np.divide(r, scale, out=np.zeros_like(r), where=scale > 0)
+    rel = scaled_ranges(r)
     with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
         weight: FloatArray = np.power(rel, a[:, None] if a.ndim == 1 else a)
         weight *= goal_alignment(centers, goal, beta, alignment)
     weight[~(rel > 0)] = 0.0
-    total = weight.sum(axis=-1, keepdims=True)
-    p: FloatArray = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
-    return p
+    return normalised(weight)
 
 
 def goal_tie_key(centers: FloatArray, goal: FloatArray) -> FloatArray:
