@@ -1,4 +1,5 @@
-"""Text from a log, made safe where it leaves pcavoid: for a terminal, and for a spreadsheet.
+"""Text from a log, made safe where it leaves pcavoid: for a terminal, and for a spreadsheet;
+and the few text helpers every layer shares (one-line errors, listings, a terminal table).
 
 Topic, frame, schema and type names, and file paths, are whatever the log (or the file system)
 holds. :func:`printable` is applied where such text is printed (tables, summary headers,
@@ -9,6 +10,7 @@ warnings, notes and errors), never in the readers: the data stay as recorded.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from typing import Final
 
 #: Characters a terminal may act on, or that change how a line reads: C0 controls, DEL and C1
@@ -88,3 +90,19 @@ def one_line(err: BaseException, lines: int = 1, limit: int | None = None) -> st
     found = [x.strip() for x in str(err).splitlines() if x.strip()]
     text = " ".join(found[:lines]) if found else type(err).__name__
     return text if limit is None or len(text) <= limit else text[: limit - 3] + "..."
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
+    """A space-aligned table for a terminal (no colour codes: output is often piped or logged),
+    every header and cell :func:`printable`; ``right`` marks columns aligned right (numbers)."""
+    right = list(right) if right is not None else [False] * len(headers)
+    headers = [printable(h) for h in headers]
+    rows = [[printable(c) for c in r] for r in rows]
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headers)]
+
+    def line(cells: Sequence[str]) -> str:
+        pairs = zip(cells, widths, strict=True)
+        out = [c.rjust(w) if right[i] else c.ljust(w) for i, (c, w) in enumerate(pairs)]
+        return "  ".join(out).rstrip()
+
+    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])

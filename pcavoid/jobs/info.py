@@ -19,8 +19,7 @@ from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.names import normalize_frame_id
 from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
-from pcavoid.reports.terminal import table
-from pcavoid.text import printable
+from pcavoid.text import printable, table
 
 
 @dataclass

@@ -15,26 +15,11 @@ from pcavoid.core.engine import Config, Settings
 from pcavoid.core.kernels import format_number
 from pcavoid.frames.spec import RunSpec
 from pcavoid.jobs.replay import ReplayOutcome
-from pcavoid.text import printable
+from pcavoid.text import printable, table
 
 if TYPE_CHECKING:  # the sweep module is loaded by the sweep command only
     from pcavoid.jobs.sweep import SweepOutcome, SweepPlan
     from pcavoid.sim.summary import SimSummary
-
-
-def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:
-    """A space-aligned table; ``right`` marks columns aligned right (numbers)."""
-    right = list(right) if right is not None else [False] * len(headers)
-    headers = [printable(h) for h in headers]
-    rows = [[printable(c) for c in r] for r in rows]
-    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headers)]
-
-    def line(cells: Sequence[str]) -> str:
-        pairs = zip(cells, widths, strict=True)
-        out = [c.rjust(w) if right[i] else c.ljust(w) for i, (c, w) in enumerate(pairs)]
-        return "  ".join(out).rstrip()
-
-    return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
 
 
 def alignment_label(used: Alignment, *, goal: bool = False, long: bool = False) -> str:
