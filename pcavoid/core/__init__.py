@@ -5,17 +5,9 @@ Nothing in this package imports an I/O, plotting or CLI library.
 
 from pcavoid.core.clearance import Alignment, clearance
 from pcavoid.core.decision import Decisions, decide
-from pcavoid.core.engine import (
-    DEFAULT_MAX_CONFIGS,
-    BatchResult,
-    Config,
-    Evaluator,
-    FrameDetail,
-    Settings,
-    check_grid_size,
-    config_grid,
-)
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, BatchResult, Config, Evaluator, FrameDetail, Settings
 from pcavoid.core.kernels import KERNELS, Kernel, parse_kernel, register_kernel
+from pcavoid.core.param_grid import check_grid_size, config_grid
 from pcavoid.core.records import Scan, ScanBatch, batch_scans
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, SectorGrid, Unknown
 from pcavoid.core.smoothing import Edge, KernelBank, kernel_bank, kernel_matrix, smooth

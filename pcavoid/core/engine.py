@@ -8,7 +8,6 @@ per kernel, all as array operations over frames and configurations.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -28,7 +27,8 @@ from pcavoid.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
-#: Configurations a run may have unless the caller raises the limit (``--max-configs``).
+#: Configurations a run may have unless the caller raises the limit (``--max-configs``,
+#: :func:`pcavoid.core.param_grid.check_grid_size`).
 DEFAULT_MAX_CONFIGS: Final = 1000
 #: Working memory a batch aims at: batches get fewer frames when the grid is large.
 BATCH_BYTES: Final = 256 << 20
@@ -95,41 +95,6 @@ class Settings:
     def eq1_alignment(self, goal: bool = False) -> Alignment:
         """As given, else forward about a goal (section 7), else by the fov: :func:`default_alignment`."""
         return self.alignment or (Alignment.FORWARD if goal else default_alignment(self.fov_deg))
-
-
-def config_grid(
-    kernels: Sequence[Kernel],
-    alphas: Sequence[float] = (1.0,),
-    betas: Sequence[float] = (1.0,),
-    widths_deg: Sequence[float] = (5.0,),
-    *,
-    max_configs: int | None = None,
-) -> list[Config]:
-    """Every combination, kernels varying slowest and sector widths fastest.
-
-    With ``max_configs``, a grid of more combinations is refused (:func:`check_grid_size`)
-    before any is made.
-    """
-    if max_configs is not None:
-        check_grid_size(len(kernels), len(alphas), len(betas), len(widths_deg), max_configs)
-    return [Config(k, a, b, w) for k, a, b, w in itertools.product(kernels, alphas, betas, widths_deg)]
-
-
-def check_grid_size(kernels: int, alphas: int, betas: int, widths: int, max_configs: int) -> None:
-    """:class:`ConfigError` saying how many configurations the grid makes, when over ``max_configs``."""
-    n = kernels * alphas * betas * widths
-    if n > max_configs:
-        sizes = f"{_count(kernels, 'kernel')} x {alphas} alpha x {betas} beta"
-        sizes += f" x {_count(widths, 'sector width')}"
-        raise ConfigError(
-            f"the grid makes {n:,} configurations ({sizes}), more than the limit of {max_configs:,}:"
-            f" narrow the grid, or pass --max-configs {n} to run them all (docs/metrics.md says what"
-            " each costs)"
-        )
-
-
-def _count(n: int, what: str) -> str:
-    return f"{n} {what}" if n == 1 else f"{n} {what}s"
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from pcavoid.core.clearance import Alignment
-from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings, check_grid_size, config_grid
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, Config, Settings
 from pcavoid.core.fused import Body
 from pcavoid.core.kernels import Kernel, parse_kernel
+from pcavoid.core.param_grid import check_grid_size, config_grid
 from pcavoid.core.records import Mount
 from pcavoid.core.robot import Controller, Footprint, Robot
 from pcavoid.core.sectors import BinningPolicy, NoReturn, Reduction, Unknown

@@ -8,8 +8,9 @@ import pytest
 from pcavoid.core import smoothing
 from pcavoid.core.clearance import clearance
 from pcavoid.core.decision import decide
-from pcavoid.core.engine import Evaluator, config_grid
+from pcavoid.core.engine import Evaluator
 from pcavoid.core.kernels import KERNELS, parse_kernel
+from pcavoid.core.param_grid import config_grid
 from pcavoid.core.records import batch_scans
 from pcavoid.core.sectors import SectorGrid
 from pcavoid.core.smoothing import Edge, apply_filter, kernel_bank, kernel_matrix, smooth
