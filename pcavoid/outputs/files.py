@@ -57,6 +57,45 @@ class _NamedText(io.TextIOWrapper):
             raise _named(err, self.target) from err
 
 
+class PartialFile:
+    """The one atomic writer: a binary file under a hidden temporary name beside ``path``
+    (``.<name>.<random>.partial``, with the mode a new file gets), which :meth:`commit` renames
+    over ``path`` and :meth:`discard` removes (an earlier ``path`` is then kept). For a writer
+    that outlives a ``with`` block (a run's log); :func:`atomic_binary` and
+    :func:`atomic_output` are this file as a block. Errors name ``path``, not the temporary name."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
+        except OSError as err:
+            raise _named(err, self.path) from err
+        self.tmp = Path(tmp)
+        try:
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a finished file gets the usual mode
+            self.stream: BinaryIO = os.fdopen(fd, "wb")
+        except BaseException:
+            os.close(fd)
+            self.discard()
+            raise
+
+    def commit(self) -> None:
+        """Close the file and rename it over :attr:`path`."""
+        try:
+            self.stream.close()
+            os.replace(self.tmp, self.path)
+        except OSError as err:
+            raise _named(err, self.path) from err
+
+    def discard(self) -> None:
+        """Close the file (errors ignored) and remove it; signals wait until it is gone."""
+        with deferred():
+            with contextlib.suppress(OSError, AttributeError):  # no stream: fdopen failed
+                self.stream.close()
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.tmp)
+
+
 @contextlib.contextmanager
 def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
     """Write to a temporary file beside ``path``; rename over it only when the block succeeds.
@@ -66,22 +105,13 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
     """
     if mode != "w":
         raise ValueError(f"atomic_output writes text ('w'), not {mode!r}")
-    path = Path(path)
+    partial = PartialFile(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
-    except OSError as err:
-        raise _named(err, path) from err
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a finished file gets the usual mode
-        with _NamedText(os.fdopen(fd, "wb"), path) as f:
+        with _NamedText(partial.stream, partial.path) as f:
             yield f
-        try:
-            os.replace(tmp, path)
-        except OSError as err:
-            raise _named(err, path) from err
+        partial.commit()
     except BaseException:
-        with deferred(), contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        partial.discard()
         raise
 
 
@@ -395,28 +425,17 @@ def atomic_binary(path: Path) -> Iterator[BinaryIO]:
     the block succeeds; on any error or interrupt it is removed and an earlier ``path`` is kept.
     A write error of the block that names no file (a full disk, a file size limit, raised by a
     write to the stream, perhaps on a writer's thread) names ``path``, as text outputs do."""
-    path = Path(path)
+    partial = PartialFile(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent or ".")
-    except OSError as err:
-        raise _named(err, path) from err
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())
-        f = os.fdopen(fd, "wb")
         try:
-            yield f
+            yield partial.stream
         except BaseException as err:
             with contextlib.suppress(OSError):  # the error of the block is the one to report
-                f.close()
+                partial.stream.close()
             if isinstance(err, OSError) and err.filename is None and err.errno in WRITE_ERRNOS:
-                raise _named(err, path) from err
+                raise _named(err, partial.path) from err
             raise
-        try:
-            f.close()
-            os.replace(tmp, path)
-        except OSError as err:
-            raise _named(err, path) from err
+        partial.commit()
     except BaseException:
-        with deferred(), contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        partial.discard()
         raise

@@ -16,20 +16,19 @@ an arrow; Foxglove and Lichtblick's 3D panel draw it under the scan), and ``/goa
 (``geometry_msgs/msg/PoseStamped`` in ``odom``), repeated once a second. :meth:`RunLog.close`
 with the run's result adds ``/pcavoid/run`` (JSON): the outcome, time, path length and contact
 point. The file is written under a
-temporary name and renamed on close: a run cut off leaves no log.
+temporary name and renamed on close: a run cut off leaves no log
+(:class:`pcavoid.outputs.files.PartialFile`), by pcavoid's one MCAP writer
+(:mod:`pcavoid.outputs.foxglove.chunks`, as ``decisions.mcap``: zstd chunks of about 4 MiB).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Final
+from typing import Any, Final
 
 import numpy as np
 
@@ -37,25 +36,23 @@ from pcavoid.core.engine import Config, Settings
 from pcavoid.core.records import Scan
 from pcavoid.errors import ConfigError
 from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
-from pcavoid.outputs.files import sim_log_name
-from pcavoid.signals import deferred
+from pcavoid.outputs.files import PartialFile, sim_log_name
+from pcavoid.outputs.foxglove.chunks import ChunkedMcap, MessageChunks
+from pcavoid.outputs.foxglove.protobuf import file_descriptor_set
+from pcavoid.outputs.foxglove.schema import ODOM_FRAME, WORLD_TOPIC
+from pcavoid.outputs.foxglove.world_scene import world_scene
 from pcavoid.sim.loop import RunResult, SimSettings, StepRecord, simulate_world
 from pcavoid.sim.sensors import Laser, Sensor, SonarRing
 from pcavoid.sim.world import World
 
 #: 2024-01-01T00:00:00Z: every simulated log starts here (logs are byte-for-byte deterministic).
 START_NS: Final = 1_704_067_200_000_000_000
-ODOM: Final = "odom"
+ODOM: Final = ODOM_FRAME
 BASE: Final = "base_link"
 LASER_FRAME: Final = "laser"
 SCAN_TOPIC: Final = "/scan"
 DECISION_TOPIC: Final = "/pcavoid/decision"
 RUN_TOPIC: Final = "/pcavoid/run"
-WORLD_TOPIC: Final = "/world"
-#: Obstacles are drawn this high (m), and grey; the goal's disc green.
-OBSTACLE_HEIGHT: Final = 0.5
-OBSTACLE_RGBA: Final = (0.55, 0.55, 0.6, 1.0)
-GOAL_RGBA: Final = (0.1, 0.75, 0.3, 0.35)
 ULTRASOUND: Final = 0
 
 _NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}  # null: not a finite number
@@ -111,68 +108,8 @@ def log_name(world: World, config: int, seed: int) -> str:
     return sim_log_name(world.name, config, seed)
 
 
-def world_scene(world: World, time_ns: int) -> bytes:
-    """``world`` as one serialized ``foxglove.SceneUpdate`` in ``odom``: a cylinder per circle,
-    one line list of the segments, the goal's tolerance disc and an arrow at the start pose."""
-    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
-    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-
-    def colour(target: Any, rgba: tuple[float, float, float, float]) -> None:
-        target.r, target.g, target.b, target.a = rgba
-
-    update = SceneUpdate()
-    entity = update.entities.add()
-    entity.timestamp.seconds, entity.timestamp.nanos = divmod(int(time_ns), 1_000_000_000)
-    entity.frame_id = ODOM
-    entity.id = "world"
-    entity.lifetime.SetInParent()  # zero: for ever
-    meta = entity.metadata.add()
-    meta.key, meta.value = "world", world.name
-    ob = world.obstacles
-    for (cx, cy), r in zip(ob.centers.tolist(), ob.radii.tolist(), strict=True):
-        c = entity.cylinders.add()
-        c.pose.position.x, c.pose.position.y, c.pose.position.z = cx, cy, OBSTACLE_HEIGHT / 2
-        c.pose.orientation.w = 1.0
-        c.size.x = c.size.y = 2 * r
-        c.size.z = OBSTACLE_HEIGHT
-        c.bottom_scale = c.top_scale = 1.0
-        colour(c.color, OBSTACLE_RGBA)
-    if len(ob.segments):
-        line = entity.lines.add()
-        line.type = LinePrimitive.LINE_LIST
-        line.pose.orientation.w = 1.0
-        line.thickness = 0.05
-        for (x0, y0), (x1, y1) in ob.segments.tolist():
-            for x, y in ((x0, y0), (x1, y1)):
-                point = line.points.add()
-                point.x, point.y, point.z = x, y, 0.0
-        colour(line.color, OBSTACLE_RGBA)
-    gx, gy = world.goal
-    disc = entity.cylinders.add()
-    disc.pose.position.x, disc.pose.position.y = float(gx), float(gy)
-    disc.pose.orientation.w = 1.0
-    disc.size.x = disc.size.y = 2 * world.goal_tolerance
-    disc.size.z = 0.02
-    disc.bottom_scale = disc.top_scale = 1.0
-    colour(disc.color, GOAL_RGBA)
-    sx, sy, syaw = world.start
-    arrow = entity.arrows.add()
-    arrow.pose.position.x, arrow.pose.position.y = float(sx), float(sy)
-    arrow.pose.orientation.z, arrow.pose.orientation.w = math.sin(syaw / 2), math.cos(syaw / 2)
-    arrow.shaft_length, arrow.shaft_diameter, arrow.head_length, arrow.head_diameter = 0.5, 0.05, 0.2, 0.15
-    colour(arrow.color, (*GOAL_RGBA[:3], 1.0))
-    data: bytes = update.SerializeToString()
-    return data
-
-
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 class RunLog:
@@ -206,8 +143,6 @@ class RunLog:
         goal_period_s: float = 1.0,
         metadata: dict[str, str] | None = None,
     ) -> None:
-        from mcap.writer import CompressionType, Writer
-
         if not (goal_period_s > 0 and math.isfinite(goal_period_s)):
             raise ConfigError(f"the goal's repeat period must be a positive time, got {goal_period_s}")
         self.path = Path(path)
@@ -221,16 +156,10 @@ class RunLog:
         self._next_goal_ns = self.start_ns
         self._last_ns: int | None = None
         self._closed = False
+        self._file = PartialFile(self.path)
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
-        except OSError as err:
-            raise OSError(err.errno, err.strerror, str(self.path)) from err
-        self._tmp = Path(tmp)
-        self._file: IO[bytes] = os.fdopen(fd, "wb")
-        try:
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a finished log gets the usual mode
-            self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-            self._writer.start(profile="ros2", library="pcavoid")
+            self._mcap = ChunkedMcap(self._file.stream, "pcavoid", profile="ros2")
+            self._writer = MessageChunks(self._mcap)
             self._sequence: dict[int, int] = {}
             self._ser: dict[str, MessageSerializer] = {}
             self._schemas: dict[str, int] = {}
@@ -253,7 +182,7 @@ class RunLog:
                 )
                 self._ch_sensor = [self._writer.register_channel(SCAN_TOPIC, "cdr", schema)]
             if metadata:
-                self._writer.add_metadata("pcavoid.run", dict(metadata))
+                self._mcap.metadata("pcavoid.run", metadata)
             self._write_static()
             self._write_world()
         except BaseException:
@@ -325,9 +254,8 @@ class RunLog:
 
     def _write_world(self) -> None:
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-        from mcap_protobuf.schema import build_file_descriptor_set
 
-        data = build_file_descriptor_set(SceneUpdate).SerializeToString()
+        data = file_descriptor_set(SceneUpdate)
         sid = self._writer.register_schema(name="foxglove.SceneUpdate", encoding="protobuf", data=data)
         channel = self._writer.register_channel(WORLD_TOPIC, "protobuf", sid)
         self._add(channel, self.start_ns, world_scene(self.world, self.start_ns))
@@ -446,10 +374,9 @@ class RunLog:
                         "final_pose": [float(c) for c in result.trace[-1]],
                     },
                 )
-            self._writer.finish()  # type: ignore[no-untyped-call]
-            with deferred():
-                self._file.close()
-                os.replace(self._tmp, self.path)
+            self._writer.flush()
+            self._mcap.finish()
+            self._file.commit()
         except OSError as err:
             self.abort()
             raise OSError(err.errno, err.strerror or str(err), str(self.path)) from err
@@ -462,11 +389,9 @@ class RunLog:
     def abort(self) -> None:
         """Drop the log: the partial file is removed, and :attr:`path` is left as it was."""
         self._closed = True
-        with deferred():
-            with contextlib.suppress(OSError):
-                self._file.close()
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self._tmp)
+        if hasattr(self, "_mcap"):
+            self._mcap.abort()
+        self._file.discard()
 
     def __enter__(self) -> RunLog:
         return self

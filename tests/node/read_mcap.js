@@ -29,6 +29,10 @@ function decoderFor(schema, messageEncoding) {
     const type = root.lookupType(schema.name);
     return (data) => type.toObject(type.decode(data), { defaults: true, longs: String, arrays: true });
   }
+  if (messageEncoding === "cdr" && schema.encoding === "ros2msg") {
+    // a kept simulated run's ROS 2 messages: read through the same reader, not decoded here
+    return (data) => ({ cdrBytes: data.length });
+  }
   throw new Error(`no decoder for ${messageEncoding} / ${schema.encoding}`);
 }
 
@@ -88,7 +92,8 @@ async function main() {
     }
     if (t.records !== null) {
       // a decision record carries P and Q per sector, as long as R (the Plot panel's `.q[17]`)
-      if (t.schema === "pcavoid.Decision") {
+      // (a replay's /pcavoid/c<c>/decision; a run log's /pcavoid/decision is another record)
+      if (t.schema === "pcavoid.Decision" && /^\/pcavoid\/c\d+\/decision$/.test(channel.topic)) {
         for (const name of ["r", "p", "q"]) {
           if (!Array.isArray(decoded[name]) || decoded[name].length !== decoded.r.length) {
             throw new Error(`${channel.topic}: a decision record without the array ${name}`);

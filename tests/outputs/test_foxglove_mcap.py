@@ -85,6 +85,31 @@ def _read_with_node(reader_dir: Path, mcap: Path) -> dict[str, Any]:
     return summary
 
 
+def test_foxglove_and_lichtblick_read_a_kept_run_log(node_reader: Path, tmp_path: Path) -> None:
+    """A simulated run's log comes from the same chunk writer (pcavoid.outputs.foxglove.chunks):
+    @mcap/core reads every message of every topic, its world decodes as protobuf, its JSON too."""
+    from pcavoid.core import Config, Settings, parse_kernel
+    from pcavoid.sim.loop import SimSettings
+    from pcavoid.sim.world import generate_world
+    from pcavoid.studies.run_log import record_runs
+
+    configs = [Config(parse_kernel("gaussian"))]
+    world = generate_world(3, fill=0.08)
+    (path,) = record_runs(world, configs, [(0, 1)], Settings(), SimSettings(), tmp_path)
+    summary = _read_with_node(node_reader, path)
+    assert (summary["library"], summary["profile"]) == ("pcavoid", "ros2")
+    with path.open("rb") as f:
+        counts: dict[str, int] = {}
+        for _, channel, _ in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    topics = summary["topics"]
+    assert {t: v["count"] for t, v in topics.items()} == counts
+    assert {"/scan", "/tf", "/world", "/pcavoid/decision", "/pcavoid/run"} <= set(counts)
+    (entity,) = topics["/world"]["sample"]["entities"]
+    assert (entity["frame_id"], entity["id"]) == ("odom", "world")
+    assert [r["step"] for r in topics["/pcavoid/decision"]["records"]] == list(range(counts["/scan"]))
+
+
 def _validate(record: dict[str, Any], schema: dict[str, Any]) -> None:
     """``record`` against its JSON schema: with jsonschema where installed, else by hand."""
     try:
@@ -275,7 +300,7 @@ def test_decision_records_carry_the_evaluators_p_and_q(replayed: tuple[Path, Pat
 def test_numbers_decode_to_the_same_doubles() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.json_fields import array_rows, number_fields, as_text
+    from pcavoid.outputs.foxglove.json_fields import array_rows, as_text, number_fields
 
     rng = np.random.default_rng(7)
     values = np.concatenate(
@@ -308,7 +333,7 @@ def test_numbers_decode_to_the_same_doubles() -> None:
 def test_fixed_point_numbers() -> None:
     import numpy as np
 
-    from pcavoid.outputs.foxglove.json_fields import fixed_fields, as_text
+    from pcavoid.outputs.foxglove.json_fields import as_text, fixed_fields
 
     rng = np.random.default_rng(3)
     values = np.concatenate(

@@ -10,6 +10,8 @@ from typing import Any, Final
 
 BASE_FRAME: Final = "base_link"
 TF_TOPIC: Final = "/tf_static"
+ODOM_FRAME: Final = "odom"  # a simulated run's world frame
+WORLD_TOPIC: Final = "/world"  # a simulated run's world (:mod:`pcavoid.outputs.foxglove.world_scene`)
 MAX_ARROW_M: Final = 5.0  # an arrow as long as the chosen range, at most this (metres)
 #: RGBA per configuration, in turn (a colour-blind-safe palette: Okabe and Ito).
 PALETTE: Final = (

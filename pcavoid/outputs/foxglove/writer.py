@@ -84,6 +84,7 @@ from pcavoid.outputs.foxglove.schema import (
     DECISION_SCHEMA,
     DECISION_SCHEMA_NAME,
     TF_TOPIC,
+    WORLD_TOPIC,
     decision_topic,
     scene_topic,
 )
@@ -357,5 +358,5 @@ def open_foxglove(path: Path, context: SinkContext) -> Iterator[FoxgloveWriter]:
             writer.abort()
             raise
         writer.finish()
-    extra = [t for t in ("/world",) if t in topics]  # a kept simulated run's world
+    extra = [t for t in (WORLD_TOPIC,) if t in topics]  # a kept simulated run's world
     write_layout(path, [*writer.scan_topics, *extra], [c.label for c in context.run.configs])
