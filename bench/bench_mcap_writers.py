@@ -46,34 +46,9 @@ def read_all(path: Path) -> Messages:
         return list(make_reader(f).iter_messages(log_time_order=False))
 
 
-def with_library(messages: Messages) -> int:
-    from mcap.writer import CompressionType, Writer
-
-    out = io.BytesIO()
-    writer = Writer(out, compression=CompressionType.ZSTD)
-    writer.start(profile="", library="bench")
-    schemas: dict[int, int] = {}
-    channels: dict[int, int] = {}
-    for schema, channel, message in messages:
-        if channel.id not in channels:
-            if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-            channels[channel.id] = writer.register_channel(
-                channel.topic, channel.message_encoding, schemas[schema.id]
-            )
-        writer.add_message(
-            channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence
-        )
-    writer.finish()  # type: ignore[no-untyped-call]
-    return len(out.getvalue())
-
-
-def with_chunks(messages: Messages) -> int:
-    from pcavoid.outputs.foxglove.chunks import ChunkedMcap, MessageChunks
-
-    out = io.BytesIO()
-    mcap = ChunkedMcap(out, "bench")
-    target = MessageChunks(mcap)
+def rewrite(messages: Messages, target: Any) -> None:
+    """``messages`` through ``target``'s ``register_schema``, ``register_channel``, ``add_message``
+    (``mcap.writer.Writer``'s, which :class:`MessageChunks` has too)."""
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
     for schema, channel, message in messages:
@@ -86,6 +61,26 @@ def with_chunks(messages: Messages) -> int:
         target.add_message(
             channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence
         )
+
+
+def with_library(messages: Messages) -> int:
+    from mcap.writer import CompressionType, Writer
+
+    out = io.BytesIO()
+    writer = Writer(out, compression=CompressionType.ZSTD)
+    writer.start(profile="", library="bench")
+    rewrite(messages, writer)
+    writer.finish()  # type: ignore[no-untyped-call]
+    return len(out.getvalue())
+
+
+def with_chunks(messages: Messages) -> int:
+    from pcavoid.outputs.foxglove.chunks import ChunkedMcap, MessageChunks
+
+    out = io.BytesIO()
+    mcap = ChunkedMcap(out, "bench")
+    target = MessageChunks(mcap)
+    rewrite(messages, target)
     target.flush()
     mcap.finish()
     return len(out.getvalue())
