@@ -123,6 +123,12 @@ class Noise:
         return out.astype(np.float32)
 
 
+def _check_limits(what: str, range_min: float, range_max: float) -> None:
+    """:class:`ConfigError` unless ``0 <= range_min < range_max`` (finite), for a sensor's limits."""
+    if not (0 <= range_min < range_max < math.inf):
+        raise ConfigError(f"{what} range limits must satisfy 0 <= min < max, got {range_min}, {range_max}")
+
+
 @dataclass(frozen=True)
 class Laser:
     """A planar laser at the robot's centre: BARN's Hokuyo UST-10 by default (720 beams over
@@ -138,10 +144,7 @@ class Laser:
             raise ConfigError(
                 f"a laser needs beams >= 1 and a fov in (0, 360] deg, got {self.beams}, {self.fov_deg}"
             )
-        if not (0 <= self.range_min < self.range_max < math.inf):
-            raise ConfigError(
-                f"laser range limits must satisfy 0 <= min < max, got {self.range_min}, {self.range_max}"
-            )
+        _check_limits("laser", self.range_min, self.range_max)
 
     @property
     def increment(self) -> float:
@@ -180,10 +183,7 @@ class SonarRing:
                 "a sonar ring needs sensors >= 1 and a cone in (0, 180) deg,"
                 f" got {self.count}, {self.cone_deg}"
             )
-        if not (0 <= self.range_min < self.range_max < math.inf):
-            raise ConfigError(
-                f"sonar range limits must satisfy 0 <= min < max, got {self.range_min}, {self.range_max}"
-            )
+        _check_limits("sonar", self.range_min, self.range_max)
 
     @property
     def axes(self) -> FloatArray:
