@@ -15,7 +15,12 @@ several times interleaved, and prints medians and ratios:
    ``pcavoid`` console script, wall clock, start-up included:
 
    a. start-up: ``pcavoid replay`` on a 10-frame log (``sample_logs/paper_profile.mcap``),
-      beside what ``python -c pass`` and ``python -c "import numpy"`` cost on the machine;
+      beside what ``python -c pass`` and ``python -c "import numpy"`` cost on the machine; the
+      figure to hold (within 50 ms) is PAIRED: ``pcavoid replay`` and ``python -c "import
+      numpy"`` run back to back as whole processes, many pairs (which goes first alternates),
+      and the median of the pair differences with its 25-75 % range, so that the machine's
+      drift (load, frequency, cache) cancels instead of landing in one median but not the
+      other (``--startup`` runs only this);
    b. ``pcavoid replay LOG -o out.csv`` (two kernels) against a ``python -c`` process that opens
       LOG with the ``mcap`` library and iterates its messages;
    c. ``pcavoid sweep`` of 100 configurations (gaussian, 5 alphas x 5 betas x 4 widths) against
@@ -183,7 +188,49 @@ def interleaved_processes(cases: dict[str, Callable[[], float]], repeats: int) -
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repeats: int) -> None:
+def paired_difference(
+    a: Callable[[], float], b: Callable[[], float], pairs: int
+) -> tuple[float, float, float, float, float]:
+    """Median of ``a() - b()`` over ``pairs`` back-to-back pairs, its 25 % and 75 % quantiles,
+    and the medians of ``a`` and ``b`` themselves.
+
+    One warm-up pair first; the order within a pair alternates, so that neither side always
+    runs on the heels of the other.
+    """
+    a(), b()
+    times: list[tuple[float, float]] = []
+    for i in range(pairs):
+        if i % 2:
+            tb, ta = b(), a()
+        else:
+            ta, tb = a(), b()
+        times.append((ta, tb))
+    diffs = [ta - tb for ta, tb in times]
+    q1, _, q3 = statistics.quantiles(diffs, n=4)
+    a_med, b_med = statistics.median(t[0] for t in times), statistics.median(t[1] for t in times)
+    return statistics.median(diffs), q1, q3, a_med, b_med
+
+
+def paired_startup(pairs: int) -> None:
+    """Part 6a's figure: ``pcavoid replay`` on the 10-frame log minus ``python -c "import numpy"``."""
+    compile_installed()
+    pcavoid = console_script()
+    tiny = SAMPLE_LOGS / "paper_profile.mcap"
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "d.csv")
+        median, q1, q3, replay, numpy = paired_difference(
+            lambda: wall([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
+            lambda: wall([sys.executable, "-c", "import numpy"]),
+            pairs,
+        )
+    print(
+        f"     paired, {pairs} pairs: replay - import numpy  {median * 1e3:5.0f} ms"
+        f"  (25-75 %: {q1 * 1e3:.0f} to {q3 * 1e3:.0f} ms; target <= 50 ms;"
+        f" medians {replay:.3f} s and {numpy:.3f} s)"
+    )
+
+
+def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repeats: int, pairs: int) -> None:
     compile_installed()
     pcavoid = console_script()
     py = sys.executable
@@ -209,6 +256,7 @@ def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repea
         print(f"     the same, OPENBLAS_NUM_THREADS=1       {t['numpy1']:7.3f} s")
         print(f"     pcavoid --help                         {t['help']:7.3f} s")
         print(f"     pcavoid replay {tiny.name} -o d.csv {t['replay']:7.3f} s  (target <= 0.12 s)")
+        paired_startup(pairs)
 
         t = interleaved_processes(
             {
@@ -243,15 +291,21 @@ def main() -> int:
     ap.add_argument("--sweep-frames", type=int, default=20_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--whole", action="store_true", help="run only part 6, the whole-process timings")
+    ap.add_argument("--startup", action="store_true", help="run only part 6a's paired start-up figure")
+    ap.add_argument("--pairs", type=int, default=41, help="pairs of processes for the start-up figure")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     cpu = platform.processor() or platform.machine()
     print(f"machine: {cpu}, {os.cpu_count()} cores, Python {sys.version.split()[0]}, {platform.system()}")
 
+    if args.startup:
+        print("6a. start-up, whole processes, wall clock")
+        paired_startup(args.pairs)
+        return 0
     log = make_log(args.frames, 720)
     if args.whole:
         slog = make_log(args.sweep_frames, 720)
-        whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats)
+        whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats, args.pairs)
         return 0
     t = interleaved(
         {
@@ -305,7 +359,7 @@ def main() -> int:
     for line in startup():
         print(line)
 
-    whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats)
+    whole_processes(log, slog, args.frames, args.sweep_frames, args.repeats, args.pairs)
     return 0
 
 
