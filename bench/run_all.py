@@ -40,6 +40,7 @@ import argparse
 import compileall
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -48,6 +49,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -188,27 +190,50 @@ def interleaved_processes(cases: dict[str, Callable[[], float]], repeats: int) -
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+class Paired(NamedTuple):
+    """The differences of pairs ``a - b``: median and 25 % / 75 % quantiles, seconds."""
+
+    median: float
+    q1: float
+    q3: float
+
+    @classmethod
+    def of(cls, diffs: Sequence[float]) -> Paired:
+        q1, _, q3 = statistics.quantiles(diffs, n=4)
+        return cls(statistics.median(diffs), q1, q3)
+
+    def __str__(self) -> str:
+        return f"{self.median * 1e3:4.0f} ms (25-75 %: {self.q1 * 1e3:.0f} to {self.q3 * 1e3:.0f} ms)"
+
+
+def timed(cmd: Sequence[str], fresh: str | None = None) -> tuple[float, float]:
+    """:func:`wall` of one process, and the CPU time (user + system) it took."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    took = wall(cmd, fresh=fresh)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return took, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
 def paired_difference(
-    a: Callable[[], float], b: Callable[[], float], pairs: int
-) -> tuple[float, float, float, float, float]:
-    """Median of ``a() - b()`` over ``pairs`` back-to-back pairs, its 25 % and 75 % quantiles,
-    and the medians of ``a`` and ``b`` themselves.
+    a: Callable[[], tuple[float, float]], b: Callable[[], tuple[float, float]], pairs: int
+) -> tuple[Paired, Paired, float, float]:
+    """``a - b`` over ``pairs`` back-to-back pairs of :func:`timed` runs: wall clock and CPU
+    (:class:`Paired`), and the median wall clock of ``a`` and of ``b`` themselves.
 
     One warm-up pair first; the order within a pair alternates, so that neither side always
     runs on the heels of the other.
     """
     a(), b()
-    times: list[tuple[float, float]] = []
+    runs: list[tuple[tuple[float, float], tuple[float, float]]] = []
     for i in range(pairs):
         if i % 2:
             tb, ta = b(), a()
         else:
             ta, tb = a(), b()
-        times.append((ta, tb))
-    diffs = [ta - tb for ta, tb in times]
-    q1, _, q3 = statistics.quantiles(diffs, n=4)
-    a_med, b_med = statistics.median(t[0] for t in times), statistics.median(t[1] for t in times)
-    return statistics.median(diffs), q1, q3, a_med, b_med
+        runs.append((ta, tb))
+    wall_d = Paired.of([ta[0] - tb[0] for ta, tb in runs])
+    cpu_d = Paired.of([ta[1] - tb[1] for ta, tb in runs])
+    return wall_d, cpu_d, statistics.median(r[0][0] for r in runs), statistics.median(r[1][0] for r in runs)
 
 
 def paired_startup(pairs: int) -> None:
@@ -218,16 +243,13 @@ def paired_startup(pairs: int) -> None:
     tiny = SAMPLE_LOGS / "paper_profile.mcap"
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / "d.csv")
-        median, q1, q3, replay, numpy = paired_difference(
-            lambda: wall([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
-            lambda: wall([sys.executable, "-c", "import numpy"]),
+        wall_d, cpu_d, replay, numpy = paired_difference(
+            lambda: timed([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
+            lambda: timed([sys.executable, "-c", "import numpy"]),
             pairs,
         )
-    print(
-        f"     paired, {pairs} pairs: replay - import numpy  {median * 1e3:5.0f} ms"
-        f"  (25-75 %: {q1 * 1e3:.0f} to {q3 * 1e3:.0f} ms; target <= 50 ms;"
-        f" medians {replay:.3f} s and {numpy:.3f} s)"
-    )
+    print(f"     paired, {pairs} pairs: replay - import numpy, wall {wall_d}  (target <= 50 ms)")
+    print(f"       CPU {cpu_d}; median wall of each: {replay:.3f} s and {numpy:.3f} s")
 
 
 def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repeats: int, pairs: int) -> None:
