@@ -82,14 +82,20 @@ def listing(names: list[str], limit: int = 10, width: int = 200) -> str:
     return ", ".join(shown) + (f" and {more} more" if more > 0 else "")
 
 
-def one_line(err: BaseException, lines: int = 1, limit: int | None = None) -> str:
-    """The first ``lines`` non-blank lines of an exception's text, stripped and joined by a
-    space: a library's (often multi-line) error as part of one line; its type name when the
-    text is blank. With ``limit``, cut to that many characters (``...`` at the end when cut):
-    a library may quote whatever a damaged file holds."""
+def one_line(
+    err: BaseException, lines: int | None = 1, limit: int | None = None, *, typed: bool = False
+) -> str:
+    """The first ``lines`` non-blank lines of an exception's text (``None``: all of them),
+    stripped and joined by a space: a library's (often multi-line) error as part of one line;
+    its type name when the text is blank. With ``limit``, cut to that many characters (``...``
+    at the end when cut): a library may quote whatever a damaged file holds. ``typed`` puts the
+    type's name first (``ValueError: ...``), as a failed task reports it."""
     found = [x.strip() for x in str(err).splitlines() if x.strip()]
-    text = " ".join(found[:lines]) if found else type(err).__name__
-    return text if limit is None or len(text) <= limit else text[: limit - 3] + "..."
+    if not found:
+        return type(err).__name__
+    text = " ".join(found[:lines])
+    text = text if limit is None or len(text) <= limit else text[: limit - 3] + "..."
+    return f"{type(err).__name__}: {text}" if typed else text
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool] | None = None) -> str:

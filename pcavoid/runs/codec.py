@@ -72,6 +72,6 @@ def decode_result(data: bytes, codec: ResultCodec[R], stamp: Mapping[str, str] |
     except (MemoryError, RecursionError) as err:
         raise ResultError(f"not a pcavoid task result ({type(err).__name__})") from None
     except Exception as err:  # whatever a damaged zip or JSON raises, as one line
-        from pcavoid.runs.task import one_line
+        from pcavoid.runs.task import task_error
 
-        raise ResultError(f"not a pcavoid task result ({one_line(err)})") from None
+        raise ResultError(f"not a pcavoid task result ({task_error(err)})") from None

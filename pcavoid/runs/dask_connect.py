@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Final, TypeVar
 
 from pcavoid.errors import ConfigError, PcavoidError
-from pcavoid.runs.task import one_line
+from pcavoid.runs.task import task_error
 from pcavoid.text import clip
 
 T = TypeVar("T")
@@ -67,7 +67,7 @@ def read_scheduler_file(path: str | Path) -> str:
     except RecursionError:
         raise ConfigError(f"{where}: not a scheduler file (JSON nested too deeply)") from None
     except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
-        raise ConfigError(f"{where}: not a scheduler file (not JSON: {one_line(err)})") from None
+        raise ConfigError(f"{where}: not a scheduler file (not JSON: {task_error(err)})") from None
     address = doc.get("address") if isinstance(doc, dict) else None
     if not isinstance(address, str) or not address.strip():
         what = "no address in it" if address is None else f"its address is {type(address).__name__}, not text"
@@ -139,7 +139,7 @@ async def _open(address: str, timeout: float, connection_args: dict[str, Any]) -
                 why: BaseException = err
                 while why.__cause__ is not None:  # Dask's CommClosedError("in <TCPConnector ...>: ...")
                     why = why.__cause__
-                raise _UnreachableError(one_line(why)) from None
+                raise _UnreachableError(task_error(why)) from None
             await asyncio.sleep(delay)
             delay = min(2 * delay, 0.5)
 
@@ -168,7 +168,7 @@ async def _first_length(address: str, timeout: float, connection_args: dict[str,
         while cause.__cause__ is not None:
             cause = cause.__cause__
         real = getattr(cause, "real_error", None)
-        why = f": {one_line(real)}" if isinstance(real, BaseException) else ""
+        why = f": {task_error(real)}" if isinstance(real, BaseException) else ""
         raise _NotDaskError(f"it closed the connection{why}") from None
     finally:
         comm.abort()
@@ -236,7 +236,7 @@ def check_scheduler(
         scheme, loc = dask_address(address)
         get_backend(scheme)
     except ValueError as err:
-        raise ConfigError(f"{where}: {one_line(err)}") from None
+        raise ConfigError(f"{where}: {task_error(err)}") from None
     if scheme in ("tcp", "tls"):
         try:
             _host, port = parse_host_port(loc)
@@ -273,13 +273,13 @@ def check_scheduler(
     except OSError as err:  # for tcp, it accepted and answered: then closed during the handshake
         if not tcp:
             raise ClusterError(
-                f"{where}: no scheduler answered within {timeout:g} s ({one_line(err)})"
+                f"{where}: no scheduler answered within {timeout:g} s ({task_error(err)})"
             ) from None
-        raise ClusterError(f"{not_dask} ({one_line(err)}); {hint}") from None
+        raise ClusterError(f"{not_dask} ({task_error(err)}); {hint}") from None
     except MemoryError:  # a length within the limit of the first look, then a larger one
         raise ClusterError(f"{not_dask} (it declares a message larger than memory); {hint}") from None
     except Exception as err:  # msgpack's and struct's errors, ...
-        raise ClusterError(f"{not_dask} (its handshake does not decode: {one_line(err)}); {hint}") from None
+        raise ClusterError(f"{not_dask} (its handshake does not decode: {task_error(err)}); {hint}") from None
     kind = reply.get("type") if isinstance(reply, dict) else None
     if kind in ("Worker", "Nanny"):
         raise ClusterError(

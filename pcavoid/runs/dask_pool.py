@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any, Final, TypeVar
 from pcavoid.errors import ConfigError
 from pcavoid.runs.dask_connect import CONNECT_TIMEOUT_S, ClusterError, check_scheduler, read_scheduler_file
 from pcavoid.runs.processes import max_useful_workers
-from pcavoid.runs.task import TaskFailed, one_line
+from pcavoid.runs.task import TaskFailed, task_error
 from pcavoid.signals import starting_workers, worker_init
 from pcavoid.text import clip
 
@@ -151,7 +151,7 @@ def check_versions(mine: dict[str, str], workers: dict[str, Any], scheduler: Any
         found = {"the scheduler": scheduler, **found}
     for who, theirs in found.items():
         if isinstance(theirs, BaseException):
-            raise ClusterError(f"{who} could not report its pcavoid version ({_one_line(theirs)})")
+            raise ClusterError(f"{who} could not report its pcavoid version ({_task_error(theirs)})")
         for name in CHECKED:
             if theirs.get(name) != mine[name]:
                 hint = INSTALL_HINT if name == "pcavoid" else f"install the same {name} on every worker"
@@ -168,8 +168,8 @@ def dask_setup(worker: object) -> None:
     worker_init()
 
 
-def _one_line(err: BaseException) -> str:
-    """``Type: first line of the message`` of an exception."""
+def _task_error(err: BaseException) -> str:
+    """:func:`pcavoid.runs.task.task_error`, and what a ``KilledWorker`` means."""
     from distributed.scheduler import KilledWorker
 
     if isinstance(err, KilledWorker):
@@ -178,7 +178,7 @@ def _one_line(err: BaseException) -> str:
             f"KilledWorker: the worker running it died {err.allowed_failures + 1} times (last {last});"
             " see the worker logs"
         )
-    return one_line(err)
+    return task_error(err)
 
 
 def _name_of(work: Callable[..., Any]) -> str:
@@ -286,7 +286,7 @@ class DaskPool:
                     )
             except Exception as err:
                 raise ClusterError(
-                    f"--scheduler {self.address}: the local cluster did not start ({_one_line(err)});"
+                    f"--scheduler {self.address}: the local cluster did not start ({_task_error(err)});"
                     ' a script needs the `if __name__ == "__main__":` guard'
                 ) from None
             self._client = Client(self._cluster, timeout=self.connect_timeout)
@@ -303,10 +303,10 @@ class DaskPool:
             self._client = Client(address, timeout=self.connect_timeout)
         except OSError as err:
             raise ClusterError(
-                f"{where}: no scheduler answered within {self.connect_timeout:g} s ({_one_line(err)})"
+                f"{where}: no scheduler answered within {self.connect_timeout:g} s ({_task_error(err)})"
             ) from None
         except Exception as err:  # it answered check_scheduler, then not the client
-            raise ClusterError(f"{where}: the scheduler refused the client ({_one_line(err)})") from None
+            raise ClusterError(f"{where}: the scheduler refused the client ({_task_error(err)})") from None
 
     @property
     def client(self) -> Client:
@@ -440,7 +440,7 @@ class DaskPool:
                 if future.status == "finished":
                     result = value
                 elif future.status == "error":
-                    result = TaskFailed(_one_line(value[1] if isinstance(value, tuple) else value))
+                    result = TaskFailed(_task_error(value[1] if isinstance(value, tuple) else value))
                 else:
                     raise ClusterError(f"--scheduler {self.address}: the scheduler lost task {key}")
                 future.release()

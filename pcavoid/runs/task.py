@@ -3,7 +3,7 @@
 where they run (:class:`Execution`), a task that failed (:class:`TaskFailed`), the retry
 wrapper that runs where the task runs (:class:`Retrying`), the counts a progress bar shows
 (:class:`Progress`), and a plan's :func:`fingerprint`. They import nothing of pcavoid but its
-errors, so that the back ends and the orchestrator need not import each other.
+base (errors, text), so that the back ends and the orchestrator need not import each other.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Final, Generic, TypeVar
 
 from pcavoid.errors import ConfigError
+from pcavoid.text import one_line
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -26,13 +27,10 @@ DEFAULT_RETRIES: Final = 2
 MAX_MESSAGE: Final = 300
 
 
-def one_line(err: BaseException) -> str:
+def task_error(err: BaseException) -> str:
     """``Type: message`` of an exception in one line, however many the message has (cut to
-    :data:`MAX_MESSAGE` characters)."""
-    text = " ".join(str(err).split())
-    if len(text) > MAX_MESSAGE:
-        text = text[: MAX_MESSAGE - 3] + "..."
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+    :data:`MAX_MESSAGE` characters): :func:`pcavoid.text.one_line`, every line, typed."""
+    return one_line(err, None, MAX_MESSAGE, typed=True)
 
 
 @dataclass(frozen=True)
@@ -63,7 +61,7 @@ class Retrying(Generic[T, R]):
             except ConfigError as err:  # bad input: not retried, the command's own error
                 return TaskFailed(str(err), refused=True)
             except Exception as err:  # a task's failure: recorded, not the command's
-                outcome = TaskFailed(one_line(err))
+                outcome = TaskFailed(task_error(err))
                 continue
             if self.failed is None or self.failed(outcome) is None:
                 return outcome
