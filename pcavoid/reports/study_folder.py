@@ -4,7 +4,8 @@
 :func:`write_simulation` writes a finished study into a folder the caller gives: the command
 gives it the temporary folder of :func:`pcavoid.outputs.files.atomic_folder` with
 :data:`pcavoid.outputs.files.SIMULATE_MARKER`, so a study that stops half-way leaves nothing behind.
-Kept run logs are the caller's, named by :func:`log_name` and written into the same folder.
+Kept run logs are the caller's (:func:`pcavoid.studies.run_log.record_runs`, named by
+:func:`pcavoid.outputs.files.sim_log_name`), written into the same folder.
 
 The tables are :mod:`pcavoid.reports.study_tables`, the figures :mod:`pcavoid.reports.study_plots`
 and the page :mod:`pcavoid.reports.study_page`; this module puts them in one folder.
@@ -18,7 +19,6 @@ from typing import TYPE_CHECKING
 
 from pcavoid.core.engine import Config
 from pcavoid.outputs.cells import write_csv
-from pcavoid.outputs.files import sim_log_name
 from pcavoid.reports.study_page import simulation_page
 from pcavoid.reports.study_plots import draw_rates, draw_trajectories, select_worlds, world_slugs
 from pcavoid.reports.study_tables import (
@@ -35,11 +35,6 @@ from pcavoid.sim.world import World
 
 if TYPE_CHECKING:
     from pcavoid.studies.simulate import SimOutcome
-
-
-def log_name(world: str, config: int, seed: int) -> str:
-    """The file name of a kept run log (matches :data:`pcavoid.outputs.files.SIM_LOG_PATTERN`)."""
-    return sim_log_name(world, config, seed)
 
 
 def write_simulation(

@@ -18,8 +18,8 @@ from matplotlib.image import imread
 
 from pcavoid.core.engine import Config
 from pcavoid.core.kernels import KERNELS, Kernel
-from pcavoid.outputs.files import SIMULATE_MARKER, atomic_folder, output_patterns
-from pcavoid.reports.study_folder import log_name, write_simulation
+from pcavoid.outputs.files import SIMULATE_MARKER, atomic_folder, output_patterns, sim_log_name
+from pcavoid.reports.study_folder import write_simulation
 from pcavoid.reports.study_plots import select_worlds
 from pcavoid.reports.study_tables import RUN_COLUMNS, SUMMARY_COLUMNS
 from pcavoid.sim.loop import Outcome, RunResult
@@ -91,7 +91,7 @@ def written(
     results = _study(worlds, len(configs))
     summary = summarize(results, configs)
     folder = tmp_path_factory.mktemp("simulate") / "sim"
-    kept = log_name("world_3", 0, 1)
+    kept = sim_log_name("world_3", 0, 1)
     with atomic_folder(folder, SIMULATE_MARKER) as tmp:
         (tmp / kept).write_bytes(b"\x89MCAP0\r\n")  # the caller's log, kept beside the results
         files = write_simulation(
@@ -195,7 +195,7 @@ def test_the_page_links_only_files_that_exist_and_escapes_labels(
     assert {"runs.csv", "runs.jsonl", "summary.csv", "summary.json", "comparisons.csv", "rates.png"} <= set(
         refs
     )
-    assert log_name("world_3", 0, 1) in refs
+    assert sim_log_name("world_3", 0, 1) in refs
     for ref in refs:
         assert "://" not in ref and not ref.startswith("/")
         assert (folder / ref).is_file(), ref
@@ -213,7 +213,7 @@ def test_the_manifest_owns_every_file_written(
     assert manifest["complete"] is True
     names = sorted(p.name for p in folder.iterdir())
     assert sorted([*manifest["files"], SIMULATE_MARKER]) == names
-    assert {p.name for p in files} | {log_name("world_3", 0, 1), SIMULATE_MARKER} == set(names)
+    assert {p.name for p in files} | {sim_log_name("world_3", 0, 1), SIMULATE_MARKER} == set(names)
     patterns = output_patterns(SIMULATE_MARKER, ["png"])
     for name in names:
         assert any(fnmatchcase(name, p) for p in patterns), name
