@@ -99,9 +99,7 @@ def oracle(out: Path, jobs: int, spec: str) -> tuple[list[str], NDArray[np.float
         from pcavoid.runs.tasks import Execution
 
         worlds = load_worlds(spec)
-        plan = SimPlan(
-            RunSpec(GRID, SETTINGS), SIM, trials=2 * ORACLE_SEEDS, jobs=jobs, keep_logs=KeepLogs.NONE
-        )
+        plan = SimPlan(RunSpec(GRID, SETTINGS), SIM, trials=2 * ORACLE_SEEDS)
         t0 = time.perf_counter()
         done = run_simulation(worlds, plan, execution=Execution(jobs=jobs))
         print(f"oracle: {len(done.results)} runs in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -121,12 +119,12 @@ def policy_logs(out: Path, jobs: int, spec: str) -> dict[str, list[Path]]:
     if not (folder / "done").exists():
         folder.mkdir(parents=True, exist_ok=True)
         configs = [GRID[i] for i in POLICIES.values()]
-        plan = SimPlan(
-            RunSpec(configs, SETTINGS), SIM, trials=ORACLE_SEEDS, jobs=jobs, keep_logs=KeepLogs.ALL
-        )
+        from pcavoid.runs.task import Execution
+
+        plan = SimPlan(RunSpec(configs, SETTINGS), SIM, trials=ORACLE_SEEDS)
         t0 = time.perf_counter()
-        done = run_simulation(load_worlds(spec), plan)
-        paths = record_kept(done, folder, done.results)
+        done = run_simulation(load_worlds(spec), plan, execution=Execution(jobs=jobs))
+        paths = record_kept(done, folder, done.kept(KeepLogs.ALL), jobs)
         print(f"logs: {len(paths)} run logs in {time.perf_counter() - t0:.0f} s", flush=True)
         (folder / "done").write_text("")
     logs: dict[str, list[Path]] = {}

@@ -198,8 +198,6 @@ def simulate(
         sim,
         trials=trials,
         seed=seed,
-        jobs=execution.jobs,
-        keep_logs=KeepLogs(keep_logs),
     )
     n_runs = len(loaded) * len(plan.run.configs) * trials
     click.echo(
@@ -220,8 +218,8 @@ def simulate(
                 "no world could be simulated: " + listing([f"{w}: {why}" for w, why in outcome.failed], 3)
             )
         summary = summarize(outcome.results, plan.run.configs)
-        kept = outcome.kept()
-        logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept)]
+        kept = outcome.kept(KeepLogs(keep_logs))
+        logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept, execution.jobs)]
         files = write_study(tmp, outcome, summary, fmt, logs)  # a full disk: runs kept for --resume
     click.echo(render_simulation(summary))
     click.echo(

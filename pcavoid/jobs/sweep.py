@@ -25,7 +25,6 @@ from pcavoid.frames.spec import DEFAULT_SOURCE, GridOptions, RobotOptions, RunSp
 from pcavoid.io.loglists import find_logs as find_logs  # re-exported: its home before pcavoid.io.loglists
 from pcavoid.jobs.log_result import LogResult as LogResult  # re-exported: a sweep's result
 from pcavoid.jobs.log_result import log_codec
-from pcavoid.runs.processes import run_parallel
 from pcavoid.text import clip
 
 if TYPE_CHECKING:
@@ -58,21 +57,21 @@ class SweepPlan:
         options: the metrics' choices (the robot and its controller, the corridor width, the
             spike seed).
         rank_by: the metric to rank by (:data:`pcavoid.core.metrics.METRICS`).
-        jobs: logs swept at once, in separate processes.
+
+    Where the logs are swept (processes, a Dask scheduler) is not the plan's: it is the
+    :class:`~pcavoid.runs.task.Execution` given beside it, so the plan alone is what makes the
+    figures what they are (:func:`plan_fingerprint`).
     """
 
     run: RunSpec
     source: Source = field(default_factory=Source)
     options: MetricOptions = field(default_factory=MetricOptions)
     rank_by: str = DEFAULT_RANK
-    jobs: int = 1
 
     def __post_init__(self) -> None:
         _check_metric(self.rank_by)
         if len(self.source.topics) > 1:
             raise ConfigError("a sweep reads one scan topic per log: give --topic once")
-        if self.jobs < 1:
-            raise ConfigError(f"jobs must be at least 1, got {self.jobs}")
         Evaluator(self.run.configs, self.run.settings)  # refuse a bad grid before starting anything
 
     @classmethod
@@ -81,7 +80,6 @@ class SweepPlan:
         grid: GridOptions,
         source: Source = DEFAULT_SOURCE,
         *,
-        jobs: int = 1,
         max_configs: int = DEFAULT_MAX_CONFIGS,
         where: Path | None = None,
         robot: Robot | None = None,
@@ -101,7 +99,7 @@ class SweepPlan:
         )
         rank_by = _check_metric(grid.rank_by or DEFAULT_RANK)  # before the grid is made: a typo costs nothing
         grid = dataclasses.replace(grid, robot_width=options.corridor_width)  # the reduction's too
-        return cls(grid.run(max_configs, where), source, options, rank_by, jobs)
+        return cls(grid.run(max_configs, where), source, options, rank_by)
 
 
 def _check_metric(name: str) -> str:
@@ -166,13 +164,6 @@ def _named(path: str | Path, message: str) -> str:
     path of 4,096): the warning line keeps the reason (sweep-logs.json has the whole path)."""
     name = str(path)
     return clip(name, 200) + message[len(name) :] if len(name) > 200 and message.startswith(name) else message
-
-
-def sweep(
-    logs: Sequence[Path], plan: SweepPlan, on_done: Callable[[LogResult], None] | None = None
-) -> list[LogResult]:
-    """Sweep every log, ``plan.jobs`` at a time in separate processes; results in the logs' order."""
-    return run_parallel(functools.partial(sweep_log, plan=plan), logs, plan.jobs, on_done)
 
 
 @dataclass
@@ -243,7 +234,7 @@ def run_sweep(
 ) -> SweepOutcome:
     """Sweep ``logs``, pool the figures and rank the configurations.
 
-    The logs run as ``execution`` says (default: ``plan.jobs`` processes), each retried; a
+    The logs run as ``execution`` says (default: here, one at a time), each retried; a
     ``store`` keeps each log's result as it completes and gives back those of an interrupted
     sweep (:mod:`pcavoid.runs.tasks`). Results are pooled in the logs' order whatever order they
     complete in, so the figures are the serial ones, bit for bit.
@@ -254,7 +245,7 @@ def run_sweep(
     """
     from pcavoid.runs.tasks import Execution, TaskFailed, run_tasks
 
-    execution = execution or Execution(jobs=plan.jobs)
+    execution = execution or Execution()
     pool = _OrderedPool(len(logs))
 
     def taken(i: int, result: LogResult | TaskFailed) -> None:
@@ -323,11 +314,11 @@ def log_key(path: str | Path) -> str:
 
 
 def plan_fingerprint(plan: SweepPlan) -> str:
-    """What makes a sweep's results what they are: the plan but for its ``jobs``."""
+    """What makes a sweep's results what they are: the plan (and pcavoid's version)."""
     from pcavoid._version import __version__
-    from pcavoid.runs.tasks import fingerprint
+    from pcavoid.runs.task import fingerprint
 
-    return fingerprint("sweep", __version__, dataclasses.replace(plan, jobs=1))
+    return fingerprint("sweep", __version__, plan)
 
 
 class _OrderedPool:

@@ -9,7 +9,6 @@ where or in which order its worlds run.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import time
@@ -45,28 +44,26 @@ class KeepLogs(str, Enum):
 
 @dataclass(frozen=True)
 class SimPlan:
-    """A study: the configurations and their settings, the simulation, the seeds, the workers.
+    """A study: the configurations and their settings, the simulation, the seeds.
 
-    Seeds are ``seed, seed + 1, ..., seed + trials - 1`` for every world.
+    Seeds are ``seed, seed + 1, ..., seed + trials - 1`` for every world. Where the worlds run
+    (the :class:`~pcavoid.runs.task.Execution` given beside the plan) and which runs keep a log
+    (:class:`KeepLogs`, written from the results) are not the plan's: the plan alone is what
+    makes the results what they are (:func:`plan_fingerprint`).
     """
 
     run: RunSpec
     sim: SimSettings
     trials: int = 3
     seed: int = 0
-    jobs: int = 1
-    keep_logs: KeepLogs = KeepLogs.FAILED
 
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ConfigError(f"--trials must be at least 1, got {self.trials}")
-        if self.jobs < 1:
-            raise ConfigError(f"--jobs must be at least 1, got {self.jobs}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.run.settings.reference_deg != 0:
             raise ConfigError("--reference is not for simulate: the goal gives the direction")
-        object.__setattr__(self, "keep_logs", KeepLogs(self.keep_logs))
 
     @property
     def seeds(self) -> list[int]:
@@ -103,11 +100,11 @@ class SimOutcome:
     def steps(self) -> int:
         return sum(w.steps for w in self.per_world)
 
-    def kept(self, few: int = 1, failed: int = MAX_FAILED_LOGS) -> list[RunResult]:
-        """The runs whose logs are kept, per :attr:`SimPlan.keep_logs`: "failed" keeps the first
-        ``failed`` collisions and timeouts of each configuration (in the worlds' order) and its
-        first ``few`` successes; "all" keeps every run."""
-        mode = self.plan.keep_logs
+    def kept(self, mode: KeepLogs | str, few: int = 1, failed: int = MAX_FAILED_LOGS) -> list[RunResult]:
+        """The runs whose logs are kept, per ``mode``: "failed" keeps the first ``failed``
+        collisions and timeouts of each configuration (in the worlds' order) and its first
+        ``few`` successes; "all" keeps every run; "none" none."""
+        mode = KeepLogs(mode)
         if mode is KeepLogs.NONE:
             return []
         if mode is KeepLogs.ALL:
@@ -140,15 +137,16 @@ def _record_world(item: tuple[World, list[tuple[int, int]]], plan: SimPlan, fold
     return record_runs(world, plan.run.configs, pairs, plan.run.settings, plan.sim, folder)
 
 
-def record_kept(outcome: SimOutcome, folder: Path, kept: Sequence[RunResult]) -> list[Path]:
+def record_kept(outcome: SimOutcome, folder: Path, kept: Sequence[RunResult], jobs: int = 1) -> list[Path]:
     """Write the logs of the ``kept`` runs into ``folder`` (runs again, alone, with a recorder:
-    runs are deterministic, so each log is the run the study made), ``jobs`` worlds at a time."""
+    runs are deterministic, so each log is the run the study made), ``jobs`` worlds at a time
+    in separate processes."""
     by_world: dict[str, list[tuple[int, int]]] = {}
     for r in kept:
         by_world.setdefault(r.world, []).append((r.config, r.seed))
     items = [(w, by_world[w.name]) for w in outcome.worlds if w.name in by_world]
     work = functools.partial(_record_world, plan=outcome.plan, folder=folder)
-    return [p for paths in run_parallel(work, items, outcome.plan.jobs) for p in paths]
+    return [p for paths in run_parallel(work, items, jobs) for p in paths]
 
 
 def run_simulation(
@@ -160,8 +158,8 @@ def run_simulation(
     store: TaskStore | None = None,
     progress: Callable[[Progress], None] | None = None,
 ) -> SimOutcome:
-    """Simulate every world of ``worlds`` under ``plan``: as ``execution`` says (default
-    ``plan.jobs`` processes), each world retried; with a ``store``, each finished world is saved
+    """Simulate every world of ``worlds`` under ``plan``: as ``execution`` says (default here,
+    one world at a time), each world retried; with a ``store``, each finished world is saved
     and those of an interrupted study are taken back (:mod:`pcavoid.runs.tasks`). A world that fails
     every time is recorded in :attr:`SimOutcome.failed`."""
     from pcavoid.runs.tasks import Execution, TaskFailed, run_tasks
@@ -177,7 +175,7 @@ def run_simulation(
         other = files.setdefault(sim_log_name(name, 0, 0), name)
         if other != name:
             raise ConfigError(f"worlds {other!r} and {name!r} would name their run logs alike: rename one")
-    execution = execution or Execution(jobs=plan.jobs)
+    execution = execution or Execution()
     per_world: list[WorldRuns | None] = [None] * len(worlds)
     failed: dict[int, str] = {}
 
@@ -215,10 +213,8 @@ def world_digest(world: World) -> str:
 
 
 def plan_fingerprint(plan: SimPlan, worlds: Sequence[World]) -> str:
-    """What makes a study's results what they are: the plan but for its ``jobs`` and kept logs
-    (the logs are written at the end, from the results), and the worlds."""
+    """What makes a study's results what they are: the plan and the worlds (and pcavoid's version)."""
     from pcavoid._version import __version__
-    from pcavoid.runs.tasks import fingerprint
+    from pcavoid.runs.task import fingerprint
 
-    same = dataclasses.replace(plan, jobs=1, keep_logs=KeepLogs.NONE)
-    return fingerprint("simulate", __version__, same, [world_key(w) for w in worlds])
+    return fingerprint("simulate", __version__, plan, [world_key(w) for w in worlds])

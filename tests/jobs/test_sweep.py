@@ -20,7 +20,8 @@ from pcavoid.errors import ConfigError
 from pcavoid.frames.spec import RunSpec, Source
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.jobs.grid_file import load_grid
-from pcavoid.jobs.sweep import SweepPlan, find_logs, pooled, sweep, sweep_log
+from pcavoid.jobs.sweep import SweepPlan, find_logs, run_sweep, sweep_log
+from pcavoid.runs.task import Execution
 from pcavoid.sim.scenes import corridor_run, profile_scan
 from tests.conftest import SAMPLES
 
@@ -186,12 +187,12 @@ def test_parallel_jobs_give_the_same_results(tmp_path: Path) -> None:
         write_mcap(p, corridor_run(30, seed=i))
         logs.append(p)
     configs = config_grid([parse_kernel("greedy"), parse_kernel("gaussian")], [1.0, 2.0])
-    one = sweep(logs, SweepPlan(RunSpec(configs)))
-    two = sweep(logs, SweepPlan(RunSpec(configs), jobs=2))
+    one = run_sweep(logs, SweepPlan(RunSpec(configs))).results
+    two = run_sweep(logs, SweepPlan(RunSpec(configs)), execution=Execution(jobs=2)).results
     for a, b in zip(one, two, strict=True):
-        assert a.log == b.log and a.sums is not None and b.sums is not None
+        assert a.log == b.log and a.ok and b.ok
         for i in range(len(configs)):
-            va, vb = a.sums.values(i), b.sums.values(i)
+            va, vb = a.metric_values(i), b.metric_values(i)
             va.pop("compute_us")
             vb.pop("compute_us")
             assert va == pytest.approx(vb, nan_ok=True)
@@ -214,9 +215,7 @@ def test_logs_from_files_globs_and_folders(tmp_path: Path) -> None:
 def test_ranking_puts_the_best_first_and_nan_last(tmp_path: Path) -> None:
     log = _profile_log(tmp_path / "p.mcap", np.tile(np.linspace(1, 6, 36), (5, 1)))
     configs = config_grid([parse_kernel("greedy"), parse_kernel("box:radius=8")], betas=[0.0])
-    results = sweep([log], SweepPlan(RunSpec(configs)))
-    total = pooled(results)
-    assert total is not None
+    total = run_sweep([log], SweepPlan(RunSpec(configs))).total
     order = ranking(total, "clearance_mean")
     values = [total.values(i)["clearance_mean"] for i in order]
     assert values == sorted(values, reverse=True)
