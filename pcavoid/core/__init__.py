@@ -4,7 +4,7 @@ Nothing in this package imports an I/O, plotting or CLI library.
 """
 
 from pcavoid.core.clearance import Alignment, clearance
-from pcavoid.core.decision import Decisions, decide
+from pcavoid.core.decision import DecisionBatch, decide
 from pcavoid.core.engine import DEFAULT_MAX_CONFIGS, BatchResult, Config, Evaluator, FrameDetail, Settings
 from pcavoid.core.kernels import KERNELS, Kernel, parse_kernel, register_kernel
 from pcavoid.core.param_grid import check_grid_size, config_grid
@@ -21,7 +21,7 @@ __all__ = [
     "BinningPolicy",
     "Config",
     "ConfigSummary",
-    "Decisions",
+    "DecisionBatch",
     "Edge",
     "Evaluator",
     "FrameDetail",

@@ -26,7 +26,7 @@ NO_SECTOR: Final = -1
 
 
 @dataclass(frozen=True)
-class Decisions:
+class DecisionBatch:
     """Decisions for frames along the trailing axis; every field has the same shape.
 
     ``sector`` is -1 and ``heading``/``q_max``/``margin`` NaN where no sector has any clearance.
@@ -58,7 +58,7 @@ def decide(
     *,
     with_margin: bool = True,
     tie_key: FloatArray | None = None,
-) -> Decisions:
+) -> DecisionBatch:
     """Choose a sector per row of ``q`` (shape (..., n)): argmax Q, exact ties by :func:`tie_rank`.
 
     Sectors tie when their Q differs by no more than round-off can make: ``max(TIE_ULPS, 4 n)``
@@ -115,4 +115,4 @@ def decide(
     heading = np.where(none, np.nan, heading)
     q_max = np.where(none, np.nan, q_max)
     margin = np.where(none, np.nan, margin)
-    return Decisions(sector=sector, heading=heading, q_max=q_max, margin=margin, blocked=blocked)
+    return DecisionBatch(sector=sector, heading=heading, q_max=q_max, margin=margin, blocked=blocked)

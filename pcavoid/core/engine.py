@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.clearance import Alignment, clearance, default_alignment, parse_alignment, peak_isolation
-from pcavoid.core.decision import NO_SECTOR, Decisions, decide
+from pcavoid.core.decision import NO_SECTOR, DecisionBatch, decide
 from pcavoid.core.goal import goal_clearance, goal_tie_key
 from pcavoid.core.kernels import Kernel
 from pcavoid.core.records import Batch, Scan, batch_scans
@@ -140,7 +140,7 @@ class GroupWork:
     ranges: FloatArray  # R, (F, n)
     p: FloatArray  # P, (A, F, n)
     q: FloatArray  # Q, (K, A, F, n)
-    decisions: Decisions  # (K, A, F)
+    decisions: DecisionBatch  # (K, A, F)
     normalized: bool
 
 
@@ -154,7 +154,7 @@ class FrameDetail:
     known: NDArray[np.bool_]
     p: FloatArray
     q: FloatArray
-    decision: Decisions
+    decision: DecisionBatch
 
 
 @dataclass
@@ -256,7 +256,7 @@ class Evaluator:
                 raise ValueError(f"goal bearings must have shape ({frames},), got {goal.shape}")
             if self.settings.reference_deg != 0:
                 raise ConfigError("a goal gives the reference direction: --reference must be 0")
-        per_group: list[tuple[NDArray[np.intp], Decisions, FloatArray, FloatArray]] = []
+        per_group: list[tuple[NDArray[np.intp], DecisionBatch, FloatArray, FloatArray]] = []
         unknown = np.zeros((len(self._groups), frames), dtype=np.int64)
         binned = batch.sector_ranges(self.grids(), self.settings.binning)
         for gi, group in enumerate(self._groups):
@@ -356,7 +356,7 @@ class Evaluator:
         with_margin: bool,
         kernels: Sequence[int] | None = None,
         tie_key: FloatArray | None = None,
-    ) -> tuple[FloatArray, Decisions]:
+    ) -> tuple[FloatArray, DecisionBatch]:
         """Q (K, A, F, n) of each kernel of one width group (or of ``kernels``) and the
         decisions (K, A, F) on it."""
         grid = self._groups[gi].grid

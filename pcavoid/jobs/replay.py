@@ -21,7 +21,9 @@ from pcavoid.frames.pipeline import open_frames, refuse_damaged
 from pcavoid.frames.spec import DEFAULT_SOURCE, RunSpec, Source
 from pcavoid.io.reader import ReadProblems
 
-Sink = Callable[[BatchResult], None]
+#: What a replay feeds each evaluated batch to (a writer's ``write``, a keeper, a progress bar);
+#: not the outputs' ``Sink`` protocol (:mod:`pcavoid.outputs.contract`), whose ``write`` is one.
+BatchCallback = Callable[[BatchResult], None]
 Observer = Callable[[GroupWork], None]
 
 
@@ -98,7 +100,7 @@ def replay_batches(
     batches: Iterable[Batch],
     evaluator: Evaluator,
     outcome: ReplayOutcome,
-    sinks: Sequence[Sink] = (),
+    sinks: Sequence[BatchCallback] = (),
     goal: Callable[[Batch], NDArray[np.float64] | None] | None = None,
     observers: Sequence[Observer] = (),
 ) -> Iterator[BatchResult]:
@@ -137,7 +139,7 @@ def replay(
     run: RunSpec,
     source: Source = DEFAULT_SOURCE,
     *,
-    sinks: Sequence[Sink] = (),
+    sinks: Sequence[BatchCallback] = (),
     observers: Sequence[Observer] = (),
 ) -> ReplayOutcome:
     """Replay the scan topics of the log at ``path`` under every configuration of ``run``.

@@ -16,7 +16,7 @@ import numpy as np
 
 from pcavoid.core.engine import Config
 from pcavoid.sim.loop import Outcome, RunResult
-from pcavoid.sim.summary import ConfigSummary, SimSummary
+from pcavoid.sim.summary import SimSummary, StudyConfigSummary
 from pcavoid.sim.world import World
 
 if TYPE_CHECKING:
@@ -83,7 +83,7 @@ def world_slugs(names: Sequence[str]) -> dict[str, str]:
 # -- figures --------------------------------------------------------------------------------------
 
 
-def plot_rates(ax: Axes, summaries: Sequence[ConfigSummary]) -> None:
+def plot_rates(ax: Axes, summaries: Sequence[StudyConfigSummary]) -> None:
     """Success, collision and timeout rates per configuration, Wilson 95 % intervals as error bars."""
     n = len(summaries)
     x = np.arange(n, dtype=np.float64)
@@ -110,7 +110,7 @@ def plot_rates(ax: Axes, summaries: Sequence[ConfigSummary]) -> None:
     ax.grid(True, axis="y", alpha=0.3)
 
 
-def plot_scores(ax: Axes, summaries: Sequence[ConfigSummary]) -> None:
+def plot_scores(ax: Axes, summaries: Sequence[StudyConfigSummary]) -> None:
     """The mean BARN score per configuration with its bootstrap 95 % interval over worlds."""
     from pcavoid.reports.plots import color
 

@@ -115,7 +115,7 @@ NAN_ESTIMATE: Final = Estimate(math.nan, math.nan, math.nan)
 
 
 @dataclass(frozen=True)
-class ConfigSummary:
+class StudyConfigSummary:
     """One configuration over the study.
 
     ``score``: the mean over worlds of the per-world mean BARN score, with its bootstrap
@@ -172,7 +172,7 @@ class Comparison:
 
 @dataclass(frozen=True)
 class SimSummary:
-    configs: tuple[ConfigSummary, ...]
+    configs: tuple[StudyConfigSummary, ...]
     comparisons: tuple[Comparison, ...]
     baseline: int  # the configuration compared against (always B in its comparisons)
     all_pairs: bool  # every pair compared, or each against the baseline
@@ -256,13 +256,13 @@ class _Runs:
         return set(zip(self.world[rows].tolist(), self.seed[rows].tolist(), strict=True))
 
 
-def _summary(runs: _Runs, c: int, label: str, seed: int, resamples: int) -> ConfigSummary:
+def _summary(runs: _Runs, c: int, label: str, seed: int, resamples: int) -> StudyConfigSummary:
     rows = np.flatnonzero(runs.config == c)
     n = int(rows.size)
     ok = rows[runs.success[rows] > 0]
     worlds, scores = runs.per_world(rows, runs.score)
     score = bootstrap_mean(scores, np.random.default_rng([seed, c]), resamples)
-    return ConfigSummary(
+    return StudyConfigSummary(
         config=c,
         label=label,
         runs=n,
