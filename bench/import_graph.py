@@ -30,6 +30,7 @@ LAYERS: Final[tuple[tuple[str, ...], ...]] = (
     ("pcavoid._version", "pcavoid.errors", "pcavoid.text", "pcavoid.signals", "pcavoid.data"),
     ("pcavoid.core",),
     ("pcavoid.sim",),
+    ("pcavoid.mapping",),
     ("pcavoid.io",),
     ("pcavoid.frames",),
     ("pcavoid.outputs",),
