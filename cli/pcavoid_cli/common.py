@@ -168,12 +168,9 @@ def tasks_progress(total: int, what: str, store: TaskStore) -> Iterator[Callable
     will find."""
     bar: Any = None
     shown: list[str] = []
-    state: list[Progress] = []
 
     def update(p: Progress) -> None:
         nonlocal bar
-        if not state:
-            state.append(p)
         if p.resumed and "resumed" not in shown:
             shown.append("resumed")
             click.echo(f"resuming: {p.resumed} of {p.total} {what} were done", err=True)
