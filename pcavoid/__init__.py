@@ -7,6 +7,7 @@ The Python API (:mod:`pcavoid.api`)::
     d = pcavoid.replay("log.mcap", kernels=["greedy", "gaussian"], alpha=[1, 2])
     d.to_pandas()
     s = pcavoid.sweep(["logs/"], kernels=["greedy", "gaussian"])
+    t = pcavoid.simulate("barn:1-20", kernels=["greedy", "erosion"], output="study/")
 
 The API's names are loaded on first use, so that ``import pcavoid`` (and the command line's
 start-up) costs no more than the errors module.
@@ -20,22 +21,25 @@ from pcavoid._version import __version__
 from pcavoid.errors import ConfigError, DecodeError, LogError, PcavoidError, TopicError
 
 if TYPE_CHECKING:
-    from pcavoid.api import Decisions, FrameArrays, LogArrays, PcavoidWarning, replay, sweep
+    from pcavoid.api import Decisions, FrameArrays, LogArrays, PcavoidWarning, replay, simulate, sweep
     from pcavoid.core.engine import Config, Settings
     from pcavoid.core.kernels import Kernel, parse_kernel
     from pcavoid.frames.spec import GridOptions, RunSpec, Source
     from pcavoid.jobs.sweep import SweepOutcome
+    from pcavoid.studies.study import Study
 
 
 #: Where each lazily loaded public name lives.
 _LAZY = {
     "replay": "pcavoid.api",
     "sweep": "pcavoid.api",
+    "simulate": "pcavoid.api",
     "Decisions": "pcavoid.api",
     "FrameArrays": "pcavoid.api",
     "LogArrays": "pcavoid.api",
     "PcavoidWarning": "pcavoid.api",
     "SweepOutcome": "pcavoid.jobs.sweep",
+    "Study": "pcavoid.studies.study",
     "GridOptions": "pcavoid.frames.spec",
     "RunSpec": "pcavoid.frames.spec",
     "Source": "pcavoid.frames.spec",
@@ -60,11 +64,13 @@ __all__ = [
     "RunSpec",
     "Settings",
     "Source",
+    "Study",
     "SweepOutcome",
     "TopicError",
     "__version__",
     "parse_kernel",
     "replay",
+    "simulate",
     "sweep",
 ]
 

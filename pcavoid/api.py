@@ -1,4 +1,5 @@
-"""The Python API, for notebooks and scripts: a replay as a table, a sweep as a table.
+"""The Python API, for notebooks and scripts: a replay as a table, a sweep as a table, a
+closed-loop study as its summary.
 
 ::
 
@@ -12,18 +13,22 @@
     s = pcavoid.sweep(["sample_logs/corridor.mcap"], kernels=["greedy", "gaussian"])
     s.to_pandas()            # results.csv's rows: per log and pooled, with the rank
 
-The command line is a client of these two functions: ``pcavoid replay`` is :func:`replay` with
-an ``output`` and ``keep=False``, ``pcavoid sweep`` is :func:`sweep` and then its folder.
+    t = pcavoid.simulate("barn:1-3", kernels=["greedy", "erosion"], trials=2)
+    t.configs[1].success     # the success rate of configuration 1, with its 95 % interval
 
-A replay kept in memory holds its decisions (about 100 bytes per frame and configuration) and
-each frame's sector ranges R (8 bytes per sector and frame, per sector width), never the scans;
-P and Q are computed again when asked for, batch by batch, by the very operations the replay
-decided with, so they are the arrays it decided on, bit for bit. For a log too large to keep,
-give ``output=`` (``.parquet``, ``.csv``, ``.mcap``...) with ``keep=False``: it streams.
+The command line is a client of these functions: ``pcavoid replay`` is :func:`replay` with
+an ``output`` and ``keep=False``, ``pcavoid sweep`` is :func:`sweep` and then its folder,
+``pcavoid simulate`` is :func:`simulate` with an ``output``.
+
+A replay kept in memory (:class:`~pcavoid.jobs.decisions.Decisions`) holds its decisions and
+each frame's R, never the scans. For a log too large to keep, give ``output=`` (``.parquet``,
+``.csv``, ``.mcap``...) with ``keep=False``: it streams.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import os
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -41,9 +46,15 @@ from pcavoid.text import listing
 if TYPE_CHECKING:
     from pcavoid.core.robot import Controller, Robot
     from pcavoid.jobs.sweep import LogResult, SweepOutcome, SweepPlan
-    from pcavoid.runs.tasks import Execution, Progress, TaskStore
+    from pcavoid.runs.store import TaskStore
+    from pcavoid.runs.task import Execution, Progress
+    from pcavoid.sim.loop import SimSettings
+    from pcavoid.sim.world import World
+    from pcavoid.studies.simulate import SimPlan
+    from pcavoid.studies.study import Study
+    from pcavoid.studies.world_runs import WorldRuns
 
-__all__ = ["Decisions", "FrameArrays", "LogArrays", "PcavoidWarning", "replay", "sweep"]
+__all__ = ["Decisions", "FrameArrays", "LogArrays", "PcavoidWarning", "replay", "simulate", "sweep"]
 
 PathLike = str | os.PathLike[str]
 #: What a grid list may be given as: one value or several.
@@ -102,6 +113,19 @@ def _source(source: Source | None, topic: str | Sequence[str] | None) -> Source:
 
 #: Warnings a sweep of many bad logs gives before one that counts the rest.
 WARNED = 20
+
+
+def _execution(
+    execution: Execution | None, jobs: int, scheduler: str | None, retries: int, what: str
+) -> Execution:
+    """``execution``, or one of ``jobs`` processes or the Dask ``scheduler``, each task retried."""
+    if execution is None:
+        from pcavoid.runs.task import Execution
+
+        return Execution(jobs=jobs, scheduler=scheduler, retries=retries)
+    if jobs != 1 or scheduler is not None:
+        raise ConfigError(f"{what}: give either an execution or jobs and scheduler, not both")
+    return execution
 
 
 def _warn(lines: Iterable[str]) -> None:
@@ -246,12 +270,7 @@ def sweep(
     if isinstance(logs, (str, os.PathLike)):
         logs = [logs]
     names = [os.fspath(p) for p in logs]
-    if execution is None:
-        from pcavoid.runs.tasks import Execution
-
-        execution = Execution(jobs=jobs, scheduler=scheduler, retries=retries)
-    elif jobs != 1 or scheduler is not None:
-        raise ConfigError("sweep: give either an execution or jobs and scheduler, not both")
+    execution = _execution(execution, jobs, scheduler, retries, "sweep")
     if plan is None:
         given = _grid(grid, kernels, alpha, beta, sector_width)
         given = GridOptions(seed=seed, rank_by=rank_by, topic=topic).over(given)
@@ -273,3 +292,103 @@ def sweep(
             lines[WARNED:] = [f"{more:,} more warnings like these (outcome.failed lists the logs)"]
         _warn(lines)
     return outcome
+
+
+def simulate(
+    worlds: str | World | Sequence[str | World],
+    *,
+    kernels: Sequence[str | Kernel] | str | Kernel | None = None,
+    alpha: Values | None = None,
+    beta: Values | None = None,
+    sector_width: Values | None = None,
+    grid: GridOptions | None = None,
+    sim: SimSettings | None = None,
+    trials: int = 3,
+    seed: int = 0,
+    plan: SimPlan | None = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    retries: int = 2,
+    execution: Execution | None = None,
+    output: PathLike | None = None,
+    keep_logs: str = "failed",
+    fmt: str = "png",
+    resume: bool = False,
+    store: TaskStore | None = None,
+    on_done: Callable[[WorldRuns], None] | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    warn: bool = True,
+    max_configs: int = DEFAULT_MAX_CONFIGS,
+    start: tuple[float, float, float] | None = None,
+    goal: tuple[float, float] | None = None,
+    max_obstacles: int | None = None,
+    max_worlds: int | None = None,
+) -> Study:
+    """Drive the avoider through ``worlds`` under every configuration of the grid, ``trials``
+    seeds each, and count successes, collisions and timeouts.
+
+    ``worlds`` are worlds files in BARN's form (``"worlds.json:1-20"``), ``"barn"`` /
+    ``"barn:1-20"`` (the BARN set shipped with pcavoid), ROS map_server maps (``"map.yaml"``,
+    with ``start`` x, y, yaw and ``goal`` x, y) or :class:`~pcavoid.sim.world.World` records; at
+    most ``max_worlds`` worlds of at most ``max_obstacles`` obstacles each (the command line's
+    defaults). The grid is given as for :func:`replay` (``grid`` for the rest of the settings);
+    ``sim`` is the sensor, its errors, the robot and its controller and the time limit
+    (:class:`~pcavoid.sim.loop.SimSettings`; default BARN's laser and Jackal: a corridor
+    reduction is as wide as its robot unless ``grid.robot_width`` says otherwise); seeds are
+    ``seed .. seed + trials - 1``. A whole :class:`~pcavoid.studies.simulate.SimPlan` may be
+    given as ``plan`` instead. ``jobs`` worlds run at once in separate processes, or on Dask
+    (``scheduler``), each retried ``retries`` times (or give a whole ``execution``).
+
+    With ``output``, the study's folder is written there as ``pcavoid simulate -o`` writes it
+    (``runs.csv``, ``summary.json``, ``comparisons.csv``, plots as ``fmt``, ``index.html``,
+    and the MCAP logs of the runs ``keep_logs`` keeps: ``"failed"`` up to 10 failed runs and
+    one success per configuration, ``"all"``, ``"none"``), atomically; each finished world is
+    kept in it for ``resume`` (or in ``store``, a :class:`~pcavoid.runs.store.TaskStore` of
+    the caller's). A world that could not be simulated is a :class:`PcavoidWarning` (and
+    ``study.failed``).
+
+    Raises:
+        pcavoid.ConfigError: a bad option or world; pcavoid.LogError: no world could be simulated.
+    """
+    from pcavoid.outputs.files import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
+    from pcavoid.reports.study_folder import write_study
+    from pcavoid.runs.store import TaskStore
+    from pcavoid.sim.loop import SimSettings
+    from pcavoid.studies.simulate import KeepLogs, SimPlan, plan_fingerprint
+    from pcavoid.studies.study import load_study_worlds, run_study
+
+    loaded = load_study_worlds(
+        worlds, start=start, goal=goal, max_obstacles=max_obstacles, max_worlds=max_worlds
+    )
+    execution = _execution(execution, jobs, scheduler, retries, "simulate")
+    if plan is None:
+        given = _grid(grid, kernels, alpha, beta, sector_width)
+        plan = SimPlan.from_options(
+            given, sim or SimSettings(), trials=trials, seed=seed, max_configs=max_configs
+        )
+    elif any(v is not None for v in (kernels, alpha, beta, sector_width, grid, sim)):
+        raise ConfigError("simulate: give either a plan or the grid's keywords and sim, not both")
+    mode = KeepLogs(keep_logs)
+    run = functools.partial(run_study, loaded, plan, execution=execution, progress=progress, on_done=on_done)
+    if output is None:
+        study = run(store=store, keep_logs=mode)
+    else:
+        folder = Path(output)
+        own = store is None
+        if store is None:
+            store = TaskStore(
+                folder / WORK_FOLDER, plan_fingerprint(plan, loaded), resume=resume, what="study", lock=True
+            )
+        with (
+            store.until_done() if own else contextlib.nullcontext(store),  # the caller's: its to remove
+            atomic_report_dir(folder, marker=SIMULATE_MARKER, fmt=fmt) as tmp,
+        ):
+            study = run(store=store, keep_logs=mode, logs_folder=tmp)
+            logs = [p.relative_to(tmp) for p in study.logs]
+            files = write_study(tmp, study.outcome, study.summary, fmt, logs)  # a full disk: runs kept
+        study.folder = folder
+        study.logs = [folder / p for p in logs]
+        study.files = [folder / p.relative_to(tmp) if p.is_relative_to(tmp) else p for p in files]
+    if warn:
+        _warn(f"world {world} was not simulated: {why}" for world, why in study.failed)
+    return study

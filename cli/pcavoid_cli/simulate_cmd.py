@@ -1,4 +1,5 @@
-"""``pcavoid simulate``: the closed loop on benchmark worlds (a thin layer over pcavoid.studies.simulate)."""
+"""``pcavoid simulate``: the closed loop on benchmark worlds: its options parsed into worlds, a
+plan and an execution, one call of :func:`pcavoid.api.simulate`, the summary rendered."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
-from pcavoid.text import listing
 from pcavoid_cli.common import EXIT_LOST, command, debug_option, handle_errors, tasks_progress
 from pcavoid_cli.messages import WarningLines, say, useful_execution
 from pcavoid_cli.option_groups import choice_option, count_option
@@ -18,8 +18,7 @@ from pcavoid_cli.robot_options import robot_options
 
 if TYPE_CHECKING:
     from pcavoid.frames.spec import GridOptions, RobotOptions
-    from pcavoid.runs.tasks import Execution
-    from pcavoid.sim.world import World
+    from pcavoid.runs.task import Execution
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -156,31 +155,25 @@ def simulate(
     configurations are every combination of --kernel, --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
-    import dataclasses
-
-    from pcavoid.errors import LogError
-    from pcavoid.io.worlds import check_study, load_worlds, parse_pose
-    from pcavoid.outputs.files import SIMULATE_MARKER, WORK_FOLDER, atomic_report_dir
-    from pcavoid.reports.study_folder import write_study
+    from pcavoid.api import simulate as run_study
+    from pcavoid.io.worlds import parse_pose
+    from pcavoid.outputs.files import WORK_FOLDER
     from pcavoid.reports.terminal import render_simulation
-    from pcavoid.runs.tasks import TaskStore
+    from pcavoid.runs.store import TaskStore
     from pcavoid.sim.loop import SimSettings
     from pcavoid.sim.sensors import Dropout, Laser, Noise, SonarRing
-    from pcavoid.sim.summary import summarize
-    from pcavoid.studies.simulate import KeepLogs, SimPlan, plan_fingerprint, record_kept, run_simulation
+    from pcavoid.studies.simulate import SimPlan, plan_fingerprint
+    from pcavoid.studies.study import load_study_worlds
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
-    loaded: list[World] = []
-    for spec in worlds:  # checked as they come: no more is read than the limits allow
-        loaded += load_worlds(
-            spec,
-            start=(start[0], start[1], start[2]) if start else None,
-            goal=(goal[0], goal[1]) if goal else None,
-            max_obstacles=max_obstacles,
-            max_worlds=max_worlds,
-        )
-        check_study(loaded, max_worlds, max_obstacles)
+    loaded = load_study_worlds(
+        list(worlds),
+        start=(start[0], start[1], start[2]) if start else None,
+        goal=(goal[0], goal[1]) if goal else None,
+        max_obstacles=max_obstacles,
+        max_worlds=max_worlds,
+    )
     execution = useful_execution(execution, len(loaded), "worlds")
     noise = Noise(
         sigma=sigma, dropout=dropout, dropout_as=Dropout(dropout_as), specular=specular, crosstalk=crosstalk
@@ -192,13 +185,7 @@ def simulate(
         controller=robot.controller(),
         time_limit=time_limit,
     )
-    grid = dataclasses.replace(grid, robot=robot)  # the corridor reduction, if chosen, is as wide as it
-    plan = SimPlan(
-        grid.run(max_configs),
-        sim,
-        trials=trials,
-        seed=seed,
-    )
+    plan = SimPlan.from_options(grid, sim, trials=trials, seed=seed, max_configs=max_configs)
     n_runs = len(loaded) * len(plan.run.configs) * trials
     click.echo(
         f"simulating {len(loaded)} world(s) x {len(plan.run.configs)} configuration(s) x {trials} seed(s)"
@@ -209,29 +196,30 @@ def simulate(
     store = TaskStore(output / WORK_FOLDER, fingerprint, resume=resume, what="study", lock=True)
     with (
         store.until_done(),  # one run at a time in OUTPUT; the store goes once the outputs are written
-        atomic_report_dir(output, marker=SIMULATE_MARKER, fmt=fmt) as tmp,
         tasks_progress(len(loaded), "worlds", store) as progress,
     ):
-        outcome = run_simulation(loaded, plan, execution=execution, store=store, progress=progress)
-        if not outcome.per_world:
-            raise LogError(
-                "no world could be simulated: " + listing([f"{w}: {why}" for w, why in outcome.failed], 3)
-            )
-        summary = summarize(outcome.results, plan.run.configs)
-        kept = outcome.kept(KeepLogs(keep_logs))
-        logs = [p.relative_to(tmp) for p in record_kept(outcome, tmp, kept, execution.jobs)]
-        files = write_study(tmp, outcome, summary, fmt, logs)  # a full disk: runs kept for --resume
-    click.echo(render_simulation(summary))
+        study = run_study(
+            loaded,
+            plan=plan,
+            execution=execution,
+            store=store,
+            progress=progress,
+            output=output,
+            keep_logs=keep_logs,
+            fmt=fmt,
+            warn=False,
+        )
+    click.echo(render_simulation(study.summary))
     click.echo(
-        f"wrote {len(files)} files and {len(logs)} run logs to {output}; open {output / 'index.html'}",
+        f"wrote {len(study.files)} files and {len(study.logs)} run logs to {output};"
+        f" open {output / 'index.html'}",
         err=True,
     )
-    untold = outcome.failed_without_log(kept)
-    if untold:
-        say("note", f"{untold} more failed runs have no log (--keep-logs all keeps every run's)")
+    if study.untold:
+        say("note", f"{study.untold} more failed runs have no log (--keep-logs all keeps every run's)")
     warnings = WarningLines(None)  # 20 lines, then a count
-    for world, why in outcome.failed:
+    for world, why in study.failed:
         warnings.say(f"world {world} was not simulated: {why}")
     warnings.close()
-    if outcome.lost:
+    if study.lost:
         sys.exit(EXIT_LOST)

@@ -9,6 +9,7 @@ where or in which order its worlds run.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import time
@@ -18,8 +19,9 @@ from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from pcavoid.core.engine import DEFAULT_MAX_CONFIGS
 from pcavoid.errors import ConfigError
-from pcavoid.frames.spec import RunSpec
+from pcavoid.frames.spec import GridOptions, RunSpec
 from pcavoid.outputs.files import sim_log_name
 from pcavoid.runs.processes import run_parallel
 from pcavoid.sim.loop import Outcome, RunResult, SimSettings, simulate_world
@@ -68,6 +70,22 @@ class SimPlan:
     @property
     def seeds(self) -> list[int]:
         return list(range(self.seed, self.seed + self.trials))
+
+    @classmethod
+    def from_options(
+        cls,
+        grid: GridOptions,
+        sim: SimSettings,
+        *,
+        trials: int = 3,
+        seed: int = 0,
+        max_configs: int = DEFAULT_MAX_CONFIGS,
+    ) -> SimPlan:
+        """A plan from grid options and the simulation: a corridor reduction is as wide as the
+        robot driven (``sim.robot``'s outline) unless ``grid.robot_width`` says otherwise."""
+        if grid.robot_width is None:
+            grid = dataclasses.replace(grid, robot_width=2 * sim.robot.footprint.half_width)
+        return cls(grid.run(max_configs), sim, trials=trials, seed=seed)
 
 
 def simulate_one(world: World, plan: SimPlan) -> WorldRuns:
