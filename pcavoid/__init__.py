@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from pcavoid.core.kernels import Kernel, parse_kernel
     from pcavoid.frames.spec import GridOptions, RunSpec, Source
     from pcavoid.jobs.sweep import SweepOutcome
+    from pcavoid.sim.loop import SimSettings
+    from pcavoid.sim.sensors import Laser, Noise, SonarRing
     from pcavoid.studies.study import Study
 
 
@@ -40,6 +42,10 @@ _LAZY = {
     "PcavoidWarning": "pcavoid.api",
     "SweepOutcome": "pcavoid.jobs.sweep",
     "Study": "pcavoid.studies.study",
+    "SimSettings": "pcavoid.sim.loop",
+    "Laser": "pcavoid.sim.sensors",
+    "SonarRing": "pcavoid.sim.sensors",
+    "Noise": "pcavoid.sim.sensors",
     "GridOptions": "pcavoid.frames.spec",
     "RunSpec": "pcavoid.frames.spec",
     "Source": "pcavoid.frames.spec",
@@ -57,12 +63,16 @@ __all__ = [
     "FrameArrays",
     "GridOptions",
     "Kernel",
+    "Laser",
     "LogArrays",
     "LogError",
+    "Noise",
     "PcavoidError",
     "PcavoidWarning",
     "RunSpec",
     "Settings",
+    "SimSettings",
+    "SonarRing",
     "Source",
     "Study",
     "SweepOutcome",
