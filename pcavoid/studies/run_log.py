@@ -56,32 +56,23 @@ RUN_TOPIC: Final = "/pcavoid/run"
 ULTRASOUND: Final = 0
 
 _NUMBER: Final[dict[str, Any]] = {"type": ["number", "null"]}  # null: not a finite number
+_DECISION_PROPERTIES: Final[dict[str, Any]] = {
+    "step": {"type": "integer"},
+    "time_s": {"type": "number"},
+    "config": {"type": "string", "description": "the configuration's label"},
+    "sector": {"type": "integer", "description": "index of the chosen sector"},
+    "heading_deg": {**_NUMBER, "description": "chosen heading in the robot frame"},
+    "blocked": {"type": "boolean"},
+    "v": {**_NUMBER, "description": "linear velocity, m/s"},
+    "w": {**_NUMBER, "description": "angular velocity, rad/s"},
+    "goal_bearing_deg": {**_NUMBER, "description": "the goal's bearing in the robot frame"},
+}
 DECISION_SCHEMA: Final[dict[str, Any]] = {
     "title": "pcavoid decision",
     "description": "One closed-loop step: the sector the avoider chose and the command it gave.",
     "type": "object",
-    "properties": {
-        "step": {"type": "integer"},
-        "time_s": {"type": "number"},
-        "config": {"type": "string", "description": "the configuration's label"},
-        "sector": {"type": "integer", "description": "index of the chosen sector"},
-        "heading_deg": {**_NUMBER, "description": "chosen heading in the robot frame"},
-        "blocked": {"type": "boolean"},
-        "v": {**_NUMBER, "description": "linear velocity, m/s"},
-        "w": {**_NUMBER, "description": "angular velocity, rad/s"},
-        "goal_bearing_deg": {**_NUMBER, "description": "the goal's bearing in the robot frame"},
-    },
-    "required": [
-        "step",
-        "time_s",
-        "config",
-        "sector",
-        "heading_deg",
-        "blocked",
-        "v",
-        "w",
-        "goal_bearing_deg",
-    ],
+    "properties": _DECISION_PROPERTIES,
+    "required": list(_DECISION_PROPERTIES),
 }
 RUN_SCHEMA: Final[dict[str, Any]] = {
     "title": "pcavoid run",

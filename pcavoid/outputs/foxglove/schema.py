@@ -28,44 +28,30 @@ BLOCKED_RGBA: Final = (0.9, 0.1, 0.1, 0.9)
 DECISION_SCHEMA_NAME: Final = "pcavoid.Decision"
 _NUMBER_OR_NULL: Final = {"type": ["number", "null"]}
 _SECTOR_ARRAY: Final = {"type": ["array", "null"], "items": _NUMBER_OR_NULL}
+_DECISION_PROPERTIES: Final[dict[str, Any]] = {
+    "config": {"type": "integer", "minimum": 0, "description": "configuration index"},
+    "label": {"type": "string", "description": "kernel, alpha, beta, sector width"},
+    "topic": {"type": "string", "description": "the replayed topic"},
+    "frame": {"type": "integer", "minimum": 0, "description": "the topic's frame count from 0"},
+    "stamp_ns": {"type": "integer", "description": "the frame's header stamp, ns"},
+    "sector": {"type": ["integer", "null"], "description": "chosen sector; null: none"},
+    "heading_deg": {**_NUMBER_OR_NULL, "description": "chosen heading, degrees, robot frame"},
+    "q_max": {**_NUMBER_OR_NULL, "description": "the chosen sector's Q"},
+    "margin": {**_NUMBER_OR_NULL, "description": "Q of the chosen sector minus the runner-up's"},
+    "r_m": {**_NUMBER_OR_NULL, "description": "the chosen sector's range R, metres"},
+    "status": {"enum": ["ok", "blocked"]},
+    "r": {"type": "array", "items": _NUMBER_OR_NULL, "description": "range R per sector, metres"},
+    "p": {**_SECTOR_ARRAY, "description": "clearance P per sector (sums to 1; null: not given)"},
+    "q": {**_SECTOR_ARRAY, "description": "smoothed Q per sector (sums to 1; null: not given)"},
+}
 #: The JSON schema of ``/pcavoid/c<c>/decision`` (every record has every property).
 DECISION_SCHEMA: Final[dict[str, Any]] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": DECISION_SCHEMA_NAME,
     "description": "One configuration's decision on one frame of a pcavoid replay.",
     "type": "object",
-    "properties": {
-        "config": {"type": "integer", "minimum": 0, "description": "configuration index"},
-        "label": {"type": "string", "description": "kernel, alpha, beta, sector width"},
-        "topic": {"type": "string", "description": "the replayed topic"},
-        "frame": {"type": "integer", "minimum": 0, "description": "the topic's frame count from 0"},
-        "stamp_ns": {"type": "integer", "description": "the frame's header stamp, ns"},
-        "sector": {"type": ["integer", "null"], "description": "chosen sector; null: none"},
-        "heading_deg": {**_NUMBER_OR_NULL, "description": "chosen heading, degrees, robot frame"},
-        "q_max": {**_NUMBER_OR_NULL, "description": "the chosen sector's Q"},
-        "margin": {**_NUMBER_OR_NULL, "description": "Q of the chosen sector minus the runner-up's"},
-        "r_m": {**_NUMBER_OR_NULL, "description": "the chosen sector's range R, metres"},
-        "status": {"enum": ["ok", "blocked"]},
-        "r": {"type": "array", "items": _NUMBER_OR_NULL, "description": "range R per sector, metres"},
-        "p": {**_SECTOR_ARRAY, "description": "clearance P per sector (sums to 1; null: not given)"},
-        "q": {**_SECTOR_ARRAY, "description": "smoothed Q per sector (sums to 1; null: not given)"},
-    },
-    "required": [
-        "config",
-        "label",
-        "topic",
-        "frame",
-        "stamp_ns",
-        "sector",
-        "heading_deg",
-        "q_max",
-        "margin",
-        "r_m",
-        "status",
-        "r",
-        "p",
-        "q",
-    ],
+    "properties": _DECISION_PROPERTIES,
+    "required": list(_DECISION_PROPERTIES),
     "additionalProperties": False,
 }
 
