@@ -94,11 +94,6 @@ RUN_SCHEMA: Final[dict[str, Any]] = {
 }
 
 
-def log_name(world: World, config: int, seed: int) -> str:
-    """The name :func:`record_runs` gives a run's log (:func:`pcavoid.outputs.files.sim_log_name`)."""
-    return sim_log_name(world.name, config, seed)
-
-
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
@@ -405,8 +400,8 @@ def record_runs(
     folder: Path,
 ) -> list[Path]:
     """Run again, alone and with a :class:`RunLog` each, the runs ``(config index, seed)`` of
-    ``world``; their logs ``<folder>/run_<world>_c<config>_s<seed>.mcap`` (:func:`log_name`; the
-    folder must exist).
+    ``world``; their logs ``<folder>/run_<world>_c<config>_s<seed>.mcap``
+    (:func:`pcavoid.outputs.files.sim_log_name`; the folder must exist).
 
     A run is deterministic per seed and independent of the runs stepped with it, so each log
     holds the very run a lockstep batch made.
@@ -417,7 +412,7 @@ def record_runs(
         if not 0 <= c < len(configs):
             raise ConfigError(f"configuration {c} is not one of the {len(configs)} given")
         cfg = configs[c]
-        path = folder / log_name(world, c, seed)
+        path = folder / sim_log_name(world.name, c, seed)
         meta = {
             "world": world.name,
             "world_index": str(world.index),

@@ -18,10 +18,11 @@ from mcap.reader import make_reader
 
 from pcavoid.core import Config, Settings, parse_kernel
 from pcavoid.errors import ConfigError
+from pcavoid.outputs.files import sim_log_name
 from pcavoid.sim.loop import RunResult, SimSettings, simulate_world
 from pcavoid.sim.sensors import Laser, Noise, Sensor, SonarRing
 from pcavoid.sim.world import World, generate_world
-from pcavoid.studies.run_log import DECISION_SCHEMA, START_NS, RunLog, log_name, record_runs
+from pcavoid.studies.run_log import DECISION_SCHEMA, START_NS, RunLog, record_runs
 from tests.hostile import run_cli
 
 WORLD = generate_world(3, fill=0.08)
@@ -99,7 +100,7 @@ def decode(msg: Message) -> Any:
 
 
 def test_the_logs_are_named_and_hold_the_runs_of_the_batch(logged: Logged) -> None:
-    assert [p.name for p in logged.paths] == [log_name(WORLD, c, s) for c, s in logged.wanted]
+    assert [p.name for p in logged.paths] == [sim_log_name(WORLD.name, c, s) for c, s in logged.wanted]
     assert logged.paths[0].name == "run_generated_3_c0_s3.mcap"
     assert sorted(p.name for p in logged.paths[0].parent.iterdir()) == sorted(p.name for p in logged.paths)
     for (c, seed), path in zip(logged.wanted, logged.paths, strict=True):
