@@ -144,7 +144,9 @@ def run_study(
     Raises:
         LogError: no world could be simulated.
     """
-    outcome = run_simulation(worlds, plan, on_done, execution=execution, store=store, progress=progress)
+    outcome = run_simulation(
+        worlds, plan, on_done=on_done, execution=execution, store=store, progress=progress
+    )
     if not outcome.per_world:
         raise LogError(
             "no world could be simulated: " + listing([f"{w}: {why}" for w, why in outcome.failed], 3)

@@ -14,7 +14,7 @@ from pcavoid_cli.main import main
 from pcavoid_cli.robot_options import robot_from_values
 
 import pcavoid.api
-import pcavoid.studies.simulate
+import pcavoid.studies.study
 from pcavoid.core.fused import Body
 from pcavoid.core.robot import Controller, Footprint, Robot
 from pcavoid.errors import ConfigError
@@ -267,7 +267,7 @@ def test_simulate_drives_the_robot_of_the_options_and_its_corridor_is_as_wide(
         plans.append(plan)
         raise _StopError
 
-    monkeypatch.setattr(pcavoid.studies.simulate, "run_simulation", capture)
+    monkeypatch.setattr(pcavoid.studies.study, "run_simulation", capture)
     base: list[str | Path] = [WORLDS, "--kernel", "greedy", "--reduction", "corridor", "--trials", "1"]
     for args in (
         [],
