@@ -40,7 +40,6 @@ import argparse
 import compileall
 import os
 import platform
-import resource
 import shutil
 import statistics
 import subprocess
@@ -206,50 +205,48 @@ class Paired(NamedTuple):
         return f"{self.median * 1e3:4.0f} ms (25-75 %: {self.q1 * 1e3:.0f} to {self.q3 * 1e3:.0f} ms)"
 
 
-def timed(cmd: Sequence[str], fresh: str | None = None) -> tuple[float, float]:
-    """:func:`wall` of one process, and the CPU time (user + system) it took."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    took = wall(cmd, fresh=fresh)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return took, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-
-
 def paired_difference(
-    a: Callable[[], tuple[float, float]], b: Callable[[], tuple[float, float]], pairs: int
-) -> tuple[Paired, Paired, float, float]:
-    """``a - b`` over ``pairs`` back-to-back pairs of :func:`timed` runs: wall clock and CPU
-    (:class:`Paired`), and the median wall clock of ``a`` and of ``b`` themselves.
+    a: Callable[[], float], b: Callable[[], float], pairs: int
+) -> tuple[Paired, float, float]:
+    """``a() - b()`` over ``pairs`` back-to-back pairs (:class:`Paired`), and the median of ``a``
+    and of ``b`` themselves.
 
     One warm-up pair first; the order within a pair alternates, so that neither side always
     runs on the heels of the other.
     """
     a(), b()
-    runs: list[tuple[tuple[float, float], tuple[float, float]]] = []
+    runs: list[tuple[float, float]] = []
     for i in range(pairs):
         if i % 2:
             tb, ta = b(), a()
         else:
             ta, tb = a(), b()
         runs.append((ta, tb))
-    wall_d = Paired.of([ta[0] - tb[0] for ta, tb in runs])
-    cpu_d = Paired.of([ta[1] - tb[1] for ta, tb in runs])
-    return wall_d, cpu_d, statistics.median(r[0][0] for r in runs), statistics.median(r[1][0] for r in runs)
+    diffs = Paired.of([ta - tb for ta, tb in runs])
+    return diffs, statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
 
 
 def paired_startup(pairs: int) -> None:
-    """Part 6a's figure: ``pcavoid replay`` on the 10-frame log minus ``python -c "import numpy"``."""
+    """Part 6a's figure: ``pcavoid replay`` on the 10-frame log minus ``python -c "import numpy"``
+    (the issue's bar), and minus the same with ``OPENBLAS_NUM_THREADS=1``: the console script
+    runs with one BLAS thread (``pcavoid_cli/launch.py``), and plain numpy's thread start-up on a
+    busy machine of few cores makes its time bimodal, one mode some 50 ms above the other."""
     compile_installed()
     pcavoid = console_script()
     tiny = SAMPLE_LOGS / "paper_profile.mcap"
+    one_thread = {**user_env(), "OPENBLAS_NUM_THREADS": "1"}
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / "d.csv")
-        wall_d, cpu_d, replay, numpy = paired_difference(
-            lambda: timed([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
-            lambda: timed([sys.executable, "-c", "import numpy"]),
-            pairs,
-        )
-    print(f"     paired, {pairs} pairs: replay - import numpy, wall {wall_d}  (target <= 50 ms)")
-    print(f"       CPU {cpu_d}; median wall of each: {replay:.3f} s and {numpy:.3f} s")
+        for label, env in (("import numpy", None), ("the same, 1 BLAS thread", one_thread)):
+            diffs, replay, numpy = paired_difference(
+                lambda: wall([pcavoid, "replay", str(tiny), "-o", out], fresh=out),
+                lambda env=env: wall([sys.executable, "-c", "import numpy"], env),  # type: ignore[misc]
+                pairs,
+            )
+            print(
+                f"     paired, {pairs} pairs: replay - {label:24s} {diffs}  (target <= 50 ms;"
+                f" medians {replay:.3f} s, {numpy:.3f} s)"
+            )
 
 
 def whole_processes(log: Path, slog: Path, frames: int, sweep_frames: int, repeats: int, pairs: int) -> None:
