@@ -28,6 +28,7 @@ IO_LIBRARIES = ("mcap", "rosbags", "yaml", "zstandard", "lz4", "sqlite3", "matpl
 LIBRARIES = {
     "pcavoid.core": IO_LIBRARIES,
     "pcavoid.sim": IO_LIBRARIES,
+    "pcavoid.mapping": IO_LIBRARIES,
     "pcavoid.io": ("click", "matplotlib"),
 }
 
@@ -115,7 +116,8 @@ def loaded_by(package: str, forbidden: tuple[str, ...]) -> tuple[list[str], dict
 def test_a_pure_layer_loads_no_library_it_must_not(package: str) -> None:
     later = tuple(p for layer in LAYERS[layer_of(package) + 1 :] for p in layer if p != "pcavoid")
     names, brought = loaded_by(package, (*LIBRARIES[package], *later))
-    assert len(names) >= 8, names
+    on_disk = sorted(m for m in modules() if m.startswith(package + "."))
+    assert names == on_disk, "the walk found every module of the package (not a vacuous pass)"
     assert brought == {}, f"importing {package} brought in: " + ", ".join(
         f"{m} (by {by})" for m, by in sorted(brought.items())
     )

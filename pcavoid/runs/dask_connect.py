@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import os
 import stat
 import struct
@@ -290,3 +291,16 @@ def check_scheduler(
         raise ClusterError(
             f"{not_dask} (it answered {clip(repr(reply), 200)} to Dask's identity question); {hint}"
         )
+
+
+#: The loggers whose records, once the client is torn down mid-task, are tracebacks of closed
+#: streams (``tornado.application``: "Exception in callback ... StreamClosedError").
+DASK_LOGGERS: Final = ("tornado.application", "tornado.general", "asyncio", "distributed")
+
+
+def quiet_dask_logs() -> None:
+    """Silence :data:`DASK_LOGGERS` for the rest of the process: a pool left by an exception
+    (Ctrl-C, a failed task) is closing while its event loop still reports the connections that
+    closing cuts, after the user's one-line message."""
+    for name in DASK_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)

@@ -30,7 +30,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Final, TypeVar
 
 from pcavoid.errors import ConfigError
-from pcavoid.runs.dask_connect import CONNECT_TIMEOUT_S, ClusterError, check_scheduler, read_scheduler_file
+from pcavoid.runs.dask_connect import (
+    CONNECT_TIMEOUT_S,
+    ClusterError,
+    check_scheduler,
+    quiet_dask_logs,
+    read_scheduler_file,
+)
 from pcavoid.runs.processes import max_useful_workers
 from pcavoid.runs.task import TaskFailed, task_error
 from pcavoid.signals import starting_workers, worker_init
@@ -50,9 +56,6 @@ MIN_IN_FLIGHT: Final = 4
 RUNNING_EVERY_S: Final = 0.5
 #: Seconds to wait for the client and a started cluster to close.
 CLOSE_TIMEOUT_S: Final = 5.0
-#: The loggers whose records, once the client is torn down mid-task, are tracebacks of closed
-#: streams (``tornado.application``: "Exception in callback ... StreamClosedError").
-DASK_LOGGERS: Final = ("tornado.application", "tornado.general", "asyncio", "distributed")
 #: Dask's settings for the workers of ``local:N``. Dask sets ``MALLOC_TRIM_THRESHOLD_`` for every
 #: worker it spawns, which turns off glibc's adaptive mmap threshold: every large numpy temporary
 #: is then mapped and unmapped again, and a sweep's workers spent a third of their time in the
@@ -187,14 +190,6 @@ def _name_of(work: Callable[..., Any]) -> str:
         work = work.func
     name = getattr(work, "__name__", "task")
     return re.sub(r"[^A-Za-z0-9_]", "_", name) or "task"
-
-
-def quiet_dask_logs() -> None:
-    """Silence :data:`DASK_LOGGERS` for the rest of the process: a pool left by an exception
-    (Ctrl-C, a failed task) is closing while its event loop still reports the connections that
-    closing cuts, after the user's one-line message."""
-    for name in DASK_LOGGERS:
-        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 class DaskPool:
