@@ -56,7 +56,7 @@ def write_sweep_page(
 
 def validation_text(plan: SweepPlan) -> str:
     """How far ranking by the plan's metric agrees with closed-loop success, as far as it is
-    known (:func:`pcavoid.jobs.sweep.rank_validation`)."""
+    known (:func:`pcavoid.reports.terminal.rank_validation`)."""
     return rank_validation(plan) or f"ranking by {plan.rank_by} is {NOT_VALIDATED}."
 
 

@@ -3,8 +3,8 @@
 
 The runner knows no job's result type: each job hands it a :class:`ResultCodec`, a small record
 of the result's type name, its class, and the pair that writes it as JSON values and arrays and
-reads it back (a sweep's log: :func:`pcavoid.jobs.log_codec.log_codec`; a study's world:
-:func:`pcavoid.studies.world_codec.world_codec`). So nothing here imports a job, and a new job
+reads it back (a sweep's log: :func:`pcavoid.jobs.log_result.log_codec`; a study's world:
+:func:`pcavoid.studies.world_runs.world_codec`). So nothing here imports a job, and a new job
 brings its own codec. Decoding builds each result with its own constructor from values whose
 types, dtypes and shapes the codec checks first; a file names no code and none is run. The
 encoder and the decoder are a plain pair (bytes out, bytes in), for the store of ``--resume``

@@ -58,7 +58,7 @@ def _hex(rgb: tuple[float, float, float]) -> str:
 
 
 def config_color(config: int) -> str:
-    """The configuration's colour as ``#rrggbb``, as its arrows are drawn (foxglove_out.PALETTE)."""
+    """The configuration's colour as ``#rrggbb``, as its arrows are drawn (schema.PALETTE)."""
     return _hex(PALETTE[config % len(PALETTE)])
 
 
