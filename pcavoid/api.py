@@ -357,6 +357,11 @@ def simulate(
     from pcavoid.studies.simulate import KeepLogs, SimPlan, plan_fingerprint
     from pcavoid.studies.study import load_study_worlds, run_study
 
+    try:
+        mode = KeepLogs(keep_logs)
+    except ValueError:
+        known = ", ".join(m.value for m in KeepLogs)
+        raise ConfigError(f"keep_logs must be one of {known}, got {keep_logs!r}") from None
     loaded = load_study_worlds(
         worlds, start=start, goal=goal, max_obstacles=max_obstacles, max_worlds=max_worlds
     )
@@ -368,7 +373,6 @@ def simulate(
         )
     elif any(v is not None for v in (kernels, alpha, beta, sector_width, grid, sim)):
         raise ConfigError("simulate: give either a plan or the grid's keywords and sim, not both")
-    mode = KeepLogs(keep_logs)
     run = functools.partial(run_study, loaded, plan, execution=execution, progress=progress, on_done=on_done)
     if output is None:
         study = run(store=store, keep_logs=mode)

@@ -66,6 +66,8 @@ def test_worlds_records_a_plan_and_an_execution() -> None:
         pcavoid.simulate([worlds[0], worlds[0]], kernels="greedy", trials=1)
     with pytest.raises(pcavoid.LogError, match="4 worlds, more than the 1 a study may have"):
         pcavoid.simulate(WORLDS, kernels="greedy", max_worlds=1)
+    with pytest.raises(ConfigError, match="keep_logs must be one of none, failed, all, got 'some'"):
+        pcavoid.simulate(worlds, kernels="greedy", keep_logs="some")
 
 
 def test_a_world_that_cannot_be_simulated_is_a_warning(monkeypatch: pytest.MonkeyPatch) -> None:
