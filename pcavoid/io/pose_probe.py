@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from pcavoid.errors import DecodeError
 from pcavoid.io.laserscan import make_message_decoder
 from pcavoid.io.names import normalize_frame_id
+from pcavoid.io.occupancy import map_topic
 from pcavoid.io.reader import Channel, LogReader, TopicInfo
 from pcavoid.io.tf_time import tf_topics_of
 
@@ -268,3 +269,25 @@ def pose_sources(reader: LogReader, *, base_frame: str | None = None) -> list[Po
             if src is not None:
                 out.append(src)
     return sorted(out, key=lambda s: POSE_KINDS.index(s.kind))
+
+
+def pose_summary(reader: LogReader, base_frame: str | None = None) -> str:
+    """One line on the log's poses for ``pcavoid info``: the best source (and the others'
+    kinds), then whether the log records a map; ``none (...)`` when it offers no poses.
+
+    A ``base_frame`` with no pose source falls back to the frames found on their own (the line
+    names the base frame it found)."""
+    found = pose_sources(reader, base_frame=base_frame)
+    if not found and base_frame is not None:
+        found = pose_sources(reader)
+    grid = map_topic(reader)
+    if grid is None:
+        recorded = "no /map"
+    else:
+        n = "?" if grid.count is None else f"{grid.count:,}"
+        recorded = f"map recorded on {grid.name} ({n} message{'' if grid.count == 1 else 's'})"
+    if not found:
+        return "none (the map command will register the scans)" + ("" if grid is None else f"; {recorded}")
+    best, rest = found[0], found[1:]
+    also = f"; also {', '.join(f'{s.kind} {s.label}' for s in rest)}" if rest else ""
+    return f"{best.describe()}{also}; {recorded}"

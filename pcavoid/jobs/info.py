@@ -17,6 +17,7 @@ from pcavoid.frames.timespec import format_time
 from pcavoid.io.batching import Batcher
 from pcavoid.io.cloud import CLOUD_TYPES
 from pcavoid.io.names import normalize_frame_id
+from pcavoid.io.pose_probe import pose_summary
 from pcavoid.io.reader import LogReader, ReadProblems, TopicInfo
 from pcavoid.io.sonar import RANGE_TYPES, SonarFramer, ring_label
 from pcavoid.text import printable, table
@@ -47,6 +48,7 @@ class LogInfo:
     sources: list[SourceInfo] = field(default_factory=list)
     plan: list[list[str]] = field(default_factory=list)  # what --fuse would fuse: a row per source
     clock: str = ""  # the source whose messages make the fused frames by default
+    poses: str = ""  # which pose source the log offers (pcavoid.io.pose_probe.pose_summary)
 
 
 def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
@@ -74,6 +76,7 @@ def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
         log = Path(path)
         warnings = [f"{log}: {n} {kind}" if n > 1 else f"{log}: {kind}" for kind, n in found]
         lost = bool(reader.problems.counts)
+        poses = pose_summary(reader, source.base_frame)
         return LogInfo(
             Path(path),
             reader.format,
@@ -85,6 +88,7 @@ def describe(path: str | Path, source: Source = DEFAULT_SOURCE) -> LogInfo:
             sources,
             plan,
             clock,
+            poses,
         )
 
 
@@ -212,6 +216,8 @@ def render_info(info: LogInfo) -> str:
         lo, hi = min(firsts), max(lasts)
         lines.append(f"scans:   {format_time(lo)} .. {format_time(hi)}  ({(hi - lo) * 1e-9:.2f} s)")
     lines.append(f"topics:  {len(info.topics)} ({len(info.scans)} LaserScan)")
+    if info.poses:
+        lines.append(f"poses:   {printable(info.poses)}")
     lines.append("")
     if info.scans:
         rows = []

@@ -377,3 +377,29 @@ def test_real_logs_without_odometry_offer_none(rel: str) -> None:
     with open_log(real_log(rel)) as reader:
         assert pose_sources(reader) == []
         assert read_pose_track(reader) is None
+
+
+def test_info_says_which_pose_source_a_log_offers(tmp_path: Path, samples: Path) -> None:
+    log = write_log(tmp_path / "loc.mcap", "mcap", robot(localised=True))
+    run = run_cli(["info", str(log)], tmp_path)
+    assert run.code == 0, run.stderr[-2000:]
+    lines = run.stdout.splitlines()
+    assert lines[lines.index(next(x for x in lines if x.startswith("topics:"))) + 1] == (
+        "poses:   map+tf map -> odom -> base_link (401 transforms, 20.0 Hz); also amcl /amcl_pose,"
+        " tf odom -> base_link; map recorded on /map (1 message)"
+    )
+    run = run_cli(["info", str(samples / "corridor.mcap")], tmp_path)
+    assert "poses:   none (the map command will register the scans)\n" in run.stdout
+    run = run_cli(["info", str(samples / "amr.mcap")], tmp_path)
+    assert "poses:   tf odom -> base_link (800 transforms, 80.0 Hz); no /map\n" in run.stdout
+
+
+def test_a_long_tf_is_probed_in_part_and_its_count_estimated(tmp_path: Path) -> None:
+    poses = [truth(k, 0.01) for k in range(4500)]  # 45 s at 100 Hz
+    out = [Out("/tf", TF, ns, tf_msg(ns, ("odom", "base_link", x, y, yaw))) for ns, x, y, yaw in poses]
+    log = write_log(tmp_path / "long.mcap", "mcap", out)
+    (src,) = sources(log)
+    assert src.estimated and src.count == 4500 and src.rate_hz == pytest.approx(100.0)
+    assert src.describe() == "tf odom -> base_link (about 4,500 transforms, 100.0 Hz)"
+    tr, _ = track(log)
+    assert tr is not None and len(tr) == 4500  # the track itself reads all of /tf
