@@ -22,7 +22,6 @@ from pcavoid.core.robot import Controller, Robot
 from pcavoid.errors import ConfigError, LogError, PcavoidError
 from pcavoid.frames.pipeline import open_frames
 from pcavoid.frames.spec import DEFAULT_SOURCE, GridOptions, RobotOptions, RunSpec, Source
-from pcavoid.io.loglists import find_logs as find_logs  # re-exported: its home before pcavoid.io.loglists
 from pcavoid.jobs.log_result import LogResult as LogResult  # re-exported: a sweep's result
 from pcavoid.jobs.log_result import log_codec
 from pcavoid.text import clip

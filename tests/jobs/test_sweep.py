@@ -18,9 +18,10 @@ from pcavoid.core.metrics import MetricOptions, ranking
 from pcavoid.core.spikes import spike_sectors
 from pcavoid.errors import ConfigError
 from pcavoid.frames.spec import RunSpec, Source
+from pcavoid.io.loglists import find_logs
 from pcavoid.io.writers import write_mcap, write_ros1_bag
 from pcavoid.jobs.grid_file import load_grid
-from pcavoid.jobs.sweep import SweepPlan, find_logs, run_sweep, sweep_log
+from pcavoid.jobs.sweep import SweepPlan, run_sweep, sweep_log
 from pcavoid.runs.task import Execution
 from pcavoid.sim.scenes import corridor_run, profile_scan
 from tests.conftest import SAMPLES

@@ -29,8 +29,9 @@ import pytest
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import ConfigError, LogError
 from pcavoid.frames.spec import RunSpec
+from pcavoid.io.loglists import find_logs
 from pcavoid.io.worlds import load_worlds
-from pcavoid.jobs.sweep import LogResult, SweepPlan, find_logs, pooled, sweep_log
+from pcavoid.jobs.sweep import LogResult, SweepPlan, pooled, sweep_log
 from pcavoid.runs.dask_connect import (
     HANDSHAKE_MAX_BYTES,
     SCHEDULER_FILE_MAX_BYTES,

@@ -17,9 +17,10 @@ import pytest
 from pcavoid.core import config_grid, parse_kernel
 from pcavoid.errors import ConfigError
 from pcavoid.frames.spec import RunSpec
+from pcavoid.io.loglists import find_logs
 from pcavoid.io.writers import write_mcap
 from pcavoid.jobs.log_result import log_codec
-from pcavoid.jobs.sweep import SweepPlan, find_logs, run_sweep, sweep_log
+from pcavoid.jobs.sweep import SweepPlan, run_sweep, sweep_log
 from pcavoid.outputs.files import WORK_FOLDER
 from pcavoid.runs.tasks import Execution, Retrying, TaskFailed, TaskStore, run_tasks
 from pcavoid.sim.scenes import corridor_run
