@@ -4,7 +4,7 @@ options. docs/bad-inputs.md ("Hostile worlds") has the same table.
 Each case writes its file in ``tmp_path`` (``tests/hostile_worlds.py``: streamed, up to 200 MB,
 removed afterwards) and runs the installed ``pcavoid`` in a fresh process under a 6 GiB address
 space limit (``tests/hostile.py``), checking the exit code, the one ``Error:`` line (it names the
-file, the limit and the option that raises it), no traceback, the wall time (30 s) and the
+file, the limit and the option that raises it), no traceback, the CPU time (30 s) and the
 process's peak memory (``wait4``).
 """
 
@@ -46,7 +46,11 @@ def _error_line(run: Run) -> str:
 
 
 def _within_budget(run: Run) -> None:
-    assert run.seconds < SECONDS, run.seconds
+    """The bound on the process's CPU time, which a busy machine does not stretch (its wall time
+    did: 49-83 s for a 16 s case with four other test runs on the two cores); the wall clock
+    only against a hang. bench/bench_hostile_worlds.py measures the wall time on a quiet machine."""
+    assert run.cpu_seconds < SECONDS, (run.cpu_seconds, run.seconds)
+    assert run.seconds < 4 * SECONDS, run.seconds
     if LINUX:
         assert run.peak_mb < PEAK_BUDGET_MB, run.peak_mb
 
