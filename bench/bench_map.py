@@ -16,6 +16,8 @@ the logs' /tf. Stages, each cached in ``--out`` (delete a file or folder to redo
    poses by registration (aligned onto the true ones, SE(2), as evo_ape -a), each compared
    with the returns under the true poses (pcavoid.mapping.map_fidelity: precision, recall,
    chamfer), and the registered trajectory's APE (aligned) and RPE (per scan).
+   ``command_fidelity.json``: the same figures of ``pcavoid map LOG --pose-source registration``
+   (its map.pgm and trajectory.csv), when the command exists.
 3. ``evo.json``: the APE and RPE of one check log recomputed by evo's own API (evo 1.38.1 in
    /tmp/venv-reg, or ``--evo-python``), against pcavoid.mapping.trajectory_error.
 4. ``speed/``: a long run (``--v-max 0.25``: about 40 s at 10 Hz, 720 beams) timed from
@@ -26,8 +28,8 @@ the logs' /tf. Stages, each cached in ``--out`` (delete a file or folder to redo
    registration: map.png and its figures (path, largest step, registered share, held-out
    agreement of the scans with each other, against the same scans held still).
 
-The report is printed and written to ``map.json`` and ``map.md``. Not a unit test; about two
-minutes on 2 cores, most of it the simulation.
+The report is printed and written to ``map.json`` and ``map.md``. Not a unit test; about five
+minutes on 2 cores from nothing cached.
 """
 
 from __future__ import annotations
