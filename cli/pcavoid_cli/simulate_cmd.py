@@ -15,6 +15,7 @@ from pcavoid_cli.messages import WarningLines, say, useful_execution
 from pcavoid_cli.option_groups import choice_option, count_option
 from pcavoid_cli.options import execution_options, format_option, grid_options, results_folder_option
 from pcavoid_cli.robot_options import robot_options
+from pcavoid_cli.route_options import RouteArgs, route_options, route_study
 
 if TYPE_CHECKING:
     from pcavoid.frames.spec import GridOptions, RobotOptions
@@ -110,6 +111,7 @@ def _time_limit(_ctx: click.Context, _param: click.Parameter, value: float) -> f
 )
 @click.option("--start", "start_pose", default=None, help="Start x,y,yaw (m, m, rad) for a map world.")
 @click.option("--goal", "goal_point", default=None, help="Goal x,y (m) for a map world.")
+@route_options
 @choice_option(
     "--keep-logs",
     choices=["none", "failed", "all"],
@@ -143,6 +145,7 @@ def simulate(
     max_worlds: int,
     start_pose: str | None,
     goal_point: str | None,
+    routes: RouteArgs,
     keep_logs: str,
     output: Path,
     fmt: str,
@@ -151,8 +154,10 @@ def simulate(
 
     WORLDS are worlds files in BARN's form (worlds.json, worlds.json:1-20, worlds.json:3,7,9),
     `barn` or `barn:1-20` (the BARN set shipped with pcavoid), or ROS map_server maps
-    (map.yaml, with --start and --goal). Every world x configuration x seed is one run; the
-    configurations are every combination of --kernel, --alpha, --beta and --sector-width.
+    (map.yaml, with --start and --goal). With --routes TRACK, a map's worlds are the routes the
+    robot drove: start and goal pairs along TRACK, each a world (route-NNN). Every world x
+    configuration x seed is one run; the configurations are every combination of --kernel,
+    --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.
     """
     from pcavoid.api import simulate as run_study
@@ -167,13 +172,20 @@ def simulate(
 
     start = parse_pose(start_pose, 3, name="--start") if start_pose is not None else None
     goal = parse_pose(goal_point, 2, name="--goal") if goal_point is not None else None
-    loaded = load_study_worlds(
-        list(worlds),
-        start=(start[0], start[1], start[2]) if start else None,
-        goal=(goal[0], goal[1]) if goal else None,
-        max_obstacles=max_obstacles,
-        max_worlds=max_worlds,
-    )
+    footprint = robot.robot().footprint
+    given = start is not None or goal is not None
+    chosen = route_study(worlds, routes, footprint, max_obstacles=max_obstacles, pose_given=given)
+    if chosen is not None:
+        loaded = chosen.worlds
+        click.echo(f"{worlds[0]}: {chosen.choice.describe()}", err=True)
+    else:
+        loaded = load_study_worlds(
+            list(worlds),
+            start=(start[0], start[1], start[2]) if start else None,
+            goal=(goal[0], goal[1]) if goal else None,
+            max_obstacles=max_obstacles,
+            max_worlds=max_worlds,
+        )
     execution = useful_execution(execution, len(loaded), "worlds")
     noise = Noise(
         sigma=sigma, dropout=dropout, dropout_as=Dropout(dropout_as), specular=specular, crosstalk=crosstalk

@@ -6,12 +6,15 @@ ray against these segments exactly (:func:`pcavoid.sim.geometry.cast_rays`) give
 at which an exact grid march would enter the first occupied cell, and the footprint contact test
 sees the same walls. A cell is occupied as map_server reads it: with ``p = (maxval - value) /
 maxval`` (``value / maxval`` when ``negate``), the cell is occupied when ``p > occupied_thresh``;
-for 8-bit images ``maxval`` is 255, as in map_server. Unknown cells count as free.
+for 8-bit images ``maxval`` is 255, as in map_server. Unknown cells count as free, except
+with ``unknown_occupied`` (the maps of a route study, ``pcavoid simulate MAP.yaml --routes``):
+then only a free cell (``p < free_thresh``) is passable and every other cell is a wall.
 
 Bounds (docs/bad-inputs.md): the image's cells and bytes (:mod:`pcavoid.io.pgm`), and the
 segments its cells make, at most ``max_obstacles`` (``--max-obstacles``), counted in stripes of
 the map before any segment beyond the limit is kept. A map costs about 3 bytes a cell while it
-is read (the image, the occupancy and a stripe's work), whatever its content.
+is read (the image, the occupancy and a stripe's work), whatever its content; 4 with
+``unknown_occupied`` (the unknown cells too).
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ from pcavoid.sim.world import MAX_OBSTACLES, MAX_WORLD_INDEX, World
 DEFAULT_GOAL_TOLERANCE: Final = 1.0
 #: map_server's default threshold (nav2's default; ROS 1 requires the key).
 DEFAULT_OCCUPIED_THRESH: Final = 0.65
+#: The free threshold when a map's YAML has none: ROS 1 map_saver's (and ``pcavoid map``'s), under
+#: which the unknown value 205 (p = 0.196078) is not free.
+DEFAULT_FREE_THRESH: Final = 0.196
 #: Cells per stripe when the segments are found (a few MB of work at a time).
 STRIPE_CELLS: Final = 1 << 22
 
@@ -67,6 +73,7 @@ class OccupancyMap:
     occupied: NDArray[np.bool_]
     resolution: float  # metres per cell
     origin: tuple[float, float, float]  # x, y (metres), yaw (radians) of the lower-left corner
+    unknown: NDArray[np.bool_] | None = None  # read with unknown_occupied: the unknown cells (occupied too)
 
     def to_world(self, grid: FloatArray) -> FloatArray:
         """Points in cell units (..., 2) to the world frame (metres)."""
@@ -170,9 +177,10 @@ def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp], 
     return row.astype(np.intp), first.astype(np.intp), end.astype(np.intp)
 
 
-def read_map(path: Path) -> OccupancyMap:
+def read_map(path: Path, *, unknown_occupied: bool = False) -> OccupancyMap:
     """The map_server map of a YAML file (``image``, ``resolution``, ``origin``, ``negate``,
-    ``occupied_thresh``, ``mode``) and the PGM image it names (relative to the YAML's folder)."""
+    ``occupied_thresh``, ``mode``) and the PGM image it names (relative to the YAML's folder).
+    With ``unknown_occupied``, a cell is occupied unless it is free (``p < free_thresh``)."""
     doc = read_yaml(path, error=LogError, what="a map_server map file")
     if not isinstance(doc, dict):
         raise LogError(f"{path}: not a map_server map file: expected a mapping, got {kind(doc)}")
@@ -200,6 +208,9 @@ def read_map(path: Path) -> OccupancyMap:
     thresh = doc.get("occupied_thresh", DEFAULT_OCCUPIED_THRESH)
     if not (_is_number(thresh) and 0.0 <= thresh <= 1.0):
         raise LogError(f"{path}: 'occupied_thresh' must be a number in [0, 1], got {brief(thresh)}")
+    free = doc.get("free_thresh", DEFAULT_FREE_THRESH)
+    if unknown_occupied and not (_is_number(free) and 0.0 <= free <= 1.0):
+        raise LogError(f"{path}: 'free_thresh' must be a number in [0, 1], got {brief(free)}")
     mode = doc.get("mode", "trinary")
     if mode not in ("trinary", "scale"):
         raise LogError(
@@ -209,11 +220,13 @@ def read_map(path: Path) -> OccupancyMap:
     # whether each possible value is occupied, by map_server's rule (the same arithmetic per value)
     value = np.arange(maxval + 1, dtype=np.float64)
     p = value / maxval if negate else (maxval - value) / maxval
-    occupied = (p > thresh)[pixels[::-1]]  # row 0 at the bottom, contiguous
+    blocked = (p > thresh) | (p >= free) if unknown_occupied else p > thresh
+    occupied = blocked[pixels[::-1]]  # row 0 at the bottom, contiguous
+    unknown = ((p >= free) & ~(p > thresh))[pixels[::-1]] if unknown_occupied else None
     del pixels
     occupied.setflags(write=False)
     yaw = float(origin[2]) if len(origin) == 3 else 0.0
-    return OccupancyMap(occupied, float(resolution), (float(origin[0]), float(origin[1]), yaw))
+    return OccupancyMap(occupied, float(resolution), (float(origin[0]), float(origin[1]), yaw), unknown)
 
 
 def load_map_world(
@@ -245,6 +258,19 @@ def load_map_world(
         raise ConfigError(
             f"{path}: the start ({start[0]:g}, {start[1]:g}) lies in an occupied cell of the map"
         )
+    return World(
+        name=path.stem,
+        index=index,
+        obstacles=map_obstacles(grid, path, max_obstacles),
+        start=(float(start[0]), float(start[1]), float(start[2])),
+        goal=(float(goal[0]), float(goal[1])),
+        goal_tolerance=DEFAULT_GOAL_TOLERANCE if goal_tolerance is None else float(goal_tolerance),
+    )
+
+
+def map_obstacles(grid: OccupancyMap, path: Path, max_obstacles: int = MAX_OBSTACLES) -> Obstacles:
+    """The walls of ``grid`` (read from ``path``) as obstacles; :class:`LogError` when its cells
+    make more than ``max_obstacles`` segments."""
     try:
         segments = grid.segments(max_obstacles)
     except TooManySegmentsError as err:
@@ -252,11 +278,4 @@ def load_map_world(
             f"{path}: its occupied cells make {err.count:,} wall segments, more than the {err.limit:,}"
             " obstacles a world may have (--max-obstacles raises the limit)"
         ) from None
-    return World(
-        name=path.stem,
-        index=index,
-        obstacles=Obstacles(segments=segments),
-        start=(float(start[0]), float(start[1]), float(start[2])),
-        goal=(float(goal[0]), float(goal[1])),
-        goal_tolerance=DEFAULT_GOAL_TOLERANCE if goal_tolerance is None else float(goal_tolerance),
-    )
+    return Obstacles(segments=segments)

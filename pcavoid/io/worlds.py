@@ -218,13 +218,14 @@ def check_study(
     worlds: list[World], max_worlds: int = MAX_WORLDS, max_obstacles: int = MAX_OBSTACLES
 ) -> None:
     """Refuse (:class:`ConfigError`) a study of more than ``max_worlds`` worlds, or whose worlds
-    hold more than ``STUDY_OBSTACLES`` times ``max_obstacles`` obstacles in all."""
+    hold more than ``STUDY_OBSTACLES`` times ``max_obstacles`` obstacles in all (worlds that
+    share one :class:`Obstacles`, as a map's routes do, count it once: it is held once)."""
     if len(worlds) > max_worlds:
         raise ConfigError(
             f"the WORLDS make {len(worlds):,} worlds, more than the {max_worlds:,} a study may have"
             " (--max-worlds raises the limit)"
         )
-    total = sum(len(w.obstacles) for w in worlds)
+    total = sum(len(ob) for ob in {id(w.obstacles): w.obstacles for w in worlds}.values())
     if total > STUDY_OBSTACLES * max_obstacles:
         raise ConfigError(
             f"the WORLDS hold {total:,} obstacles in all, more than the {STUDY_OBSTACLES * max_obstacles:,}"
