@@ -13,6 +13,7 @@ from pcavoid._version import __version__
 from pcavoid_cli.common import EXIT_CODES_HELP, debug_option
 from pcavoid_cli.figures_cmd import figures
 from pcavoid_cli.info_cmd import info
+from pcavoid_cli.map_cmd import map_log
 from pcavoid_cli.messages import Commands
 from pcavoid_cli.replay_cmd import replay
 from pcavoid_cli.report_cmd import report
@@ -31,5 +32,5 @@ def main() -> None:
     """
 
 
-for _command in (info, replay, figures, report, sweep, simulate):
+for _command in (info, replay, figures, report, sweep, simulate, map_log):
     main.add_command(_command)

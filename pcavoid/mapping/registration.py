@@ -154,6 +154,120 @@ def _in_range(scan: ArrayLike, max_range: float, min_range: float) -> FloatArray
     return p[(r >= min_range) & (r <= max_range)]
 
 
+class Odometry:
+    """kiss-icp lidar odometry a scan at a time (what :func:`register_scans` does for a list),
+    so a long log streams through it in flat memory (a few floats per scan are kept for the
+    quality figures).
+
+    :meth:`add` registers one scan against the local map of the scans before it. Its initial
+    guess is kiss-icp's constant-velocity prediction, or ``delta``, the motion since the last
+    scan that another source measured (recorded wheel odometry): the registered pose is then
+    that odometry refined against the map being built (scan to map). A scan with fewer than
+    ``min_points`` points is not registered: its pose is the guess. ``start`` (x, y, yaw)
+    places the first scan, so that the poses stay in another source's frame.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_range: float,
+        min_range: float = 0.0,
+        voxel_size: float | None = None,
+        min_points: int = MIN_POINTS,
+        max_points_per_voxel: int = 20,
+        start: tuple[float, float, float] | None = None,
+    ) -> None:
+        if not (math.isfinite(max_range) and max_range > 0 and 0 <= min_range < max_range):
+            raise ConfigError(f"need 0 <= min_range < max_range, finite; got {min_range} and {max_range}.")
+        voxel = default_voxel(max_range) if voxel_size is None else float(voxel_size)
+        if not (math.isfinite(voxel) and 0.005 <= voxel <= 1.0):
+            raise ConfigError(f"the registration voxel must be 0.005-1 m; got {voxel_size}.")
+        if min_points < 3 or max_points_per_voxel < 1:
+            raise ConfigError("min_points must be at least 3 and max_points_per_voxel at least 1.")
+        self.max_range, self.min_range, self.min_points = float(max_range), float(min_range), int(min_points)
+        self._odo = _odometry(max_range, min_range, voxel, max_points_per_voxel)
+        if start is not None:
+            self._odo.last_pose = _matrix(start)
+        self._sigma: list[float] = []
+        self._correction: list[float] = []
+        self.scans = 0
+        self.registered = 0
+        self.weak = 0
+        self.step_max = 0.0
+
+    def add(self, scan: ArrayLike, delta: ArrayLike | None = None) -> tuple[FloatArray, bool]:
+        """The pose (x, y, yaw) of the scan ``scan`` (N, 2: points in the sensor frame, as
+        :func:`register_scans` takes them), and whether it was registered. ``delta``: the
+        motion (x, y, yaw) since the previous scan, in its frame, as the initial guess."""
+        odo = self._odo
+        if delta is not None:
+            odo.last_delta = _matrix(np.asarray(delta, dtype=np.float64).reshape(3))
+        p = _in_range(scan, self.max_range, self.min_range)
+        before = odo.last_pose[:2, 3].copy()
+        guess = odo.last_pose @ odo.last_delta
+        ok = len(p) >= self.min_points
+        if not ok:  # too little to register: the guess
+            odo.last_delta = np.linalg.inv(odo.last_pose) @ guess
+            odo.last_pose = guess
+        else:
+            self._sigma.append(float(odo.adaptive_threshold.get_threshold()))
+            odo.register_frame(np.column_stack([p, np.zeros(len(p))]), np.zeros(len(p)))
+            previous = odo.last_pose @ np.linalg.inv(odo.last_delta)
+            odo.last_pose = _flatten(odo.last_pose)
+            odo.last_delta = np.linalg.inv(previous) @ odo.last_pose
+            self._correction.append(float(np.hypot(*(odo.last_pose[:2, 3] - guess[:2, 3]))))
+            self.weak += constraint(p) < WEAK_CONSTRAINT
+            self.registered += 1
+        m = odo.last_pose
+        if self.scans:
+            self.step_max = max(self.step_max, float(np.hypot(*(m[:2, 3] - before))))
+        self.scans += 1
+        return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])]), ok
+
+    def quality(self, step_max: float | None = None) -> RegistrationQuality:
+        """The figures so far (``step_max`` replaces the largest step between the poses
+        :meth:`add` returned, when the caller's poses are others: the base's, not the sensor's)."""
+        sigma = np.array(self._sigma) if self._sigma else np.full(1, np.nan)
+        correction = np.array(self._correction) if self._correction else np.full(1, np.nan)
+        return RegistrationQuality(
+            scans=self.scans,
+            registered=self.registered,
+            sigma_median=float(np.median(sigma)),
+            sigma_max=float(sigma.max()),
+            correction_median=float(np.median(correction)),
+            correction_max=float(correction.max()),
+            weak=int(self.weak),
+            step_max=self.step_max if step_max is None else float(step_max),
+        )
+
+
+def unregistrable(
+    usable: int,
+    scans: int,
+    min_points: int,
+    min_range: float,
+    max_range: float,
+    share: float = MIN_REGISTERED_SHARE,
+) -> LogError:
+    """The error for a log too sparse to register: ``usable`` of ``scans`` had ``min_points``
+    points, fewer than ``share`` of them."""
+    return LogError(
+        f"cannot register the scans: only {usable} of {scans} have at least {min_points}"
+        f" points within {min_range:g}-{max_range:g} m (registration needs"
+        f" {100 * share:.0f} %); this log cannot be mapped without recorded poses."
+    )
+
+
+def _matrix(pose: ArrayLike) -> FloatArray:
+    """A planar pose (x, y, yaw) as a 4x4."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = np.eye(4)
+    out[:2, :2] = ((c, -s), (s, c))
+    out[:2, 3] = (x, y)
+    return out
+
+
 def register_scans(
     scans: Sequence[ArrayLike],
     *,
@@ -165,7 +279,7 @@ def register_scans(
     min_registered_share: float = MIN_REGISTERED_SHARE,
     mount: tuple[float, float, float] | None = None,
 ) -> Registration:
-    """SE(2) poses of ``scans`` by kiss-icp odometry.
+    """SE(2) poses of ``scans`` by kiss-icp odometry (an :class:`Odometry` over the list).
 
     Args:
         scans: n arrays (N_i, 2), a scan's returns in the sensor frame (metres), in time order;
@@ -180,42 +294,21 @@ def register_scans(
             (registration cannot work on this log; the message says how many had).
         ConfigError: a limit is not usable.
     """
-    if not (math.isfinite(max_range) and max_range > 0 and 0 <= min_range < max_range):
-        raise ConfigError(f"need 0 <= min_range < max_range, finite; got {min_range} and {max_range}.")
-    voxel = default_voxel(max_range) if voxel_size is None else float(voxel_size)
-    if not (math.isfinite(voxel) and 0.005 <= voxel <= 1.0):
-        raise ConfigError(f"the registration voxel must be 0.005-1 m; got {voxel_size}.")
-    if min_points < 3 or max_points_per_voxel < 1:
-        raise ConfigError("min_points must be at least 3 and max_points_per_voxel at least 1.")
+    odo = Odometry(
+        max_range=max_range,
+        min_range=min_range,
+        voxel_size=voxel_size,
+        min_points=min_points,
+        max_points_per_voxel=max_points_per_voxel,
+    )
     points = [_in_range(s, max_range, min_range) for s in scans]
     n = len(points)
     usable = np.array([len(p) >= min_points for p in points], dtype=np.bool_)
     if n == 0 or usable.mean() < min_registered_share:
-        raise LogError(
-            f"cannot register the scans: only {int(usable.sum())} of {n} have at least {min_points}"
-            f" points within {min_range:g}-{max_range:g} m (registration needs"
-            f" {100 * min_registered_share:.0f} %); this log cannot be mapped without recorded poses."
-        )
-    odo = _odometry(max_range, min_range, voxel, max_points_per_voxel)
-    mats = np.empty((n, 4, 4))
-    sigma = np.full(n, np.nan)
-    correction = np.full(n, np.nan)
-    weak = 0
+        raise unregistrable(int(usable.sum()), n, min_points, min_range, max_range, min_registered_share)
+    poses = np.empty((n, 3))
     for i, p in enumerate(points):
-        guess = odo.last_pose @ odo.last_delta
-        if not usable[i]:  # too little to register: predict, and keep it out of the map
-            odo.last_delta = np.linalg.inv(odo.last_pose) @ guess
-            odo.last_pose = guess
-        else:
-            sigma[i] = odo.adaptive_threshold.get_threshold()
-            odo.register_frame(np.column_stack([p, np.zeros(len(p))]), np.zeros(len(p)))
-            previous = odo.last_pose @ np.linalg.inv(odo.last_delta)
-            odo.last_pose = _flatten(odo.last_pose)
-            odo.last_delta = np.linalg.inv(previous) @ odo.last_pose
-            correction[i] = float(np.hypot(*(odo.last_pose[:2, 3] - guess[:2, 3])))
-            weak += constraint(p) < WEAK_CONSTRAINT
-        mats[i] = odo.last_pose
-    poses = np.column_stack([mats[:, 0, 3], mats[:, 1, 3], np.arctan2(mats[:, 1, 0], mats[:, 0, 0])])
+        poses[i] = odo.add(p)[0]
     if mount is not None:  # base = sensor o mount^-1
         mx, my, myaw = mount
         yaw = poses[:, 2] - myaw
@@ -223,15 +316,4 @@ def register_scans(
         poses = np.column_stack([poses[:, 0] - (c * mx - s * my), poses[:, 1] - (s * mx + c * my), yaw])
     poses[:, 2] = np.arctan2(np.sin(poses[:, 2]), np.cos(poses[:, 2]))
     steps = np.hypot(*np.diff(poses[:, :2], axis=0).T) if n > 1 else np.zeros(1)
-    reg = sigma[usable]
-    quality = RegistrationQuality(
-        scans=n,
-        registered=int(usable.sum()),
-        sigma_median=float(np.median(reg)),
-        sigma_max=float(reg.max()),
-        correction_median=float(np.nanmedian(correction)),
-        correction_max=float(np.nanmax(correction)),
-        weak=int(weak),
-        step_max=float(steps.max()),
-    )
-    return Registration(poses, usable, quality)
+    return Registration(poses, usable, odo.quality(step_max=float(steps.max())))

@@ -119,6 +119,7 @@ REPORT_MARKER: Final = "pcavoid-report.json"
 SWEEP_MARKER: Final = "pcavoid-sweep.json"
 FIGURES_MARKER: Final = "pcavoid-figures.json"
 SIMULATE_MARKER: Final = "pcavoid-simulate.json"
+MAP_MARKER: Final = "pcavoid-map.json"
 #: The name of a run log ``pcavoid simulate`` keeps in its folder (world, configuration, seed);
 #: :data:`OUTPUT_NAMES` owns only logs named so (:func:`sim_log_name`).
 SIM_LOG_PATTERN: Final = "run_*_c*_s*.mcap"
@@ -165,6 +166,7 @@ OUTPUT_NAMES: Final[dict[str, tuple[str, ...]]] = {
         "trajectories_*.{fmt}",
         SIM_LOG_PATTERN,
     ),
+    MAP_MARKER: ("map.yaml", "map.pgm", "map.png", "trajectory.csv", "trajectory.tum", "trajectory.mcap"),
 }
 
 _PARTIAL_PREFIX: Final = ".pcavoid-"

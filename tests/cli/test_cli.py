@@ -273,7 +273,7 @@ def test_output_files_get_the_usual_mode(tmp_path: Path) -> None:
 
 def test_every_command_has_help_and_is_in_the_readme() -> None:
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert set(main.commands) == {"info", "replay", "figures", "report", "sweep", "simulate"}
+    assert set(main.commands) == {"info", "replay", "figures", "report", "sweep", "simulate", "map"}
     for name in main.commands:
         code, out, _ = run(name, "--help")
         assert code == 0 and "Exit codes" in out
