@@ -111,7 +111,7 @@ def route_study(
     refused: it would mean nothing). ``pose_given``: ``--start`` or ``--goal`` was given
     (refused in a route study)."""
     from pcavoid.errors import ConfigError
-    from pcavoid.studies.routes import RouteOptions, load_routes
+    from pcavoid.studies.routes import RouteOptions, load_routes, log_routes
 
     logs = [w for w in worlds if is_log(w)]
     if args.track is None and not logs:
@@ -135,10 +135,7 @@ def route_study(
     if logs:
         if args.track is not None:
             raise ConfigError(f"{spec}: a log's routes are its own trajectory; drop --routes")
-        raise ConfigError(
-            f"{spec}: simulating a log's routes needs its map first: run `pcavoid map {spec} -o DIR`"
-            " then `pcavoid simulate DIR/map.yaml --routes DIR/trajectory.csv`"
-        )
+        return log_routes(spec, footprint, options, max_obstacles=max_obstacles)
     if Path(spec).suffix.lower() not in (".yaml", ".yml"):
         raise ConfigError(
             f"{spec}: --routes takes the routes in a map: give its map_server MAP.yaml as WORLDS"

@@ -155,7 +155,9 @@ def simulate(
     WORLDS are worlds files in BARN's form (worlds.json, worlds.json:1-20, worlds.json:3,7,9),
     `barn` or `barn:1-20` (the BARN set shipped with pcavoid), or ROS map_server maps
     (map.yaml, with --start and --goal). With --routes TRACK, a map's worlds are the routes the
-    robot drove: start and goal pairs along TRACK, each a world (route-NNN). Every world x
+    robot drove: start and goal pairs along TRACK, each a world (route-NNN). A log as WORLDS
+    (an MCAP file, a ROS 1 bag, a ROS 2 bag folder) is its own routes, in the map built from
+    it as `pcavoid map` builds it (unknown cells are walls). Every world x
     configuration x seed is one run; the configurations are every combination of --kernel,
     --alpha, --beta and --sector-width.
     Writes runs.csv, runs.jsonl, a summary with 95 % intervals, plots and index.html to OUTPUT.

@@ -36,18 +36,21 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pcavoid.core.robot import Footprint
-from pcavoid.errors import ConfigError
+from pcavoid.errors import ConfigError, TopicError
 from pcavoid.io.maps import DEFAULT_GOAL_TOLERANCE, OccupancyMap, map_obstacles, read_map
 from pcavoid.io.tracks import Track, read_track
 from pcavoid.sim.geometry import touches
 from pcavoid.sim.obstacles import Obstacles
 from pcavoid.sim.world import MAX_OBSTACLES, MAX_WORLD_INDEX, World
+
+if TYPE_CHECKING:
+    from pcavoid.jobs.map import MapSettings
 
 FloatArray = NDArray[np.float64]
 
@@ -301,23 +304,75 @@ def load_routes(
     *,
     max_obstacles: int = MAX_OBSTACLES,
 ) -> RouteStudy:
-    """The route study of a map_server map (unknown cells as walls: :func:`route_map`) and a trajectory in its
-    frame (:func:`pcavoid.io.tracks.read_track`: ``trajectory.csv``, a TUM file or a log).
+    """The route study of a map_server map (unknown cells as walls: :func:`route_map`) and a
+    trajectory in its frame (:func:`pcavoid.io.tracks.read_track`: ``trajectory.csv``, a TUM
+    file or a log).
 
     Raises:
         LogError: the map or the trajectory cannot be read, or the map makes too many walls.
         ConfigError: no route is left (the message says how many were dropped and why).
     """
-    options = options or RouteOptions()
     mp, tp = Path(map_path), Path(track_path)
     grid = route_map(read_map(mp, unknown_occupied=True))
-    obstacles = map_obstacles(grid, mp, max_obstacles)
-    track = read_track(tp)
+    where = (mp, f"{tp}: no route in {mp}", max_obstacles)
+    return _study(grid, read_track(tp), footprint, options or RouteOptions(), where)
+
+
+def log_routes(
+    log: str | Path,
+    footprint: Footprint,
+    options: RouteOptions | None = None,
+    *,
+    max_obstacles: int = MAX_OBSTACLES,
+    settings: MapSettings | None = None,
+) -> RouteStudy:
+    """The route study of a log's own routes: its map built first (:func:`pcavoid.jobs.map.build_map`
+    with ``settings``: poses from the log, or by registration), its unknown cells walls
+    (:func:`route_map`), and the routes taken along the trajectory the map was built with.
+
+    Raises:
+        LogError: the log cannot be mapped (:func:`~pcavoid.jobs.map.build_map`), or its map
+            makes too many walls; TopicError: several scan topics (``pcavoid map --topic``).
+        ConfigError: no route is left.
+    """
+    from pcavoid.jobs.map import build_map
+    from pcavoid.mapping.grid import FREE, OCCUPIED, map_metadata, occupancy_image
+
+    path = Path(log)
+    try:
+        built = build_map(path, settings=settings)
+    except TopicError as err:
+        raise TopicError(
+            f"{err}; simulate maps with the defaults: `pcavoid map {path} --topic ... -o DIR`, then"
+            " `pcavoid simulate DIR/map.yaml --routes DIR/trajectory.csv`"
+        ) from None
+    image = occupancy_image(built.grid)[::-1]  # row 0 at the bottom
+    meta = map_metadata(built.grid)
+    unknown = (image != FREE) & (image != OCCUPIED)
+    grid = route_map(OccupancyMap(image != FREE, meta.resolution, meta.origin, unknown))
+    del image, unknown
+    poses = built.poses
+    track = Track(f"{path} ({built.pose_source})", built.time_ns, poses[:, :2].copy(), poses[:, 2].copy())
+    where = (path, f"{path}: no route in its map", max_obstacles)
+    return _study(grid, track, footprint, options or RouteOptions(), where)
+
+
+def _study(
+    grid: OccupancyMap,
+    track: Track,
+    footprint: Footprint,
+    options: RouteOptions,
+    where: tuple[Path, str, int],
+) -> RouteStudy:
+    """The routes along ``track`` in ``grid`` as worlds; ``where``: the map's file (or log), what
+    to say when there is no route, and ``max_obstacles``."""
+    source, no_route, max_obstacles = where
+    obstacles = map_obstacles(grid, source, max_obstacles)
     choice = choose_routes(track, obstacles, footprint, options, grid)
     if not choice.routes:
         length = float(path_length(track.xy)[-1])
         raise ConfigError(
-            f"{tp}: no route in {mp}: {choice.describe()}; the trajectory is {length:.1f} m long"
+            f"{no_route}: {choice.describe()}; the trajectory is {length:.1f} m long"
             f" (--route-min {options.min_length:g} m)"
         )
     return RouteStudy(route_worlds(choice.routes, obstacles, options.goal_tolerance), choice, grid, track)

@@ -132,6 +132,34 @@ def test_the_routes_of_a_log_are_driven_in_its_map_as_a_study(
     ]
 
 
+def test_a_log_is_its_own_routes_in_the_map_built_from_it(
+    recorded: tuple[Path, Path], tmp_path: Path
+) -> None:
+    log, barn_map = recorded
+    common = [*ROUTES, "--kernel", "gaussian", "--kernel", "greedy", *FAST, "--keep-logs", "all"]
+    built = run_cli(["simulate", str(log), *common, "-o", "built"], tmp_path, timeout=180)
+    assert built.code == 0, built.stderr
+    true = run_cli(
+        ["simulate", str(barn_map), "--routes", str(log), *common, "-o", "true"], tmp_path, timeout=180
+    )
+    assert true.code == 0, true.stderr
+    rows = {(r["world"], r["config"], r["seed"]): r["outcome"] for r in _rows(tmp_path / "built")}
+    assert len({w for w, _, _ in rows}) >= 3
+    truth = {(r["world"], r["config"], r["seed"]): r["outcome"] for r in _rows(tmp_path / "true")}
+    both = sorted(set(rows) & set(truth))
+    assert len(both) >= len(rows) - 4  # the map built from the log may drop its first start
+    for world in sorted({w for w, _, _ in both}):  # the same routes: the trajectory (refined by registration)
+        name = world.replace("-", "_")
+        a, _ = _poses(tmp_path / "built" / f"run_{name}_c0_s0.mcap")
+        b, _ = _poses(tmp_path / "true" / f"run_{name}_c0_s0.mcap")
+        assert np.allclose(a[0, :2], b[0, :2], atol=0.05) and abs(a[0, 2] - b[0, 2]) < 0.05
+    summary = json.loads((tmp_path / "built" / "summary.json").read_text())
+    for c in summary["configurations"]:
+        assert 0.0 <= c["success_low"] <= c["success_rate"] <= c["success_high"] <= 1.0
+    refused = run_cli(["simulate", str(log), "--routes", str(log), "-o", "out"], tmp_path)
+    assert refused.code == 2 and "drop --routes" in refused.stderr, refused.stderr
+
+
 @pytest.mark.parametrize(
     ("extra", "code", "words"),
     [
