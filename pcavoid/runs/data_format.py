@@ -21,6 +21,8 @@ from typing import IO, Any, Final
 
 import numpy as np
 
+from pcavoid.signals import deferred
+
 FORMAT: Final = "pcavoid-task-result"
 FORMAT_VERSION: Final = 1
 
@@ -55,10 +57,12 @@ def write_archive(
     kind: str, stamp: Mapping[str, str], body: object, arrays: Mapping[str, np.ndarray]
 ) -> bytes:
     """The bytes of a result file: ``result.json`` (the format, ``kind``, ``stamp``, ``body``)
-    and each of ``arrays`` as ``NAME.npy``."""
+    and each of ``arrays`` as ``NAME.npy``. Built in memory with signals held back: a Ctrl-C
+    inside ``zipfile``'s ``open`` leaves the archive with a writing handle, and closing it then
+    raises a ``ValueError`` that would hide the interrupt."""
     head = {"format": FORMAT, "version": FORMAT_VERSION, "type": kind, "stamp": dict(stamp), "result": body}
     out = io.BytesIO()
-    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+    with deferred(), zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         zf.writestr(_member(_JSON), json.dumps(head, separators=(",", ":")).encode())
         for name, arr in arrays.items():
             with zf.open(_member(f"{name}.npy"), "w", force_zip64=arr.nbytes > 1 << 30) as f:
