@@ -45,10 +45,13 @@ from pcavoid.mapping.grid import (
     occupancy_image,
 )
 from pcavoid.mapping.registration import (
+    MAX_WEAK_SHARE,
     MIN_POINTS,
     MIN_REGISTERED_SHARE,
+    WARN_WEAK_SHARE,
     Odometry,
     RegistrationQuality,
+    corridor_error,
     unregistrable,
 )
 
@@ -135,12 +138,25 @@ class MapResult:
         """The log lost data on the way (unreadable messages or chunks): exit 3."""
         return bool(self.problems)
 
+    @property
+    def untrusted(self) -> str:
+        """Why the map's geometry is not to be trusted, or ``""``: registration alone, with at
+        least :data:`WARN_WEAK_SHARE` of its scans weakly constrained (a corridor)."""
+        q = self.quality
+        if q is None or self.pose_source != "registration" or q.weak_share < WARN_WEAK_SHARE:
+            return ""
+        return (
+            f"registration: {100 * q.weak_share:.0f} % of the scans weakly constrained (a featureless"
+            " corridor); the map's length along it is not trustworthy"
+        )
+
     def warnings(self) -> list[str]:
-        """One line per kind of loss or oddity the readers met."""
-        return [
+        """One line per kind of loss or oddity the readers met, and :attr:`untrusted`."""
+        lines = [
             f"{self.path}: {n} {kind}" if n > 1 else f"{self.path}: {kind}"
             for kind, n in [*self.problems.items(), *self.notes.items()]
         ]
+        return [*lines, f"{self.path}: {self.untrusted}"] if self.untrusted else lines
 
 
 @dataclass
@@ -302,14 +318,20 @@ def build_map(
             )
         poser = _Poser(track, settings, name)
         for batch in frames:
-            groups = _scan_groups(batch, frames.mounts, settings.max_range)
+            try:
+                groups = _scan_groups(batch, frames.mounts, settings.max_range)
+            except TopicError as err:  # say which log
+                raise TopicError(f"{path}: {err}") from None
             base, has, mapped = poser.poses(batch, groups)
             skipped += int(np.count_nonzero(~has))
             unmapped += int(np.count_nonzero(has & ~mapped))
             if mapped.any():
                 for g in groups:
                     beams = Beams(g.ends[mapped], g.hit[mapped])
-                    grid = integrate(grid, beams, _compose(base[mapped], g.offset))
+                    try:
+                        grid = integrate(grid, beams, _compose(base[mapped], g.offset))
+                    except ConfigError as err:  # the cell limit: say which log
+                        raise ConfigError(f"{path}: {err}") from None
             times.append(scan_times(batch)[has])
             poses.append(base[has])
             if on_batch is not None:
@@ -329,6 +351,8 @@ def build_map(
                 f"{path}: "
                 + str(unregistrable(quality.registered, quality.scans, MIN_POINTS, 0.0, poser.max_range))
             )
+        if track is None and quality.weak_share >= MAX_WEAK_SHARE:
+            raise LogError(f"{path}: {corridor_error(quality.weak, quality.registered)}")
     return MapResult(
         path=path,
         grid=grid,
@@ -403,4 +427,6 @@ def render_map(result: MapResult) -> str:
     ]
     if result.quality is not None:
         lines.append(f"quality: {result.quality.summary()}")
+    if result.untrusted:
+        lines.append(f"trust:   {result.untrusted}")
     return "\n".join(lines)

@@ -38,6 +38,11 @@ MIN_REGISTERED_SHARE: Final = 0.5
 #: A scan whose normals constrain one direction less than this share of the other (see
 #: :func:`constraint`) is counted as weakly constrained (a featureless corridor).
 WEAK_CONSTRAINT: Final = 0.05
+#: With registration alone (no recorded poses), a log where at least this share of the
+#: registered scans is weakly constrained is refused (docs/decisions.md, "Mapping a featureless
+#: corridor"), and from :data:`WARN_WEAK_SHARE` on its map is written with that warning.
+MAX_WEAK_SHARE: Final = 0.5
+WARN_WEAK_SHARE: Final = 0.1
 
 
 def default_voxel(max_range: float) -> float:
@@ -109,15 +114,21 @@ def constraint(points: ArrayLike) -> float:
     its surface normals over the larger (0: every surface parallel, as in a bare corridor; 1:
     normals in every direction). Normals are taken between consecutive points (the beam order)
     closer than 0.5 m. ``points``: (N, 2)."""
+    return _constraint(points)[0]
+
+
+def _constraint(points: ArrayLike) -> tuple[float, FloatArray]:
+    """:func:`constraint` and the direction (a unit 2-vector in the points' frame) it is
+    weakest in: along the walls of a corridor."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     t = np.diff(p, axis=0)
     length = np.hypot(t[:, 0], t[:, 1])
     keep = (length > 1e-9) & (length < 0.5)
     if keep.sum() < 2:
-        return 0.0
+        return 0.0, np.zeros(2)
     n = np.column_stack([-t[keep, 1], t[keep, 0]]) / length[keep, None]
-    low, high = np.linalg.eigvalsh(n.T @ n)
-    return float(low / high) if high > 0 else 0.0
+    (low, high), vectors = np.linalg.eigh(n.T @ n)
+    return (float(low / high) if high > 0 else 0.0), vectors[:, 0]
 
 
 def _flatten(pose: FloatArray) -> FloatArray:
@@ -211,12 +222,12 @@ class Odometry:
             odo.last_pose = guess
         else:
             self._sigma.append(float(odo.adaptive_threshold.get_threshold()))
-            odo.register_frame(np.column_stack([p, np.zeros(len(p))]), np.zeros(len(p)))
-            previous = odo.last_pose @ np.linalg.inv(odo.last_delta)
-            odo.last_pose = _flatten(odo.last_pose)
-            odo.last_delta = np.linalg.inv(previous) @ odo.last_pose
+            ratio, axis = _constraint(p)
+            weak = ratio < WEAK_CONSTRAINT
+            # a measured motion is kept along a weak axis, where registration only pulls back
+            _register(odo, p, guess, axis if weak and delta is not None else None)
             self._correction.append(float(np.hypot(*(odo.last_pose[:2, 3] - guess[:2, 3]))))
-            self.weak += constraint(p) < WEAK_CONSTRAINT
+            self.weak += weak
             self.registered += 1
         m = odo.last_pose
         if self.scans:
@@ -255,6 +266,42 @@ def unregistrable(
         f"cannot register the scans: only {usable} of {scans} have at least {min_points}"
         f" points within {min_range:g}-{max_range:g} m (registration needs"
         f" {100 * share:.0f} %); this log cannot be mapped without recorded poses."
+    )
+
+
+def _register(odo: Any, points: FloatArray, guess: FloatArray, keep_axis: FloatArray | None) -> None:
+    """kiss-icp's ``register_frame`` (no deskew) for the planar ``points``, the pose made
+    planar, and with ``keep_axis`` (a unit 2-vector in the scan's frame) the correction along
+    that axis undone before the local map takes the scan: a corridor's walls hold the pose
+    across them, never along them, where ICP drags a moving robot back onto the last scan."""
+    frame = np.column_stack([points, np.zeros(len(points))])
+    source, downsampled = odo.voxelize(frame)
+    sigma = odo.adaptive_threshold.get_threshold()
+    pose = odo.registration.align_points_to_map(
+        points=source,
+        voxel_map=odo.local_map,
+        initial_guess=guess,
+        max_correspondance_distance=3 * sigma,
+        kernel=sigma,
+    )
+    pose = _flatten(pose)
+    if keep_axis is not None:
+        along = guess[:2, :2] @ keep_axis
+        pose[:2, 3] -= float(along @ (pose[:2, 3] - guess[:2, 3])) * along
+    odo.adaptive_threshold.update_model_deviation(np.linalg.inv(guess) @ pose)
+    odo.local_map.update(downsampled, pose)
+    odo.last_delta = np.linalg.inv(odo.last_pose) @ pose
+    odo.last_pose = pose
+
+
+def corridor_error(weak: int, registered: int) -> LogError:
+    """The error for a log whose registered scans are mostly weakly constrained."""
+    return LogError(
+        f"cannot register the scans: {weak} of {registered} ({100 * weak / max(registered, 1):.0f} %)"
+        " are weakly constrained (their surfaces nearly all parallel, as in a featureless corridor;"
+        f" at most {100 * MAX_WEAK_SHARE:.0f} % may be): registration cannot see the motion along"
+        " them, and the map would be shortened; this log cannot be mapped without recorded poses"
+        " (TF or nav_msgs/Odometry)."
     )
 
 

@@ -82,7 +82,24 @@ def write_map_folder(out: Path, result: MapResult) -> list[str]:
     grid = result.grid
     image = occupancy_image(grid)
     metadata = map_metadata(grid)
-    info = {"pose_source": result.pose_source, "refined": result.refined, "scans": len(result.poses)}
+    info: dict[str, object] = {
+        "pose_source": result.pose_source,
+        "refined": result.refined,
+        "scans": len(result.poses),
+    }
+    q = result.quality
+    if q is not None:  # registration's figures, and whether the map's geometry can be trusted
+        info["registration"] = {
+            "scans": q.scans,
+            "registered": q.registered,
+            "weakly_constrained": q.weak,
+            "weak_share": round(q.weak_share, 4),
+            "correction_max_m": round(q.correction_max, 4) if q.correction_max == q.correction_max else None,
+            "step_max_m": round(q.step_max, 4),
+        }
+        info["trustworthy"] = not result.untrusted
+        if result.untrusted:
+            info["untrusted"] = result.untrusted
     with atomic_folder(out, MAP_MARKER, info=info) as tmp:
         write_pgm(tmp / "map.pgm", image)
         write_map_yaml(tmp / "map.yaml", metadata, "map.pgm")
