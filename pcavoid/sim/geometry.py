@@ -143,9 +143,12 @@ def cast_rays(
             m = near.radii.size
             stage = near.subset(np.flatnonzero(pick[:m]), np.flatnonzero(pick[m:]))
             if len(stage):
-                r, _ = _cast_all(stage, poses[rows[live]], fan, max_range, False)
+                # the obstacles of this stage are at least ``done`` away: a beam that hit nearer
+                # is final, and only the others are intersected with them
+                want = None if done == -math.inf else ~(out[live] < done - QUERY_SLACK)
+                r, _ = _cast_all(stage, poses[rows[live]], fan, max_range, False, want)
                 out[live] = np.minimum(out[live], r)
-            # the obstacles left are at least ``bound`` away: a beam that hit nearer is final
+            # the obstacles left are at least ``bound`` away: a robot whose every beam hit nearer is done
             live = live[~(out[live] < bound - QUERY_SLACK).all(axis=1)]
             if live.size == 0:
                 break
@@ -155,16 +158,23 @@ def cast_rays(
 
 
 def _cast_all(
-    obstacles: Obstacles, poses: FloatArray, fan: _Fan, max_range: float, incidence: bool
+    obstacles: Obstacles,
+    poses: FloatArray,
+    fan: _Fan,
+    max_range: float,
+    incidence: bool,
+    want: BoolArray | None = None,
 ) -> tuple[FloatArray, FloatArray | None]:
-    """:func:`cast_rays` against every obstacle given."""
+    """:func:`cast_rays` against every obstacle given; with ``want`` (R, B), only the beams
+    marked are intersected (the others read ``inf``, or 0 inside a circle)."""
     n_robots, n_beams = poses.shape[0], fan.n_beams
     ranges = np.full(n_robots * n_beams, np.inf)
     cosine = np.ones(n_robots * n_beams) if incidence else None
+    flat_want = None if want is None else want.ravel()
     if obstacles.radii.size:
-        _cast_circles(obstacles, poses, fan, ranges, cosine)
+        _cast_circles(obstacles, poses, fan, ranges, cosine, flat_want)
     if obstacles.segments.shape[0]:
-        _cast_segments(obstacles, poses, fan, ranges, cosine)
+        _cast_segments(obstacles, poses, fan, ranges, cosine, flat_want)
     beyond = ranges > max_range
     ranges[beyond] = np.inf
     if cosine is not None:
@@ -182,7 +192,12 @@ def _keep_nearest(ranges: FloatArray, flat: IntArray, t: FloatArray) -> BoolArra
 
 
 def _cast_circles(
-    obstacles: Obstacles, poses: FloatArray, fan: _Fan, ranges: FloatArray, cosine: FloatArray | None
+    obstacles: Obstacles,
+    poses: FloatArray,
+    fan: _Fan,
+    ranges: FloatArray,
+    cosine: FloatArray | None,
+    want: BoolArray | None = None,
 ) -> None:
     """Lower the flat ``ranges`` (R * B) to the circles' hits (and set their ``cosine``)."""
     n_beams, beam = fan.n_beams, fan.beam
@@ -207,6 +222,9 @@ def _cast_circles(
     rows, first, count = _beam_spans(lo, hi, fan)
     item, k = _expand(first, count)
     pair = flat_pairs[rows[item]]  # index into (R * M)
+    if want is not None:  # pairs on beams already final are not intersected
+        keep = want[(pair // m) * n_beams + k]
+        pair, k = pair[keep], k[keep]
     dx, dy = np.cos(beam)[k], np.sin(beam)[k]
     cx, cy = lx.ravel()[pair], ly.ravel()[pair]
     b = dx * cx + dy * cy
@@ -224,9 +242,15 @@ def _cast_circles(
 
 
 def _cast_segments(
-    obstacles: Obstacles, poses: FloatArray, fan: _Fan, ranges: FloatArray, cosine: FloatArray | None
+    obstacles: Obstacles,
+    poses: FloatArray,
+    fan: _Fan,
+    ranges: FloatArray,
+    cosine: FloatArray | None,
+    want: BoolArray | None = None,
 ) -> None:
-    """Lower the flat ``ranges`` (R * B) to the segments' hits (and set their ``cosine``)."""
+    """Lower the flat ``ranges`` (R * B) to the segments' hits (and set their ``cosine``); with
+    the flat ``want``, only those of the beams marked."""
     n_beams, beam = fan.n_beams, fan.beam
     seg = obstacles.segments
     p1 = seg[None, :, 0, :] - poses[:, None, :2]  # (R, S, 2)
@@ -240,6 +264,9 @@ def _cast_segments(
     item, k = _expand(first, count)
     pair = rows[item]
     robot, s = np.divmod(pair, seg.shape[0])
+    if want is not None:  # pairs on beams already final are not intersected
+        keep = want[robot * n_beams + k]
+        robot, s, k = robot[keep], s[keep], k[keep]
     phi = beam[k] + poses[robot, 2]
     dx, dy = np.cos(phi), np.sin(phi)
     q1 = p1[robot, s]
