@@ -32,6 +32,24 @@ MAX_SIDE_PX: Final = 2000
 GRAY: Final = {"free": 1.0, "unknown": 0.72, "occupied": 0.0}
 
 
+def reduced(image: NDArray[np.uint8], side: int) -> tuple[NDArray[np.uint8], int]:
+    """``image`` (map_server values, rows top-down) in blocks of k x k cells, at most ``side``
+    a side, each block its lowest value (occupied 0 before unknown 205 before free 254, so that a
+    thin wall stays drawn), and k. matplotlib resamples a large image in float copies of it
+    (about 80 bytes a cell: 750 MB for a 9 M-cell map); the blocks keep the picture's memory
+    small. The image is padded at the top and on the right (the origin is its lower-left
+    corner), with 255, which no block of cells takes as its minimum."""
+    h, w = image.shape
+    k = max(1, -(-max(h, w) // max(side, 1)))
+    if k == 1:
+        return image, 1
+    hp, wp = -(-h // k) * k, -(-w // k) * k
+    padded = np.full((hp, wp), 255, np.uint8)
+    padded[hp - h :, :w] = image
+    blocks: NDArray[np.uint8] = padded.reshape(hp // k, k, wp // k, k).min(axis=(1, 3))
+    return blocks, k
+
+
 def draw_map_png(
     path: Path,
     image: NDArray[np.uint8],
@@ -48,14 +66,15 @@ def draw_map_png(
     from pcavoid.reports.plots import safe
 
     h, w = image.shape
-    gray = np.full(image.shape, GRAY["free"], np.float32)
-    gray[image == UNKNOWN] = GRAY["unknown"]
-    gray[image == OCCUPIED] = GRAY["occupied"]
-    x0, y0 = origin
-    extent = (x0, x0 + w * resolution, y0, y0 + h * resolution)
-    dpi = 100
     side = min(MAX_SIDE_PX, max(600, max(h, w)))  # about one pixel a cell, within bounds
     scale = side / max(h, w, 1)
+    shown, k = reduced(image, side)
+    gray = np.full(shown.shape, GRAY["free"], np.float32)
+    gray[shown == UNKNOWN] = GRAY["unknown"]
+    gray[shown == OCCUPIED] = GRAY["occupied"]
+    x0, y0 = origin
+    extent = (x0, x0 + shown.shape[1] * k * resolution, y0, y0 + shown.shape[0] * k * resolution)
+    dpi = 100
     fig = Figure(
         figsize=(max(w * scale, 300) / dpi + 0.8, max(h * scale, 300) / dpi + 0.6),
         dpi=dpi,
