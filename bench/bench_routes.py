@@ -79,6 +79,7 @@ class Variant:
     max_length: float
     spacing: float
     gap_cells: int
+    centres: bool = False  # walls through the boundary cells' centres (route_map's centres)
 
     def options(self) -> RouteOptions:
         return RouteOptions(self.min_length, self.max_length, self.spacing, max_routes=50)
@@ -94,6 +95,7 @@ VARIANTS = [
     Variant("r2-4_g2", 2.0, 4.0, 1.0, 2),
     Variant("r3-6_g2", 3.0, 6.0, 1.0, 2),
     Variant("r2-4_g3", 2.0, 4.0, 1.0, 3),
+    Variant("r2-4_g2_centres", 2.0, 4.0, 1.0, 2, centres=True),
 ]
 
 
@@ -152,7 +154,9 @@ def make_maps(out: Path, logs: list[tuple[World, Path]]) -> dict[str, Path]:
 
 def route_pairs(world: World, folder: Path, variant: Variant) -> tuple[list[World], list[World]]:
     """The routes of one built map as worlds in that map and in the true BARN world."""
-    grid = route_map(read_map(folder / "map.yaml", unknown_occupied=True), variant.gap_cells)
+    grid = route_map(
+        read_map(folder / "map.yaml", unknown_occupied=True), variant.gap_cells, centres=variant.centres
+    )
     obstacles = map_obstacles(grid, folder / "map.yaml")
     options = variant.options()
     choice = choose_routes(

@@ -8,7 +8,8 @@ sees the same walls. A cell is occupied as map_server reads it: with ``p = (maxv
 maxval`` (``value / maxval`` when ``negate``), the cell is occupied when ``p > occupied_thresh``;
 for 8-bit images ``maxval`` is 255, as in map_server. Unknown cells count as free, except
 with ``unknown_occupied`` (the maps of a route study, ``pcavoid simulate MAP.yaml --routes``):
-then only a free cell (``p < free_thresh``) is passable and every other cell is a wall.
+then only a free cell (``p < free_thresh``) is passable and every other cell is a wall. A route
+study's walls run through its boundary cells' centres instead (:func:`centre_segments`).
 
 Bounds (docs/bad-inputs.md): the image's cells and bytes (:mod:`pcavoid.io.pgm`), and the
 segments its cells make, at most ``max_obstacles`` (``--max-obstacles``), counted in stripes of
@@ -74,6 +75,7 @@ class OccupancyMap:
     resolution: float  # metres per cell
     origin: tuple[float, float, float]  # x, y (metres), yaw (radians) of the lower-left corner
     unknown: NDArray[np.bool_] | None = None  # read with unknown_occupied: the unknown cells (occupied too)
+    centres: bool = False  # walls through the boundary cells' centres (:func:`centre_segments`)
 
     def to_world(self, grid: FloatArray) -> FloatArray:
         """Points in cell units (..., 2) to the world frame (metres)."""
@@ -105,8 +107,10 @@ class OccupancyMap:
         return 0 <= i < w and 0 <= j < h and bool(self.occupied[j, i])
 
     def segments(self, max_segments: int | None = None) -> FloatArray:
-        """The map's walls as segments (S, 2, 2), metres: see :func:`occupancy_segments`."""
-        return self.to_world(occupancy_segments(self.occupied, max_segments))
+        """The map's walls as segments (S, 2, 2), metres: see :func:`occupancy_segments`, or
+        :func:`centre_segments` with ``centres``."""
+        make = centre_segments if self.centres else occupancy_segments
+        return self.to_world(make(self.occupied, max_segments))
 
 
 def occupancy_segments(occupied: NDArray[np.bool_], max_segments: int | None = None) -> FloatArray:
@@ -175,6 +179,132 @@ def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp], 
     row, first = np.nonzero(step == 1)
     _, end = np.nonzero(step == -1)
     return row.astype(np.intp), first.astype(np.intp), end.astype(np.intp)
+
+
+def centre_segments(occupied: NDArray[np.bool_], max_segments: int | None = None) -> FloatArray:
+    """The outline of the occupied cells inset by half a cell, as segments (S, 2, 2) in cell
+    units: walls through the centres of the boundary cells rather than along their outer edges.
+
+    A map's occupied cell is where something was seen somewhere inside it, so its outer edge
+    stands up to a cell in front of the surface (a 0.15 m cylinder mapped at 0.05 m becomes a
+    blob about 0.25 m across); the inset outline is the rectilinear offset of the cells' outline
+    by half a cell inwards. A row's boundary cells (an occupied cell with a free cell, or the
+    map's outside, above or below) make one segment per run on the row's centre line, shortened
+    by half a cell at a free end and lengthened by half a cell at an occupied one (a corner that
+    turns into the wall); columns alike. A wall one cell thick is its centre line. Cells that
+    touch only at a corner are joined by a diagonal segment through their centres (else beams
+    would pass between them), runs of those merged along the diagonal; a cell with no occupied
+    cell among its 8 neighbours is its two centre lines. Horizontal segments come first, by row
+    and then x, then the vertical ones, then the diagonal ones. Memory as
+    :func:`occupancy_segments` (in stripes); ``max_segments`` likewise.
+    """
+    occ = np.asarray(occupied, dtype=bool)
+    parts: list[FloatArray] = []
+    total = 0
+
+    def keep(piece: FloatArray) -> None:
+        nonlocal total, parts
+        total += piece.shape[0]
+        if max_segments is not None and total > max_segments:
+            parts = []
+        elif piece.shape[0]:
+            parts.append(piece)
+
+    for transposed in (False, True):
+        grid = occ.T if transposed else occ
+        n_lines, n = grid.shape
+        step = max(1, STRIPE_CELLS // max(n, 1))
+        for r0 in range(0, n_lines, step):
+            r1 = min(r0 + step, n_lines)
+            band = np.zeros((r1 - r0 + 2, n + 2), dtype=bool)  # lines r0 - 1 .. r1, one cell of border
+            a, b = max(r0 - 1, 0), min(r1 + 1, n_lines)
+            band[a - (r0 - 1) : b - (r0 - 1), 1:-1] = grid[a:b]
+            mid = band[1:-1]
+            edge = mid[:, 1:-1] & ~(band[:-2, 1:-1] & band[2:, 1:-1])
+            line, first, end = _runs(edge)
+            lo = first + np.where(mid[line, first], -0.5, 0.5)  # mid's column first is cell first - 1
+            hi = end + np.where(mid[line, end + 1], 0.5, -0.5)
+            long = hi > lo
+            y = (line + r0 + 0.5)[long].astype(np.float64)
+            lo, hi = lo[long], hi[long]
+            ends = (np.column_stack([lo, y]), np.column_stack([hi, y]))
+            if transposed:
+                ends = (ends[0][:, ::-1], ends[1][:, ::-1])
+            keep(np.stack(ends, axis=1))
+    keep(_isolated_crosses(occ))
+    keep(_diagonal_joins(occ))
+    if max_segments is not None and total > max_segments:
+        raise TooManySegmentsError(total, max_segments)
+    if not parts:
+        return np.zeros((0, 2, 2))
+    out: FloatArray = np.concatenate(parts).reshape(-1, 2, 2)
+    return out
+
+
+def _isolated_crosses(occ: NDArray[np.bool_]) -> FloatArray:
+    """The two centre lines of each occupied cell with no occupied cell among its 8 neighbours."""
+    h, w = occ.shape
+    rows: list[FloatArray] = []
+    step = max(1, STRIPE_CELLS // max(w, 1))
+    for r0 in range(0, h, step):
+        r1 = min(r0 + step, h)
+        band = np.zeros((r1 - r0 + 2, w + 2), dtype=bool)
+        a, b = max(r0 - 1, 0), min(r1 + 1, h)
+        band[a - (r0 - 1) : b - (r0 - 1), 1:-1] = occ[a:b]
+        near = np.zeros((r1 - r0, w), dtype=bool)
+        for dj in (0, 1, 2):
+            for di in (0, 1, 2):
+                if (dj, di) != (1, 1):
+                    near |= band[dj : dj + r1 - r0, di : di + w]
+        j, i = np.nonzero(band[1:-1, 1:-1] & ~near)
+        j, i = (j + r0).astype(np.float64), i.astype(np.float64)
+        rows.append(np.stack([np.column_stack([i, j + 0.5]), np.column_stack([i + 1, j + 0.5])], axis=1))
+        rows.append(np.stack([np.column_stack([i + 0.5, j]), np.column_stack([i + 0.5, j + 1])], axis=1))
+    return np.concatenate(rows).reshape(-1, 2, 2) if rows else np.zeros((0, 2, 2))
+
+
+def _diagonal_joins(occ: NDArray[np.bool_]) -> FloatArray:
+    """Segments through the centres of occupied cells that touch only at a corner, merged along
+    each diagonal: ``/`` pairs (cells (j, i) and (j + 1, i + 1)) first, then ``\\`` pairs."""
+    out: list[FloatArray] = []
+    h, w = occ.shape
+    if h < 2 or w < 2:
+        return np.zeros((0, 2, 2))
+    for rising in (True, False):
+        js: list[NDArray[np.intp]] = []
+        is_: list[NDArray[np.intp]] = []
+        step = max(1, STRIPE_CELLS // max(w, 1))
+        for r0 in range(0, h - 1, step):
+            r1 = min(r0 + step, h - 1)
+            lo, up = occ[r0:r1], occ[r0 + 1 : r1 + 1]
+            if rising:
+                pair = lo[:, :-1] & up[:, 1:] & ~lo[:, 1:] & ~up[:, :-1]
+            else:
+                pair = lo[:, 1:] & up[:, :-1] & ~lo[:, :-1] & ~up[:, 1:]
+            j, i = np.nonzero(pair)  # the pair's lower-left cell is (j, i)
+            js.append(j + r0)
+            is_.append(i)
+        j = np.concatenate(js)
+        i = np.concatenate(is_)
+        if not j.size:
+            continue
+        d = i - j if rising else i + j  # constant along a diagonal
+        order = np.lexsort((j, d))
+        j, i, d = j[order], i[order], d[order]
+        start = np.concatenate([[True], (d[1:] != d[:-1]) | (j[1:] != j[:-1] + 1)])
+        first = np.flatnonzero(start)
+        last = np.concatenate([first[1:], [j.size]]) - 1
+        j0, j1 = j[first].astype(np.float64), j[last].astype(np.float64) + 1
+        i0 = i[first].astype(np.float64)
+        i1 = i[last].astype(np.float64)
+        if rising:
+            a = np.column_stack([i0 + 0.5, j0 + 0.5])
+            b = np.column_stack([i1 + 1.5, j1 + 0.5])
+        else:
+            a = np.column_stack([i0 + 1.5, j0 + 0.5])
+            b = np.column_stack([i1 + 0.5, j1 + 0.5])
+        out.append(np.stack([a, b], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2, 2))
 
 
 def read_map(path: Path, *, unknown_occupied: bool = False) -> OccupancyMap:

@@ -27,7 +27,10 @@ but for the gaps between beams: an unknown cell that a closing of the free cells
 :data:`GAP_CELLS` covers is free (:func:`route_map`). Far from the robot, beams are further
 apart than cells, and the speckle of unseen cells between them made 99,100 wall segments of a
 simulated BARN log's map (9,414 closed), each in the laser's range: 28 robot-steps a second
-instead of 295 (docs/decisions.md, "Unknown cells in a route study").
+instead of 295 (docs/decisions.md, "Unknown cells in a route study"). The walls run through the
+boundary cells' centres (:data:`CENTRES`, :func:`pcavoid.io.maps.centre_segments`), not their
+outer edges, which stood up to a cell in front of what was seen: greedy's success in built BARN
+maps was 15.2 points under the true world's, 6.5 with centres (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ FloatArray = NDArray[np.float64]
 HEADING_AHEAD: Final = 0.3
 #: Unknown cells in gaps of up to twice this many cells between free cells are free (beam gaps).
 GAP_CELLS: Final = 2
+#: A route map's walls run through its boundary cells' centres (docs/decisions.md).
+CENTRES: Final = True
 #: A route's reference path keeps at most this many recorded points (evenly spaced).
 MAX_PATH_POINTS: Final = 200
 #: The reasons a route is dropped, in the order they are tested and reported.
@@ -255,19 +260,23 @@ def _grow(mask: NDArray[np.bool_], cells: int) -> NDArray[np.bool_]:
     return out
 
 
-def route_map(grid: OccupancyMap, gap_cells: int = GAP_CELLS) -> OccupancyMap:
+def route_map(grid: OccupancyMap, gap_cells: int = GAP_CELLS, *, centres: bool = CENTRES) -> OccupancyMap:
     """The walls of a route study: occupied and unknown cells (``grid`` read with
     ``unknown_occupied``), but for the unknown cells that a morphological closing of the free
     cells by ``gap_cells`` covers (gaps between beams). Occupied cells stay walls, and the
-    closing does not reach past an occupied wall into unknown space beyond it."""
-    if grid.unknown is None or gap_cells <= 0:
+    closing does not reach past an occupied wall into unknown space beyond it. With
+    ``centres``, the walls run through the boundary cells' centres
+    (:func:`pcavoid.io.maps.centre_segments`) rather than along their outer edges."""
+    if grid.unknown is None:
         return grid
+    if gap_cells <= 0:
+        return OccupancyMap(grid.occupied, grid.resolution, grid.origin, centres=centres)
     free = np.pad(~grid.occupied, gap_cells)  # the outside is not free: the map's edge stays closed
     inner = (slice(gap_cells, -gap_cells), slice(gap_cells, -gap_cells))
     closed = ~_grow(~_grow(free, gap_cells), gap_cells)[inner]
     walls = grid.occupied & ~(grid.unknown & closed)
     walls.setflags(write=False)
-    return OccupancyMap(walls, grid.resolution, grid.origin)
+    return OccupancyMap(walls, grid.resolution, grid.origin, centres=centres)
 
 
 def _cells(grid: OccupancyMap, points: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
