@@ -94,8 +94,10 @@ def drive(
     path.parent.mkdir(parents=True, exist_ok=True)
     cache: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
     labels = [c.label for c in GRID]
-    for name, v in list(cache.items()):  # a map driven with fewer seeds or other configurations: again
-        if v["routes"] and (len(v["success"][0]) < trials or not set(labels) <= set(v["configs"])):
+    for name, v in list(cache.items()):  # driven with another variant, fewer seeds or configurations: again
+        if v.get("variant") != variant.name or (
+            v["routes"] and (len(v["success"][0]) < trials or not set(labels) <= set(v["configs"]))
+        ):
             del cache[name]
     plan = SimPlan(RunSpec(GRID, routes.SETTINGS), routes.SIM, trials=trials)
     t0, steps, made = time.perf_counter(), 0, 0
@@ -104,7 +106,7 @@ def drive(
             continue
         built, _true = routes.route_pairs(world, maps[world.name], variant)
         if not built:
-            cache[world.name] = {"routes": 0}
+            cache[world.name] = {"routes": 0, "variant": variant.name}
             continue
         done = run_simulation(built, plan, execution=Execution(jobs=jobs))
         s = np.zeros((len(GRID), trials))
@@ -118,6 +120,7 @@ def drive(
         made += 1
         cache[world.name] = {
             "routes": len(built),
+            "variant": variant.name,
             "configs": labels,
             "success": (s / len(built)).tolist(),
             "steps": done.steps,
@@ -147,13 +150,14 @@ def policy_logs(out: Path, world: str, policy: int) -> list[Path]:
     )
 
 
-def sweep_policy(out: Path, name: str, worlds: list[str], jobs: int) -> dict[str, NDArray[Any]]:
+def sweep_policy(out: Path, name: str, worlds: list[str], variant: str, jobs: int) -> dict[str, NDArray[Any]]:
     """The sweep's sums of every map (stacked: (W, C, ...)) over one policy's logs."""
     path = out / "sweep_agree" / f"sweep_{name}.npz"
+    key = [*worlds, variant, *(c.label for c in GRID)]  # what the cached sums were made of
     if path.exists():
         data = np.load(path)
-        if [str(n) for n in data["_worlds"]] == worlds:
-            return {k: data[k] for k in data.files if k != "_worlds"}
+        if "_key" in data.files and [str(n) for n in data["_key"]] == key:
+            return {k: data[k] for k in data.files if k != "_key"}
     plan = SweepPlan(RunSpec(GRID, routes.SETTINGS), Source(goal_topic="/goal_pose"))
     logs = [(w, p) for w in worlds for p in policy_logs(out, w, POLICIES[name])]
     per_world: dict[str, MetricSums] = {}
@@ -165,7 +169,7 @@ def sweep_policy(out: Path, name: str, worlds: list[str], jobs: int) -> dict[str
         per_world[w] = per_world[w] + res.sums if w in per_world else res.sums
     print(f"sweep {name}: {len(logs)} logs in {time.perf_counter() - t0:.0f} s", flush=True)
     arrays: dict[str, Any] = agree._stack([per_world[w] for w in worlds])
-    np.savez(path, **{"_worlds": np.array(worlds), **arrays})
+    np.savez(path, **{"_key": np.array(key), **arrays})
     return arrays
 
 
@@ -250,7 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     per_seed = [_rows(per_map[n])[:, : args.trials] for n in names]
     success = np.stack(per_seed, axis=1)  # (C, W, seeds)
     n_routes = np.array([per_map[n]["routes"] for n in names], dtype=np.int64)
-    sweeps = {name: sweep_policy(args.out, name, names, args.jobs) for name in POLICIES}
+    sweeps = {name: sweep_policy(args.out, name, names, variant.name, args.jobs) for name in POLICIES}
     first = next(iter(sweeps.values()))
     sweeps["mixture"] = {k: np.sum([s[k] for s in sweeps.values()], axis=0) for k in first}
     sweeps = {name: agree.trimmed(s) for name, s in sweeps.items()}
