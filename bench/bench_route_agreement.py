@@ -28,7 +28,8 @@ Stages, each cached (delete a file or folder to redo it):
    With ``--trials 6`` the ceiling is the Spearman correlation of success on seeds 0-2 with
    seeds 3-5 (two closed loops that differ in their seeds only).
 
-Not a unit test; about 10 minutes on 2 cores with bench_routes' cache in place.
+Not a unit test; with bench_routes' cache in place, about 2.5 minutes on 2 cores for ``--worlds 40``
+(the figures in docs/metrics.md), about twice that for all 80.
 """
 
 from __future__ import annotations
