@@ -125,6 +125,19 @@ def real_log(rel: str) -> Path:
     return path
 
 
+@pytest.fixture(autouse=True)
+def _environment_restored() -> Any:
+    """Each test sees the environment the session started with. A Dask cluster started inside
+    the test process sets ``MALLOC_TRIM_THRESHOLD_`` in ``os.environ``; every later ``pcavoid``
+    subprocess inherited it and ran 3x slower (15 s -> 45 s, two thirds of it in the kernel
+    unmapping numpy's temporaries), which failed the hostile-worlds budget in a full run."""
+    saved = dict(os.environ)
+    yield
+    if dict(os.environ) != saved:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
 @pytest.fixture
 def samples() -> Path:
     return SAMPLES
