@@ -58,7 +58,13 @@ from numpy.typing import NDArray
 
 from pcavoid.core.records import Scan
 from pcavoid.errors import LogError
-from pcavoid.io.writers import LASERSCAN, LaserScanSerializer, MessageSerializer
+from pcavoid.io.writers import (
+    LASERSCAN,
+    LaserScanSerializer,
+    MessageSerializer,
+    transform_stamped,
+    yaw_quaternion,
+)
 
 REPOSITORY: Final = "https://github.com/mrpt-ros-pkg/mrpt_navigation"
 RAWLOG_PATH: Final = "mrpt_rawlog/tutorial/2006-01-21-malaga_campus_loop.rawlog"
@@ -306,27 +312,6 @@ class _Writer:
         }
         self.count = 0
 
-    def _transform(
-        self,
-        ns: int,
-        parent: str,
-        child: str,
-        xyz: tuple[float, float, float],
-        q: tuple[float, float, float, float],
-    ) -> Any:
-        t = self.t
-        sec, nsec = divmod(ns, 1_000_000_000)
-        return t["geometry_msgs/msg/TransformStamped"](
-            header=t["std_msgs/msg/Header"](
-                stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=parent
-            ),
-            child_frame_id=child,
-            transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=xyz[0], y=xyz[1], z=xyz[2]),
-                rotation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
-            ),
-        )
-
     def _add(self, topic: str, ns: int, data: bytes) -> None:
         self.writer.add_message(
             self.channels[topic], log_time=ns, data=data, publish_time=ns, sequence=self.count
@@ -336,15 +321,14 @@ class _Writer:
     def static(self, ns: int, mount: NDArray[np.float64]) -> None:
         xyz = (float(mount[0, 3]), float(mount[1, 3]), float(mount[2, 3]))
         msg = self.t["tf2_msgs/msg/TFMessage"](
-            transforms=[self._transform(ns, "base_link", "laser", xyz, quaternion(mount[:3, :3]))]
+            transforms=[transform_stamped(self.t, ns, "base_link", "laser", xyz, quaternion(mount[:3, :3]))]
         )
         self._add("/tf_static", ns, self.tf_ser(msg))
 
     def pose(self, ns: int, pose: tuple[float, float, float]) -> None:
         x, y, yaw = pose
-        q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
         msg = self.t["tf2_msgs/msg/TFMessage"](
-            transforms=[self._transform(ns, "odom", "base_link", (x, y, 0.0), q)]
+            transforms=[transform_stamped(self.t, ns, "odom", "base_link", (x, y, 0.0), yaw_quaternion(yaw))]
         )
         self._add("/tf", ns, self.tf_ser(msg))
 

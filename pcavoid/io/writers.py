@@ -18,6 +18,37 @@ from pcavoid.core.records import Scan
 LASERSCAN = "sensor_msgs/msg/LaserScan"
 
 
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w) of a rotation by ``yaw`` about z."""
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def transform_stamped(
+    types: Any,
+    time_ns: int,
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    *,
+    ros1: bool = False,
+) -> Any:
+    """A ``geometry_msgs/TransformStamped`` of the rosbags typestore ``types`` (its ``.types``):
+    ``child`` at ``xyz`` with rotation ``q`` (x, y, z, w) in ``parent``, stamped ``time_ns``
+    (``seq`` 0 in a ROS 1 header). The one builder of every TF message pcavoid writes."""
+    sec, nanosec = divmod(int(time_ns), 1_000_000_000)
+    stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+    header = types["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id=parent)
+    return types["geometry_msgs/msg/TransformStamped"](
+        header=header,
+        child_frame_id=child,
+        transform=types["geometry_msgs/msg/Transform"](
+            translation=types["geometry_msgs/msg/Vector3"](x=xyz[0], y=xyz[1], z=xyz[2]),
+            rotation=types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        ),
+    )
+
+
 def _stores(ros1: bool) -> Any:
     from rosbags.typesys import Stores, get_typestore
 
@@ -207,17 +238,14 @@ def write_sonar_bag(
                 for k in range(sensors):
                     yaw = 2 * math.pi * k / sensors
                     transforms.append(
-                        t["geometry_msgs/msg/TransformStamped"](
-                            header=t["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=base_frame),
-                            child_frame_id=f"sonar_{k:02d}_link",
-                            transform=t["geometry_msgs/msg/Transform"](
-                                translation=t["geometry_msgs/msg/Vector3"](
-                                    x=radius * math.cos(yaw), y=radius * math.sin(yaw), z=0.2
-                                ),
-                                rotation=t["geometry_msgs/msg/Quaternion"](
-                                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-                                ),
-                            ),
+                        transform_stamped(
+                            t,
+                            int(time_ns),
+                            base_frame,
+                            f"sonar_{k:02d}_link",
+                            (radius * math.cos(yaw), radius * math.sin(yaw), 0.2),
+                            yaw_quaternion(yaw),
+                            ros1=True,
                         )
                     )
                 msg = t["tf2_msgs/msg/TFMessage"](transforms=transforms)
@@ -257,16 +285,7 @@ def write_amr_mcap(path: str | Path, seconds: float = 10.0) -> int:
         return t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
 
     def transform(ns: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
-        return t["geometry_msgs/msg/TransformStamped"](
-            header=t["std_msgs/msg/Header"](stamp=stamp(ns), frame_id=parent),
-            child_frame_id=child,
-            transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.3),
-                rotation=t["geometry_msgs/msg/Quaternion"](
-                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-                ),
-            ),
-        )
+        return transform_stamped(t, ns, parent, child, (x, y, 0.3), yaw_quaternion(yaw))
 
     count = 0
     with Path(path).open("wb") as f:

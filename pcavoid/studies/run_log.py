@@ -35,7 +35,7 @@ import numpy as np
 from pcavoid.core.engine import Config, Settings
 from pcavoid.core.records import Scan
 from pcavoid.errors import ConfigError
-from pcavoid.io.writers import LaserScanSerializer, MessageSerializer
+from pcavoid.io.writers import LaserScanSerializer, MessageSerializer, transform_stamped, yaw_quaternion
 from pcavoid.outputs.files import PartialFile, sim_log_name
 from pcavoid.outputs.foxglove.chunks import ChunkedMcap, MessageChunks
 from pcavoid.outputs.foxglove.protobuf import file_descriptor_set
@@ -216,17 +216,7 @@ class RunLog:
         )
 
     def _transform(self, time_ns: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
-        t = self._t
-        return t["geometry_msgs/msg/TransformStamped"](
-            header=self._header(time_ns, parent),
-            child_frame_id=child,
-            transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
-                rotation=t["geometry_msgs/msg/Quaternion"](
-                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
-                ),
-            ),
-        )
+        return transform_stamped(self._t, time_ns, parent, child, (x, y, 0.0), yaw_quaternion(yaw))
 
     def _write_static(self) -> None:
         t0 = self.start_ns

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -22,7 +21,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from pcavoid_cli.main import main
 
-from tests.conftest import REPO, run_python
+from tests.conftest import REPO, npm_ci, run_python
 
 NODE_DIR = REPO / "tests" / "node"
 NPM_TIMEOUT_S = 120
@@ -38,29 +37,7 @@ def _replay(log: Path, out: Path, *args: str) -> None:
 @pytest.fixture(scope="module")
 def node_reader(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The folder of read_mcap.js with its node_modules installed from the lock file."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip("node and npm are needed for the @mcap/core check (not on PATH)")
-    if all((NODE_DIR / "node_modules" / m / "package.json").is_file() for m in NODE_MODULES):
-        return NODE_DIR
-    work = tmp_path_factory.mktemp("node")
-    for name in ("package.json", "package-lock.json", "read_mcap.js"):
-        shutil.copy(NODE_DIR / name, work / name)
-    try:
-        done = subprocess.run(
-            [npm, "ci", "--no-audit", "--no-fund", "--loglevel=error", "--fetch-retries=1"],
-            cwd=work,
-            capture_output=True,
-            text=True,
-            timeout=NPM_TIMEOUT_S,
-            env={**os.environ, "npm_config_update_notifier": "false"},
-        )
-    except subprocess.TimeoutExpired:
-        pytest.skip(f"npm ci did not finish in {NPM_TIMEOUT_S} s (is the npm registry reachable?)")
-    if done.returncode != 0:
-        said = [ln for ln in done.stderr.splitlines() if ln.strip() and "complete log" not in ln]
-        pytest.skip(f"npm ci failed (is the npm registry reachable?): {(said or ['no output'])[0]}")
-    return work
+    return npm_ci(NODE_DIR, ("read_mcap.js",), NODE_MODULES, tmp_path_factory.mktemp("node"), NPM_TIMEOUT_S)
 
 
 @pytest.fixture(scope="module")
